@@ -1,0 +1,47 @@
+cmake_minimum_required(VERSION 3.25)
+project(retrace VERSION 0.1.0 LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(RETRACE_WERROR "Treat compiler warnings as errors" OFF)
+set(RETRACE_FUZZ AUTO CACHE STRING "Build libFuzzer targets: AUTO (when the compiler is clang), ON or OFF")
+set(RETRACE_SANITIZE "" CACHE STRING "Sanitizers to build with: '', 'address,undefined' or 'thread'")
+
+include(cmake/RetraceOptions.cmake)
+
+find_package(Threads REQUIRED)
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(spdlog REQUIRED)
+find_package(fmt REQUIRED)
+find_package(tomlplusplus REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(yaml-cpp REQUIRED)
+find_package(nlohmann_json 3.10 REQUIRED)
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(EGL REQUIRED IMPORTED_TARGET egl)
+pkg_check_modules(GLES REQUIRED IMPORTED_TARGET glesv2)
+
+# Include paths start at the repo root: #include "drivers/camera/camera.h".
+include_directories(${PROJECT_SOURCE_DIR})
+
+add_subdirectory(platform)
+add_subdirectory(drivers)
+add_subdirectory(models)
+add_subdirectory(pipeline)
+add_subdirectory(tools)
+
+include(CTest)
+if(BUILD_TESTING)
+  find_package(GTest REQUIRED)
+  include(GoogleTest)
+  add_subdirectory(tests)
+endif()
+
+message(STATUS "retrace: build type ${CMAKE_BUILD_TYPE}, werror=${RETRACE_WERROR}, sanitize='${RETRACE_SANITIZE}', fuzz=${RETRACE_FUZZ_ENABLED}")

@@ -1,0 +1,28 @@
+# Compiler flags shared by every target: warnings, sanitizers, and whether fuzz targets can build.
+add_compile_options(-Wall -Wextra -Wpedantic -Wshadow=local -Wnon-virtual-dtor)
+if(RETRACE_WERROR)
+  add_compile_options(-Werror)
+endif()
+
+if(RETRACE_SANITIZE)
+  add_compile_options(-fsanitize=${RETRACE_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  add_link_options(-fsanitize=${RETRACE_SANITIZE})
+endif()
+
+# libFuzzer needs clang. AUTO builds fuzz targets only when the compiler is clang.
+set(RETRACE_FUZZ_ENABLED OFF)
+if(CMAKE_CXX_COMPILER_ID STREQUAL "Clang" AND NOT RETRACE_FUZZ STREQUAL "OFF")
+  set(RETRACE_FUZZ_ENABLED ON)
+elseif(RETRACE_FUZZ STREQUAL "ON")
+  message(FATAL_ERROR "RETRACE_FUZZ=ON needs clang (configure with the 'fuzz' preset)")
+endif()
+
+# retrace_fuzz_target(NAME SOURCE LIBS...) — a libFuzzer binary, built only when fuzzing is enabled.
+function(retrace_fuzz_target name source)
+  if(RETRACE_FUZZ_ENABLED)
+    add_executable(${name} ${source})
+    target_compile_options(${name} PRIVATE -fsanitize=fuzzer,address,undefined)
+    target_link_options(${name} PRIVATE -fsanitize=fuzzer,address,undefined)
+    target_link_libraries(${name} PRIVATE ${ARGN})
+  endif()
+endfunction()

@@ -1,0 +1,127 @@
+// Recording format v1 (docs/recording-format.md): what `retrace record` and `retrace synth` write and
+// the replay drivers, `retrace mine` and `retrace eval` read.
+//
+//   DIR/recording.yaml    format version, cameras (intrinsics, distortion, T_vehicle_cam), stereo
+//                         pairs, the CAN odometry signals, which frame groundtruth.tum describes
+//   DIR/<camera>/NNNNNN.png|jpg   one folder of images per camera
+//   DIR/frames.csv        header "timestamp_ns,camera,file"; file relative to DIR
+//   DIR/can.log           can-utils `candump -l` lines
+//   DIR/groundtruth.tum   optional; "t tx ty tz qx qy qz qw", t in seconds, T_world_cam of the
+//                         camera named by groundtruth.frame (default: the first camera, the left)
+//
+// Recording::open() validates everything up front and reports the first problem with file, line and
+// field, so a replay never stops half way on a broken file (images are checked for existence at open
+// and decoded when read).
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <opencv2/core/mat.hpp>
+
+#include "drivers/can/can_bus.h"
+#include "platform/clock.h"
+#include "platform/geometry.h"
+#include "platform/result.h"
+
+namespace retrace::drivers::recording {
+
+constexpr int kFormatVersion = 1;
+
+struct CameraCalibration {
+  std::string name;                 // also the image folder's name
+  int width = 0;
+  int height = 0;
+  double fx = 0, fy = 0, cx = 0, cy = 0;  // pixels; (0,0) is the centre of the top-left pixel
+  std::string distortion_model = "radtan";  // OpenCV plumb-bob: k1 k2 p1 p2 k3
+  std::vector<double> distortion = {0, 0, 0, 0, 0};
+  platform::Pose T_vehicle_cam;     // camera frame: x right, y down, z forward (OpenCV)
+};
+
+struct StereoPair {
+  std::string left;
+  std::string right;
+  double baseline_m = 0;  // |t| of T_left_right, stated for users; checked against the extrinsics
+};
+
+// Which CAN signals carry odometry. `kind` is "j1939_ccvs" (wheel speed) and "j1939_vdc2" (yaw rate)
+// in v1; later issues add DBC signals and wheel-pulse counters.
+struct CanSignal {
+  std::string role;          // "wheel_speed" or "yaw_rate"
+  std::string kind;          // "j1939_ccvs", "j1939_vdc2"
+  std::uint8_t source_address = 0;
+  std::string interface = "can0";
+};
+
+struct RecordingInfo {
+  int format_version = kFormatVersion;
+  std::string name;
+  std::string created_by;    // free text: "retrace synth --preset forest-small --seed 7"
+  std::vector<CameraCalibration> cameras;
+  std::vector<StereoPair> stereo;
+  std::vector<CanSignal> can_signals;
+  std::string groundtruth_frame;  // camera name whose T_world_cam groundtruth.tum holds
+};
+
+struct FrameEntry {
+  platform::TimeNs t_ns = 0;
+  int camera = 0;            // index into RecordingInfo::cameras
+  std::string file;          // relative to the recording folder
+  int line = 0;              // line in frames.csv, for messages
+};
+
+class Recording {
+ public:
+  // Reads and validates recording.yaml, frames.csv, can.log and groundtruth.tum (if present).
+  static platform::Result<Recording> open(const std::string& directory);
+
+  const std::string& directory() const { return directory_; }
+  const RecordingInfo& info() const { return info_; }
+  // All frames of all cameras, ordered by time (stable: file order among equal times).
+  const std::vector<FrameEntry>& frames() const { return frames_; }
+  const std::vector<CanFrame>& can_frames() const { return can_frames_; }
+  bool has_groundtruth() const { return !groundtruth_.empty(); }
+  // T_world_cam of info().groundtruth_frame.
+  const platform::Trajectory& groundtruth() const { return groundtruth_; }
+  int camera_index(const std::string& name) const;  // -1 if absent
+
+  // Decodes one frame's image (BGR, 8-bit). Errors name the file.
+  platform::Result<cv::Mat> load_image(const FrameEntry& entry) const;
+
+ private:
+  std::string directory_;
+  RecordingInfo info_;
+  std::vector<FrameEntry> frames_;
+  std::vector<CanFrame> can_frames_;
+  platform::Trajectory groundtruth_;
+};
+
+enum class ImageEncoding { kPng, kJpeg };
+
+// Writes a recording. Files are written as data arrives; finish() writes the indexes' last lines and
+// closes everything. A writer destroyed without finish() leaves a recording that open() rejects.
+class RecordingWriter {
+ public:
+  static platform::Result<RecordingWriter> create(const std::string& directory, const RecordingInfo& info,
+                                                  ImageEncoding encoding = ImageEncoding::kPng,
+                                                  int jpeg_quality = 92);
+  RecordingWriter(RecordingWriter&&) noexcept;
+  RecordingWriter& operator=(RecordingWriter&&) noexcept;
+  ~RecordingWriter();
+
+  // Encodes and writes an image (BGR or gray, 8-bit); frames of one camera must come in time order.
+  platform::Status add_frame(int camera, platform::TimeNs t_ns, const cv::Mat& image);
+  platform::Status add_can_frame(const CanFrame& frame, const std::string& interface = "can0");
+  platform::Status add_groundtruth(platform::TimeNs t_ns, const platform::Pose& T_world_cam);
+  platform::Status finish();
+
+ private:
+  struct State;
+  explicit RecordingWriter(std::unique_ptr<State> state);
+  std::unique_ptr<State> state_;
+};
+
+}  // namespace retrace::drivers::recording

@@ -1,0 +1,1 @@
+# Models: network descriptions, the model file, inference engines. No libtorch here.

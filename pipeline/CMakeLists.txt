@@ -1,0 +1,1 @@
+# Pipeline: stages, keyframe database, confidence sharing, map store, sinks.

@@ -1,0 +1,12 @@
+# retrace_test(NAME SOURCES... LIBS libs...) — one GoogleTest binary registered with CTest.
+function(retrace_test name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE ${ARG_LIBS} retrace_test_support GTest::gtest_main GTest::gmock)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ENVIRONMENT "RETRACE_BIN=$<TARGET_FILE:retrace>")
+endfunction()
+
+add_subdirectory(support)
+add_subdirectory(platform)
+add_subdirectory(drivers)
+add_subdirectory(tools)

@@ -1,0 +1,3 @@
+retrace_test(platform_test
+  SOURCES bounded_queue_test.cpp buffer_pool_test.cpp config_test.cpp geometry_test.cpp text_test.cpp
+  LIBS retrace_platform)

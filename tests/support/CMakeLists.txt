@@ -1,0 +1,2 @@
+add_library(retrace_test_support test_support.cpp)
+target_link_libraries(retrace_test_support PUBLIC retrace_platform GTest::gtest)

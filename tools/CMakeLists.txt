@@ -1,0 +1,2 @@
+add_subdirectory(synth)
+add_subdirectory(retrace)

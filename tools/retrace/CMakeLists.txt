@@ -1,0 +1,2 @@
+add_executable(retrace main.cpp replay_command.cpp)
+target_link_libraries(retrace PRIVATE retrace_synth retrace_drivers retrace_platform CLI11::CLI11)

@@ -1,0 +1,13 @@
+// Each subcommand of the `retrace` program registers itself on the CLI11 app through one of these.
+#pragma once
+
+#include <CLI/CLI.hpp>
+
+namespace retrace::tools {
+
+// Each returns the process exit status through the callback it installs: 0 success, 1 failure
+// (the message is printed), 2 usage error (CLI11 prints it).
+void add_synth_command(CLI::App& app, int& exit_code);
+void add_replay_command(CLI::App& app, int& exit_code);
+
+}  // namespace retrace::tools
