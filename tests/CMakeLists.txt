@@ -10,3 +10,9 @@ add_subdirectory(support)
 add_subdirectory(platform)
 add_subdirectory(drivers)
 add_subdirectory(tools)
+
+# Every subcommand answers --help (CI smoke-runs each binary's help, as the conventions ask).
+add_test(NAME cli_help COMMAND retrace --help)
+foreach(subcommand synth replay)
+  add_test(NAME cli_help_${subcommand} COMMAND retrace ${subcommand} --help)
+endforeach()
