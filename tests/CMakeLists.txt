@@ -9,6 +9,7 @@ endfunction()
 add_subdirectory(support)
 add_subdirectory(platform)
 add_subdirectory(drivers)
+add_subdirectory(pipeline)
 add_subdirectory(tools)
 
 # Every subcommand answers --help (CI smoke-runs each binary's help, as the conventions ask).

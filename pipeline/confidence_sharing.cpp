@@ -1,0 +1,209 @@
+#include "pipeline/confidence_sharing.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include <fmt/format.h>
+
+namespace retrace::pipeline {
+namespace {
+constexpr std::size_t kLocalisedHistory = 64;
+}
+
+platform::Status load_options(const platform::ConfigTable& table, ConfidenceOptions& options) {
+  if (auto s = table.reject_unknown({"tau", "tau_strong", "neighbours", "min_agree", "neighbour_window_m",
+                                     "tol_abs_m", "tol_rel", "max_tentative"});
+      !s) {
+    return s;
+  }
+  for (auto status : {table.get("tau", options.tau), table.get("tau_strong", options.tau_strong),
+                      table.get("neighbours", options.neighbours), table.get("min_agree", options.min_agree),
+                      table.get("neighbour_window_m", options.neighbour_window_m),
+                      table.get("tol_abs_m", options.tol_abs_m), table.get("tol_rel", options.tol_rel),
+                      table.get("max_tentative", options.max_tentative)}) {
+    if (!status) return status;
+  }
+  auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
+    if (ok) return {};
+    return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
+  };
+  if (auto s = check(options.tau_strong >= options.tau, "tau_strong", "a value >= tau"); !s) return s;
+  if (auto s = check(options.neighbours >= 1, "neighbours", "an integer >= 1"); !s) return s;
+  if (auto s = check(options.min_agree >= 1, "min_agree", "an integer >= 1"); !s) return s;
+  if (auto s = check(options.neighbour_window_m > 0, "neighbour_window_m", "a positive distance"); !s) return s;
+  if (auto s = check(options.tol_abs_m >= 0, "tol_abs_m", "a distance >= 0"); !s) return s;
+  if (auto s = check(options.tol_rel >= 0, "tol_rel", "a ratio >= 0"); !s) return s;
+  return check(options.max_tentative >= 1, "max_tentative", "an integer >= 1");
+}
+
+std::string describe(const ConfidenceOptions& o) {
+  return fmt::format(
+      "confidence: tau={} tau_strong={} neighbours={} min_agree={} neighbour_window_m={} tol_abs_m={} "
+      "tol_rel={} max_tentative={}",
+      o.tau, o.tau_strong, o.neighbours, o.min_agree, o.neighbour_window_m, o.tol_abs_m, o.tol_rel,
+      o.max_tentative);
+}
+
+std::string_view to_string(Direction direction) {
+  switch (direction) {
+    case Direction::kSame: return "same";
+    case Direction::kOpposite: return "opposite";
+    default: return "unknown";
+  }
+}
+
+std::string_view to_string(Verdict verdict) {
+  switch (verdict) {
+    case Verdict::kAccepted: return "accepted";
+    case Verdict::kTentative: return "tentative";
+    default: return "rejected";
+  }
+}
+
+ConfidenceSharing::Comparison ConfidenceSharing::compare(const Candidate& c, const Localised& n) const {
+  Comparison result;
+  const double ds_q = c.query_s - n.candidate.query_s;
+  if (c.match_session != n.candidate.match_session || ds_q <= 0 || ds_q > options_.neighbour_window_m) {
+    return result;
+  }
+  result.comparable = true;
+  const double ds_m = c.match_s - n.candidate.match_s;
+  const double error = std::abs(ds_q - std::abs(ds_m));
+  const double tolerance = options_.tol_abs_m + options_.tol_rel * ds_q;
+  Direction implied = Direction::kUnknown;
+  if (std::abs(ds_m) >= options_.tol_abs_m) implied = ds_m > 0 ? Direction::kSame : Direction::kOpposite;
+  const bool direction_agrees =
+      implied == Direction::kUnknown || n.direction == Direction::kUnknown || implied == n.direction;
+  result.agrees = error <= tolerance && direction_agrees;
+  result.direction = implied != Direction::kUnknown ? implied : n.direction;
+  if (!result.agrees) {
+    if (error > tolerance) {
+      result.detail = fmt::format(
+          "contradicts query {} -> keyframe {}: travelled {:.1f} m since, but the matches are {:.1f} m apart "
+          "(tolerance {:.1f} m)",
+          n.candidate.query, n.candidate.match, ds_q, std::abs(ds_m), tolerance);
+    } else {
+      result.detail = fmt::format("contradicts query {} -> keyframe {}: direction {} against its {}",
+                                  n.candidate.query, n.candidate.match, to_string(implied), to_string(n.direction));
+    }
+  }
+  return result;
+}
+
+void ConfidenceSharing::remember(const Candidate& candidate, Direction direction) {
+  localised_.push_back({candidate, direction});
+  if (localised_.size() > kLocalisedHistory) localised_.pop_front();
+}
+
+void ConfidenceSharing::expire_before(double query_s, std::vector<Decision>& out) {
+  while (!tentative_.empty() && query_s - tentative_.front().candidate.query_s > options_.neighbour_window_m) {
+    out.push_back({tentative_.front().candidate, Verdict::kRejected, Direction::kUnknown,
+                   fmt::format("tentative expired: no consistent follower within {:.0f} m",
+                               options_.neighbour_window_m)});
+    tentative_.pop_front();
+  }
+}
+
+std::vector<Decision> ConfidenceSharing::advance(double query_s) {
+  std::vector<Decision> out;
+  expire_before(query_s, out);
+  return out;
+}
+
+std::vector<Decision> ConfidenceSharing::finish() {
+  std::vector<Decision> out;
+  for (const Localised& t : tentative_) {
+    out.push_back({t.candidate, Verdict::kRejected, Direction::kUnknown, "tentative at end of run: never confirmed"});
+  }
+  tentative_.clear();
+  return out;
+}
+
+std::vector<Decision> ConfidenceSharing::judge(const Candidate& candidate) {
+  std::vector<Decision> out;
+  expire_before(candidate.query_s, out);
+  if (candidate.score < options_.tau) {
+    out.push_back({candidate, Verdict::kRejected, Direction::kUnknown,
+                   fmt::format("score {:.3f} below tau {:.3f}", candidate.score, options_.tau)});
+    return out;
+  }
+
+  // Confirms every tentative candidate that agrees with an accepted one (they are older queries).
+  auto confirm_tentatives = [&](const Candidate& accepted, Direction& direction) {
+    for (auto it = tentative_.begin(); it != tentative_.end();) {
+      const Comparison cmp = compare(accepted, *it);
+      if (cmp.comparable && cmp.agrees) {
+        if (direction == Direction::kUnknown) direction = cmp.direction;
+        out.push_back({it->candidate, Verdict::kAccepted, cmp.direction,
+                       fmt::format("confirmed by follower query {}", accepted.query)});
+        remember(it->candidate, cmp.direction);
+        it = tentative_.erase(it);
+      } else {
+        ++it;
+      }
+    }
+  };
+
+  // The most recent localised queries within the window, compared with the candidate.
+  int consulted = 0;
+  int agree = 0;
+  int contradict = 0;
+  int same = 0;
+  int opposite = 0;
+  std::string first_contradiction;
+  for (auto it = localised_.rbegin(); it != localised_.rend() && consulted < options_.neighbours; ++it) {
+    const Comparison cmp = compare(candidate, *it);
+    if (!cmp.comparable) continue;
+    ++consulted;
+    if (cmp.agrees) {
+      ++agree;
+      same += cmp.direction == Direction::kSame;
+      opposite += cmp.direction == Direction::kOpposite;
+    } else {
+      ++contradict;
+      if (first_contradiction.empty()) first_contradiction = cmp.detail;
+    }
+  }
+
+  if (consulted > 0) {
+    const int needed = std::min(options_.min_agree, consulted);
+    if (agree >= needed && agree >= contradict) {
+      Direction direction = same > opposite ? Direction::kSame
+                            : opposite > same ? Direction::kOpposite
+                                              : Direction::kUnknown;
+      confirm_tentatives(candidate, direction);
+      out.push_back({candidate, Verdict::kAccepted, direction,
+                     fmt::format("agrees with {} of {} localised neighbours", agree, consulted)});
+      remember(candidate, direction);
+    } else {
+      out.push_back({candidate, Verdict::kRejected, Direction::kUnknown,
+                     fmt::format("{} ({} of {} neighbours disagree)", first_contradiction, contradict, consulted)});
+    }
+    return out;
+  }
+
+  // Bootstrapping: nobody to ask yet.
+  Direction direction = Direction::kUnknown;
+  const std::size_t before = out.size();
+  confirm_tentatives(candidate, direction);
+  if (out.size() > before) {
+    out.push_back({candidate, Verdict::kAccepted, direction,
+                   fmt::format("confirms {} tentative candidate(s)", out.size() - before)});
+    remember(candidate, direction);
+  } else if (candidate.score >= options_.tau_strong) {
+    out.push_back({candidate, Verdict::kAccepted, Direction::kUnknown,
+                   fmt::format("score {:.3f} >= tau_strong with no localised neighbours", candidate.score)});
+    remember(candidate, Direction::kUnknown);
+  } else {
+    out.push_back({candidate, Verdict::kTentative, Direction::kUnknown, "no localised neighbours yet: held"});
+    tentative_.push_back({candidate, Direction::kUnknown});
+    if (static_cast<int>(tentative_.size()) > options_.max_tentative) {
+      out.push_back({tentative_.front().candidate, Verdict::kRejected, Direction::kUnknown,
+                     "tentative dropped: too many unconfirmed candidates"});
+      tentative_.pop_front();
+    }
+  }
+  return out;
+}
+
+}  // namespace retrace::pipeline

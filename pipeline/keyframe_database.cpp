@@ -1,0 +1,142 @@
+#include "pipeline/keyframe_database.h"
+
+#include <algorithm>
+#include <cassert>
+#include <cmath>
+#include <queue>
+
+#include <immintrin.h>
+
+namespace retrace::pipeline {
+namespace {
+
+constexpr std::size_t kRowAlignment = 64;
+
+std::size_t padded(int dimension) {
+  return (static_cast<std::size_t>(dimension) + kRowAlignment - 1) / kRowAlignment * kRowAlignment;
+}
+
+using DotKernel = std::int32_t (*)(const std::int8_t*, const std::int8_t*, std::size_t);
+
+// Chosen once: the CPU does not change under a running process.
+DotKernel select_kernel() { return cpu_has_avx2() ? dot_int8_avx2 : dot_int8_scalar; }
+const DotKernel kDot = select_kernel();
+
+}  // namespace
+
+bool cpu_has_avx2() { return __builtin_cpu_supports("avx2"); }
+
+std::int32_t dot_int8_scalar(const std::int8_t* a, const std::int8_t* b, std::size_t n) {
+  std::int32_t sum = 0;
+  for (std::size_t i = 0; i < n; ++i) sum += static_cast<std::int32_t>(a[i]) * b[i];
+  return sum;
+}
+
+__attribute__((target("avx2"))) std::int32_t dot_int8_avx2(const std::int8_t* a, const std::int8_t* b,
+                                                            std::size_t n) {
+  __m256i acc0 = _mm256_setzero_si256();
+  __m256i acc1 = _mm256_setzero_si256();
+  for (std::size_t i = 0; i < n; i += 32) {
+    const __m256i va = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(a + i));
+    const __m256i vb = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(b + i));
+    // Widen to int16 so products are exact; madd sums adjacent pairs into int32 (|.| <= 2·128²).
+    const __m256i a_lo = _mm256_cvtepi8_epi16(_mm256_castsi256_si128(va));
+    const __m256i a_hi = _mm256_cvtepi8_epi16(_mm256_extracti128_si256(va, 1));
+    const __m256i b_lo = _mm256_cvtepi8_epi16(_mm256_castsi256_si128(vb));
+    const __m256i b_hi = _mm256_cvtepi8_epi16(_mm256_extracti128_si256(vb, 1));
+    acc0 = _mm256_add_epi32(acc0, _mm256_madd_epi16(a_lo, b_lo));
+    acc1 = _mm256_add_epi32(acc1, _mm256_madd_epi16(a_hi, b_hi));
+  }
+  const __m256i acc = _mm256_add_epi32(acc0, acc1);
+  __m128i sum = _mm_add_epi32(_mm256_castsi256_si128(acc), _mm256_extracti128_si256(acc, 1));
+  sum = _mm_hadd_epi32(sum, sum);
+  sum = _mm_hadd_epi32(sum, sum);
+  return _mm_cvtsi128_si32(sum);
+}
+
+std::string_view KeyframeDatabase::kernel_name() { return kDot == dot_int8_avx2 ? "avx2" : "scalar"; }
+
+float quantise_int8(std::span<const float> values, std::span<std::int8_t> codes) {
+  assert(codes.size() >= values.size());
+  float max_abs = 0;
+  for (float v : values) max_abs = std::max(max_abs, std::abs(v));
+  if (max_abs == 0) {
+    std::fill(codes.begin(), codes.end(), 0);
+    return 0;
+  }
+  const float scale = max_abs / 127.0f;
+  for (std::size_t i = 0; i < values.size(); ++i) {
+    codes[i] = static_cast<std::int8_t>(std::clamp(std::lround(values[i] / scale), -127L, 127L));
+  }
+  std::fill(codes.begin() + static_cast<std::ptrdiff_t>(values.size()), codes.end(), 0);
+  return scale;
+}
+
+KeyframeDatabase::KeyframeDatabase(int dimension) : dimension_(dimension), stride_(padded(dimension)) {}
+
+void KeyframeDatabase::reserve(std::size_t rows) {
+  codes_.reserve(rows * stride_);
+  scales_.reserve(rows);
+  norms_sq_.reserve(rows);
+  infos_.reserve(rows);
+}
+
+void KeyframeDatabase::add(const KeyframeInfo& info, std::span<const float> descriptor) {
+  assert(static_cast<int>(descriptor.size()) == dimension_);
+  std::vector<std::int8_t> row(stride_);
+  const float scale = quantise_int8(descriptor, row);
+  add_quantised(info, std::span<const std::int8_t>(row.data(), static_cast<std::size_t>(dimension_)), scale);
+}
+
+void KeyframeDatabase::add_quantised(const KeyframeInfo& info, std::span<const std::int8_t> codes, float scale) {
+  assert(static_cast<int>(codes.size()) == dimension_);
+  const std::size_t offset = codes_.size();
+  codes_.resize(offset + stride_, 0);
+  std::copy(codes.begin(), codes.end(), codes_.begin() + static_cast<std::ptrdiff_t>(offset));
+  const std::int32_t self = dot_int8_scalar(codes_.data() + offset, codes_.data() + offset, stride_);
+  scales_.push_back(scale);
+  norms_sq_.push_back(scale * scale * static_cast<float>(self));
+  infos_.push_back(info);
+}
+
+std::span<const std::int8_t> KeyframeDatabase::codes(std::size_t row) const {
+  return {codes_.data() + row * stride_, static_cast<std::size_t>(dimension_)};
+}
+
+std::vector<SearchHit> KeyframeDatabase::search(std::span<const float> query, int top_n,
+                                                const SearchFilter& filter) const {
+  assert(static_cast<int>(query.size()) == dimension_);
+  std::vector<SearchHit> hits;
+  if (top_n <= 0 || infos_.empty()) return hits;
+  std::vector<std::int8_t> q(stride_);
+  const float q_scale = quantise_int8(query, q);
+  const float q_norm_sq = q_scale * q_scale * static_cast<float>(dot_int8_scalar(q.data(), q.data(), stride_));
+
+  // A heap of the best top_n so far, ordered by `nearer`, so the farthest kept hit is on top.
+  auto nearer = [](const SearchHit& a, const SearchHit& b) {
+    return a.distance_sq < b.distance_sq || (a.distance_sq == b.distance_sq && a.row < b.row);
+  };
+  std::priority_queue<SearchHit, std::vector<SearchHit>, decltype(nearer)> best(nearer);
+  const double recent_from = filter.query_s - filter.exclude_recent_m;
+  for (std::size_t row = 0; row < infos_.size(); ++row) {
+    const KeyframeInfo& info = infos_[row];
+    if (info.session == filter.current_session && info.s_m > recent_from) continue;
+    const std::int32_t dot = kDot(q.data(), codes_.data() + row * stride_, stride_);
+    const float d = std::max(0.0f, q_norm_sq + norms_sq_[row] - 2.0f * q_scale * scales_[row] * static_cast<float>(dot));
+    const SearchHit hit{row, d};
+    if (static_cast<int>(best.size()) < top_n) {
+      best.push(hit);
+    } else if (nearer(hit, best.top())) {
+      best.pop();
+      best.push(hit);
+    }
+  }
+  hits.resize(best.size());
+  for (std::size_t i = hits.size(); i-- > 0;) {
+    hits[i] = best.top();
+    best.pop();
+  }
+  return hits;
+}
+
+}  // namespace retrace::pipeline

@@ -1,0 +1,86 @@
+// The keyframe database: every keyframe's place descriptor, searched exhaustively for the nearest
+// neighbours of a query by squared Euclidean distance (paper III-A).
+//
+// Storage: int8 codes with one scale per descriptor (symmetric, scale = max|x| / 127), rows padded
+// to 64 bytes in one contiguous array: 4096-d costs 4 KiB a keyframe instead of 16 KiB in fp32, and
+// the distance is an integer dot product (AVX2 when the CPU has it, a scalar reference otherwise;
+// both give the same integers). The query is quantised the same way, so
+//   d²(q, x) = |q̂|² + |x̂|² - 2 s_q s_x <c_q, c_x>
+// is the exact distance between the dequantised vectors q̂, x̂. What the quantisation costs in
+// recall is measured by `retrace eval` (docs/results.md).
+//
+// Thread-safety: none; the match stage owns it. add() may reallocate, so no hit outlives an add().
+#pragma once
+
+#include <cstdint>
+#include <span>
+#include <string_view>
+#include <vector>
+
+#include "platform/clock.h"
+
+namespace retrace::pipeline {
+
+struct KeyframeInfo {
+  std::uint64_t id = 0;
+  std::uint32_t session = 0;
+  double s_m = 0;            // travelled distance in its session
+  platform::TimeNs t_ns = 0;
+};
+
+struct SearchHit {
+  std::size_t row = 0;       // index in the database
+  float distance_sq = 0;     // squared Euclidean distance (0..4 for unit vectors)
+  // Cosine similarity for unit-norm descriptors: 1 - d²/2, in [-1, 1]; what `tau` thresholds.
+  float score() const { return 1.0f - 0.5f * distance_sq; }
+};
+
+// Which rows a search may return: the most recent `exclude_recent_m` of travel of the current
+// session are skipped (they look like the query because they are where the vehicle just was).
+struct SearchFilter {
+  std::uint32_t current_session = 0;
+  double query_s = 0;
+  double exclude_recent_m = 0;
+};
+
+class KeyframeDatabase {
+ public:
+  explicit KeyframeDatabase(int dimension);
+
+  int dimension() const { return dimension_; }
+  std::size_t size() const { return infos_.size(); }
+  const KeyframeInfo& info(std::size_t row) const { return infos_[row]; }
+  void reserve(std::size_t rows);
+
+  // Quantises and stores a descriptor (dimension() floats).
+  void add(const KeyframeInfo& info, std::span<const float> descriptor);
+  // Stores an already quantised row (as loaded from the map): codes.size() == dimension().
+  void add_quantised(const KeyframeInfo& info, std::span<const std::int8_t> codes, float scale);
+
+  // The top_n nearest rows, nearest first; ties broken by row order (deterministic).
+  std::vector<SearchHit> search(std::span<const float> query, int top_n, const SearchFilter& filter) const;
+
+  std::span<const std::int8_t> codes(std::size_t row) const;
+  float scale(std::size_t row) const { return scales_[row]; }
+
+  // Which kernel search() uses: "avx2" or "scalar".
+  static std::string_view kernel_name();
+
+ private:
+  int dimension_;
+  std::size_t stride_;              // dimension rounded up to 64 bytes
+  std::vector<std::int8_t> codes_;  // size() * stride_, padding zero
+  std::vector<float> scales_;
+  std::vector<float> norms_sq_;     // |x̂|² of each dequantised row
+  std::vector<KeyframeInfo> infos_;
+};
+
+// Symmetric int8 quantisation of one vector; returns the scale (0 for an all-zero vector).
+float quantise_int8(std::span<const float> values, std::span<std::int8_t> codes);
+
+// Integer dot product of two int8 vectors of equal length (a multiple of 64), both kernels.
+std::int32_t dot_int8_scalar(const std::int8_t* a, const std::int8_t* b, std::size_t n);
+std::int32_t dot_int8_avx2(const std::int8_t* a, const std::int8_t* b, std::size_t n);
+bool cpu_has_avx2();
+
+}  // namespace retrace::pipeline
