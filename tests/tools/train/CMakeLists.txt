@@ -1,0 +1,1 @@
+retrace_test(train_test SOURCES torch_network_test.cpp LIBS retrace_train_lib opencv_imgcodecs opencv_imgproc)

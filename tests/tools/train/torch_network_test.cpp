@@ -1,0 +1,146 @@
+// The libtorch networks against the fp32 reference engine on the same weights and input, and a
+// short training run that must lower the loss.
+#include "tools/train/torch_network.h"
+
+#include <filesystem>
+#include <fstream>
+
+#include <fmt/format.h>
+#include <gtest/gtest.h>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "models/reference/reference_engine.h"
+#include "platform/text.h"
+#include "tests/support/test_support.h"
+#include "tools/train/trainer.h"
+
+namespace retrace::tools::train {
+namespace {
+
+models::FeatureMap random_input(const models::NetworkDescription& n, std::mt19937_64& rng) {
+  models::FeatureMap m(n.backbone.input_channels, n.backbone.input_height, n.backbone.input_width);
+  std::normal_distribution<float> d(0.0f, 1.0f);
+  for (float& v : m.data) v = d(rng);
+  return m;
+}
+
+std::map<std::string, std::vector<float>> weights_of(const TorchNetwork& net) {
+  std::map<std::string, std::vector<float>> out;
+  for (const auto& t : net->to_tensor_data()) {
+    std::vector<float> v(t.bytes.size() / sizeof(float));
+    std::memcpy(v.data(), t.bytes.data(), t.bytes.size());
+    out[t.name] = std::move(v);
+  }
+  return out;
+}
+
+double relative_max_error(const torch::Tensor& got, const std::vector<float>& expected) {
+  const torch::Tensor e = torch::from_blob(const_cast<float*>(expected.data()), {static_cast<int64_t>(expected.size())});
+  const torch::Tensor g = got.flatten();
+  return ((g - e).abs().max() / e.abs().max().clamp_min(1e-12)).item<double>();
+}
+
+class Parity : public ::testing::TestWithParam<std::string> {};
+
+TEST_P(Parity, TorchNetworkMatchesTheReferenceEngine) {
+  auto rng = testing::seeded_rng(41);
+  torch::manual_seed(41);
+  auto description = models::network_preset(GetParam());
+  ASSERT_TRUE(description.ok()) << description.message();
+  TorchNetwork net(*description);
+  net->eval();
+  torch::NoGradGuard no_grad;
+  auto engine = models::reference::ReferenceEngine::create(*description, weights_of(net));
+  ASSERT_TRUE(engine.ok()) << engine.message();
+  const models::FeatureMap a = random_input(*description, rng);
+  const models::FeatureMap b = random_input(*description, rng);
+  if (description->head_kind == models::HeadKind::pose_regressor) {
+    auto expected = engine->regress_images(a, b);
+    ASSERT_TRUE(expected.ok()) << expected.message();
+    const torch::Tensor got = net->regress(net->branch(to_batch({&a})), net->branch(to_batch({&b})));
+    EXPECT_LE(relative_max_error(got, std::vector<float>(expected->begin(), expected->end())), 1e-4);
+  } else {
+    auto expected = engine->encode(a);
+    ASSERT_TRUE(expected.ok()) << expected.message();
+    EXPECT_LE(relative_max_error(net->encode(to_batch({&a})), *expected), 1e-4);
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Networks, Parity,
+                         ::testing::Values("netvlad:vgg16-w1/8@32", "fc:vgg16-w1/8@32", "fcnorm:vgg16-w1/8@32",
+                                           "pose_regressor:vgg16-w1/8@32"),
+                         [](const ::testing::TestParamInfo<std::string>& param) {
+                           return param.param.substr(0, param.param.find(':'));
+                         });
+
+// A tiny dataset of textures: a positive is a shifted, brightened copy of its query, a negative
+// another texture. Enough signal for a few steps of training to show.
+void write_texture_dataset(const std::filesystem::path& dir, std::mt19937_64& rng, int textures) {
+  std::filesystem::create_directories(dir / "rec" / "left");
+  std::uniform_int_distribution<int> v(0, 255);
+  std::vector<std::string> files;
+  for (int t = 0; t < textures; ++t) {
+    cv::Mat small(8, 8, CV_8UC3);
+    for (int i = 0; i < 64 * 3; ++i) small.data[i] = static_cast<unsigned char>(v(rng));
+    cv::Mat big;
+    cv::resize(small, big, cv::Size(32, 32), 0, 0, cv::INTER_CUBIC);
+    for (int k = 0; k < 2; ++k) {
+      cv::Mat shifted;
+      const cv::Mat m = (cv::Mat_<double>(2, 3) << 1, 0, 2.0 * k, 0, 1, 1.0 * k);
+      cv::warpAffine(big, shifted, m, big.size(), cv::INTER_LINEAR, cv::BORDER_REFLECT);
+      shifted.convertTo(shifted, -1, 1.0, 10.0 * k);
+      const std::string file = fmt::format("left/{:03d}_{}.png", t, k);
+      cv::imwrite((dir / "rec" / file).string(), shifted);
+    }
+  }
+  std::ofstream(dir / "manifest.json") << fmt::format(
+      R"({{"format":"retrace-dataset","version":1,"recordings":[{{"path":"{}","name":"textures"}}]}})",
+      (dir / "rec").string());
+  std::ofstream pairs(dir / "pairs.csv");
+  std::ofstream triplets(dir / "triplets.csv");
+  pairs << "pair,recording,case,query_file,positive_file,query_t_ns,positive_t_ns,tx,ty,tz,qw,qx,qy,qz,"
+           "reprojection_px2,tracked_points\n";
+  triplets << "pair,negative_file,negative_t_ns\n";
+  std::uniform_int_distribution<int> other(1, textures - 1);
+  for (int t = 0; t < textures; ++t) {
+    pairs << fmt::format("{},0,forward,left/{:03d}_0.png,left/{:03d}_1.png,0,0,{},0,1,1,0,0,0,1,50\n", t, t, t,
+                         0.1 * t);
+    for (int k = 0; k < 3; ++k) triplets << fmt::format("{},left/{:03d}_0.png,0\n", t, (t + other(rng)) % textures);
+  }
+}
+
+TEST(Training, AShortPlaceRunLowersTheLoss) {
+  auto rng = testing::seeded_rng(42);
+  testing::ScratchDir dir("train");
+  write_texture_dataset(dir.path() / "train", rng, 16);
+  write_texture_dataset(dir.path() / "val", rng, 8);
+  TrainOptions options;
+  options.data = (dir.path() / "train").string();
+  options.val = (dir.path() / "val").string();
+  options.network = "netvlad:vgg16-w1/8@32";
+  options.out = dir.file("place.safetensors");
+  options.epochs = 4;
+  options.batch = 8;
+  options.lr = 1e-3;
+  options.lr_decay = 1.0;
+  options.patience = 10;
+  options.seed = testing::test_seed(42);
+  ASSERT_TRUE(train_place(options).ok());
+  auto metrics = platform::read_file(options.out + ".metrics.csv");
+  ASSERT_TRUE(metrics.has_value());
+  platform::LineReader lines(*metrics);
+  std::string_view line;
+  std::vector<double> train_loss;
+  lines.next(line);  // header
+  while (lines.next(line)) train_loss.push_back(*platform::parse_double(platform::split(line, ',')[1]));
+  ASSERT_EQ(train_loss.size(), 4u);
+  EXPECT_LT(train_loss.back(), train_loss.front());
+  // The written model loads and runs in the reference engine.
+  auto model = models::ModelFile::open(options.out);
+  ASSERT_TRUE(model.ok()) << model.message();
+  EXPECT_TRUE(models::reference::ReferenceEngine::create(*model).ok());
+}
+
+}  // namespace
+}  // namespace retrace::tools::train

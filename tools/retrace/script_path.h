@@ -1,0 +1,15 @@
+// Where the plotting scripts of tools/plots/ are: RETRACE_SCRIPTS_DIR if set (an installed tree),
+// else the source tree this binary was built from.
+#pragma once
+
+#include <cstdlib>
+#include <string>
+
+namespace retrace::tools {
+
+inline std::string script_path(const std::string& name) {
+  if (const char* dir = std::getenv("RETRACE_SCRIPTS_DIR")) return std::string(dir) + "/" + name;
+  return std::string(RETRACE_SOURCE_DIR) + "/tools/plots/" + name;
+}
+
+}  // namespace retrace::tools

@@ -1,0 +1,13 @@
+# Training (libtorch). A separate binary, retrace-train, so the vehicle binary never links libtorch.
+add_library(retrace_train_lib torch_network.cpp dataset.cpp trainer.cpp)
+target_link_libraries(retrace_train_lib PUBLIC retrace_models retrace_platform torch
+  PRIVATE nlohmann_json::nlohmann_json opencv_imgcodecs)
+execute_process(COMMAND git rev-parse --short HEAD WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}
+  OUTPUT_VARIABLE RETRACE_GIT_COMMIT OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
+if(NOT RETRACE_GIT_COMMIT)
+  set(RETRACE_GIT_COMMIT "unknown")
+endif()
+target_compile_definitions(retrace_train_lib PRIVATE RETRACE_GIT_COMMIT="${RETRACE_GIT_COMMIT}")
+
+add_executable(retrace-train train_main.cpp)
+target_link_libraries(retrace-train PRIVATE retrace_train_lib CLI11::CLI11)

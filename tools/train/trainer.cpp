@@ -1,0 +1,376 @@
+#include "tools/train/trainer.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <ctime>
+#include <fstream>
+#include <random>
+
+#include <fmt/format.h>
+
+#include "models/model_file.h"
+#include "models/pose_scaling.h"
+#include "platform/log.h"
+#include "tools/train/dataset.h"
+#include "tools/train/torch_network.h"
+
+namespace retrace::tools::train {
+namespace {
+
+using platform::make_error;
+using Clock = std::chrono::steady_clock;
+
+double minutes_since(Clock::time_point start) {
+  return std::chrono::duration<double>(Clock::now() - start).count() / 60.0;
+}
+
+void progress(int epoch, std::size_t step, std::size_t steps, double loss) {
+  constexpr int kWidth = 30;
+  const int filled = steps == 0 ? kWidth : static_cast<int>(kWidth * step / steps);
+  fmt::print(stderr, "\repoch {:2d} [{:<{}}] {:5d}/{:<5d} loss {:.4f}", epoch, std::string(filled, '#'), kWidth,
+             step, steps, loss);
+  if (step == steps) fmt::print(stderr, "\n");
+}
+
+std::string utc_now() {
+  const std::time_t now = std::time(nullptr);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", std::gmtime(&now));
+  return buf;
+}
+
+models::Preprocessing preprocessing_for(const models::NetworkDescription& network) {
+  models::Preprocessing p;
+  p.input_width = network.backbone.input_width;
+  p.input_height = network.backbone.input_height;
+  return p;
+}
+
+struct Prepared {
+  Dataset train;
+  Dataset val;
+  models::NetworkDescription network;
+  TorchNetwork net{nullptr};
+  std::unique_ptr<ImageCache> cache;
+};
+
+platform::Result<Prepared> prepare(const TrainOptions& options) {
+  Prepared p;
+  auto train = read_dataset(options.data);
+  if (!train) return train.error();
+  auto val = read_dataset(options.val);
+  if (!val) return val.error();
+  p.train = std::move(*train);
+  p.val = std::move(*val);
+  auto network = models::network_preset(options.network);
+  if (!network) return network.error();
+  p.network = *network;
+  torch::manual_seed(options.seed);
+  torch::set_num_threads(options.threads);
+  p.net = TorchNetwork(p.network);
+  p.cache = std::make_unique<ImageCache>(preprocessing_for(p.network));
+  if (!options.init.empty()) {
+    auto init = models::ModelFile::open(options.init);
+    if (!init) return init.error();
+    auto copied = p.net->load_from(*init, /*backbone_only=*/true);
+    if (!copied) return copied.error();
+    platform::logger("train")->info("initialised {} backbone tensors from {}", *copied, options.init);
+  }
+  return p;
+}
+
+platform::Result<torch::Tensor> load_batch(ImageCache& cache, const Dataset& dataset, const std::vector<ImageRef>& refs) {
+  std::vector<const models::FeatureMap*> images;
+  for (const ImageRef& ref : refs) {
+    auto image = cache.get(dataset, ref);
+    if (!image) return image.error();
+    images.push_back(*image);
+  }
+  return to_batch(images);
+}
+
+platform::Status save(const TrainOptions& options, Prepared& p, std::optional<models::PoseScaling> scaling,
+                      const std::map<std::string, torch::Tensor>& best) {
+  models::ModelMetadata metadata;
+  metadata.network = p.network;
+  metadata.preprocessing = preprocessing_for(p.network);
+  metadata.pose_scaling = scaling;
+  metadata.provenance.training_data = options.data + " (validation: " + options.val + ")";
+  metadata.provenance.command_line = options.command_line;
+  metadata.provenance.git_commit = RETRACE_GIT_COMMIT;
+  metadata.provenance.date = utc_now();
+  {
+    torch::NoGradGuard no_grad;
+    for (const auto& [name, tensor] : best) p.net->parameter(name).copy_(tensor);
+  }
+  return models::write_model_file(options.out, metadata, p.net->to_tensor_data());
+}
+
+std::map<std::string, torch::Tensor> snapshot(const TorchNetwork& net) {
+  std::map<std::string, torch::Tensor> copy;
+  for (const auto& [name, tensor] : net->named_tensors()) copy[name] = tensor.detach().clone();
+  return copy;
+}
+
+// Local backbone features of a sample of training images, for NetVLAD's k-means initialisation.
+platform::Result<torch::Tensor> sample_local_features(Prepared& p, std::mt19937_64& rng) {
+  torch::NoGradGuard no_grad;
+  std::vector<ImageRef> refs;
+  for (const auto& pair : p.train.pairs) refs.push_back(pair.query);
+  std::shuffle(refs.begin(), refs.end(), rng);
+  refs.resize(std::min<std::size_t>(refs.size(), 64));
+  std::vector<torch::Tensor> features;
+  for (std::size_t i = 0; i < refs.size(); i += 16) {
+    std::vector<ImageRef> chunk(refs.begin() + i, refs.begin() + std::min(refs.size(), i + 16));
+    auto batch = load_batch(*p.cache, p.train, chunk);
+    if (!batch) return batch.error();
+    torch::Tensor f = p.net->backbone(*batch);  // [B, D, H, W]
+    features.push_back(f.permute({0, 2, 3, 1}).reshape({-1, f.size(1)}));
+  }
+  torch::Tensor all = torch::cat(features);
+  const int64_t keep = std::min<int64_t>(all.size(0), 20000);
+  return all.index_select(0, torch::randperm(all.size(0)).slice(0, 0, keep));
+}
+
+struct TripletScore {
+  double loss = 0;
+  double accuracy = 0;
+};
+
+platform::Result<TripletScore> triplet_step(Prepared& p, const Dataset& dataset,
+                                            const std::vector<const DatasetTriplet*>& batch, double margin,
+                                            torch::optim::Optimizer* optimizer) {
+  std::vector<ImageRef> refs;
+  for (const DatasetTriplet* t : batch) refs.push_back(dataset.pairs[t->pair].query);
+  for (const DatasetTriplet* t : batch) refs.push_back(dataset.pairs[t->pair].positive);
+  for (const DatasetTriplet* t : batch) refs.push_back(t->negative);
+  auto images = load_batch(*p.cache, dataset, refs);
+  if (!images) return images.error();
+  const int64_t b = static_cast<int64_t>(batch.size());
+  torch::Tensor f = p.net->encode(*images);
+  torch::Tensor a = f.slice(0, 0, b);
+  torch::Tensor pos = f.slice(0, b, 2 * b);
+  torch::Tensor neg = f.slice(0, 2 * b, 3 * b);
+  torch::Tensor d_ap = (a - pos).pow(2).sum(1).add(1e-12).sqrt();
+  torch::Tensor d_an = (a - neg).pow(2).sum(1).add(1e-12).sqrt();
+  torch::Tensor loss = torch::relu(margin + d_ap - d_an).mean();  // paper Eq. 4, averaged over the batch
+  if (optimizer != nullptr) {
+    optimizer->zero_grad();
+    loss.backward();
+    optimizer->step();
+  }
+  return TripletScore{loss.item<double>(), (d_ap < d_an).to(torch::kFloat32).mean().item<double>()};
+}
+
+}  // namespace
+
+platform::Status train_place(const TrainOptions& options) {
+  auto log = platform::logger("train");
+  auto prepared = prepare(options);
+  if (!prepared) return prepared.error();
+  Prepared& p = *prepared;
+  if (p.network.head_kind == models::HeadKind::pose_regressor) {
+    return make_error("--network {}: place training needs a netvlad, fc or fcnorm network", options.network);
+  }
+  if (p.train.triplets.empty() || p.val.triplets.empty()) {
+    return make_error("{}: no triplets to train or validate on", p.train.triplets.empty() ? options.data : options.val);
+  }
+  std::mt19937_64 rng(options.seed);
+  const auto start = Clock::now();
+  if (p.network.netvlad() != nullptr) {
+    auto features = sample_local_features(p, rng);
+    if (!features) return features.error();
+    p.net->init_netvlad_from_features(*features, options.seed);
+    log->info("NetVLAD centroids initialised by k-means over {} local features", features->size(0));
+  }
+  torch::optim::Adam optimizer(p.net->parameters(), torch::optim::AdamOptions(options.lr));
+  const std::string metrics_path = options.metrics.empty() ? options.out + ".metrics.csv" : options.metrics;
+  std::ofstream metrics(metrics_path);
+  metrics << "epoch,train_loss,val_loss,val_triplet_accuracy,lr,minutes\n";
+
+  std::vector<const DatasetTriplet*> order;
+  for (const auto& t : p.train.triplets) order.push_back(&t);
+  double best_val = std::numeric_limits<double>::infinity();
+  auto best = snapshot(p.net);
+  int stale = 0;
+  double lr = options.lr;
+  for (int epoch = 1; epoch <= options.epochs; ++epoch) {
+    std::shuffle(order.begin(), order.end(), rng);
+    std::size_t steps = (order.size() + options.batch - 1) / options.batch;
+    if (options.max_steps_per_epoch > 0) steps = std::min<std::size_t>(steps, options.max_steps_per_epoch);
+    p.net->train();
+    double sum = 0;
+    for (std::size_t s = 0; s < steps; ++s) {
+      std::vector<const DatasetTriplet*> batch(order.begin() + s * options.batch,
+                                               order.begin() + std::min(order.size(), (s + 1) * options.batch));
+      auto score = triplet_step(p, p.train, batch, options.margin, &optimizer);
+      if (!score) return score.error();
+      sum += score->loss;
+      if (s % 5 == 0 || s + 1 == steps) progress(epoch, s + 1, steps, sum / (s + 1));
+    }
+    p.net->eval();
+    torch::NoGradGuard no_grad;
+    TripletScore val;
+    std::size_t counted = 0;
+    for (std::size_t i = 0; i < p.val.triplets.size(); i += 16) {
+      std::vector<const DatasetTriplet*> batch;
+      for (std::size_t j = i; j < std::min(p.val.triplets.size(), i + 16); ++j) batch.push_back(&p.val.triplets[j]);
+      auto score = triplet_step(p, p.val, batch, options.margin, nullptr);
+      if (!score) return score.error();
+      val.loss += score->loss * batch.size();
+      val.accuracy += score->accuracy * batch.size();
+      counted += batch.size();
+    }
+    val.loss /= counted;
+    val.accuracy /= counted;
+    const double train_loss = sum / std::max<std::size_t>(steps, 1);
+    log->info("epoch {}: train loss {:.4f}, validation loss {:.4f}, triplet accuracy {:.3f}, lr {:.2e}", epoch,
+              train_loss, val.loss, val.accuracy, lr);
+    metrics << fmt::format("{},{:.6f},{:.6f},{:.4f},{:.3e},{:.2f}\n", epoch, train_loss, val.loss, val.accuracy, lr,
+                           minutes_since(start));
+    metrics.flush();
+    if (val.loss < best_val) {
+      best_val = val.loss;
+      best = snapshot(p.net);
+      stale = 0;
+    } else if (++stale >= options.patience) {
+      log->info("early stop: no better validation loss for {} epochs", stale);
+      break;
+    }
+    lr *= options.lr_decay;
+    for (auto& group : optimizer.param_groups()) static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr);
+    if (options.max_minutes > 0 && minutes_since(start) > options.max_minutes) {
+      log->info("time budget of {} minutes reached", options.max_minutes);
+      break;
+    }
+  }
+  if (auto s = save(options, p, std::nullopt, best); !s) return s;
+  log->info("wrote {} (best validation loss {:.4f}); metrics in {}", options.out, best_val, metrics_path);
+  return {};
+}
+
+platform::Status train_pose(const TrainOptions& options) {
+  auto log = platform::logger("train");
+  auto prepared = prepare(options);
+  if (!prepared) return prepared.error();
+  Prepared& p = *prepared;
+  if (p.network.head_kind != models::HeadKind::pose_regressor) {
+    return make_error("--network {}: pose training needs a pose_regressor network", options.network);
+  }
+  if (p.train.pairs.empty() || p.val.pairs.empty()) {
+    return make_error("{}: no pairs to train or validate on", p.train.pairs.empty() ? options.data : options.val);
+  }
+  // Min-max ranges of the training targets (paper Eq. 6), stored in the model and inverted at inference.
+  models::PoseScaling scaling;
+  scaling.min.fill(std::numeric_limits<double>::infinity());
+  scaling.max.fill(-std::numeric_limits<double>::infinity());
+  for (const auto& pair : p.train.pairs) {
+    const models::PoseVector v = models::pose_to_vector(pair.T_query_positive);
+    for (int k = 0; k < 7; ++k) {
+      scaling.min[k] = std::min(scaling.min[k], v[k]);
+      scaling.max[k] = std::max(scaling.max[k], v[k]);
+    }
+  }
+  for (int k = 0; k < 7; ++k) {
+    if (scaling.max[k] - scaling.min[k] < 1e-6) scaling.max[k] = scaling.min[k] + 1e-6;  // a constant component
+  }
+  auto targets = [&](const Dataset& d, const std::vector<std::size_t>& idx) {
+    torch::Tensor t = torch::empty({static_cast<int64_t>(idx.size()), 7});
+    for (std::size_t i = 0; i < idx.size(); ++i) {
+      const models::PoseVector s = models::scale_pose(scaling, models::pose_to_vector(d.pairs[idx[i]].T_query_positive));
+      for (int k = 0; k < 7; ++k) t[static_cast<int64_t>(i)][k] = s[k];
+    }
+    return t;
+  };
+  auto forward = [&](const Dataset& d, const std::vector<std::size_t>& idx) -> platform::Result<torch::Tensor> {
+    std::vector<ImageRef> refs;
+    for (std::size_t i : idx) refs.push_back(d.pairs[i].query);
+    for (std::size_t i : idx) refs.push_back(d.pairs[i].positive);
+    auto images = load_batch(*p.cache, d, refs);
+    if (!images) return images.error();
+    const int64_t b = static_cast<int64_t>(idx.size());
+    torch::Tensor branches = p.net->branch(*images);
+    return p.net->regress(branches.slice(0, 0, b), branches.slice(0, b, 2 * b));
+  };
+
+  std::mt19937_64 rng(options.seed);
+  const auto start = Clock::now();
+  torch::optim::Adam optimizer(p.net->parameters(), torch::optim::AdamOptions(options.lr));
+  const std::string metrics_path = options.metrics.empty() ? options.out + ".metrics.csv" : options.metrics;
+  std::ofstream metrics(metrics_path);
+  metrics << "epoch,train_mse,val_mse,val_translation_m,val_rotation_deg,lr,minutes\n";
+  std::vector<std::size_t> order(p.train.pairs.size());
+  std::iota(order.begin(), order.end(), 0);
+  double best_val = std::numeric_limits<double>::infinity();
+  auto best = snapshot(p.net);
+  int stale = 0;
+  double lr = options.lr;
+  for (int epoch = 1; epoch <= options.epochs; ++epoch) {
+    std::shuffle(order.begin(), order.end(), rng);
+    std::size_t steps = (order.size() + options.batch - 1) / options.batch;
+    if (options.max_steps_per_epoch > 0) steps = std::min<std::size_t>(steps, options.max_steps_per_epoch);
+    p.net->train();
+    double sum = 0;
+    for (std::size_t s = 0; s < steps; ++s) {
+      std::vector<std::size_t> idx(order.begin() + s * options.batch,
+                                   order.begin() + std::min(order.size(), (s + 1) * options.batch));
+      auto predicted = forward(p.train, idx);
+      if (!predicted) return predicted.error();
+      torch::Tensor loss = torch::mse_loss(*predicted, targets(p.train, idx));  // paper Eq. 7
+      optimizer.zero_grad();
+      loss.backward();
+      optimizer.step();
+      sum += loss.item<double>();
+      if (s % 5 == 0 || s + 1 == steps) progress(epoch, s + 1, steps, sum / (s + 1));
+    }
+    p.net->eval();
+    torch::NoGradGuard no_grad;
+    double val_mse = 0;
+    double t_err = 0;
+    double r_err = 0;
+    for (std::size_t i = 0; i < p.val.pairs.size(); i += 16) {
+      std::vector<std::size_t> idx;
+      for (std::size_t j = i; j < std::min(p.val.pairs.size(), i + 16); ++j) idx.push_back(j);
+      auto predicted = forward(p.val, idx);
+      if (!predicted) return predicted.error();
+      val_mse += torch::mse_loss(*predicted, targets(p.val, idx)).item<double>() * idx.size();
+      for (std::size_t k = 0; k < idx.size(); ++k) {
+        std::array<float, 7> out{};
+        for (int c = 0; c < 7; ++c) out[c] = (*predicted)[static_cast<int64_t>(k)][c].item<float>();
+        auto pose = models::pose_from_outputs(scaling, out);
+        const platform::Pose& truth = p.val.pairs[idx[k]].T_query_positive;
+        if (!pose) continue;
+        t_err += (pose->t - truth.t).norm();
+        r_err += platform::rotation_angle(pose->q, truth.q) * 180.0 / M_PI;
+      }
+    }
+    const double n = static_cast<double>(p.val.pairs.size());
+    val_mse /= n;
+    const double train_mse = sum / std::max<std::size_t>(steps, 1);
+    log->info("epoch {}: train MSE {:.5f}, validation MSE {:.5f}, error {:.2f} m {:.2f}°, lr {:.2e}", epoch, train_mse,
+              val_mse, t_err / n, r_err / n, lr);
+    metrics << fmt::format("{},{:.6f},{:.6f},{:.4f},{:.4f},{:.3e},{:.2f}\n", epoch, train_mse, val_mse, t_err / n,
+                           r_err / n, lr, minutes_since(start));
+    metrics.flush();
+    if (val_mse < best_val) {
+      best_val = val_mse;
+      best = snapshot(p.net);
+      stale = 0;
+    } else if (++stale >= options.patience) {
+      log->info("early stop: no better validation MSE for {} epochs", stale);
+      break;
+    }
+    lr *= options.lr_decay;
+    for (auto& group : optimizer.param_groups()) static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr);
+    if (options.max_minutes > 0 && minutes_since(start) > options.max_minutes) {
+      log->info("time budget of {} minutes reached", options.max_minutes);
+      break;
+    }
+  }
+  if (auto s = save(options, p, scaling, best); !s) return s;
+  log->info("wrote {} (best validation MSE {:.5f}); metrics in {}", options.out, best_val, metrics_path);
+  return {};
+}
+
+}  // namespace retrace::tools::train

@@ -1,0 +1,36 @@
+// Training loops of `retrace train` (paper III-A, III-B): the place network (and the VGG-FC /
+// VGG-FCnorm baselines, trained the same way) with the triplet loss, and the siamese pose
+// regressor on min-max scaled targets with a plain MSE.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "platform/result.h"
+
+namespace retrace::tools::train {
+
+struct TrainOptions {
+  std::string data;                 // dataset folder (retrace mine)
+  std::string val;                  // validation dataset folder: other recordings, whole sequences
+  std::string network = "netvlad:vgg16-w1/4";
+  std::string init;                 // model file whose backbone initialises this one (e.g. imported VGG16)
+  std::string out;                  // model file to write
+  std::string metrics;              // per-epoch CSV (default: <out>.metrics.csv)
+  int epochs = 10;
+  int batch = 8;                    // triplets (place) or pairs (pose) per step
+  double lr = 1e-4;
+  double lr_decay = 0.1;            // multiplied into the learning rate after every epoch (paper: ×0.1)
+  double margin = 0.3;              // triplet margin m (paper Eq. 4, on Euclidean distances)
+  int patience = 2;                 // early stopping: epochs without a better validation loss
+  int max_steps_per_epoch = 0;      // 0 = the whole training set
+  double max_minutes = 0;           // 0 = no time limit; otherwise stop (keeping the best) after this
+  int threads = 2;
+  std::uint64_t seed = 1;
+  std::string command_line;         // recorded in the model's provenance
+};
+
+platform::Status train_place(const TrainOptions& options);
+platform::Status train_pose(const TrainOptions& options);
+
+}  // namespace retrace::tools::train
