@@ -28,6 +28,18 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(EGL REQUIRED IMPORTED_TARGET egl)
 pkg_check_modules(GLES REQUIRED IMPORTED_TARGET glesv2)
 
+# Optional libraries: RETRACE_WITH_<LIB> = AUTO (use if found), ON (fail if missing) or OFF.
+set(RETRACE_WITH_TORCH AUTO CACHE STRING "libtorch for the training tool retrace-train: AUTO, ON or OFF")
+set(RETRACE_TORCH_ENABLED OFF)
+if(NOT RETRACE_WITH_TORCH STREQUAL "OFF")
+  find_package(Torch QUIET)
+  if(Torch_FOUND)
+    set(RETRACE_TORCH_ENABLED ON)
+  elseif(RETRACE_WITH_TORCH STREQUAL "ON")
+    message(FATAL_ERROR "RETRACE_WITH_TORCH=ON but libtorch was not found (apt-get install libtorch-dev)")
+  endif()
+endif()
+
 # Include paths start at the repo root: #include "drivers/camera/camera.h".
 include_directories(${PROJECT_SOURCE_DIR})
 
@@ -36,6 +48,8 @@ add_subdirectory(drivers)
 add_subdirectory(models)
 add_subdirectory(pipeline)
 add_subdirectory(tools)
+# Fuzz targets live under tests/ but must build when the fuzz preset turns BUILD_TESTING off.
+add_subdirectory(tests/fuzz)
 
 include(CTest)
 if(BUILD_TESTING)
@@ -44,4 +58,4 @@ if(BUILD_TESTING)
   add_subdirectory(tests)
 endif()
 
-message(STATUS "retrace: build type ${CMAKE_BUILD_TYPE}, werror=${RETRACE_WERROR}, sanitize='${RETRACE_SANITIZE}', fuzz=${RETRACE_FUZZ_ENABLED}")
+message(STATUS "retrace: build type ${CMAKE_BUILD_TYPE}, werror=${RETRACE_WERROR}, sanitize='${RETRACE_SANITIZE}', fuzz=${RETRACE_FUZZ_ENABLED}, torch=${RETRACE_TORCH_ENABLED}")

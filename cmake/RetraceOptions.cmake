@@ -1,5 +1,9 @@
 # Compiler flags shared by every target: warnings, sanitizers, and whether fuzz targets can build.
-add_compile_options(-Wall -Wextra -Wpedantic -Wshadow=local -Wnon-virtual-dtor)
+add_compile_options(-Wall -Wextra -Wpedantic -Wnon-virtual-dtor)
+# GCC can limit shadowing warnings to locals; clang has no such mode and would warn on every member.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  add_compile_options(-Wshadow=local)
+endif()
 if(RETRACE_WERROR)
   add_compile_options(-Werror)
 endif()

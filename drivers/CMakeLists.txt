@@ -3,6 +3,8 @@ add_library(retrace_drivers
   recording/recording.cpp
   recording/recording_writer.cpp
   camera/replay/replay_camera.cpp
+  replay/replay_clock.cpp
+  replay/replay_devices.cpp
   can/candump/candump.cpp
   can/candump/candump_bus.cpp
   can/odometry/j1939.cpp

@@ -18,6 +18,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include <opencv2/core/mat.hpp>
@@ -83,6 +84,10 @@ class Recording {
   // All frames of all cameras, ordered by time (stable: file order among equal times).
   const std::vector<FrameEntry>& frames() const { return frames_; }
   const std::vector<CanFrame>& can_frames() const { return can_frames_; }
+  // The interface each CAN frame was logged on: can_interfaces()[can_frame_interface()[i]] is the
+  // name of can_frames()[i]'s interface ("can0"). Interfaces in order of first appearance.
+  const std::vector<std::string>& can_interfaces() const { return can_interfaces_; }
+  const std::vector<std::uint16_t>& can_frame_interface() const { return can_frame_interface_; }
   bool has_groundtruth() const { return !groundtruth_.empty(); }
   // T_world_cam of info().groundtruth_frame.
   const platform::Trajectory& groundtruth() const { return groundtruth_; }
@@ -96,8 +101,30 @@ class Recording {
   RecordingInfo info_;
   std::vector<FrameEntry> frames_;
   std::vector<CanFrame> can_frames_;
+  std::vector<std::string> can_interfaces_;
+  std::vector<std::uint16_t> can_frame_interface_;
   platform::Trajectory groundtruth_;
 };
+
+// The parsers open() uses, exposed on text so they can be tested and fuzzed without files. `source`
+// is the file name used in messages ("DIR/frames.csv").
+//
+// recording.yaml: every field checked for type and range; unknown keys are errors, so a typo never
+// silently falls back to a default. Errors read "<source>:<line>: field '<path>': expected ...".
+platform::Result<RecordingInfo> parse_recording_yaml(std::string_view text, const std::string& source);
+// frames.csv: header, 3 columns, integer timestamps >= 0, known camera names, relative file paths
+// without "..", strictly increasing time per camera. Returns the entries ordered by time (stable).
+// Image files are not looked at here; open() checks that they exist.
+platform::Result<std::vector<FrameEntry>> parse_frames_csv(std::string_view text, const std::string& source,
+                                                           const std::vector<CameraCalibration>& cameras);
+// groundtruth.tum: "t tx ty tz qx qy qz qw" (t in seconds, decimal), '#' comments and blank lines
+// allowed, times strictly increasing, quaternions of non-zero norm (normalised on reading).
+platform::Result<platform::Trajectory> parse_tum(std::string_view text, const std::string& source);
+
+// recording.yaml text for `info` (what the writer writes); parse_recording_yaml() reads it back.
+std::string format_recording_yaml(const RecordingInfo& info);
+// One groundtruth.tum line (no line ending): t with 9 decimals, so nanoseconds survive.
+std::string format_tum_line(platform::TimeNs t_ns, const platform::Pose& T_world_cam);
 
 enum class ImageEncoding { kPng, kJpeg };
 

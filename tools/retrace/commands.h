@@ -9,5 +9,7 @@ namespace retrace::tools {
 // (the message is printed), 2 usage error (CLI11 prints it).
 void add_synth_command(CLI::App& app, int& exit_code);
 void add_replay_command(CLI::App& app, int& exit_code);
+void add_mine_command(CLI::App& app, int& exit_code);
+void add_train_command(CLI::App& app, int& exit_code);
 
 }  // namespace retrace::tools

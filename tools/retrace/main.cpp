@@ -15,6 +15,8 @@ int main(int argc, char** argv) {
   int exit_code = 0;
   retrace::tools::add_synth_command(app, exit_code);
   retrace::tools::add_replay_command(app, exit_code);
+  retrace::tools::add_mine_command(app, exit_code);
+  retrace::tools::add_train_command(app, exit_code);
 
   CLI11_PARSE(app, argc, argv);
   return exit_code;

@@ -13,6 +13,8 @@ packages=(
   libopencv-dev
   # headless rendering for the synthetic world (EGL surfaceless + GLES 3 on Mesa)
   libegl-dev libgles-dev libgl1-mesa-dri libegl1-mesa
+  # training (libtorch, the tools only) with a fast BLAS, plots
+  libtorch-dev libopenblas0-openmp python3-matplotlib
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev
 )

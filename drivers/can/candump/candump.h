@@ -3,7 +3,11 @@
 //   (1436509052.250112) can0 123#R          remote frame
 //   (1436509052.250300) can0 20000080#0000000000000000   error frame (CAN_ERR_FLAG in the id)
 // The timestamp is seconds with exactly six decimals; identifiers of 3 hex digits are standard,
-// of 8 hex digits extended. Parsing is strict and every error names the line.
+// of 8 hex digits extended. Parsing is strict and every error names the line. Hex digits of either
+// case are accepted (as can-utils' own parser does); formatting writes upper case, zero-padded
+// seconds (like candump) and truncates the timestamp to whole microseconds, so
+// parse_line(format_line(f)) == f for every frame whose t_ns is a multiple of 1000, error frames
+// being non-extended and remote frames carrying zero data bytes. CAN FD is not supported.
 #pragma once
 
 #include <string>
