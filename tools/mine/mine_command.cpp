@@ -98,7 +98,7 @@ void add_mine_command(CLI::App& app, int& exit_code) {
     if (args->plot) {
       const std::string script = script_path("plot_selection.py");
       const std::string command =
-          fmt::format("python3 '{}' '{}/selection.json' '{}/selection.png'", script, args->out, args->out);
+          fmt::format("'{}' '{}' '{}/selection.json' '{}/selection.png'", plot_python(), script, args->out, args->out);
       if (std::system(command.c_str()) != 0) {
         log->warn("could not draw {}/selection.png (needs python3-matplotlib): {}", args->out, command);
       } else {

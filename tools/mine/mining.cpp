@@ -1,5 +1,7 @@
 #include "tools/mine/mining.h"
 
+#include "platform/log.h"
+
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
@@ -179,7 +181,7 @@ Validation validate_forward(const cv::Mat& query_left, const cv::Mat& query_righ
     anchors.push_back(corners[i]);
   }
   if (static_cast<int>(points.size()) < options.min_tracked_points) {
-    result.reason = fmt::format("forward: only {} keypoints triangulated", points.size());
+    result.reason = "forward: too few keypoints triangulated in the query";
     return result;
   }
 
@@ -191,8 +193,7 @@ Validation validate_forward(const cv::Mat& query_left, const cv::Mat& query_righ
   cv::calcOpticalFlowPyrLK(ql, pl, anchors, tracked, ok_fwd, err, window, 4, criteria);
   cv::calcOpticalFlowPyrLK(pl, ql, tracked, back, ok_back, err, window, 4, criteria);
   const Pose T_positive_query = T_query_positive.inverse();
-  double sum = 0;
-  int count = 0;
+  std::vector<double> errors;
   for (std::size_t i = 0; i < anchors.size(); ++i) {
     if (!ok_fwd[i] || !ok_back[i]) continue;
     const cv::Point2f round_trip = back[i] - anchors[i];
@@ -202,16 +203,17 @@ Validation validate_forward(const cv::Mat& query_left, const cv::Mat& query_righ
     if (p.z() <= 0.1) continue;
     const double u = cal.fx * p.x() / p.z() + cal.cx;
     const double v = cal.fy * p.y() / p.z() + cal.cy;
-    sum += (u - tracked[i].x) * (u - tracked[i].x) + (v - tracked[i].y) * (v - tracked[i].y);
-    ++count;
+    errors.push_back((u - tracked[i].x) * (u - tracked[i].x) + (v - tracked[i].y) * (v - tracked[i].y));
   }
-  result.tracked = count;
-  if (count < options.min_tracked_points) {
-    result.reason = fmt::format("forward: only {} points tracked into the positive", count);
+  result.tracked = static_cast<int>(errors.size());
+  if (result.tracked < options.min_tracked_points) {
+    result.reason = "forward: too few points tracked into the positive";
     return result;
   }
-  result.mean_error_px2 = sum / count;
-  if (result.mean_error_px2 > options.max_reprojection_px2) {
+  // The median, not the mean: a few tracks that slid along a branch would otherwise decide alone.
+  std::nth_element(errors.begin(), errors.begin() + errors.size() / 2, errors.end());
+  result.median_error_px2 = errors[errors.size() / 2];
+  if (result.median_error_px2 > options.max_reprojection_px2) {
     result.reason = "forward: reprojection error above threshold";
     return result;
   }
@@ -287,12 +289,14 @@ platform::Result<Dataset> mine(const Recording& recording, const MineOptions& op
         if (!pl) return pl.error();
         const Pose T_qp = T_qw * samples[j].T_world_cam;
         const Validation v = validate_forward(*ql, *qr, *pl, cal, baseline, T_qp, options);
+        platform::logger("mine")->debug("query {} positive {}: {} points, mean error {:.2f} px² {}", q, j, v.tracked,
+                                        v.median_error_px2, v.accepted ? "accepted" : v.reason);
         if (!v.accepted) {
-          ++dataset.rejected[v.reason.substr(0, v.reason.find(" ("))];
+          ++dataset.rejected[v.reason];
           continue;
         }
         accepted_pairs[0].push_back(dataset.pairs.size());
-        dataset.pairs.push_back({Case::kForward, q, j, T_qp, v.mean_error_px2, v.tracked});
+        dataset.pairs.push_back({Case::kForward, q, j, T_qp, v.median_error_px2, v.tracked});
       }
     }
     for (std::size_t j : backward) {

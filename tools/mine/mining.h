@@ -5,9 +5,9 @@
 //                  heading_tol_deg), forward_min_m..forward_max_m away, kept only if stereo
 //                  validation passes: keypoints triangulated from the query's rectified stereo pair,
 //                  tracked into the positive, and projected there with the ground-truth relative
-//                  pose; a mean squared reprojection error above max_reprojection_px2 rejects it
-//                  (paper Eq. 11, averaged over tracked points so the threshold does not depend on
-//                  how many were tracked).
+//                  pose; a median squared reprojection error above max_reprojection_px2 rejects it
+//                  (paper Eq. 11 per point; the median, so that neither the number of tracked
+//                  points nor a few tracks that slid along a branch decide).
 //   backward case  positives from an opposite-direction pass: heading 180° ± heading_tol_deg apart,
 //                  inside the query's horizontal field of view, backward_min_m..backward_max_m
 //                  ahead of the query along its optical axis (the paper's 2–11 m). No reprojection
@@ -95,7 +95,7 @@ std::string backward_rejection(const platform::Pose& T_world_query, const platfo
 // Stereo validation of one forward pair (images BGR or gray). T_query_positive from ground truth.
 struct Validation {
   bool accepted = false;
-  double mean_error_px2 = 0;
+  double median_error_px2 = 0;
   int tracked = 0;
   std::string reason;  // why not accepted
 };

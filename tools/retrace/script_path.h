@@ -12,4 +12,11 @@ inline std::string script_path(const std::string& name) {
   return std::string(RETRACE_SOURCE_DIR) + "/tools/plots/" + name;
 }
 
+// The Python that has Debian's python3-matplotlib: /usr/bin/python3 (a `python3` earlier on PATH,
+// e.g. from pyenv, does not see Debian's packages). RETRACE_PYTHON overrides.
+inline std::string plot_python() {
+  if (const char* python = std::getenv("RETRACE_PYTHON")) return python;
+  return "/usr/bin/python3";
+}
+
 }  // namespace retrace::tools

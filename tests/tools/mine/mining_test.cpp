@@ -90,16 +90,16 @@ TEST_F(ForwardValidation, TruePoseReprojectsAndAWrongPoseIsRejected) {
   Pose truth;  // the positive is 2 m straight ahead
   truth.t = Eigen::Vector3d(0, 0, 2.0);
   const Validation good = validate_forward(left, right, ahead, calibration(), baseline_, truth, options);
-  EXPECT_TRUE(good.accepted) << good.reason << " error " << good.mean_error_px2;
+  EXPECT_TRUE(good.accepted) << good.reason << " error " << good.median_error_px2;
   EXPECT_GE(good.tracked, options.min_tracked_points);
-  EXPECT_LT(good.mean_error_px2, options.max_reprojection_px2);
+  EXPECT_LT(good.median_error_px2, options.max_reprojection_px2);
 
   // The same images with a deliberately wrong relative pose (1 m sideways): rejected.
   Pose wrong = truth;
   wrong.t.x() = 1.0;
   const Validation bad = validate_forward(left, right, ahead, calibration(), baseline_, wrong, options);
   EXPECT_FALSE(bad.accepted);
-  EXPECT_GT(bad.mean_error_px2, options.max_reprojection_px2);
+  EXPECT_GT(bad.median_error_px2, options.max_reprojection_px2);
   EXPECT_EQ(bad.reason, "forward: reprojection error above threshold");
 }
 
