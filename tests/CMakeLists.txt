@@ -1,9 +1,24 @@
-# retrace_test(NAME SOURCES... LIBS libs...) — one GoogleTest binary registered with CTest.
+# A synthetic forest-small run (seed 7) generated once per test run, for the tests that need a real
+# recording: they name it with `FOREST_SMALL` and find it at testing::forest_small_dir().
+set(RETRACE_FOREST_SMALL ${CMAKE_BINARY_DIR}/testdata/forest-small-7)
+add_test(NAME fixture.forest_small
+  COMMAND sh -c "rm -rf '${RETRACE_FOREST_SMALL}' && '$<TARGET_FILE:retrace>' synth --preset forest-small --seed 7 --out '${RETRACE_FOREST_SMALL}'")
+set_tests_properties(fixture.forest_small PROPERTIES FIXTURES_SETUP forest_small)
+
+# retrace_test(NAME SOURCES... LIBS libs... [FOREST_SMALL]) — one GoogleTest binary registered with CTest.
 function(retrace_test name)
-  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(ARG "FOREST_SMALL" "" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} retrace_test_support GTest::gtest_main GTest::gmock)
-  gtest_discover_tests(${name} TEST_PREFIX "${name}." DISCOVERY_TIMEOUT 60 PROPERTIES ENVIRONMENT "RETRACE_BIN=$<TARGET_FILE:retrace>;OMP_WAIT_POLICY=passive")
+  # One ENVIRONMENT entry only: gtest_discover_tests splits a list of them. The test support library
+  # knows the rest (tests/support/test_support.h).
+  if(ARG_FOREST_SMALL)
+    gtest_discover_tests(${name} TEST_PREFIX "${name}." DISCOVERY_TIMEOUT 60
+      PROPERTIES ENVIRONMENT "RETRACE_BIN=$<TARGET_FILE:retrace>" FIXTURES_REQUIRED forest_small)
+  else()
+    gtest_discover_tests(${name} TEST_PREFIX "${name}." DISCOVERY_TIMEOUT 60
+      PROPERTIES ENVIRONMENT "RETRACE_BIN=$<TARGET_FILE:retrace>")
+  endif()
 endfunction()
 
 add_subdirectory(support)
@@ -15,6 +30,6 @@ add_subdirectory(tools)
 
 # Every subcommand answers --help (CI smoke-runs each binary's help, as the conventions ask).
 add_test(NAME cli_help COMMAND retrace --help)
-foreach(subcommand synth replay mine)
+foreach(subcommand synth replay mine train)
   add_test(NAME cli_help_${subcommand} COMMAND retrace ${subcommand} --help)
 endforeach()

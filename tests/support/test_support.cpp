@@ -48,6 +48,11 @@ std::string retrace_binary() {
   return env != nullptr ? env : "";
 }
 
+std::string forest_small_dir() {
+  const char* env = std::getenv("RETRACE_FOREST_SMALL");
+  return env != nullptr ? env : RETRACE_FOREST_SMALL_DIR;
+}
+
 int run_command(const std::string& command, std::string* output) {
   FILE* pipe = ::popen((command + " 2>&1").c_str(), "r");
   if (pipe == nullptr) return -1;

@@ -33,6 +33,10 @@ void write_text(const std::filesystem::path& path, const std::string& text);
 // Path to the `retrace` binary (CTest sets RETRACE_BIN), or empty.
 std::string retrace_binary();
 
+// The synthetic forest-small run (seed 7) that the CTest fixture `fixture.forest_small` generates
+// for tests registered with FOREST_SMALL; RETRACE_FOREST_SMALL overrides.
+std::string forest_small_dir();
+
 // Runs a shell command, returning its exit status; stdout+stderr go to `output` when given.
 int run_command(const std::string& command, std::string* output = nullptr);
 

@@ -5,4 +5,6 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 bash tools/setup/install-deps.sh
 bash tools/setup/build.sh ci
+# libgomp spin-waits by default; with tests running side by side that starves the other test.
+export OMP_WAIT_POLICY=passive
 ctest --preset ci -j "$(nproc)"

@@ -1,0 +1,208 @@
+// `retrace synth` end to end: byte-identical output for a seed, different output for another seed, a
+// recording the reader accepts, ground truth that agrees with the images (marker spheres projected
+// through groundtruth.tum and recording.yaml land on the markers in both cameras), and world-file
+// errors that name the file, line and key.
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include "drivers/can/odometry/j1939.h"
+#include "drivers/recording/recording.h"
+#include "tests/support/test_support.h"
+#include "tests/tools/synth/marker_support.h"
+#include "tools/synth/world.h"
+#include "tools/synth/world_params.h"
+
+namespace retrace::tools::synth {
+namespace {
+
+namespace fs = std::filesystem;
+using ::testing::HasSubstr;
+
+std::string read_bytes(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+std::vector<fs::path> files_of(const fs::path& dir) {
+  std::vector<fs::path> out;
+  for (const auto& e : fs::recursive_directory_iterator(dir)) {
+    if (e.is_regular_file()) out.push_back(fs::relative(e.path(), dir));
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+// Runs retrace synth; skips the test when the binary or a GL driver is missing.
+int synth(const std::string& args, std::string* output) {
+  const std::string bin = retrace::testing::retrace_binary();
+  if (bin.empty()) return -100;
+  return retrace::testing::run_command(bin + " --log-level warn synth " + args, output);
+}
+
+#define SYNTH_OR_SKIP(args, output)                                                     \
+  do {                                                                                  \
+    const int rc_ = synth(args, output);                                                \
+    if (rc_ == -100) GTEST_SKIP() << "RETRACE_BIN is not set";                          \
+    if (rc_ != 0 && (output)->find("renderer") != std::string::npos &&                  \
+        (output)->find("EGL") != std::string::npos)                                      \
+      GTEST_SKIP() << "no OpenGL ES renderer: " << *(output);                           \
+    ASSERT_EQ(rc_, 0) << *(output);                                                      \
+  } while (false)
+
+TEST(SynthCli, SameSeedGivesByteIdenticalOutputOtherSeedDiffers) {
+  retrace::testing::ScratchDir dir("synth-determinism");
+  std::string out;
+  const std::string common = " --preset forest-small --frames 6 --out ";
+  SYNTH_OR_SKIP("--seed 3" + common + dir.file("a"), &out);
+  SYNTH_OR_SKIP("--seed 3" + common + dir.file("b"), &out);
+  SYNTH_OR_SKIP("--seed 4" + common + dir.file("c"), &out);
+  const auto files = files_of(dir.path() / "a");
+  ASSERT_EQ(files, files_of(dir.path() / "b"));
+  ASSERT_EQ(files, files_of(dir.path() / "c"));
+  EXPECT_GE(files.size(), 6u * 2 + 4);
+  int differing_images = 0;
+  for (const auto& f : files) {
+    const std::string a = read_bytes(dir.path() / "a" / f);
+    EXPECT_EQ(a, read_bytes(dir.path() / "b" / f)) << f << " differs between two runs with the same seed";
+    if (f.extension() == ".png" && a != read_bytes(dir.path() / "c" / f)) ++differing_images;
+  }
+  EXPECT_EQ(differing_images, 12) << "another seed must give another world";
+  EXPECT_NE(read_bytes(dir.path() / "a" / "groundtruth.tum"), read_bytes(dir.path() / "c" / "groundtruth.tum"));
+}
+
+TEST(SynthCli, WritesARecordingTheReaderAccepts) {
+  retrace::testing::ScratchDir dir("synth-recording");
+  std::string out;
+  SYNTH_OR_SKIP("--preset forest-small --seed 9 --frames 10 --jpeg --out " + dir.file("rec"), &out);
+  auto rec = drivers::recording::Recording::open(dir.file("rec"));
+  ASSERT_TRUE(rec.ok()) << rec.message();
+  const auto& info = rec->info();
+  ASSERT_EQ(info.cameras.size(), 2u);
+  EXPECT_EQ(info.cameras[0].name, "left");
+  EXPECT_EQ(info.cameras[1].name, "right");
+  EXPECT_EQ(info.groundtruth_frame, "left");
+  EXPECT_EQ(info.cameras[0].distortion, (std::vector<double>{0, 0, 0, 0, 0}));
+  ASSERT_EQ(info.stereo.size(), 1u);
+  EXPECT_DOUBLE_EQ(info.stereo[0].baseline_m, 0.3);
+  EXPECT_EQ(rec->frames().size(), 20u);
+  EXPECT_TRUE(rec->has_groundtruth());
+  EXPECT_EQ(rec->groundtruth().size(), 10u);
+  auto image = rec->load_image(rec->frames()[0]);
+  ASSERT_TRUE(image.ok()) << image.message();
+  EXPECT_EQ(image->cols, 640);
+  EXPECT_EQ(image->rows, 480);
+  int ccvs = 0, vdc2 = 0;
+  for (const auto& f : rec->can_frames()) {
+    if (auto v = drivers::j1939::decode_ccvs_speed_mps(f)) {
+      ++ccvs;
+      EXPECT_LE(*v, 3.5);
+    }
+    if (drivers::j1939::decode_vdc2_yaw_rate(f)) ++vdc2;
+  }
+  // 10 frames at 5 fps span 1.8 s: CAN at 20 Hz each.
+  EXPECT_GE(ccvs, 36);
+  EXPECT_GE(vdc2, 35);
+}
+
+const char* kMarkerWorld = R"(name = "markers"
+[terrain]
+margin_m = 40
+[road]
+main_length_m = 50
+[forest]
+tree_density = 0.01
+undergrowth_density = 0
+rock_density = 0
+stump_density = 0
+log_pile_spacing_m = 0
+landmark_spacing_m = 0
+clearance_m = 8
+[markers]
+count = 30
+radius_m = 0.15
+[camera]
+fps = 10
+jitter_deg = 0.5
+)";
+
+TEST(SynthCli, GroundTruthAgreesWithTheImagesInBothCameras) {
+  retrace::testing::ScratchDir dir("synth-groundtruth");
+  retrace::testing::write_text(dir.path() / "markers.toml", kMarkerWorld);
+  std::string out;
+  SYNTH_OR_SKIP("--world " + dir.file("markers.toml") + " --seed 5 --frames 8 --out " + dir.file("rec"), &out);
+  auto rec = drivers::recording::Recording::open(dir.file("rec"));
+  ASSERT_TRUE(rec.ok()) << rec.message();
+  auto params = load_world_file(dir.file("markers.toml"));
+  ASSERT_TRUE(params.ok()) << params.message();
+  auto world = World::generate(*params, 5);
+  ASSERT_TRUE(world.ok()) << world.message();
+  const auto& cams = rec->info().cameras;
+  const platform::Pose T_left_right = cams[0].T_vehicle_cam.inverse() * cams[1].T_vehicle_cam;
+  int measured = 0;
+  double sum = 0;
+  for (const auto& entry : rec->frames()) {
+    const auto& cam = cams[static_cast<std::size_t>(entry.camera)];
+    auto image = rec->load_image(entry);
+    ASSERT_TRUE(image.ok()) << image.message();
+    auto left_pose = rec->groundtruth().at(entry.t_ns);
+    ASSERT_TRUE(left_pose.ok()) << left_pose.message();
+    const platform::Pose T_world_cam = entry.camera == 0 ? *left_pose : *left_pose * T_left_right;
+    const auto blobs = testing::find_magenta_blobs(*image);
+    for (const Eigen::Vector3d& m : world->markers) {
+      const auto p = testing::project_sphere(T_world_cam.inverse() * m, params->markers.radius_m, cam.fx, cam.fy, cam.cx, cam.cy);
+      if (!p.in_front || p.radius_px < 3) continue;
+      const double margin = p.radius_px + 3;
+      if (p.centre.x() < margin || p.centre.y() < margin || p.centre.x() > cam.width - margin ||
+          p.centre.y() > cam.height - margin) {
+        continue;
+      }
+      const testing::Blob* best = nullptr;
+      for (const auto& b : blobs) {
+        if (best == nullptr || (b.centre - p.centre).norm() < (best->centre - p.centre).norm()) best = &b;
+      }
+      if (best == nullptr || best->area < 0.8 * 3.14159 * p.radius_px * p.radius_px) continue;
+      const double e = (best->centre - p.centre).norm();
+      if (e > p.radius_px) continue;  // another marker, or this one hidden
+      EXPECT_LT(e, 1.0) << cam.name << " frame at " << entry.t_ns << " ns";
+      sum += e;
+      ++measured;
+    }
+  }
+  ASSERT_GE(measured, 30);
+  EXPECT_LT(sum / measured, 0.3);
+}
+
+TEST(SynthCli, BadWorldFileNamesFileLineAndKey) {
+  retrace::testing::ScratchDir dir("synth-bad-world");
+  retrace::testing::write_text(dir.path() / "bad.toml", "[road]\nmain_length_m = 50\ncurvyness = 0.3\n");
+  std::string out;
+  const int rc = synth("--world " + dir.file("bad.toml") + " --out " + dir.file("rec"), &out);
+  if (rc == -100) GTEST_SKIP() << "RETRACE_BIN is not set";
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_THAT(out, HasSubstr("bad.toml:3"));
+  EXPECT_THAT(out, HasSubstr("road.curvyness"));
+  EXPECT_FALSE(fs::exists(dir.path() / "rec" / "recording.yaml"));
+}
+
+TEST(SynthCli, HelpAndUsageErrors) {
+  std::string out;
+  const int help = synth("--help", &out);
+  if (help == -100) GTEST_SKIP() << "RETRACE_BIN is not set";
+  EXPECT_EQ(help, 0);
+  EXPECT_THAT(out, HasSubstr("--preset"));
+  EXPECT_THAT(out, HasSubstr("--seed"));
+  out.clear();
+  EXPECT_EQ(synth("--seed 1 --out /tmp/nowhere", &out), 2) << out;  // neither --preset nor --world
+  out.clear();
+  EXPECT_EQ(synth("--print-preset forest-small", &out), 0);
+  EXPECT_THAT(out, HasSubstr("[road]"));
+}
+
+}  // namespace
+}  // namespace retrace::tools::synth
