@@ -1,0 +1,167 @@
+#include "models/reference/reference_engine.h"
+
+#include <fmt/format.h>
+
+#include "models/reference/ops.h"
+
+namespace retrace::models::reference {
+
+using platform::make_error;
+
+ReferenceEngine::ReferenceEngine(NetworkDescription network,
+                                 std::map<std::string, std::vector<float>> weights)
+    : network_(std::move(network)), weights_(std::move(weights)) {}
+
+platform::Result<ReferenceEngine> ReferenceEngine::create(const ModelFile& model) {
+  std::map<std::string, std::vector<float>> weights;
+  for (const TensorSpec& spec : expected_tensors(model.network())) {
+    auto values = model.read_f32(spec.name);
+    if (!values) return values.error();
+    weights.emplace(spec.name, std::move(*values));
+  }
+  return create(model.network(), std::move(weights));
+}
+
+platform::Result<ReferenceEngine> ReferenceEngine::create(const NetworkDescription& network,
+                                                          std::map<std::string, std::vector<float>> weights) {
+  if (auto s = validate(network); !s) return s.error();
+  const std::vector<TensorSpec> expected = expected_tensors(network);
+  for (const TensorSpec& spec : expected) {
+    const auto it = weights.find(spec.name);
+    if (it == weights.end()) return make_error("reference engine: tensor \"{}\" missing", spec.name);
+    std::size_t n = 1;
+    for (const std::int64_t d : spec.shape) n *= static_cast<std::size_t>(d);
+    if (it->second.size() != n) {
+      return make_error("reference engine: tensor \"{}\": expected {} values, found {}", spec.name, n,
+                        it->second.size());
+    }
+  }
+  if (weights.size() != expected.size()) {
+    for (const auto& [name, values] : weights) {
+      bool known = false;
+      for (const TensorSpec& spec : expected) known = known || spec.name == name;
+      if (!known) return make_error("reference engine: tensor \"{}\" is not part of the network", name);
+    }
+  }
+  return ReferenceEngine(network, std::move(weights));
+}
+
+platform::Result<FeatureMap> ReferenceEngine::backbone(const FeatureMap& input,
+                                                       Intermediates* intermediates) const {
+  const BackboneSpec& bb = network_.backbone;
+  if (input.channels != bb.input_channels || input.height != bb.input_height ||
+      input.width != bb.input_width || input.data.size() != input.size() ||
+      input.size() != static_cast<std::size_t>(input.channels) * input.plane()) {
+    return make_error("reference engine: input is {}x{}x{} (CxHxW), the network expects {}x{}x{}",
+                      input.channels, input.height, input.width, bb.input_channels, bb.input_height,
+                      bb.input_width);
+  }
+  if (intermediates != nullptr) (*intermediates)["input"] = input;
+  const std::vector<std::string> names = conv_layer_names(bb);
+  FeatureMap x = input;
+  std::size_t conv = 0;
+  for (std::size_t b = 0; b < bb.blocks.size(); ++b) {
+    const bool last_block = b + 1 == bb.blocks.size();
+    for (int i = 0; i < bb.blocks[b].convs; ++i, ++conv) {
+      const bool last_conv = last_block && i + 1 == bb.blocks[b].convs;
+      const bool relu = !last_conv || bb.relu_after_last_conv;
+      const std::string prefix = "backbone." + names[conv];
+      x = conv3x3(x, w(prefix + ".weight"), w(prefix + ".bias"), bb.blocks[b].channels, relu);
+      if (intermediates != nullptr) (*intermediates)[prefix] = x;
+    }
+    if (!last_block || bb.pool_after_last_block) {
+      x = max_pool_2x2(x);
+      if (intermediates != nullptr) (*intermediates)[fmt::format("backbone.pool{}", b + 1)] = x;
+    }
+  }
+  return x;
+}
+
+std::vector<float> ReferenceEngine::run_dense(std::vector<float> x, const std::vector<DenseLayer>& layers,
+                                              std::string_view prefix, Intermediates* intermediates) const {
+  for (std::size_t i = 0; i < layers.size(); ++i) {
+    const std::string name = fmt::format("{}.fc{}", prefix, i + 1);
+    // Dropout is identity at inference (PyTorch scales during training instead), so it is absent here.
+    x = dense(x, w(name + ".weight"), w(name + ".bias"), layers[i].out_features, layers[i].activation,
+              layers[i].negative_slope);
+    if (intermediates != nullptr) (*intermediates)[name] = FeatureMap::vector(x);
+  }
+  return x;
+}
+
+platform::Result<std::vector<float>> ReferenceEngine::encode(const FeatureMap& input,
+                                                             Intermediates* intermediates) const {
+  if (network_.head_kind == HeadKind::pose_regressor) {
+    return make_error(
+        "reference engine: encode() needs a place-recognition network, this is a pose regressor");
+  }
+  auto features = backbone(input, intermediates);
+  if (!features) return features.error();
+  std::vector<float> out;
+  if (const NetVladHead* h = network_.netvlad()) {
+    FeatureMap assign;
+    out = netvlad(*features, w("netvlad.assign.weight"), w("netvlad.assign.bias"), w("netvlad.centroids"),
+                  h->clusters, h->normalize_input, intermediates != nullptr ? &assign : nullptr);
+    if (intermediates != nullptr) {
+      (*intermediates)["netvlad.soft_assign"] = std::move(assign);
+      (*intermediates)["netvlad.vlad"] = FeatureMap::vector(out);
+    }
+    if (h->output_dim > 0) {
+      // The paper's "principal components through a convolution block": a 1x1 conv over the
+      // 1x1 VLAD map, i.e. a linear layer, then L2 (as pytorch-NetVlad's WPCA).
+      out = dense(out, w("projection.weight"), w("projection.bias"), h->output_dim, Activation::none, 0.0F);
+      if (intermediates != nullptr) (*intermediates)["projection"] = FeatureMap::vector(out);
+      l2_normalize(out);
+    }
+  } else if (const FcHead* f = network_.fc()) {
+    out = run_dense(vectorise(*features, f->vectorisation), f->layers, "fc", intermediates);
+    if (network_.head_kind == HeadKind::fcnorm) l2_normalize(out);
+  }
+  if (intermediates != nullptr) (*intermediates)["descriptor"] = FeatureMap::vector(out);
+  return out;
+}
+
+platform::Result<std::vector<float>> ReferenceEngine::branch_vector(const FeatureMap& input,
+                                                                    Intermediates* intermediates) const {
+  const PoseRegressorHead* p = network_.pose_regressor();
+  if (p == nullptr) {
+    return make_error("reference engine: branch_vector() needs a pose regressor, this is a {} network",
+                      to_string(network_.head_kind));
+  }
+  auto features = backbone(input, intermediates);
+  if (!features) return features.error();
+  return vectorise(*features, p->vectorisation);
+}
+
+platform::Result<std::array<float, 7>> ReferenceEngine::regress(const std::vector<float>& branch_a,
+                                                                const std::vector<float>& branch_b,
+                                                                Intermediates* intermediates) const {
+  const PoseRegressorHead* p = network_.pose_regressor();
+  if (p == nullptr) {
+    return make_error("reference engine: regress() needs a pose regressor, this is a {} network",
+                      to_string(network_.head_kind));
+  }
+  const auto expected = static_cast<std::size_t>(network_.branch_vector_size());
+  if (branch_a.size() != expected || branch_b.size() != expected) {
+    return make_error("reference engine: branch vectors have {} and {} values, expected {}", branch_a.size(),
+                      branch_b.size(), expected);
+  }
+  std::vector<float> x = branch_a;
+  x.insert(x.end(), branch_b.begin(), branch_b.end());
+  if (intermediates != nullptr) (*intermediates)["regressor.input"] = FeatureMap::vector(x);
+  const std::vector<float> y = run_dense(std::move(x), p->layers, "regressor", intermediates);
+  std::array<float, 7> out{};
+  std::copy(y.begin(), y.end(), out.begin());
+  return out;
+}
+
+platform::Result<std::array<float, 7>> ReferenceEngine::regress_images(const FeatureMap& image_a,
+                                                                       const FeatureMap& image_b) const {
+  auto a = branch_vector(image_a);
+  if (!a) return a.error();
+  auto b = branch_vector(image_b);
+  if (!b) return b.error();
+  return regress(*a, *b);
+}
+
+}  // namespace retrace::models::reference
