@@ -163,6 +163,54 @@ platform::Result<TripletScore> triplet_step(Prepared& p, const Dataset& dataset,
   return TripletScore{loss.item<double>(), (d_ap < d_an).to(torch::kFloat32).mean().item<double>()};
 }
 
+// Steps per epoch, learning-rate decay, early stopping on the validation loss and the time budget:
+// the schedule both training loops follow.
+class EpochSchedule {
+ public:
+  EpochSchedule(const TrainOptions& options, TorchNetwork& net, torch::optim::Adam& optimizer)
+      : options_(options), net_(net), optimizer_(optimizer), lr_(options.lr), best_(snapshot(net)) {}
+
+  std::size_t steps(std::size_t items) const {
+    std::size_t n = (items + options_.batch - 1) / options_.batch;
+    if (options_.max_steps_per_epoch > 0) n = std::min<std::size_t>(n, options_.max_steps_per_epoch);
+    return n;
+  }
+  double lr() const { return lr_; }
+  double best_loss() const { return best_loss_; }
+  const std::map<std::string, torch::Tensor>& best() const { return best_; }
+
+  // After an epoch's validation: keeps the best weights, decays the learning rate; false = stop.
+  bool end_epoch(double val_loss) {
+    auto log = platform::logger("train");
+    if (val_loss < best_loss_) {
+      best_loss_ = val_loss;
+      best_ = snapshot(net_);
+      stale_ = 0;
+    } else if (++stale_ >= options_.patience) {
+      log->info("early stop: no better validation loss for {} epochs", stale_);
+      return false;
+    }
+    lr_ *= options_.lr_decay;
+    for (auto& group : optimizer_.param_groups()) static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr_);
+    if (options_.max_minutes > 0 && minutes_since(start_) > options_.max_minutes) {
+      log->info("time budget of {} minutes reached", options_.max_minutes);
+      return false;
+    }
+    return true;
+  }
+  double minutes() const { return minutes_since(start_); }
+
+ private:
+  const TrainOptions& options_;
+  TorchNetwork& net_;
+  torch::optim::Adam& optimizer_;
+  double lr_;
+  double best_loss_ = std::numeric_limits<double>::infinity();
+  std::map<std::string, torch::Tensor> best_;
+  int stale_ = 0;
+  Clock::time_point start_ = Clock::now();
+};
+
 }  // namespace
 
 platform::Status train_place(const TrainOptions& options) {
@@ -177,7 +225,6 @@ platform::Status train_place(const TrainOptions& options) {
     return make_error("{}: no triplets to train or validate on", p.train.triplets.empty() ? options.data : options.val);
   }
   std::mt19937_64 rng(options.seed);
-  const auto start = Clock::now();
   if (p.network.netvlad() != nullptr) {
     auto features = sample_local_features(p, rng);
     if (!features) return features.error();
@@ -191,14 +238,10 @@ platform::Status train_place(const TrainOptions& options) {
 
   std::vector<const DatasetTriplet*> order;
   for (const auto& t : p.train.triplets) order.push_back(&t);
-  double best_val = std::numeric_limits<double>::infinity();
-  auto best = snapshot(p.net);
-  int stale = 0;
-  double lr = options.lr;
+  EpochSchedule schedule(options, p.net, optimizer);
   for (int epoch = 1; epoch <= options.epochs; ++epoch) {
     std::shuffle(order.begin(), order.end(), rng);
-    std::size_t steps = (order.size() + options.batch - 1) / options.batch;
-    if (options.max_steps_per_epoch > 0) steps = std::min<std::size_t>(steps, options.max_steps_per_epoch);
+    const std::size_t steps = schedule.steps(order.size());
     p.net->train();
     double sum = 0;
     for (std::size_t s = 0; s < steps; ++s) {
@@ -226,27 +269,14 @@ platform::Status train_place(const TrainOptions& options) {
     val.accuracy /= counted;
     const double train_loss = sum / std::max<std::size_t>(steps, 1);
     log->info("epoch {}: train loss {:.4f}, validation loss {:.4f}, triplet accuracy {:.3f}, lr {:.2e}", epoch,
-              train_loss, val.loss, val.accuracy, lr);
-    metrics << fmt::format("{},{:.6f},{:.6f},{:.4f},{:.3e},{:.2f}\n", epoch, train_loss, val.loss, val.accuracy, lr,
-                           minutes_since(start));
+              train_loss, val.loss, val.accuracy, schedule.lr());
+    metrics << fmt::format("{},{:.6f},{:.6f},{:.4f},{:.3e},{:.2f}\n", epoch, train_loss, val.loss, val.accuracy,
+                           schedule.lr(), schedule.minutes());
     metrics.flush();
-    if (val.loss < best_val) {
-      best_val = val.loss;
-      best = snapshot(p.net);
-      stale = 0;
-    } else if (++stale >= options.patience) {
-      log->info("early stop: no better validation loss for {} epochs", stale);
-      break;
-    }
-    lr *= options.lr_decay;
-    for (auto& group : optimizer.param_groups()) static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr);
-    if (options.max_minutes > 0 && minutes_since(start) > options.max_minutes) {
-      log->info("time budget of {} minutes reached", options.max_minutes);
-      break;
-    }
+    if (!schedule.end_epoch(val.loss)) break;
   }
-  if (auto s = save(options, p, std::nullopt, best); !s) return s;
-  log->info("wrote {} (best validation loss {:.4f}); metrics in {}", options.out, best_val, metrics_path);
+  if (auto s = save(options, p, std::nullopt, schedule.best()); !s) return s;
+  log->info("wrote {} (best validation loss {:.4f}); metrics in {}", options.out, schedule.best_loss(), metrics_path);
   return {};
 }
 
@@ -295,21 +325,16 @@ platform::Status train_pose(const TrainOptions& options) {
   };
 
   std::mt19937_64 rng(options.seed);
-  const auto start = Clock::now();
   torch::optim::Adam optimizer(p.net->parameters(), torch::optim::AdamOptions(options.lr));
   const std::string metrics_path = options.metrics.empty() ? options.out + ".metrics.csv" : options.metrics;
   std::ofstream metrics(metrics_path);
   metrics << "epoch,train_mse,val_mse,val_translation_m,val_rotation_deg,lr,minutes\n";
   std::vector<std::size_t> order(p.train.pairs.size());
   std::iota(order.begin(), order.end(), 0);
-  double best_val = std::numeric_limits<double>::infinity();
-  auto best = snapshot(p.net);
-  int stale = 0;
-  double lr = options.lr;
+  EpochSchedule schedule(options, p.net, optimizer);
   for (int epoch = 1; epoch <= options.epochs; ++epoch) {
     std::shuffle(order.begin(), order.end(), rng);
-    std::size_t steps = (order.size() + options.batch - 1) / options.batch;
-    if (options.max_steps_per_epoch > 0) steps = std::min<std::size_t>(steps, options.max_steps_per_epoch);
+    const std::size_t steps = schedule.steps(order.size());
     p.net->train();
     double sum = 0;
     for (std::size_t s = 0; s < steps; ++s) {
@@ -349,27 +374,14 @@ platform::Status train_pose(const TrainOptions& options) {
     val_mse /= n;
     const double train_mse = sum / std::max<std::size_t>(steps, 1);
     log->info("epoch {}: train MSE {:.5f}, validation MSE {:.5f}, error {:.2f} m {:.2f}°, lr {:.2e}", epoch, train_mse,
-              val_mse, t_err / n, r_err / n, lr);
+              val_mse, t_err / n, r_err / n, schedule.lr());
     metrics << fmt::format("{},{:.6f},{:.6f},{:.4f},{:.4f},{:.3e},{:.2f}\n", epoch, train_mse, val_mse, t_err / n,
-                           r_err / n, lr, minutes_since(start));
+                           r_err / n, schedule.lr(), schedule.minutes());
     metrics.flush();
-    if (val_mse < best_val) {
-      best_val = val_mse;
-      best = snapshot(p.net);
-      stale = 0;
-    } else if (++stale >= options.patience) {
-      log->info("early stop: no better validation MSE for {} epochs", stale);
-      break;
-    }
-    lr *= options.lr_decay;
-    for (auto& group : optimizer.param_groups()) static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr);
-    if (options.max_minutes > 0 && minutes_since(start) > options.max_minutes) {
-      log->info("time budget of {} minutes reached", options.max_minutes);
-      break;
-    }
+    if (!schedule.end_epoch(val_mse)) break;
   }
-  if (auto s = save(options, p, scaling, best); !s) return s;
-  log->info("wrote {} (best validation MSE {:.5f}); metrics in {}", options.out, best_val, metrics_path);
+  if (auto s = save(options, p, scaling, schedule.best()); !s) return s;
+  log->info("wrote {} (best validation MSE {:.5f}); metrics in {}", options.out, schedule.best_loss(), metrics_path);
   return {};
 }
 
