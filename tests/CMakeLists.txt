@@ -30,6 +30,11 @@ add_subdirectory(tools)
 
 # Every subcommand answers --help (CI smoke-runs each binary's help, as the conventions ask).
 add_test(NAME cli_help COMMAND retrace --help)
-foreach(subcommand synth replay mine train)
+set(subcommands synth replay mine)
+if(RETRACE_TORCH_ENABLED)
+  list(APPEND subcommands train)
+  add_test(NAME cli_help_retrace_train COMMAND retrace-train --help)
+endif()
+foreach(subcommand ${subcommands})
   add_test(NAME cli_help_${subcommand} COMMAND retrace ${subcommand} --help)
 endforeach()
