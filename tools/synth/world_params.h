@@ -1,0 +1,140 @@
+// The parameters of a synthetic world: terrain, roads, forest, route, stereo rig, environment and
+// odometry. They come from a TOML world file (or a built-in preset, which is the same TOML text) and
+// are validated on load: an unknown key or a value out of range is an error naming the file, the
+// line and the dotted key, so a typo never silently falls back to a default.
+//
+// Every struct has in-class defaults; a world file only states what it changes. docs/synth.md
+// documents each key.
+#pragma once
+
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "platform/config.h"
+#include "platform/result.h"
+
+namespace retrace::tools::synth {
+
+struct TerrainParams {
+  double relief_m = 8.0;            // amplitude of the hills
+  double hill_wavelength_m = 220.0;  // size of the hills
+  double roughness_m = 0.35;        // small bumps on top
+  double margin_m = 150.0;          // how far the terrain and forest reach beyond the roads
+  double cell_m = 2.0;              // heightfield grid spacing
+};
+
+struct RoadParams {
+  double main_length_m = 400.0;
+  double curviness = 0.5;        // 0 straight .. 1 winding
+  double width_m = 4.0;          // gravel surface
+  double branch_length_m = 0.0;  // 0: no branch
+  double branch_at = 0.4;        // where the branch leaves the main road, as a fraction of its length
+  double branch_angle_deg = 50.0;
+  double loop_radius_m = 7.0;    // the turning loops at the dead ends
+};
+
+struct ForestParams {
+  double tree_density = 0.05;         // trees per square metre (before clearings thin it)
+  double spruce = 0.5;                // species mix, relative weights
+  double pine = 0.3;
+  double birch = 0.2;
+  double tree_height_min_m = 8.0;
+  double tree_height_max_m = 24.0;
+  double clearance_m = 2.0;           // from the road edge to the nearest trunk
+  double clearings = 0.25;            // share of the area thinned into clearings, 0..0.9
+  double undergrowth_density = 0.35;  // bushes, ferns, grass tufts per square metre
+  double rock_density = 0.006;
+  double stump_density = 0.004;
+  double log_pile_spacing_m = 150.0;  // mean spacing along the roads; 0: none
+  double landmark_spacing_m = 220.0;  // cabins, sign posts, hunting towers; 0: none
+};
+
+struct RouteParams {
+  // Road ends visited in order: "start" and "end" of the main road, "branch" (the branch's end).
+  // Between two legs the vehicle turns around in the dead end's turning loop.
+  std::vector<std::string> legs = {"start", "end", "start"};
+  double speed_min_mps = 0.5;
+  double speed_max_mps = 3.0;
+  double lateral_accel_mps2 = 0.6;  // slows down in curves and turning loops
+  double stops_per_km = 3.0;
+  double stop_min_s = 2.0;
+  double stop_max_s = 6.0;
+  double lateral_wander_m = 0.15;   // slow side-to-side drift around the road's centre line
+};
+
+struct CameraParams {
+  int width = 640;
+  int height = 480;
+  double hfov_deg = 90.0;
+  double fps = 10.0;
+  double baseline_m = 0.3;
+  double height_m = 2.5;        // above the ground under the vehicle origin
+  double forward_m = 1.0;       // ahead of the vehicle origin
+  double pitch_deg = 6.0;       // downward
+  double jitter_deg = 0.12;     // vibration, standard deviation of each rotation angle
+  double jitter_m = 0.004;      // vibration, standard deviation of each translation axis
+  int max_frames = 0;           // 0: the whole route
+};
+
+struct EnvironmentParams {
+  // Each pass draws its sun, fog and exposure from these [min, max] ranges.
+  std::vector<double> sun_elevation_deg = {18.0, 55.0};
+  std::vector<double> sun_azimuth_deg = {0.0, 360.0};
+  std::vector<double> fog_density = {0.004, 0.012};  // per metre
+  std::vector<double> exposure = {0.8, 1.2};
+  double transition_s = 6.0;        // fog and exposure blend over this long at a pass start
+  double view_distance_m = 160.0;
+};
+
+struct OdometryParams {
+  double rate_hz = 20.0;
+  double speed_scale = 1.02;         // wheel speed reads this factor times the true speed
+  double speed_noise_mps = 0.03;
+  double slip_per_km = 6.0;          // wheel-slip events
+  double slip_max = 0.15;            // extra wheel speed during a slip, as a fraction
+  double yaw_rate_noise_rad_s = 0.004;
+  double yaw_rate_bias_rad_s = 0.002;
+  int ccvs_source = 0x00;            // J1939 source addresses
+  int vdc2_source = 0x0B;
+};
+
+// Bright unlit spheres for testing the geometry: placed beside the route, their world positions are
+// part of the world, and they are drawn pure magenta so they can be found in the images.
+struct MarkerParams {
+  int count = 0;
+  double radius_m = 0.12;
+  double lateral_min_m = 2.5;    // from the road's centre line
+  double lateral_max_m = 5.0;
+  double height_min_m = 0.5;     // above the ground
+  double height_max_m = 3.0;
+};
+
+struct WorldParams {
+  std::string name = "custom";
+  std::string source;            // file name or "preset:NAME", for messages and created_by
+  TerrainParams terrain;
+  RoadParams road;
+  ForestParams forest;
+  RouteParams route;
+  CameraParams camera;
+  EnvironmentParams environment;
+  OdometryParams odometry;
+  MarkerParams markers;
+};
+
+// Reads a world from a parsed TOML document; every key is optional.
+platform::Result<WorldParams> parse_world(const platform::ConfigTable& root);
+platform::Result<WorldParams> parse_world_text(std::string_view text, const std::string& source);
+platform::Result<WorldParams> load_world_file(const std::string& path);
+
+// Built-in presets, the same TOML text as tools/synth/presets/NAME.toml.
+std::vector<std::string> preset_names();
+platform::Result<WorldParams> load_preset(std::string_view name);
+// The preset's TOML text, or empty if there is none by that name.
+std::string_view preset_text(std::string_view name);
+
+// Every parameter, one per line, for the log at start.
+std::string describe(const WorldParams& world);
+
+}  // namespace retrace::tools::synth
