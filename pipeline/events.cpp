@@ -1,0 +1,140 @@
+#include "pipeline/events.h"
+
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+
+#include <netdb.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <nlohmann/json.hpp>
+
+#include "platform/log.h"
+
+namespace retrace::pipeline {
+namespace {
+
+nlohmann::json ref_json(const KeyframeRef& k, bool with_session) {
+  nlohmann::json j = {{"keyframe", k.keyframe}, {"t_ns", k.t_ns}, {"s_m", k.s_m}};
+  if (with_session) j["session"] = k.session;
+  return j;
+}
+
+class FileSink final : public EventSink {
+ public:
+  explicit FileSink(std::FILE* file, std::string path) : file_(file), path_(std::move(path)) {}
+  ~FileSink() override { std::fclose(file_); }
+  void write(std::string_view line) override {
+    if (std::fwrite(line.data(), 1, line.size(), file_) != line.size() || std::fputc('\n', file_) == EOF ||
+        std::fflush(file_) != 0) {
+      count_failure(path_ + ": " + std::strerror(errno));
+    }
+  }
+
+ private:
+  std::FILE* file_;
+  std::string path_;
+};
+
+class StdoutSink final : public EventSink {
+ public:
+  void write(std::string_view line) override {
+    std::fwrite(line.data(), 1, line.size(), stdout);
+    std::fputc('\n', stdout);
+    std::fflush(stdout);
+  }
+};
+
+class UdpSink final : public EventSink {
+ public:
+  UdpSink(int fd, sockaddr_storage address, socklen_t length, std::string target)
+      : fd_(fd), address_(address), length_(length), target_(std::move(target)) {}
+  ~UdpSink() override { ::close(fd_); }
+  void write(std::string_view line) override {
+    const ssize_t sent = ::sendto(fd_, line.data(), line.size(), MSG_DONTWAIT,
+                                  reinterpret_cast<const sockaddr*>(&address_), length_);
+    if (sent != static_cast<ssize_t>(line.size())) count_failure(target_ + ": " + std::strerror(errno));
+  }
+
+ private:
+  int fd_;
+  sockaddr_storage address_;
+  socklen_t length_;
+  std::string target_;
+};
+
+}  // namespace
+
+std::string to_json_line(const LoopClosureEvent& e) {
+  nlohmann::json j = {{"type", "loop_closure"},
+                      {"query", ref_json(e.query, false)},
+                      {"match", ref_json(e.match, true)},
+                      {"score", e.score},
+                      {"direction", std::string(to_string(e.direction))},
+                      {"accepted", e.accepted},
+                      {"reason", e.reason}};
+  if (e.relative_pose) {
+    const auto& p = *e.relative_pose;
+    j["relative_pose"] = {{"t", {p.t.x(), p.t.y(), p.t.z()}}, {"q", {p.q.w(), p.q.x(), p.q.y(), p.q.z()}}};
+  } else {
+    j["relative_pose"] = nullptr;
+  }
+  j["latency_ms"] = e.latency_ms;
+  return j.dump();
+}
+
+std::string to_json_line(const KeyframeEvent& e) {
+  nlohmann::json j = {{"type", "keyframe"}, {"keyframe", e.keyframe.keyframe}, {"t_ns", e.keyframe.t_ns},
+                      {"s_m", e.keyframe.s_m}, {"session", e.keyframe.session}, {"camera", e.camera},
+                      {"latency_ms", e.latency_ms}};
+  return j.dump();
+}
+
+std::string to_json_line(const StatsEvent& e) {
+  nlohmann::json j = {{"type", "stats"},
+                      {"t_ns", e.t_ns},
+                      {"frames", e.frames},
+                      {"keyframes", e.keyframes},
+                      {"dropped", e.dropped},
+                      {"deadline_misses", e.deadline_misses},
+                      {"loop_closures_accepted", e.loop_closures_accepted},
+                      {"loop_closures_rejected", e.loop_closures_rejected}};
+  return j.dump();
+}
+
+void EventSink::count_failure(std::string_view what) {
+  if (failures_++ == 0) platform::logger("events")->warn("event sink failed (further failures counted): {}", what);
+}
+
+platform::Result<std::unique_ptr<EventSink>> open_file_sink(const std::string& path) {
+  std::FILE* file = std::fopen(path.c_str(), "a");
+  if (file == nullptr) return platform::make_error("{}: cannot open events file: {}", path, std::strerror(errno));
+  return std::unique_ptr<EventSink>(new FileSink(file, path));
+}
+
+std::unique_ptr<EventSink> make_stdout_sink() { return std::make_unique<StdoutSink>(); }
+
+platform::Result<std::unique_ptr<EventSink>> open_udp_sink(const std::string& host, int port) {
+  if (port <= 0 || port > 65535) return platform::make_error("udp sink: port {}: expected 1..65535", port);
+  addrinfo hints{};
+  hints.ai_family = AF_UNSPEC;
+  hints.ai_socktype = SOCK_DGRAM;
+  addrinfo* found = nullptr;
+  const std::string service = std::to_string(port);
+  if (const int rc = ::getaddrinfo(host.c_str(), service.c_str(), &hints, &found); rc != 0) {
+    return platform::make_error("udp sink: cannot resolve '{}': {}", host, ::gai_strerror(rc));
+  }
+  const int fd = ::socket(found->ai_family, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+  if (fd < 0) {
+    ::freeaddrinfo(found);
+    return platform::make_error("udp sink: socket: {}", std::strerror(errno));
+  }
+  sockaddr_storage address{};
+  std::memcpy(&address, found->ai_addr, found->ai_addrlen);
+  const socklen_t length = found->ai_addrlen;
+  ::freeaddrinfo(found);
+  return std::unique_ptr<EventSink>(new UdpSink(fd, address, length, host + ":" + service));
+}
+
+}  // namespace retrace::pipeline

@@ -1,0 +1,86 @@
+// The events the pipeline emits, one JSON object per line (schema: docs/events.md), and the sinks
+// that carry them: a file, stdout, and UDP datagrams. Field names are an interface users script
+// against; add fields, never rename them.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <optional>
+#include <string>
+#include <string_view>
+
+#include "pipeline/confidence_sharing.h"
+#include "platform/clock.h"
+#include "platform/geometry.h"
+#include "platform/result.h"
+
+namespace retrace::pipeline {
+
+struct KeyframeRef {
+  std::uint64_t keyframe = 0;
+  platform::TimeNs t_ns = 0;
+  double s_m = 0;
+  std::uint32_t session = 0;
+};
+
+struct LoopClosureEvent {
+  KeyframeRef query;
+  KeyframeRef match;
+  double score = 0;
+  Direction direction = Direction::kUnknown;
+  bool accepted = false;
+  std::string reason;
+  std::optional<platform::Pose> relative_pose;  // T_match_query, present for accepted matches
+  std::map<std::string, double> latency_ms;     // per stage, plus "total"
+};
+
+struct KeyframeEvent {
+  KeyframeRef keyframe;
+  int camera = 0;
+  std::map<std::string, double> latency_ms;
+};
+
+struct StatsEvent {
+  platform::TimeNs t_ns = 0;
+  std::uint64_t frames = 0;
+  std::uint64_t keyframes = 0;
+  std::uint64_t dropped = 0;
+  std::uint64_t deadline_misses = 0;
+  std::uint64_t loop_closures_accepted = 0;
+  std::uint64_t loop_closures_rejected = 0;
+};
+
+// One line of JSON each, without the newline.
+std::string to_json_line(const LoopClosureEvent& event);
+std::string to_json_line(const KeyframeEvent& event);
+std::string to_json_line(const StatsEvent& event);
+
+// Receives event lines. A sink never blocks the pipeline for long: failures are counted, and the
+// first one is logged.
+//
+// Thread-safety: write() may be called from one thread at a time (the sink stage owns its sinks).
+class EventSink {
+ public:
+  virtual ~EventSink() = default;
+  virtual void write(std::string_view line) = 0;
+  virtual void flush() {}
+  std::uint64_t failures() const { return failures_; }
+
+ protected:
+  void count_failure(std::string_view what);
+
+ private:
+  std::uint64_t failures_ = 0;
+};
+
+// Appends lines to a file (created if absent), flushed after every event so a crash loses at most
+// the line being written.
+platform::Result<std::unique_ptr<EventSink>> open_file_sink(const std::string& path);
+std::unique_ptr<EventSink> make_stdout_sink();
+// One datagram per event to host:port (IPv4 or IPv6 literal, or a name resolved once at start).
+// Sends never block: a full socket buffer or an unreachable peer drops the event and counts it.
+platform::Result<std::unique_ptr<EventSink>> open_udp_sink(const std::string& host, int port);
+
+}  // namespace retrace::pipeline
