@@ -30,7 +30,7 @@ add_subdirectory(tools)
 
 # Every subcommand answers --help (CI smoke-runs each binary's help, as the conventions ask).
 add_test(NAME cli_help COMMAND retrace --help)
-set(subcommands synth replay mine)
+set(subcommands synth replay mine eval)
 if(RETRACE_TORCH_ENABLED)
   list(APPEND subcommands train)
   add_test(NAME cli_help_retrace_train COMMAND retrace-train --help)
@@ -38,3 +38,4 @@ endif()
 foreach(subcommand ${subcommands})
   add_test(NAME cli_help_${subcommand} COMMAND retrace ${subcommand} --help)
 endforeach()
+add_test(NAME cli_help_random_model COMMAND retrace_random_model --help)

@@ -1,5 +1,6 @@
 add_subdirectory(synth)
 add_subdirectory(mine)
+add_subdirectory(eval)
 add_subdirectory(retrace)
 if(RETRACE_TORCH_ENABLED)
   add_subdirectory(train)

@@ -17,6 +17,7 @@ int main(int argc, char** argv) {
   retrace::tools::add_replay_command(app, exit_code);
   retrace::tools::add_mine_command(app, exit_code);
   retrace::tools::add_train_command(app, exit_code);
+  retrace::tools::add_eval_command(app, exit_code);
 
   CLI11_PARSE(app, argc, argv);
   return exit_code;

@@ -1,0 +1,80 @@
+// `retrace eval place` without the command line: ground-truth positives from poses, descriptors
+// from a model, brute-force retrieval and the per-case metrics (paper IV-A, the PR figure).
+// Definitions in docs/evaluation.md.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "drivers/recording/recording.h"
+#include "models/model_file.h"
+#include "platform/geometry.h"
+#include "platform/result.h"
+#include "tools/eval/metrics.h"
+
+namespace retrace::tools::eval {
+
+struct PlaceEvalOptions {
+  double positive_radius_m = 5.0;  // camera-centre distance within which a database frame is a positive
+  double heading_tol_deg = 30.0;   // positives must face within this of the same or opposite direction
+  int every = 5;                   // use every Nth left frame of each recording
+  // Applied only when database and queries are one recording, so the frames just before and after
+  // a query (trivially similar, same pass) do not count as loop closures.
+  double same_recording_exclusion_s = 30.0;
+};
+std::string describe(const PlaceEvalOptions& options, bool same_recording);
+
+enum class EvalCase { kForward, kBackward, kAll };
+std::string_view to_string(EvalCase c);
+inline constexpr EvalCase kAllCases[] = {EvalCase::kForward, EvalCase::kBackward, EvalCase::kAll};
+
+// One left-camera frame with its ground-truth pose.
+struct EvalSample {
+  std::size_t frame = 0;  // index into Recording::frames()
+  platform::TimeNs t_ns = 0;
+  platform::Pose T_world_cam;
+};
+
+// Every `every`-th left-camera sample of a recording (needs ground truth and a stereo pair, as
+// tools/mine/mining.h's collect_samples()).
+platform::Result<std::vector<EvalSample>> select_samples(const drivers::recording::Recording& recording,
+                                                         int every);
+
+// What a database sample is to a query.
+enum class Relation : std::uint8_t { kNegative, kForward, kBackward, kExcluded };
+
+// Ground-truth heading difference on the ground plane (world z up), radians in [0, pi].
+double heading_difference(const platform::Pose& T_world_a, const platform::Pose& T_world_b);
+
+// relations[q][d]: what database sample d is to query q.
+std::vector<std::vector<Relation>> ground_truth(const std::vector<EvalSample>& queries,
+                                                const std::vector<EvalSample>& database, bool same_recording,
+                                                const PlaceEvalOptions& options);
+
+// The model's descriptor of each sample's image (reference engine, the model's preprocessing).
+platform::Result<std::vector<std::vector<float>>> compute_descriptors(
+    const models::ModelFile& model, const drivers::recording::Recording& recording,
+    const std::vector<EvalSample>& samples);
+
+struct CaseMetrics {
+  EvalCase kind = EvalCase::kAll;
+  int queries = 0;    // queries with at least one positive of this case
+  int negatives = 0;  // queries without any positive (in the PR curve as negatives)
+  double recall_at_1 = 0;
+  double recall_at_5 = 0;
+  double recall_at_10 = 0;
+  double auc = 0;
+  double recall_at_full_precision = 0;
+  std::vector<PrPoint> curve;
+};
+
+// Brute-force nearest neighbours by squared Euclidean distance (excluded samples never retrieved),
+// then the metrics of each case in kAllCases order. Queries whose every database sample is
+// excluded are left out.
+std::vector<CaseMetrics> evaluate(const std::vector<std::vector<float>>& query_descriptors,
+                                  const std::vector<std::vector<float>>& database_descriptors,
+                                  const std::vector<std::vector<Relation>>& relations);
+
+}  // namespace retrace::tools::eval
