@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <utility>
 
 namespace retrace::tools::synth {
 namespace {
@@ -29,36 +30,37 @@ float lattice_hash(int x, int y, std::uint32_t seed) {
   return static_cast<float>(h >> 8) * (1.0f / 16777216.0f);
 }
 
-float value_noise(float x, float y, std::uint32_t seed) {
-  const float fx = std::floor(x);
-  const float fy = std::floor(y);
-  const int ix = static_cast<int>(fx);
-  const int iy = static_cast<int>(fy);
-  const float tx = quintic(x - fx);
-  const float ty = quintic(y - fy);
-  const float a = lattice_hash(ix, iy, seed);
-  const float b = lattice_hash(ix + 1, iy, seed);
-  const float c = lattice_hash(ix, iy + 1, seed);
-  const float d = lattice_hash(ix + 1, iy + 1, seed);
-  const float v = a + (b - a) * tx + (c - a) * ty + (a - b - c + d) * tx * ty;
-  return v * 2.0f - 1.0f;
-}
+namespace {
 
-float value_noise_periodic(float x, float y, int period, std::uint32_t seed) {
+// Smooth interpolation of the lattice values around (x, y); `cell` maps a lattice corner to the
+// corner whose hash is used (the identity, or a wrap for tileable noise). In [-1, 1].
+template <typename CellOf>
+float interpolate_lattice(float x, float y, std::uint32_t seed, CellOf cell) {
   const float fx = std::floor(x);
   const float fy = std::floor(y);
   const int ix = static_cast<int>(fx);
   const int iy = static_cast<int>(fy);
   const float tx = quintic(x - fx);
   const float ty = quintic(y - fy);
-  const int x0 = wrap(ix, period), x1 = wrap(ix + 1, period);
-  const int y0 = wrap(iy, period), y1 = wrap(iy + 1, period);
+  const auto [x0, y0] = cell(ix, iy);
+  const auto [x1, y1] = cell(ix + 1, iy + 1);
   const float a = lattice_hash(x0, y0, seed);
   const float b = lattice_hash(x1, y0, seed);
   const float c = lattice_hash(x0, y1, seed);
   const float d = lattice_hash(x1, y1, seed);
   const float v = a + (b - a) * tx + (c - a) * ty + (a - b - c + d) * tx * ty;
   return v * 2.0f - 1.0f;
+}
+
+}  // namespace
+
+float value_noise(float x, float y, std::uint32_t seed) {
+  return interpolate_lattice(x, y, seed, [](int cx, int cy) { return std::pair(cx, cy); });
+}
+
+float value_noise_periodic(float x, float y, int period, std::uint32_t seed) {
+  return interpolate_lattice(x, y, seed,
+                             [period](int cx, int cy) { return std::pair(wrap(cx, period), wrap(cy, period)); });
 }
 
 float fbm(float x, float y, std::uint32_t seed, int octaves, float gain) {
