@@ -7,7 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 bash tools/setup/install-deps.sh
-bash tools/setup/build.sh release
+bash tools/setup/build.sh release retrace
 
 bin=build/release/tools/retrace/retrace
 run_dir="${RETRACE_DEMO_DIR:-out/demo}"
