@@ -50,6 +50,16 @@ cv::Mat rgba_bottom_up_to_bgr(const std::uint8_t* rgba, int width, int height) {
 
 namespace {
 
+// Mipmaps the bound texture and sets trilinear-ish filtering with wrap-around, as every tiled
+// material and the cloud layer want.
+void mipmapped_repeating(GLenum target) {
+  glGenerateMipmap(target);
+  glTexParameteri(target, GL_TEXTURE_MIN_FILTER, GL_LINEAR_MIPMAP_NEAREST);
+  glTexParameteri(target, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+  glTexParameteri(target, GL_TEXTURE_WRAP_S, GL_REPEAT);
+  glTexParameteri(target, GL_TEXTURE_WRAP_T, GL_REPEAT);
+}
+
 constexpr double kNear = 0.3;
 constexpr float kCellSize = 32.0f;
 
@@ -344,22 +354,14 @@ Status GlRenderer::load(const World& world, const MeshLibrary& library, const Te
   glBindTexture(GL_TEXTURE_2D_ARRAY, m.textures);
   glTexImage3D(GL_TEXTURE_2D_ARRAY, 0, GL_RGBA8, textures.size, textures.size, kTexLayers, 0, GL_RGBA, GL_UNSIGNED_BYTE,
                textures.layers.data());
-  glGenerateMipmap(GL_TEXTURE_2D_ARRAY);
-  glTexParameteri(GL_TEXTURE_2D_ARRAY, GL_TEXTURE_MIN_FILTER, GL_LINEAR_MIPMAP_NEAREST);
-  glTexParameteri(GL_TEXTURE_2D_ARRAY, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
-  glTexParameteri(GL_TEXTURE_2D_ARRAY, GL_TEXTURE_WRAP_S, GL_REPEAT);
-  glTexParameteri(GL_TEXTURE_2D_ARRAY, GL_TEXTURE_WRAP_T, GL_REPEAT);
+  mipmapped_repeating(GL_TEXTURE_2D_ARRAY);
   glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
   glGenTextures(1, &m.cloud_tex);
   glActiveTexture(GL_TEXTURE2);
   glBindTexture(GL_TEXTURE_2D, m.cloud_tex);
   glTexImage2D(GL_TEXTURE_2D, 0, GL_R8, kCloudTextureSize, kCloudTextureSize, 0, GL_RED, GL_UNSIGNED_BYTE,
                textures.clouds.data());
-  glGenerateMipmap(GL_TEXTURE_2D);
-  glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MIN_FILTER, GL_LINEAR_MIPMAP_NEAREST);
-  glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
-  glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_WRAP_S, GL_REPEAT);
-  glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_WRAP_T, GL_REPEAT);
+  mipmapped_repeating(GL_TEXTURE_2D);
   glGenTextures(1, &m.shadow_tex);
   glActiveTexture(GL_TEXTURE1);
   glBindTexture(GL_TEXTURE_2D, m.shadow_tex);

@@ -88,6 +88,25 @@ class Placer {
     }
   }
 
+  // Walks a grid of `cell` metres over `box`, one jittered candidate per cell, and calls
+  // place(p, u, nearest_road, edge) for those within `reach` of a road; `edge` is the distance
+  // from the gravel edge. Every cell draws exactly kDraws uniforms (u[0], u[1] jitter the point)
+  // whether or not it is placed, so one cell's outcome never shifts the next cell's numbers.
+  template <std::size_t kDraws, typename Place>
+  void jittered_cells(const Eigen::AlignedBox2d& box, double cell, double reach, Place place) {
+    for (double gy = box.min().y(); gy < box.max().y(); gy += cell) {
+      for (double gx = box.min().x(); gx < box.max().x(); gx += cell) {
+        double u[kDraws];
+        for (double& v : u) v = rng_.uniform();
+        const Eigen::Vector2d p(gx + u[0] * cell, gy + u[1] * cell);
+        if (w_.distance_to_road(p.x(), p.y()) > reach) continue;
+        const NearestRoad near = w_.roads.nearest(p);
+        const double half = near.road >= 0 ? w_.roads.roads()[static_cast<std::size_t>(near.road)].width_m * 0.5 : 0;
+        place(p, static_cast<const double*>(u), near, near.distance - half);  // edge: infinity far from roads
+      }
+    }
+  }
+
   void trees() {
     const ForestParams& f = w_.params.forest;
     if (f.tree_density <= 0) return;
@@ -99,66 +118,57 @@ class Placer {
     const double cell = 1.0 / std::sqrt(f.tree_density * oversample);
     const double margin = w_.params.terrain.margin_m;
     const double weights[3] = {f.spruce, f.pine, f.birch};
-    for (double gy = box.min().y(); gy < box.max().y(); gy += cell) {
-      for (double gx = box.min().x(); gx < box.max().x(); gx += cell) {
-        double u[8];
-        for (double& v : u) v = rng_.uniform();  // always eight draws: one cell never shifts the next
-        const Eigen::Vector2d p(gx + u[0] * cell, gy + u[1] * cell);
-        if (w_.distance_to_road(p.x(), p.y()) > margin) continue;
-        const NearestRoad near = w_.roads.nearest(p);
-        const double half = near.road >= 0 ? w_.roads.roads()[static_cast<std::size_t>(near.road)].width_m * 0.5 : 0;
-        const double edge = near.distance - half;  // from the gravel edge; infinity far from roads
-        if (edge < f.clearance_m + 1.5 * u[2]) continue;
-        if (excluded(discs_, p)) continue;
-        const float fx = static_cast<float>(p.x()), fy = static_cast<float>(p.y());
-        const double clearing = fbm(fx / 110.0f, fy / 110.0f, s_clearing, 3);
-        const double open = 1.0 - smoothstep(clearing_threshold - 0.06, clearing_threshold + 0.06, clearing);
-        const double density = std::clamp(0.8 + 0.7 * fbm(fx / 70.0f, fy / 70.0f, s_density, 3), 0.15, 1.4);
-        bool sapling = false;
-        if (open > 0.5) {
-          if (u[3] > 0.12 * density) continue;  // a clearing: only young trees, sparse
-          sapling = true;
-        } else if (u[3] * oversample > density * (1.0 - open)) {
-          continue;
-        }
-        // Species: patchy mixes; birch likes the road edges.
-        double wsp[3];
-        double total = 0;
-        for (int k = 0; k < 3; ++k) {
-          const double patch = fbm(fx / 90.0f, fy / 90.0f, s_species[k], 2);
-          wsp[k] = weights[k] * std::max(0.0, 1.0 + 1.6 * patch + (k == 2 && edge < 12.0 ? 0.8 : 0.0));
-          total += wsp[k];
-        }
-        if (total <= 0) continue;
-        int species = 0;
-        double pick = u[4] * total;
-        while (species < 2 && pick >= wsp[species]) pick -= wsp[species++];
-        const double age = std::clamp(0.55 + 0.9 * fbm(fx / 80.0f, fy / 80.0f, s_age, 2) + 0.5 * (u[5] - 0.5), 0.0, 1.0);
-        double height = f.tree_height_min_m + (f.tree_height_max_m - f.tree_height_min_m) * age;
-        if (sapling) height = 1.5 + 3.0 * u[5];
-        const auto kind = static_cast<ObjectKind>(species);
-        double width = height * (0.85 + 0.3 * u[6]);
-        // Low branches must not reach over the road to the camera: roadside trees are narrower
-        // (as if pruned), or left out when that would make them too thin.
-        const double crown_bottom[3] = {0.08, 0.7, 0.38};  // fraction of the height
-        const double crown_radius[3] = {0.17, 0.16, 0.17};  // fraction of the width
-        if (crown_bottom[species] * height < 4.5 && near.road >= 0) {
-          const double room = near.distance - 2.2;
-          if (crown_radius[species] * width > room) {
-            const double narrower = room / crown_radius[species];
-            if (narrower < 0.6 * width) continue;
-            width = narrower;
-          }
-        }
-        const double z = w_.terrain.height_at(p.x(), p.y()) - 0.15;
-        const auto variant = static_cast<std::uint8_t>(std::min(kVariants[static_cast<std::size_t>(species)] - 1,
-                                                                static_cast<int>(u[7] * kVariants[static_cast<std::size_t>(species)])));
-        std::array<std::uint8_t, 4> t = species == 2 ? tint(rng_, 0.08, 0.06, 0.08) : tint(rng_, 0.05, 0.07, 0.06);
-        ObjectInstance& inst = add(kind, p, u[6] * 2 * kPi, static_cast<float>(width), static_cast<float>(height), t);
-        inst.position.z() = static_cast<float>(z);
-        inst.variant = variant;
+    jittered_cells<8>(box, cell, margin, [&](const Eigen::Vector2d& p, const double* u, const NearestRoad& near, double edge) {
+      if (edge < f.clearance_m + 1.5 * u[2]) return;
+      if (excluded(discs_, p)) return;
+      const float fx = static_cast<float>(p.x()), fy = static_cast<float>(p.y());
+      const double clearing = fbm(fx / 110.0f, fy / 110.0f, s_clearing, 3);
+      const double open = 1.0 - smoothstep(clearing_threshold - 0.06, clearing_threshold + 0.06, clearing);
+      const double density = std::clamp(0.8 + 0.7 * fbm(fx / 70.0f, fy / 70.0f, s_density, 3), 0.15, 1.4);
+      bool sapling = false;
+      if (open > 0.5) {
+        if (u[3] > 0.12 * density) return;  // a clearing: only young trees, sparse
+        sapling = true;
+      } else if (u[3] * oversample > density * (1.0 - open)) {
+        return;
       }
-    }
+      // Species: patchy mixes; birch likes the road edges.
+      double wsp[3];
+      double total = 0;
+      for (int k = 0; k < 3; ++k) {
+        const double patch = fbm(fx / 90.0f, fy / 90.0f, s_species[k], 2);
+        wsp[k] = weights[k] * std::max(0.0, 1.0 + 1.6 * patch + (k == 2 && edge < 12.0 ? 0.8 : 0.0));
+        total += wsp[k];
+      }
+      if (total <= 0) return;
+      int species = 0;
+      double pick = u[4] * total;
+      while (species < 2 && pick >= wsp[species]) pick -= wsp[species++];
+      const double age = std::clamp(0.55 + 0.9 * fbm(fx / 80.0f, fy / 80.0f, s_age, 2) + 0.5 * (u[5] - 0.5), 0.0, 1.0);
+      double height = f.tree_height_min_m + (f.tree_height_max_m - f.tree_height_min_m) * age;
+      if (sapling) height = 1.5 + 3.0 * u[5];
+      const auto kind = static_cast<ObjectKind>(species);
+      double width = height * (0.85 + 0.3 * u[6]);
+      // Low branches must not reach over the road to the camera: roadside trees are narrower
+      // (as if pruned), or left out when that would make them too thin.
+      const double crown_bottom[3] = {0.08, 0.7, 0.38};  // fraction of the height
+      const double crown_radius[3] = {0.17, 0.16, 0.17};  // fraction of the width
+      if (crown_bottom[species] * height < 4.5 && near.road >= 0) {
+        const double room = near.distance - 2.2;
+        if (crown_radius[species] * width > room) {
+          const double narrower = room / crown_radius[species];
+          if (narrower < 0.6 * width) return;
+          width = narrower;
+        }
+      }
+      const double z = w_.terrain.height_at(p.x(), p.y()) - 0.15;
+      const auto variant = static_cast<std::uint8_t>(std::min(kVariants[static_cast<std::size_t>(species)] - 1,
+                                                              static_cast<int>(u[7] * kVariants[static_cast<std::size_t>(species)])));
+      std::array<std::uint8_t, 4> t = species == 2 ? tint(rng_, 0.08, 0.06, 0.08) : tint(rng_, 0.05, 0.07, 0.06);
+      ObjectInstance& inst = add(kind, p, u[6] * 2 * kPi, static_cast<float>(width), static_cast<float>(height), t);
+      inst.position.z() = static_cast<float>(z);
+      inst.variant = variant;
+    });
   }
 
   void undergrowth() {
@@ -168,39 +178,30 @@ class Placer {
     const Eigen::AlignedBox2d box(w_.terrain.origin(), w_.terrain.origin() + w_.terrain.extent());
     const double cell = 1.0 / std::sqrt(f.undergrowth_density);
     const double reach = std::min(70.0, w_.params.terrain.margin_m);  // undergrowth is only seen close
-    for (double gy = box.min().y(); gy < box.max().y(); gy += cell) {
-      for (double gx = box.min().x(); gx < box.max().x(); gx += cell) {
-        double u[6];
-        for (double& v : u) v = rng_.uniform();
-        const Eigen::Vector2d p(gx + u[0] * cell, gy + u[1] * cell);
-        if (w_.distance_to_road(p.x(), p.y()) > reach) continue;
-        const NearestRoad near = w_.roads.nearest(p);
-        const double half = near.road >= 0 ? w_.roads.roads()[static_cast<std::size_t>(near.road)].width_m * 0.5 : 0;
-        const double edge = near.distance - half;
-        if (edge < 0.5) continue;
-        if (excluded(discs_, p, -0.5)) continue;
-        const float fx = static_cast<float>(p.x()), fy = static_cast<float>(p.y());
-        const double density = std::clamp(0.6 + 0.8 * fbm(fx / 25.0f, fy / 25.0f, s_density, 2), 0.1, 1.0);
-        if (u[2] > density) continue;
-        ObjectKind kind;
-        double size;
-        if (edge < 5.0) {  // road verge: grass and some bushes
-          kind = u[3] < 0.6 ? ObjectKind::kGrass : (u[3] < 0.8 ? ObjectKind::kFern : ObjectKind::kBush);
-        } else {
-          kind = u[3] < 0.45 ? ObjectKind::kFern : (u[3] < 0.75 ? ObjectKind::kBush : ObjectKind::kGrass);
-        }
-        switch (kind) {
-          case ObjectKind::kBush: size = 0.6 + 0.9 * u[4]; break;
-          case ObjectKind::kFern: size = 0.5 + 0.6 * u[4]; break;
-          default: size = 0.35 + 0.4 * u[4]; break;
-        }
-        const double z = w_.terrain.height_at(p.x(), p.y()) - 0.05;
-        ObjectInstance& inst = add(kind, p, u[5] * 2 * kPi, static_cast<float>(size * (0.8 + 0.4 * u[5])),
-                                   static_cast<float>(size), tint(rng_, 0.07, 0.08, 0.07));
-        inst.position.z() = static_cast<float>(z);
-        inst.variant = static_cast<std::uint8_t>(u[4] * 7.0) % kVariants[static_cast<std::size_t>(kind)];
+    jittered_cells<6>(box, cell, reach, [&](const Eigen::Vector2d& p, const double* u, const NearestRoad& /*near*/, double edge) {
+      if (edge < 0.5) return;
+      if (excluded(discs_, p, -0.5)) return;
+      const float fx = static_cast<float>(p.x()), fy = static_cast<float>(p.y());
+      const double density = std::clamp(0.6 + 0.8 * fbm(fx / 25.0f, fy / 25.0f, s_density, 2), 0.1, 1.0);
+      if (u[2] > density) return;
+      ObjectKind kind;
+      double size;
+      if (edge < 5.0) {  // road verge: grass and some bushes
+        kind = u[3] < 0.6 ? ObjectKind::kGrass : (u[3] < 0.8 ? ObjectKind::kFern : ObjectKind::kBush);
+      } else {
+        kind = u[3] < 0.45 ? ObjectKind::kFern : (u[3] < 0.75 ? ObjectKind::kBush : ObjectKind::kGrass);
       }
-    }
+      switch (kind) {
+        case ObjectKind::kBush: size = 0.6 + 0.9 * u[4]; break;
+        case ObjectKind::kFern: size = 0.5 + 0.6 * u[4]; break;
+        default: size = 0.35 + 0.4 * u[4]; break;
+      }
+      const double z = w_.terrain.height_at(p.x(), p.y()) - 0.05;
+      ObjectInstance& inst = add(kind, p, u[5] * 2 * kPi, static_cast<float>(size * (0.8 + 0.4 * u[5])),
+                                 static_cast<float>(size), tint(rng_, 0.07, 0.08, 0.07));
+      inst.position.z() = static_cast<float>(z);
+      inst.variant = static_cast<std::uint8_t>(u[4] * 7.0) % kVariants[static_cast<std::size_t>(kind)];
+    });
   }
 
   void scattered(ObjectKind kind, double density) {
@@ -208,36 +209,28 @@ class Placer {
     const Eigen::AlignedBox2d box(w_.terrain.origin(), w_.terrain.origin() + w_.terrain.extent());
     const double cell = 1.0 / std::sqrt(density);
     const double reach = std::min(120.0, w_.params.terrain.margin_m);
-    for (double gy = box.min().y(); gy < box.max().y(); gy += cell) {
-      for (double gx = box.min().x(); gx < box.max().x(); gx += cell) {
-        double u[6];
-        for (double& v : u) v = rng_.uniform();
-        const Eigen::Vector2d p(gx + u[0] * cell, gy + u[1] * cell);
-        if (w_.distance_to_road(p.x(), p.y()) > reach) continue;
-        double size = 1.0;
-        if (kind == ObjectKind::kRock) {
-          size = std::min(3.0, 0.3 + 0.45 * -std::log(1.0 - u[2]));  // many small stones, few boulders
-        } else {
-          size = 0.8 + 0.5 * u[2];
-        }
-        const NearestRoad near = w_.roads.nearest(p);
-        const double half = near.road >= 0 ? w_.roads.roads()[static_cast<std::size_t>(near.road)].width_m * 0.5 : 0;
-        if (near.distance - half < kShoulder + size + 0.3) continue;
-        if (excluded(discs_, p, size)) continue;
-        const double ground = w_.terrain.height_at(p.x(), p.y());
-        ObjectInstance* inst;
-        if (kind == ObjectKind::kRock) {
-          inst = &add(kind, p, u[3] * 2 * kPi, static_cast<float>(size), static_cast<float>(size * (0.55 + 0.35 * u[4])),
-                      tint(rng_, 0.04, 0.04, 0.04));
-          inst->position.z() = static_cast<float>(ground - 0.25 * size);
-        } else {
-          inst = &add(kind, p, u[3] * 2 * kPi, static_cast<float>(size), static_cast<float>(0.8 + 0.5 * u[4]),
-                      tint(rng_, 0.05, 0.05, 0.05));
-          inst->position.z() = static_cast<float>(ground - 0.05);
-        }
-        inst->variant = static_cast<std::uint8_t>(u[5] * kVariants[static_cast<std::size_t>(kind)]);
+    jittered_cells<6>(box, cell, reach, [&](const Eigen::Vector2d& p, const double* u, const NearestRoad& /*near*/, double edge) {
+      double size = 1.0;
+      if (kind == ObjectKind::kRock) {
+        size = std::min(3.0, 0.3 + 0.45 * -std::log(1.0 - u[2]));  // many small stones, few boulders
+      } else {
+        size = 0.8 + 0.5 * u[2];
       }
-    }
+      if (edge < kShoulder + size + 0.3) return;
+      if (excluded(discs_, p, size)) return;
+      const double ground = w_.terrain.height_at(p.x(), p.y());
+      ObjectInstance* inst;
+      if (kind == ObjectKind::kRock) {
+        inst = &add(kind, p, u[3] * 2 * kPi, static_cast<float>(size), static_cast<float>(size * (0.55 + 0.35 * u[4])),
+                    tint(rng_, 0.04, 0.04, 0.04));
+        inst->position.z() = static_cast<float>(ground - 0.25 * size);
+      } else {
+        inst = &add(kind, p, u[3] * 2 * kPi, static_cast<float>(size), static_cast<float>(0.8 + 0.5 * u[4]),
+                    tint(rng_, 0.05, 0.05, 0.05));
+        inst->position.z() = static_cast<float>(ground - 0.05);
+      }
+      inst->variant = static_cast<std::uint8_t>(u[5] * kVariants[static_cast<std::size_t>(kind)]);
+    });
   }
 
   void markers() {
