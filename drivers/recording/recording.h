@@ -23,6 +23,7 @@
 
 #include <opencv2/core/mat.hpp>
 
+#include "drivers/can/bit_field.h"
 #include "drivers/can/can_bus.h"
 #include "platform/clock.h"
 #include "platform/geometry.h"
@@ -55,6 +56,12 @@ struct CanSignal {
   std::string kind;          // "j1939_ccvs", "j1939_vdc2"
   std::uint8_t source_address = 0;
   std::string interface = "can0";
+  // Kinds "linear" (a scaled bit field, e.g. from a DBC file) and "pulse_counter" (a wrapping count
+  // of wheel pulses in a bit field) come from the vehicle config (drivers/can/odometry/signals.h);
+  // recording.yaml stores only the J1939 kinds, which use none of these.
+  CanBitField field{};
+  double si_per_unit = 1.0;     // linear: decoded value -> m/s (wheel_speed) or rad/s (yaw_rate)
+  double pulses_per_metre = 0;  // pulse_counter
 };
 
 struct RecordingInfo {

@@ -2,3 +2,15 @@
 retrace_test(drivers_test
   SOURCES candump_test.cpp j1939_test.cpp odometry_test.cpp recording_test.cpp replay_test.cpp
   LIBS retrace_drivers)
+retrace_test(vehicle_can_test
+  SOURCES vehicle/socketcan_test.cpp vehicle/slcan_test.cpp vehicle/dbc_test.cpp vehicle/odometry_signals_test.cpp
+  LIBS retrace_drivers)
+retrace_test(vehicle_camera_test
+  SOURCES vehicle/v4l2_test.cpp
+  LIBS retrace_drivers opencv_imgproc opencv_imgcodecs)
+if(RETRACE_ARAVIS_ENABLED)
+  retrace_test(vehicle_aravis_test SOURCES vehicle/aravis_test.cpp LIBS retrace_drivers opencv_imgproc FOREST_SMALL)
+endif()
+if(RETRACE_LIBCAMERA_ENABLED)
+  retrace_test(vehicle_libcamera_test SOURCES vehicle/libcamera_test.cpp LIBS retrace_drivers)
+endif()

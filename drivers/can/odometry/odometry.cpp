@@ -2,6 +2,7 @@
 #include "drivers/can/odometry/odometry.h"
 
 #include <algorithm>
+#include <cmath>
 
 #include "drivers/can/odometry/j1939.h"
 
@@ -9,6 +10,49 @@ namespace retrace::drivers::odometry {
 
 using platform::make_error;
 using platform::TimeNs;
+
+namespace {
+
+// Checks a signal's kind against those its role accepts, and the bit field of the bit-field kinds.
+platform::Status check_signal(const recording::CanSignal& signal, const char* j1939_kind,
+                              bool counter_allowed) {
+  const bool bit_field = signal.kind == "linear" || (counter_allowed && signal.kind == "pulse_counter");
+  if (signal.kind != j1939_kind && !bit_field) {
+    return make_error("odometry: {} signal kind '{}' is not supported (expected {}, linear{})", signal.role,
+                      signal.kind, j1939_kind, counter_allowed ? " or pulse_counter" : "");
+  }
+  if (!bit_field) return {};
+  if (auto v = validate(signal.field); !v) {
+    return make_error("odometry: {} signal (frame 0x{:X}): {}", signal.role, signal.field.id, v.message());
+  }
+  if (signal.kind == "pulse_counter") {
+    if (signal.pulses_per_metre <= 0 || !std::isfinite(signal.pulses_per_metre)) {
+      return make_error("odometry: pulse_counter signal: pulses_per_metre must be positive, got {}",
+                        signal.pulses_per_metre);
+    }
+    if (signal.field.length > 32 || signal.field.is_signed) {
+      return make_error(
+          "odometry: pulse_counter signal: expected an unsigned counter of at most 32 bits, got "
+          "{} {} bits",
+          signal.field.is_signed ? "signed" : "unsigned", signal.field.length);
+    }
+  } else if (signal.si_per_unit == 0 || !std::isfinite(signal.si_per_unit)) {
+    return make_error("odometry: {} signal: si_per_unit must be a non-zero number", signal.role);
+  }
+  return {};
+}
+
+bool matches(const recording::CanSignal& signal, const CanFrame& frame, std::string_view interface) {
+  if (interface != signal.interface) return false;
+  if (signal.kind == "j1939_ccvs" || signal.kind == "j1939_vdc2") {
+    const std::uint32_t pgn = signal.kind == "j1939_ccvs" ? j1939::kPgnCcvs : j1939::kPgnVdc2;
+    return frame.extended && j1939::pgn_of(frame.id) == pgn &&
+           j1939::source_of(frame.id) == signal.source_address;
+  }
+  return frame.extended == signal.field.extended && frame.id == signal.field.id;
+}
+
+}  // namespace
 
 platform::Result<OdometryDecoder> OdometryDecoder::create(const std::vector<recording::CanSignal>& signals,
                                                           const OdometryOptions& options) {
@@ -19,18 +63,13 @@ platform::Result<OdometryDecoder> OdometryDecoder::create(const std::vector<reco
   for (const auto& signal : signals) {
     if (signal.role == "wheel_speed") {
       if (have_speed) return make_error("odometry: more than one wheel_speed signal");
-      if (signal.kind != "j1939_ccvs") {
-        return make_error("odometry: wheel_speed signal kind '{}' is not supported (expected j1939_ccvs)",
-                          signal.kind);
-      }
+      if (auto s = check_signal(signal, "j1939_ccvs", true); !s) return s.error();
       decoder.speed_signal_ = signal;
+      decoder.speed_.measured_integral = signal.kind == "pulse_counter";
       have_speed = true;
     } else if (signal.role == "yaw_rate") {
       if (decoder.yaw_signal_) return make_error("odometry: more than one yaw_rate signal");
-      if (signal.kind != "j1939_vdc2") {
-        return make_error("odometry: yaw_rate signal kind '{}' is not supported (expected j1939_vdc2)",
-                          signal.kind);
-      }
+      if (auto s = check_signal(signal, "j1939_vdc2", false); !s) return s.error();
       decoder.yaw_signal_ = signal;
     } else {
       return make_error("odometry: unknown signal role '{}' (expected wheel_speed or yaw_rate)", signal.role);
@@ -41,50 +80,66 @@ platform::Result<OdometryDecoder> OdometryDecoder::create(const std::vector<reco
 }
 
 bool OdometryDecoder::add(const CanFrame& frame, std::string_view interface) {
-  if (!frame.extended || frame.error || frame.remote) return false;
-  const auto pgn = j1939::pgn_of(frame.id);
-  const auto source = j1939::source_of(frame.id);
-  auto matches = [&](const recording::CanSignal& signal, std::uint32_t signal_pgn) {
-    return pgn == signal_pgn && source == signal.source_address && interface == signal.interface;
-  };
-  if (matches(speed_signal_, j1939::kPgnCcvs)) {
-    const auto speed = j1939::decode_ccvs_speed_mps(frame);
-    if (!speed) {
-      ++counters_.not_available;
-      return false;
-    }
-    if (!speed_.t.empty() && frame.t_ns <= speed_.t.back()) {
-      ++counters_.out_of_order;
-      return false;
-    }
-    push(speed_, frame.t_ns, *speed);
-    ++counters_.speed_frames;
-    return true;
-  }
-  if (yaw_signal_ && matches(*yaw_signal_, j1939::kPgnVdc2)) {
-    const auto rate = j1939::decode_vdc2_yaw_rate(frame);
-    if (!rate) {
-      ++counters_.not_available;
-      return false;
-    }
-    if (!yaw_.t.empty() && frame.t_ns <= yaw_.t.back()) {
-      ++counters_.out_of_order;
-      return false;
-    }
-    push(yaw_, frame.t_ns, *rate);
-    ++counters_.yaw_frames;
-    return true;
+  if (frame.error || frame.remote) return false;
+  if (matches(speed_signal_, frame, interface))
+    return add_to(speed_, speed_signal_, frame, counters_.speed_frames);
+  if (yaw_signal_ && matches(*yaw_signal_, frame, interface)) {
+    return add_to(yaw_, *yaw_signal_, frame, counters_.yaw_frames);
   }
   return false;
 }
 
-void OdometryDecoder::push(Channel& channel, TimeNs t_ns, double value) {
+bool OdometryDecoder::add_to(Channel& channel, const recording::CanSignal& signal, const CanFrame& frame,
+                             std::uint64_t& used) {
+  std::optional<double> value;
+  std::optional<std::uint64_t> count;
+  if (signal.kind == "j1939_ccvs") {
+    value = j1939::decode_ccvs_speed_mps(frame);
+  } else if (signal.kind == "j1939_vdc2") {
+    value = j1939::decode_vdc2_yaw_rate(frame);
+  } else if (signal.kind == "linear") {
+    value = decode(signal.field, frame);
+    if (value) *value *= signal.si_per_unit;
+  } else {
+    count = extract_raw(signal.field, frame);
+    if (count) value = 0;
+  }
+  if (!value) {
+    ++counters_.not_available;
+    return false;
+  }
+  if (!channel.t.empty() && frame.t_ns <= channel.t.back()) {
+    ++counters_.out_of_order;
+    return false;
+  }
+  if (!count) {
+    push(channel, frame.t_ns, *value);
+  } else {
+    // The counter wraps at 2^length; the difference modulo that is right as long as fewer than
+    // 2^length pulses pass between two frames (a 16-bit counter at 100 pulses/m and 10 Hz: 6.5 km/s).
+    const std::uint64_t modulus = std::uint64_t{1} << signal.field.length;
+    double distance = 0;
+    if (!channel.t.empty()) {
+      const std::uint64_t delta = (*count + modulus - last_count_) % modulus;
+      const double step = static_cast<double>(delta) / signal.pulses_per_metre;
+      distance = channel.integral.back() + step;
+      value = step / platform::ns_to_seconds(frame.t_ns - channel.t.back());
+    }
+    last_count_ = *count;
+    push(channel, frame.t_ns, *value, distance);
+  }
+  ++used;
+  return true;
+}
+
+void OdometryDecoder::push(Channel& channel, TimeNs t_ns, double value, std::optional<double> measured) {
   double integral = 0;
   if (!channel.t.empty()) {
     const TimeNs gap = t_ns - channel.t.back();
     if (gap > options_.stale_timeout_ns) stale_.push_back({channel.role, channel.t.back(), t_ns});
     integral = channel.integral.back() + 0.5 * (channel.value.back() + value) * platform::ns_to_seconds(gap);
   }
+  if (measured) integral = *measured;
   channel.t.push_back(t_ns);
   channel.value.push_back(value);
   channel.integral.push_back(integral);
@@ -105,6 +160,10 @@ std::optional<OdometryDecoder::Interpolated> OdometryDecoder::sample(const Chann
   const std::size_t before = after - 1;
   const double dt = platform::ns_to_seconds(channel.t[after] - channel.t[before]);
   const double tau = platform::ns_to_seconds(t_ns - channel.t[before]);
+  if (channel.measured_integral) {
+    // A pulse counter measures distance at the samples; in between, the segment's mean speed holds.
+    return Interpolated{channel.value[after], channel.integral[before] + channel.value[after] * tau};
+  }
   const double v0 = channel.value[before];
   const double slope = (channel.value[after] - v0) / dt;
   return Interpolated{v0 + slope * tau, channel.integral[before] + v0 * tau + 0.5 * slope * tau * tau};

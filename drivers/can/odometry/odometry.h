@@ -1,6 +1,7 @@
 // Odometry decoder: turns the CAN frames of the configured signals (recording.yaml's can.signals, or
-// the vehicle config) into travelled distance s (metres along the run), speed, and dead-reckoned yaw,
-// each queryable at any timestamp so a camera frame gets the odometry of its own instant.
+// the vehicle config: J1939 CCVS/VDC2, a scaled DBC bit field, or a wheel-pulse counter; see
+// signals.h for building them) into travelled distance s (metres along the run), speed, and dead-reckoned
+// yaw, each queryable at any timestamp so a camera frame gets the odometry of its own instant.
 //
 // Distance is the integral of the wheel-based speed taken as piecewise linear between frames, i.e.
 // trapezoid integration at the samples and the exact integral of the linear interpolation between
@@ -93,6 +94,9 @@ class OdometryDecoder {
     std::vector<platform::TimeNs> t;
     std::vector<double> value;
     std::vector<double> integral;
+    // The integral is measured (a pulse counter), not integrated; value[i] is then the mean speed
+    // over (t[i-1], t[i]].
+    bool measured_integral = false;
   };
   struct Interpolated {
     double value = 0;
@@ -100,15 +104,20 @@ class OdometryDecoder {
   };
 
   OdometryDecoder() = default;
-  void push(Channel& channel, platform::TimeNs t_ns, double value);
+  void push(Channel& channel, platform::TimeNs t_ns, double value,
+            std::optional<double> measured = std::nullopt);
+  // Decodes a frame of `signal` into `channel`; false (and counted) when it carried no usable value.
+  bool add_to(Channel& channel, const recording::CanSignal& signal, const CanFrame& frame,
+              std::uint64_t& used);
   // Value and integral at t_ns, holding the last value past the end; nullopt before the first sample
   // or after the last by more than the stale timeout.
   std::optional<Interpolated> sample(const Channel& channel, platform::TimeNs t_ns) const;
   const StaleInterval* gap_at(const std::string& role, platform::TimeNs t_ns) const;
 
   OdometryOptions options_;
-  Channel speed_{"wheel_speed", {}, {}, {}};
-  Channel yaw_{"yaw_rate", {}, {}, {}};
+  Channel speed_{"wheel_speed", {}, {}, {}, false};
+  Channel yaw_{"yaw_rate", {}, {}, {}, false};
+  std::uint64_t last_count_ = 0;  // the pulse counter's last raw value
   recording::CanSignal speed_signal_;
   std::optional<recording::CanSignal> yaw_signal_;
   std::vector<StaleInterval> stale_;
