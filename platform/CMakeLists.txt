@@ -4,7 +4,8 @@ add_library(retrace_platform
   config.cpp
   geometry.cpp
   log.cpp
+  telemetry.cpp
   text.cpp
 )
 target_link_libraries(retrace_platform PUBLIC Eigen3::Eigen spdlog::spdlog fmt::fmt Threads::Threads
-  PRIVATE tomlplusplus::tomlplusplus)
+  PRIVATE tomlplusplus::tomlplusplus nlohmann_json::nlohmann_json)

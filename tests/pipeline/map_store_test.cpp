@@ -1,0 +1,317 @@
+#include "pipeline/map_store.h"
+
+#include <cmath>
+#include <fstream>
+#include <numeric>
+
+#include <gtest/gtest.h>
+#include <sqlite3.h>
+
+#include "platform/text.h"
+#include "tests/pipeline/map_store_fixture.h"
+#include "tests/support/test_support.h"
+
+namespace retrace::pipeline {
+namespace {
+
+using map_test::expect_same;
+using map_test::synthetic_keyframe;
+
+MapStore open_or_die(const std::string& path) {
+  auto store = MapStore::open(path);
+  if (!store) ADD_FAILURE() << store.message();
+  return std::move(store).value();
+}
+
+// Runs SQL on the file behind the map's back, as another program (or a damaged disk) would.
+void raw_sql(const std::string& path, const char* sql) {
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  char* message = nullptr;
+  const int rc = sqlite3_exec(db, sql, nullptr, nullptr, &message);
+  EXPECT_EQ(rc, SQLITE_OK) << (message != nullptr ? message : "");
+  sqlite3_free(message);
+  sqlite3_close(db);
+}
+
+TEST(MapStore, KeyframesSessionsAndLoopClosuresRoundTrip) {
+  const std::uint64_t seed = testing::test_seed(51);
+  testing::ScratchDir dir("map_roundtrip");
+  const std::string path = dir.file("map.db");
+  std::uint32_t session = 0;
+  LoopClosureEvent accepted;
+  LoopClosureEvent rejected;
+  {
+    MapStore store = open_or_die(path);
+    auto s = store.begin_session("shift 1", "cfg-abc", "north block", 1'700'000'000'000'000'000);
+    ASSERT_TRUE(s) << s.message();
+    session = *s;
+    for (std::uint64_t id = 0; id < 20; ++id) {
+      const auto k = synthetic_keyframe(seed, session, id);
+      ASSERT_TRUE(store.add_keyframe(k.record()));
+    }
+    accepted.query = {12, 12'000'000, 6.25, session};
+    accepted.match = {3, 3'000'000, 1.75, session};
+    accepted.score = 0.83;
+    accepted.direction = Direction::kOpposite;
+    accepted.accepted = true;
+    accepted.reason = "agrees with 3 neighbours";
+    platform::Pose pose;
+    pose.t = {1.5, -0.25, 0.125};
+    pose.q = Eigen::Quaterniond(Eigen::AngleAxisd(3.0, Eigen::Vector3d::UnitZ()));
+    accepted.relative_pose = pose;
+    rejected = accepted;
+    rejected.query.keyframe = 13;
+    rejected.direction = Direction::kSame;
+    rejected.accepted = false;
+    rejected.reason = "contradicts neighbour 12";
+    rejected.relative_pose.reset();
+    ASSERT_TRUE(store.add_loop_closure(accepted));
+    ASSERT_TRUE(store.add_loop_closure(rejected));
+  }
+  MapStore store = open_or_die(path);
+  for (std::uint64_t id = 0; id < 20; ++id) {
+    auto k = store.read_keyframe(session, id);
+    ASSERT_TRUE(k) << k.message();
+    ASSERT_TRUE(k->has_value()) << "keyframe " << id;
+    expect_same(**k, synthetic_keyframe(seed, session, id));
+  }
+  auto absent = store.read_keyframe(session, 20);
+  ASSERT_TRUE(absent);
+  EXPECT_FALSE(absent->has_value());
+
+  auto sessions = store.sessions();
+  ASSERT_TRUE(sessions) << sessions.message();
+  ASSERT_EQ(sessions->size(), 1u);
+  EXPECT_EQ((*sessions)[0].id, session);
+  EXPECT_EQ((*sessions)[0].name, "shift 1");
+  EXPECT_EQ((*sessions)[0].config_hash, "cfg-abc");
+  EXPECT_EQ((*sessions)[0].notes, "north block");
+  EXPECT_EQ((*sessions)[0].started_unix_ns, 1'700'000'000'000'000'000);
+  EXPECT_EQ((*sessions)[0].keyframes, 20u);
+  EXPECT_EQ((*sessions)[0].loop_closures, 2u);
+
+  auto closures = store.loop_closures(session);
+  ASSERT_TRUE(closures) << closures.message();
+  ASSERT_EQ(closures->size(), 2u);
+  const LoopClosureEvent& a = (*closures)[0];
+  EXPECT_EQ(a.query.keyframe, 12u);
+  EXPECT_EQ(a.query.t_ns, 12'000'000);
+  EXPECT_EQ(a.match.keyframe, 3u);
+  EXPECT_EQ(a.match.s_m, 1.75);
+  EXPECT_EQ(a.match.session, session);
+  EXPECT_EQ(a.score, 0.83);
+  EXPECT_EQ(a.direction, Direction::kOpposite);
+  EXPECT_TRUE(a.accepted);
+  EXPECT_EQ(a.reason, accepted.reason);
+  ASSERT_TRUE(a.relative_pose.has_value());
+  EXPECT_EQ(a.relative_pose->t, accepted.relative_pose->t);
+  EXPECT_EQ(a.relative_pose->q.coeffs(), accepted.relative_pose->q.coeffs());
+  const LoopClosureEvent& r = (*closures)[1];
+  EXPECT_EQ(r.query.keyframe, 13u);
+  EXPECT_EQ(r.direction, Direction::kSame);
+  EXPECT_FALSE(r.accepted);
+  EXPECT_EQ(r.reason, rejected.reason);
+  EXPECT_FALSE(r.relative_pose.has_value());
+
+  auto check = store.integrity_check();
+  ASSERT_TRUE(check);
+  EXPECT_EQ(*check, "ok");
+}
+
+TEST(MapStore, NewSessionIdsAreAboveEveryEarlierOneEvenAfterDeletion) {
+  testing::ScratchDir dir("map_sessions");
+  const std::string path = dir.file("map.db");
+  std::uint32_t last = 0;
+  {
+    MapStore store = open_or_die(path);
+    for (int i = 0; i < 3; ++i) {
+      auto s = store.begin_session("s" + std::to_string(i));
+      ASSERT_TRUE(s) << s.message();
+      EXPECT_GT(*s, last);
+      last = *s;
+    }
+  }
+  // A plain INTEGER PRIMARY KEY would hand the deleted id out again; the map must not.
+  raw_sql(path, fmt::format("DELETE FROM sessions WHERE id = {}", last).c_str());
+  MapStore store = open_or_die(path);
+  auto next = store.begin_session("after the deletion");
+  ASSERT_TRUE(next) << next.message();
+  EXPECT_GT(*next, last);
+  auto sessions = store.sessions();
+  ASSERT_TRUE(sessions);
+  ASSERT_EQ(sessions->size(), 3u);
+  for (std::size_t i = 1; i < sessions->size(); ++i) EXPECT_LT((*sessions)[i - 1].id, (*sessions)[i].id);
+}
+
+TEST(MapStore, RefusesAFileThatIsNotADatabaseNamingIt) {
+  testing::ScratchDir dir("map_garbage");
+  const std::string path = dir.file("garbage.db");
+  auto rng = testing::seeded_rng(52);
+  std::string bytes(8192, '\0');
+  for (char& c : bytes) c = static_cast<char>(rng());
+  testing::write_text(path, bytes);
+  auto store = MapStore::open(path);
+  ASSERT_FALSE(store);
+  EXPECT_NE(store.message().find(path), std::string::npos) << store.message();
+  EXPECT_NE(store.message().find("not a Retrace map"), std::string::npos) << store.message();
+  // Refusing must not have touched it.
+  EXPECT_EQ(platform::read_file(path).value_or(""), bytes);
+}
+
+TEST(MapStore, RefusesAnotherApplicationsSqliteFile) {
+  testing::ScratchDir dir("map_foreign");
+  const std::string path = dir.file("other.sqlite");
+  raw_sql(path, "CREATE TABLE photos (id INTEGER PRIMARY KEY, jpeg BLOB)");
+  auto store = MapStore::open(path);
+  ASSERT_FALSE(store);
+  EXPECT_NE(store.message().find(path), std::string::npos) << store.message();
+  EXPECT_NE(store.message().find("not a Retrace map"), std::string::npos) << store.message();
+}
+
+TEST(MapStore, RefusesANewerSchemaVersionNamingBoth) {
+  testing::ScratchDir dir("map_version");
+  const std::string path = dir.file("map.db");
+  { open_or_die(path); }
+  raw_sql(path, "UPDATE schema_version SET version = 7");
+  auto store = MapStore::open(path);
+  ASSERT_FALSE(store);
+  EXPECT_NE(store.message().find(path), std::string::npos) << store.message();
+  EXPECT_NE(store.message().find("schema version 7"), std::string::npos) << store.message();
+  EXPECT_NE(store.message().find(std::to_string(MapStore::kSchemaVersion)), std::string::npos) << store.message();
+}
+
+TEST(MapStore, AnEmptyFileBecomesAMapInWalMode) {
+  testing::ScratchDir dir("map_empty");
+  const std::string path = dir.file("map.db");
+  testing::write_text(path, "");
+  MapStore store = open_or_die(path);
+  ASSERT_TRUE(store.begin_session("first"));
+  EXPECT_TRUE(std::filesystem::exists(path + "-wal")) << "no write-ahead log beside " << path;
+}
+
+TEST(MapStore, RefusesADuplicateKeyframeNamingIt) {
+  testing::ScratchDir dir("map_duplicate");
+  MapStore store = open_or_die(dir.file("map.db"));
+  auto session = store.begin_session("s");
+  ASSERT_TRUE(session);
+  const auto k = synthetic_keyframe(53, *session, 5, 64, 4);
+  ASSERT_TRUE(store.add_keyframe(k.record()));
+  auto again = store.add_keyframe(k.record());
+  ASSERT_FALSE(again);
+  EXPECT_NE(again.message().find("keyframe 5 of session " + std::to_string(*session)), std::string::npos)
+      << again.message();
+  EXPECT_NE(again.message().find("UNIQUE"), std::string::npos) << again.message();
+  // A keyframe of a session that was never begun violates the foreign key.
+  auto orphan = synthetic_keyframe(53, *session + 100, 1, 64, 4);
+  EXPECT_FALSE(store.add_keyframe(orphan.record()));
+}
+
+TEST(MapStore, ABatchIsAcknowledgedOnlyByItsCommit) {
+  testing::ScratchDir dir("map_batch");
+  const std::string path = dir.file("map.db");
+  std::uint32_t session = 0;
+  {
+    MapStore store = open_or_die(path);
+    session = store.begin_session("s").value();
+    {
+      auto batch = store.begin_batch();
+      ASSERT_TRUE(batch) << batch.message();
+      EXPECT_FALSE(store.begin_batch()) << "a second batch while one is open";
+      for (std::uint64_t id = 0; id < 3; ++id) ASSERT_TRUE(store.add_keyframe(synthetic_keyframe(54, session, id).record()));
+    }  // destroyed uncommitted: rolled back
+    auto batch = store.begin_batch();
+    ASSERT_TRUE(batch) << batch.message();
+    for (std::uint64_t id = 10; id < 13; ++id) ASSERT_TRUE(store.add_keyframe(synthetic_keyframe(54, session, id).record()));
+    auto committed = batch->commit();
+    ASSERT_TRUE(committed) << committed.message();
+    EXPECT_FALSE(batch->commit()) << "committing twice";
+  }
+  MapStore store = open_or_die(path);
+  for (std::uint64_t id = 0; id < 3; ++id) EXPECT_FALSE(store.read_keyframe(session, id)->has_value()) << id;
+  for (std::uint64_t id = 10; id < 13; ++id) {
+    auto k = store.read_keyframe(session, id);
+    ASSERT_TRUE(k && k->has_value()) << id;
+    expect_same(**k, synthetic_keyframe(54, session, id));
+  }
+}
+
+std::vector<float> random_unit(std::mt19937_64& rng, int dimension) {
+  std::normal_distribution<float> n(0.0f, 1.0f);
+  std::vector<float> v(static_cast<std::size_t>(dimension));
+  for (float& x : v) x = n(rng);
+  const float norm = std::sqrt(std::inner_product(v.begin(), v.end(), v.begin(), 0.0f));
+  for (float& x : v) x /= norm;
+  return v;
+}
+
+TEST(MapStore, LoadedDatabaseSearchesExactlyLikeTheInMemoryOne) {
+  auto rng = testing::seeded_rng(55);
+  constexpr int kDim = 512;
+  testing::ScratchDir dir("map_load");
+  MapStore store = open_or_die(dir.file("map.db"));
+  KeyframeDatabase in_memory(kDim);
+  std::vector<std::vector<float>> descriptors;
+  std::vector<std::uint32_t> sessions;
+  std::vector<std::vector<float>> branches_written;
+  for (int s = 0; s < 3; ++s) {
+    const std::uint32_t session = store.begin_session("s" + std::to_string(s)).value();
+    sessions.push_back(session);
+    auto batch = store.begin_batch();
+    ASSERT_TRUE(batch);
+    for (std::uint64_t id = 0; id < 100; ++id) {
+      descriptors.push_back(random_unit(rng, kDim));
+      const KeyframeInfo info{id, session, 2.0 * static_cast<double>(id), static_cast<platform::TimeNs>(id) * 100};
+      in_memory.add(info, descriptors.back());
+      std::vector<std::int8_t> codes(kDim);
+      const float scale = quantise_int8(descriptors.back(), codes);
+      branches_written.push_back({static_cast<float>(id), static_cast<float>(session)});
+      ASSERT_TRUE(store.add_keyframe({info, codes, scale, branches_written.back(), {}}));
+    }
+    ASSERT_TRUE(batch->commit());
+  }
+  const std::uint32_t current = store.begin_session("now").value();
+
+  KeyframeDatabase loaded(kDim);
+  std::vector<std::vector<float>> branches;
+  auto summary = store.load_keyframes(loaded, {current}, &branches);
+  ASSERT_TRUE(summary) << summary.message();
+  EXPECT_EQ(summary->total, 300u);
+  ASSERT_EQ(loaded.size(), in_memory.size());
+  EXPECT_EQ(branches, branches_written);
+  for (std::uint32_t s : sessions) EXPECT_EQ(summary->keyframes_per_session.at(s), 100u);
+
+  for (int q = 0; q < 20; ++q) {
+    std::vector<float> query = descriptors[static_cast<std::size_t>(q * 13)];
+    std::normal_distribution<float> noise(0.0f, 0.01f);
+    for (float& x : query) x += noise(rng);
+    const SearchFilter filter{current, 0, 0};
+    const auto expected = in_memory.search(query, 5, filter);
+    const auto got = loaded.search(query, 5, filter);
+    ASSERT_EQ(got.size(), expected.size());
+    for (std::size_t i = 0; i < got.size(); ++i) {
+      EXPECT_EQ(got[i].row, expected[i].row) << "query " << q << " hit " << i;
+      EXPECT_EQ(got[i].distance_sq, expected[i].distance_sq) << "query " << q << " hit " << i;
+      EXPECT_EQ(loaded.info(got[i].row).id, in_memory.info(expected[i].row).id);
+      EXPECT_EQ(loaded.info(got[i].row).session, in_memory.info(expected[i].row).session);
+    }
+  }
+
+  // Only the sessions before the filter's.
+  KeyframeDatabase first_two(kDim);
+  auto partial = store.load_keyframes(first_two, {sessions[2]});
+  ASSERT_TRUE(partial);
+  EXPECT_EQ(partial->total, 200u);
+  EXPECT_EQ(partial->keyframes_per_session.count(sessions[2]), 0u);
+
+  // A database of another dimension is refused, naming the keyframe.
+  KeyframeDatabase wrong(256);
+  auto refused = store.load_keyframes(wrong, {});
+  ASSERT_FALSE(refused);
+  EXPECT_NE(refused.message().find("512-byte descriptor"), std::string::npos) << refused.message();
+  EXPECT_NE(refused.message().find("keyframe 0 of session " + std::to_string(sessions[0])), std::string::npos)
+      << refused.message();
+}
+
+}  // namespace
+}  // namespace retrace::pipeline
