@@ -17,6 +17,7 @@
 #include <unistd.h>
 
 #include "models/json_util.h"
+#include "models/quantisation.h"
 
 // Tensors are stored little-endian and copied without byte swapping.
 static_assert(std::endian::native == std::endian::little, "model files are read on little-endian hosts only");
@@ -429,7 +430,15 @@ platform::Result<ModelMetadata> metadata_from_strings(const std::map<std::string
     if (!parsed) return make_error("{}: metadata \"quantisation\": {}", label, parsed.message());
     if (!parsed->is_object())
       return make_error("{}: metadata \"quantisation\": expected a JSON object", label);
-    m.quantisation = *q;
+    if (parsed->empty()) {
+      m.quantisation = "{}";  // however it was spelt, an empty object means fp32
+    } else {
+      // An int8 model: every scale and zero point the network needs, checked here so a broken
+      // file is refused at load, naming the tensor.
+      auto params = quantisation_from_json(*q, m.network);
+      if (!params) return make_error("{}: metadata \"quantisation\": {}", label, params.message());
+      m.quantisation = *q;
+    }
   }
   if (const std::string* prov = field("provenance")) {
     auto parsed = provenance_from_json(*prov);
@@ -468,6 +477,10 @@ platform::Status check_tensors(const NetworkDescription& network, const std::vec
       return make_error("{}: tensor \"{}\": expected dtype F32 in an fp32 model, found {}", label, spec.name,
                         to_string(t.dtype));
     }
+    if (!require_f32 && t.dtype != int8_dtype(spec.name)) {
+      return make_error("{}: tensor \"{}\": expected dtype {} in an int8 model, found {}", label, spec.name,
+                        to_string(int8_dtype(spec.name)), to_string(t.dtype));
+    }
     by_name.erase(it);
   }
   if (!by_name.empty()) {
@@ -482,9 +495,8 @@ platform::Result<ParsedModel> parse_model(std::span<const std::byte> file, std::
   if (!header) return header.error();
   auto metadata = metadata_from_strings(header->metadata, label);
   if (!metadata) return metadata.error();
-  // An fp32 model has an empty quantisation object; the int8 layout will define its own checks.
-  const bool fp32 = metadata->quantisation == "{}";
-  if (auto s = check_tensors(metadata->network, header->tensors, fp32, label); !s) return s.error();
+  if (auto s = check_tensors(metadata->network, header->tensors, !metadata->is_int8(), label); !s)
+    return s.error();
   return ParsedModel{std::move(*header), std::move(*metadata)};
 }
 
@@ -558,17 +570,34 @@ std::span<const std::byte> ModelFile::data(const TensorEntry& entry) const {
   return storage_->bytes().subspan(parsed_.header.data_offset + entry.begin, entry.end - entry.begin);
 }
 
-platform::Result<std::vector<float>> ModelFile::read_f32(std::string_view name) const {
-  const TensorEntry* t = find(name);
-  if (t == nullptr) return make_error("{}: tensor \"{}\" missing", label_, name);
-  if (t->dtype != DType::f32) {
-    return make_error("{}: tensor \"{}\": expected dtype F32, found {}", label_, name, to_string(t->dtype));
+namespace {
+
+template <typename T>
+platform::Result<std::vector<T>> read_as(const ModelFile& model, std::string_view name, DType dtype) {
+  const TensorEntry* t = model.find(name);
+  if (t == nullptr) return make_error("{}: tensor \"{}\" missing", model.label(), name);
+  if (t->dtype != dtype) {
+    return make_error("{}: tensor \"{}\": expected dtype {}, found {}", model.label(), name, to_string(dtype),
+                      to_string(t->dtype));
   }
-  const std::span<const std::byte> bytes = data(*t);
-  std::vector<float> values(bytes.size() / sizeof(float));
-  if (!bytes.empty())
-    std::memcpy(values.data(), bytes.data(), bytes.size());  // memcpy: data may be unaligned
+  const std::span<const std::byte> bytes = model.data(*t);
+  std::vector<T> values(bytes.size() / sizeof(T));
+  if (!bytes.empty()) std::memcpy(values.data(), bytes.data(), bytes.size());  // data may be unaligned
   return values;
+}
+
+}  // namespace
+
+platform::Result<std::vector<float>> ModelFile::read_f32(std::string_view name) const {
+  return read_as<float>(*this, name, DType::f32);
+}
+
+platform::Result<std::vector<std::int8_t>> ModelFile::read_i8(std::string_view name) const {
+  return read_as<std::int8_t>(*this, name, DType::i8);
+}
+
+platform::Result<std::vector<std::int32_t>> ModelFile::read_i32(std::string_view name) const {
+  return read_as<std::int32_t>(*this, name, DType::i32);
 }
 
 // --- Writing --------------------------------------------------------------------------------
@@ -625,7 +654,7 @@ platform::Status write_model_file(const std::string& path, const ModelMetadata& 
   if (auto m = metadata_from_strings(strings, path); !m) return m.error();
   std::vector<TensorEntry> entries;
   for (const TensorData& t : tensors) entries.push_back({t.name, t.dtype, t.shape, 0, 0});
-  if (auto s = check_tensors(metadata.network, entries, metadata.quantisation == "{}", path); !s) return s;
+  if (auto s = check_tensors(metadata.network, entries, !metadata.is_int8(), path); !s) return s;
   auto image = serialise_safetensors(tensors, strings);
   if (!image) return make_error("{}: {}", path, image.message());
 

@@ -100,12 +100,15 @@ struct ModelMetadata {
   NetworkDescription network;
   Preprocessing preprocessing;
   std::optional<PoseScaling> pose_scaling;  // required for pose regressors, refused otherwise
-  // Placeholder for the int8 work: a JSON object, "{}" for an fp32 model. Kept verbatim.
+  // "{}" for an fp32 model; for an int8 model the scales and zero points as JSON
+  // (models/quantisation.h: to_json / quantisation_from_json), checked against the network at load.
   std::string quantisation = "{}";
   Provenance provenance;
   // Metadata keys this version does not interpret (e.g. "format": "pt" from torch's writer);
   // kept, and written back, so a round trip loses nothing.
   std::map<std::string, std::string> extra;
+
+  bool is_int8() const { return quantisation != "{}"; }
 };
 
 // Metadata as the header's string -> string map, and back. The parser checks the format version
@@ -115,8 +118,9 @@ std::map<std::string, std::string> metadata_to_strings(const ModelMetadata& meta
 platform::Result<ModelMetadata> metadata_from_strings(const std::map<std::string, std::string>& strings,
                                                       std::string_view label = "<memory>");
 
-// Checks that `tensors` are exactly the ones `network` requires, with exact shapes, and (for an
-// fp32 model, i.e. empty quantisation) all F32.
+// Checks that `tensors` are exactly the ones `network` requires, with exact shapes, and all F32
+// (`require_f32`, an fp32 model) or each of the dtype the int8 layout gives it (int8_dtype() in
+// models/quantisation.h: I8 weights, I32 biases, F32 centroids).
 platform::Status check_tensors(const NetworkDescription& network, const std::vector<TensorEntry>& tensors,
                                bool require_f32, std::string_view label = "<memory>");
 
@@ -153,6 +157,9 @@ class ModelFile {
   std::span<const std::byte> data(const TensorEntry& entry) const;
   // An F32 tensor copied into floats; the error names the tensor if absent or not F32.
   platform::Result<std::vector<float>> read_f32(std::string_view name) const;
+  // I8 / I32 tensors of an int8 model, copied out likewise.
+  platform::Result<std::vector<std::int8_t>> read_i8(std::string_view name) const;
+  platform::Result<std::vector<std::int32_t>> read_i32(std::string_view name) const;
 
  private:
   struct Storage;

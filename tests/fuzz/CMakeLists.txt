@@ -27,7 +27,19 @@ add_library(retrace_fuzz_model_loader STATIC
   ${PROJECT_SOURCE_DIR}/models/network.cpp
   ${PROJECT_SOURCE_DIR}/models/pose_scaling.cpp
   ${PROJECT_SOURCE_DIR}/models/model_file.cpp
+  ${PROJECT_SOURCE_DIR}/models/quantisation.cpp
 )
 target_compile_options(retrace_fuzz_model_loader PRIVATE -fsanitize=fuzzer-no-link,address,undefined)
 target_link_libraries(retrace_fuzz_model_loader PUBLIC retrace_platform Eigen3::Eigen nlohmann_json::nlohmann_json)
 retrace_fuzz_target(fuzz_model_header fuzz_model_header.cpp retrace_fuzz_model_loader)
+
+# CAN parsers of the vehicle drivers: DBC files and SLCAN messages (with the bit-field code).
+add_library(retrace_fuzz_can_parsers STATIC
+  ${PROJECT_SOURCE_DIR}/drivers/can/dbc/dbc.cpp
+  ${PROJECT_SOURCE_DIR}/drivers/can/bit_field.cpp
+  ${PROJECT_SOURCE_DIR}/drivers/can/slcan/slcan.cpp
+)
+target_compile_options(retrace_fuzz_can_parsers PRIVATE -fsanitize=fuzzer-no-link,address,undefined)
+target_link_libraries(retrace_fuzz_can_parsers PUBLIC retrace_platform)
+retrace_fuzz_target(fuzz_dbc fuzz_dbc.cpp retrace_fuzz_can_parsers)
+retrace_fuzz_target(fuzz_slcan fuzz_slcan.cpp retrace_fuzz_can_parsers)

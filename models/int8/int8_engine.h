@@ -1,0 +1,105 @@
+// The int8 reference engine: runs an int8 model file (models/quantisation.h, written by
+// `retrace quantize`) in portable C++. It defines the int8 results, as the fp32 reference defines
+// the fp32 ones: every convolution and dense layer accumulates exactly in int32 and is requantised
+// with gemmlowp's fixed-point rounding (models/int8/fixed_point.h); only NetVLAD's normalisations,
+// softmax and aggregation, and the dequantisation of a head's last layer, are fp32
+// (docs/quantization.md). Faster int8 engines must match it within 1 LSB per quantised element.
+//
+// Like the fp32 reference it allocates per call and is single-threaded: for tests, calibration
+// checks and offline tools. Thread safety: immutable after create(); the const methods may be
+// called from several threads at once (the InferenceEngine overrides too: they hold no scratch).
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "models/engine.h"
+#include "models/feature_map.h"
+#include "models/int8/fixed_point.h"
+#include "models/model_file.h"
+#include "models/network.h"
+#include "models/quantisation.h"
+#include "platform/result.h"
+
+namespace retrace::models::int8 {
+
+// A quantised activation: real value = q.scale * (data[i] - q.zero_point), CHW order.
+struct QTensor {
+  int channels = 0;
+  int height = 0;
+  int width = 0;
+  ActivationQuant q;
+  std::vector<std::int32_t> data;
+};
+// Quantised intermediates by the fp32 reference's names, for parity tests of faster engines.
+using QIntermediates = std::map<std::string, QTensor>;
+
+FeatureMap dequantize(const QTensor& t);
+QTensor quantize(const FeatureMap& m, const ActivationQuant& q);
+
+class Int8ReferenceEngine final : public InferenceEngine {
+ public:
+  // Reads the I8 / I32 / F32 tensors and the quantisation metadata of an int8 model file (which
+  // the loader already checked) and precomputes every layer's fixed-point multipliers.
+  static platform::Result<Int8ReferenceEngine> create(const ModelFile& model);
+
+  const NetworkDescription& network() const override { return network_; }
+  std::string describe() const override { return "int8-reference (portable C++, gemmlowp rounding)"; }
+
+  // As the fp32 reference's methods; `intermediates` receives the dequantised tensors under the
+  // same names, `quantised` the int8 tensors themselves.
+  platform::Result<std::vector<float>> encode(const FeatureMap& input) override { return encode(input, nullptr); }
+  platform::Result<std::vector<float>> encode(const FeatureMap& input, Intermediates* intermediates,
+                                              QIntermediates* quantised = nullptr) const;
+  // The branch vector is dequantised (each value is exactly scale * (q - zero_point)), so regress()
+  // re-quantises it losslessly.
+  platform::Result<std::vector<float>> branch_vector(const FeatureMap& input) override {
+    return branch_vector(input, nullptr);
+  }
+  platform::Result<std::vector<float>> branch_vector(const FeatureMap& input, Intermediates* intermediates,
+                                                     QIntermediates* quantised = nullptr) const;
+  platform::Result<std::array<float, 7>> regress(const std::vector<float>& branch_a,
+                                                 const std::vector<float>& branch_b) override {
+    return regress(branch_a, branch_b, nullptr);
+  }
+  platform::Result<std::array<float, 7>> regress(const std::vector<float>& branch_a,
+                                                 const std::vector<float>& branch_b,
+                                                 Intermediates* intermediates) const;
+
+  // One conv or dense layer ready to run: int32 weights (for the exact int32 product), biases,
+  // the fixed-point multipliers of each output channel.
+  struct Layer {
+    std::string name;
+    int out = 0;
+    int in = 0;                        // C*9 for a 3x3 conv, input features for a dense layer
+    std::vector<std::int32_t> weight;  // [out, in], row-major (OIHW flattened for convs)
+    std::vector<std::int32_t> bias;
+    std::vector<float> weight_scales;
+    ActivationQuant input;
+    bool requantised = true;  // false: the last layer, dequantised from int32 to fp32
+    ActivationQuant output;
+    Activation activation = Activation::none;
+    float negative_slope = 0.0F;
+    std::vector<QuantizedMultiplier> multiplier;           // per output channel
+    std::vector<QuantizedMultiplier> negative_multiplier;  // leaky ReLU: multiplier * slope
+  };
+
+ private:
+  Int8ReferenceEngine(NetworkDescription network, std::map<std::string, Layer> layers,
+                      QuantisationParams params, std::vector<float> centroids);
+  platform::Result<QTensor> run_backbone(const FeatureMap& input, Intermediates* intermediates,
+                                         QIntermediates* quantised) const;
+  std::vector<float> run_dense(QTensor x, std::string_view prefix, const std::vector<DenseLayer>& layers,
+                               Intermediates* intermediates) const;
+  const Layer& layer(const std::string& name) const { return layers_.at(name); }
+
+  NetworkDescription network_;
+  std::map<std::string, Layer> layers_;  // by weight tensor name without ".weight"
+  QuantisationParams params_;
+  std::vector<float> centroids_;  // NetVLAD only, [K, D]
+};
+
+}  // namespace retrace::models::int8

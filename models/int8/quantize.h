@@ -1,0 +1,103 @@
+// Post-training quantisation (docs/quantization.md): calibrate activation ranges by running the
+// fp32 reference over sample frames, then turn an fp32 model into an int8 model file: per-channel
+// symmetric I8 weights, I32 biases, and every scale and zero point in the "quantisation" metadata.
+// Offline code (allocates freely); nothing here throws.
+#pragma once
+
+#include <cstddef>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "models/feature_map.h"
+#include "models/model_file.h"
+#include "models/network.h"
+#include "models/quantisation.h"
+#include "models/reference/reference_engine.h"
+#include "platform/result.h"
+
+namespace retrace::models::int8 {
+
+enum class RangeMethod { minmax, percentile };
+
+struct CalibrationOptions {
+  RangeMethod method = RangeMethod::percentile;
+  // percentile: the range is [P_(100-p), P_p] of the tensor's values over all frames, so a few
+  // outliers do not stretch the scale. 100 is the same as minmax.
+  double percentile = 99.99;
+  // Values kept per tensor and frame for the percentile (an even stride over the tensor), so
+  // VGG16's 3.2 M-value conv1 maps cost 256 KB per frame instead of 12.8 MB.
+  std::size_t samples_per_frame = std::size_t{1} << 16;
+};
+
+struct TensorRange {
+  float min = 0.0F;
+  float max = 0.0F;
+};
+
+// Collects the ranges of the activations required_activations(network) names, from the fp32
+// reference's intermediates. Not thread-safe.
+class Calibrator {
+ public:
+  Calibrator(NetworkDescription network, CalibrationOptions options);
+
+  // One forward pass of the fp32 reference on `input` (encode, or branch_vector for a regressor).
+  platform::Status add_frame(const reference::ReferenceEngine& engine, const FeatureMap& input);
+  // Regressor only: the dense layers on a pair of branch vectors (add_frame's own are remembered:
+  // call add_pairs() after all frames to pair each with the next).
+  platform::Status add_pairs(const reference::ReferenceEngine& engine);
+  // The intermediates of one forward pass; add_frame() calls this.
+  void observe(const Intermediates& intermediates);
+
+  int frames() const { return frames_; }
+  // One range per required activation; fails naming a tensor never observed.
+  platform::Result<std::map<std::string, TensorRange>> ranges() const;
+
+ private:
+  struct Stats {
+    float min = 0.0F;
+    float max = 0.0F;
+    bool seen = false;
+    std::vector<float> samples;
+  };
+  void add_values(const std::string& name, std::span<const float> values);
+
+  NetworkDescription network_;
+  CalibrationOptions options_;
+  std::map<std::string, Stats> stats_;
+  std::vector<std::vector<float>> branches_;
+  int frames_ = 0;
+};
+
+// Activation parameters for a range, after the TFLite spec: the range is widened to contain 0
+// (so 0 is exact, for zero padding); post-ReLU tensors are U8 with scale max/255 and zero point 0,
+// others I8 with scale (max - min)/255 and the zero point that maps min to -128.
+ActivationQuant activation_params(TensorRange range, bool post_relu);
+
+// Per-output-channel symmetric weights: scale[o] = max|w_o| / 127 (1 for an all-zero channel),
+// q = round(w / scale) in [-127, 127]. `weights` is [out, rest] row-major.
+struct QuantisedWeights {
+  std::vector<std::int8_t> values;
+  std::vector<float> scales;
+};
+QuantisedWeights quantize_weights(std::span<const float> weights, int out_channels);
+// bias[o] / (input_scale * weight_scale[o]), rounded, saturated to int32.
+std::vector<std::int32_t> quantize_bias(std::span<const float> bias, float input_scale,
+                                        std::span<const float> weight_scales);
+
+struct QuantisedModel {
+  ModelMetadata metadata;
+  std::vector<TensorData> tensors;  // in expected_tensors() order
+};
+// The int8 model of fp32 `weights` (by tensor name) with `metadata` (of the fp32 model: network,
+// preprocessing, pose scaling and provenance are kept) and calibrated `ranges`.
+platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
+                                                const std::map<std::string, std::vector<float>>& weights,
+                                                const std::map<std::string, TensorRange>& ranges,
+                                                const CalibrationInfo& calibration);
+// The same from a loaded fp32 model file.
+platform::Result<QuantisedModel> quantize_model(const ModelFile& model,
+                                                const std::map<std::string, TensorRange>& ranges,
+                                                const CalibrationInfo& calibration);
+
+}  // namespace retrace::models::int8

@@ -1,0 +1,93 @@
+// The int8 layout of a model file: which tensors are quantised and how, and the "quantisation"
+// metadata JSON that holds every scale and zero point. The scheme is docs/quantization.md (after
+// the TFLite integer spec); this file is only its data structure, JSON form and checks, so the
+// model file loader can refuse a broken int8 file without knowing the engines.
+//
+//   weights      I8, symmetric (zero point 0, values in [-127, 127]), one scale per output channel
+//   biases       I32 with scale s_in * s_w[o] (implied, not stored)
+//   centroids    F32 (NetVLAD aggregation runs in fp32)
+//   activations  per tensor: U8 with zero point 0 after a ReLU, otherwise I8 asymmetric
+//
+// Nothing here throws.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "models/network.h"
+#include "platform/result.h"
+
+namespace retrace::models {
+
+enum class DType;  // model_file.h
+
+inline constexpr std::string_view kQuantisationScheme = "int8-per-channel-v1";
+
+// real = scale * (q - zero_point). U8 tensors have zero_point 0 and q in [0, 255]; I8 tensors
+// q in [-128, 127].
+struct ActivationQuant {
+  bool is_unsigned = false;  // U8 (post-ReLU) or I8
+  float scale = 1.0F;
+  int zero_point = 0;
+
+  int qmin() const { return is_unsigned ? 0 : -128; }
+  int qmax() const { return is_unsigned ? 255 : 127; }
+  bool operator==(const ActivationQuant&) const = default;
+};
+
+// How the activation ranges were found; recorded for provenance, not needed to run the model.
+struct CalibrationInfo {
+  std::string method = "minmax";  // "minmax" or "percentile"
+  double percentile = 100.0;
+  int frames = 0;
+  std::vector<std::string> sources;  // the calibration recordings
+
+  bool operator==(const CalibrationInfo&) const = default;
+};
+
+struct QuantisationParams {
+  std::map<std::string, ActivationQuant> activations;    // by activation name (below)
+  std::map<std::string, std::vector<float>> weights;     // weight tensor name -> per-channel scales
+  CalibrationInfo calibration;
+
+  bool operator==(const QuantisationParams&) const = default;
+};
+
+// An activation tensor the int8 network quantises, named as the fp32 reference's intermediates
+// ("input", "backbone.conv1_1", ..., "netvlad.input", "netvlad.vlad", "fc.fc1", "regressor.fc1").
+// Pooled tensors keep the scale of their input and have no entry of their own; the last layer of
+// a head is dequantised straight from its int32 accumulators and has none either.
+struct ActivationSpec {
+  std::string name;
+  bool post_relu = false;  // then the tensor must be U8 with zero point 0
+};
+std::vector<ActivationSpec> required_activations(const NetworkDescription& network);
+
+// One layer computed in int8: its weight and bias tensors, the activation it reads (whose scale
+// makes the bias scale s_in * s_w) and the one it writes ("" for the dequantised last layer).
+struct QuantisedLayer {
+  std::string weight;
+  std::string bias;
+  std::string input;
+  std::string output;
+  int out_channels = 0;
+};
+std::vector<QuantisedLayer> quantised_layers(const NetworkDescription& network);
+
+// The dtype each tensor of expected_tensors() has in an int8 model file.
+DType int8_dtype(std::string_view tensor_name);
+
+// Every activation and weight the network needs is present with sane values (finite positive
+// scales, the right number of channel scales, zero points in range, post-ReLU tensors U8 with
+// zero point 0) and nothing else; the error names the tensor and what was expected.
+platform::Status validate(const QuantisationParams& params, const NetworkDescription& network);
+
+std::string to_json(const QuantisationParams& params);
+// Strict (unknown fields refused), then validate() against `network`.
+platform::Result<QuantisationParams> quantisation_from_json(std::string_view json,
+                                                            const NetworkDescription& network);
+
+}  // namespace retrace::models
