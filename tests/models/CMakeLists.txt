@@ -2,3 +2,13 @@ retrace_test(models_test
   SOURCES network_test.cpp model_file_test.cpp pose_scaling_test.cpp reference_ops_test.cpp
           reference_engine_test.cpp
   LIBS retrace_models opencv_core)
+if(RETRACE_DNNL_ENABLED)
+  retrace_test(onednn_fp32_engine_test SOURCES onednn_fp32_engine_test.cpp LIBS retrace_models)
+endif()
+# The int8 path (docs/quantization.md): fixed point, quantisation, the int8 reference, broken files.
+retrace_test(int8_test SOURCES int8_test.cpp LIBS retrace_models opencv_core nlohmann_json::nlohmann_json)
+retrace_test(quantize_command_test SOURCES quantize_command_test.cpp
+  LIBS retrace_models nlohmann_json::nlohmann_json FOREST_SMALL)
+if(RETRACE_ONNX_ENABLED AND TARGET opencv_dnn)
+  retrace_test(onnx_model_test SOURCES onnx_model_test.cpp LIBS retrace_models_onnx onnx_proto protobuf::libprotobuf opencv_dnn)
+endif()

@@ -1,0 +1,256 @@
+// `retrace bench encode`: the full encode of one network (VGG16-NetVLAD at 224x224 by default,
+// batch 1) by every engine and peer present in this build, in one process, on the same seeded
+// random weights and input, for each thread count: median and p99 over the iterations after
+// warm-up, and ratios to the int8 engine (or the fastest subject when there is none) and to the
+// bare oneDNN int8 floor. Preprocessing (camera image -> float CHW) is timed on its own. For a
+// pose regressor, "branch" is one image's branch vector and "both" two branches plus the head.
+//
+// Peers: OpenCV DNN on this network exported to ONNX (models/onnx), the oneDNN int8 floor. The
+// libtorch peer is not in this program: `retrace` is the vehicle binary and never links libtorch.
+#include <omp.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <random>
+
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+
+#include "models/engine.h"
+#include "models/preprocess.h"
+#include "models/random_model.h"
+#include "platform/log.h"
+#include "tools/bench/bench_command.h"
+#if RETRACE_ONNX_ENABLED
+#include <opencv2/dnn.hpp>
+
+#include "models/onnx/onnx_model.h"
+#endif
+#if RETRACE_DNNL_ENABLED
+#include "tools/bench/onednn_int8_floor.h"
+#endif
+
+namespace retrace::tools {
+namespace {
+
+using platform::make_error;
+
+struct EncodeOptions {
+  std::string network = "netvlad:vgg16";
+  std::vector<int> threads = {1, 2};
+  int iterations = 50;
+  int warmup = 5;
+  int reference_iterations = 5;  // the fp32 reference takes seconds per frame at 224x224
+  std::string json;
+};
+
+struct Timing {
+  std::string subject;
+  std::string part;  // encode, branch, both, preprocess, backbone, projection
+  std::string detail;
+  int threads = 0;
+  int iterations = 0;
+  double median_ms = 0.0;
+  double p99_ms = 0.0;
+};
+
+Timing measure(const std::function<bool()>& step, int warmup, int iterations) {
+  Timing t;
+  for (int i = 0; i < warmup; ++i) step();
+  std::vector<double> ms;
+  for (int i = 0; i < iterations; ++i) {
+    const auto start = std::chrono::steady_clock::now();
+    if (!step()) break;
+    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count());
+  }
+  t.iterations = static_cast<int>(ms.size());
+  if (ms.empty()) return t;
+  std::sort(ms.begin(), ms.end());
+  t.median_ms = ms[ms.size() / 2];
+  t.p99_ms = ms[std::min(ms.size() - 1, static_cast<std::size_t>(0.99 * static_cast<double>(ms.size())))];
+  return t;
+}
+
+models::FeatureMap random_input(std::mt19937_64& rng, const models::BackboneSpec& bb) {
+  models::FeatureMap m(bb.input_channels, bb.input_height, bb.input_width);
+  std::normal_distribution<float> normal(0.0F, 1.0F);
+  for (float& v : m.data) v = normal(rng);
+  return m;
+}
+
+platform::Status run_encode(const EncodeOptions& o) {
+  auto network = models::network_preset(o.network);
+  if (!network) return network.error();
+  const bool pose = network->head_kind == models::HeadKind::pose_regressor;
+  const std::string dir = (std::filesystem::temp_directory_path() / fmt::format("retrace-bench-{}", ::getpid())).string();
+  std::filesystem::create_directories(dir);
+  const std::string model_path = dir + "/model.safetensors";
+  if (auto s = models::write_random_model(model_path, *network, {1, true}); !s) return s;
+  auto model = models::ModelFile::open(model_path);
+  if (!model) return model.error();
+  std::mt19937_64 rng(1);
+  const models::FeatureMap a = random_input(rng, network->backbone);
+  const models::FeatureMap b = random_input(rng, network->backbone);
+  std::vector<Timing> results;
+
+  // Preprocessing of a 640x480 camera image, on its own (the same for every engine).
+  cv::Mat image(480, 640, CV_8UC3);
+  cv::randu(image, 0, 255);
+  Timing pre = measure([&] { return static_cast<bool>(models::preprocess(image, model->metadata().preprocessing)); },
+                       o.warmup, o.iterations);
+  pre.subject = "preprocess (640x480 BGR)";
+  pre.part = "preprocess";
+  pre.threads = 1;
+  results.push_back(pre);
+
+#if RETRACE_ONNX_ENABLED
+  std::map<std::string, std::vector<float>> weights;
+  for (const auto& spec : models::expected_tensors(*network)) weights[spec.name] = *model->read_f32(spec.name);
+#endif
+
+  for (const int threads : o.threads) {
+    omp_set_num_threads(threads);
+    cv::setNumThreads(threads);
+    const auto add = [&](Timing t, std::string subject, std::string part, std::string detail) {
+      t.subject = std::move(subject);
+      t.part = std::move(part);
+      t.detail = std::move(detail);
+      t.threads = threads;
+      platform::logger("bench")->info("encode: {} {} ({} threads): median {:.2f} ms", t.subject, t.part, threads, t.median_ms);
+      results.push_back(std::move(t));
+    };
+    for (const std::string& kind : models::engine_kinds()) {
+      if (kind == "auto") continue;
+      auto engine = models::make_engine(*model, {kind, threads});
+      if (!engine) {
+        fmt::print("bench encode: engine {} not measured: {}\n", kind, engine.message());
+        continue;
+      }
+      models::InferenceEngine& e = **engine;
+      const int n = kind == "reference" ? o.reference_iterations : o.iterations;
+      const int warm = kind == "reference" ? 1 : o.warmup;
+      if (!pose) {
+        add(measure([&] { return static_cast<bool>(e.encode(a)); }, warm, n), kind, "encode", e.describe());
+        continue;
+      }
+      add(measure([&] { return static_cast<bool>(e.branch_vector(a)); }, warm, n), kind, "branch", e.describe());
+      add(measure(
+              [&] {
+                auto va = e.branch_vector(a);
+                auto vb = e.branch_vector(b);
+                return va && vb && e.regress(*va, *vb);
+              },
+              warm, n),
+          kind, "both", e.describe());
+    }
+#if RETRACE_ONNX_ENABLED
+    const auto opencv = [&](models::onnx::PosePart part, const std::string& label) -> platform::Status {
+      auto bytes = models::onnx::export_onnx(model->metadata(), weights, {part});
+      if (!bytes) return bytes.error();
+      cv::dnn::Net net = cv::dnn::readNetFromONNX(bytes->data(), bytes->size());
+      const int dims[] = {1, a.channels, a.height, a.width};
+      const cv::Mat ba(4, dims, CV_32F, const_cast<float*>(a.data.data()));
+      const cv::Mat bb(4, dims, CV_32F, const_cast<float*>(b.data.data()));
+      add(measure(
+              [&] {
+                if (!pose) net.setInput(ba, "input");
+                if (pose && part == models::onnx::PosePart::branch) net.setInput(ba, "image");
+                if (pose && part == models::onnx::PosePart::both) {
+                  net.setInput(ba, "image_a");
+                  net.setInput(bb, "image_b");
+                }
+                return !net.forward().empty();
+              },
+              o.warmup, o.iterations),
+          "opencv-dnn-fp32 (onnx)", label, "OpenCV " CV_VERSION " DNN, OpenCV backend, CPU");
+      return {};
+    };
+    if (auto s = pose ? opencv(models::onnx::PosePart::branch, "branch") : opencv({}, "encode"); !s) return s;
+    if (pose) {
+      if (auto s = opencv(models::onnx::PosePart::both, "both"); !s) return s;
+    }
+#endif
+#if RETRACE_DNNL_ENABLED
+    auto floor = tools::bench::make_int8_floor(*network);
+    if (!floor) return floor.error();
+    tools::bench::Int8Floor& f = **floor;
+    add(measure([&] { f.run_backbone(); f.run_projection(); return true; }, o.warmup, o.iterations),
+        "onednn-int8-floor", pose ? "branch" : "encode", f.describe());
+#endif
+  }
+  std::filesystem::remove_all(dir);
+
+  // Ratios per thread count and part: to the fastest int8 engine (else the fastest subject), and
+  // to the floor.
+  fmt::print("\nretrace bench encode --network {} ({} iterations after {} warm-up; the fp32 reference {} after 1)\n",
+             o.network, o.iterations, o.warmup, o.reference_iterations);
+  fmt::print("{:<26} {:>8} {:>3} {:>10} {:>10} {:>5} {:>9} {:>9}\n", "subject", "part", "thr", "median ms",
+             "p99 ms", "n", "x base", "x floor");
+  nlohmann::json j = {{"network", o.network}, {"iterations", o.iterations}, {"warmup", o.warmup},
+                      {"reference_iterations", o.reference_iterations}, {"results", nlohmann::json::array()}};
+  for (const Timing& t : results) {
+    const Timing* base = nullptr;
+    const Timing* floor = nullptr;
+    for (const Timing& u : results) {
+      if (u.threads != t.threads || u.iterations == 0) continue;
+      const bool same_part = u.part == t.part || (u.subject == "onednn-int8-floor" && t.part == "both");
+      if (u.subject == "onednn-int8-floor" && same_part) floor = &u;
+      if (u.part != t.part || u.subject == "onednn-int8-floor") continue;
+      const bool u_int8 = u.subject.starts_with("int8");
+      const bool base_int8 = base != nullptr && base->subject.starts_with("int8");
+      if (base == nullptr || (u_int8 && !base_int8) || (u_int8 == base_int8 && u.median_ms < base->median_ms)) base = &u;
+    }
+    const std::string x_base = base != nullptr && t.part != "preprocess" ? fmt::format("{:.2f}", t.median_ms / base->median_ms) : "-";
+    const std::string x_floor = floor != nullptr && t.part != "preprocess" ? fmt::format("{:.2f}", t.median_ms / floor->median_ms) : "-";
+    fmt::print("{:<26} {:>8} {:>3} {:>10.2f} {:>10.2f} {:>5} {:>9} {:>9}\n", t.subject, t.part, t.threads, t.median_ms,
+               t.p99_ms, t.iterations, x_base, x_floor);
+    j["results"].push_back({{"subject", t.subject}, {"part", t.part}, {"threads", t.threads}, {"detail", t.detail},
+                            {"iterations", t.iterations}, {"median_ms", t.median_ms}, {"p99_ms", t.p99_ms},
+                            {"base", base != nullptr ? base->subject : ""}, {"ratio_to_base", x_base},
+                            {"ratio_to_floor", x_floor}});
+  }
+  fmt::print("\nkernels:\n");
+  for (const Timing& t : results) {
+    if (!t.detail.empty() && t.threads == o.threads.front()) fmt::print("  {} {}: {}\n", t.subject, t.part, t.detail);
+  }
+  if (!o.json.empty()) {
+    std::ofstream out(o.json);
+    out << j.dump(2) << "\n";
+    if (!out) return make_error("{}: cannot write", o.json);
+  }
+  return {};
+}
+
+}  // namespace
+
+void add_bench_encode_command(CLI::App& bench, int& exit_code) {
+  auto options = std::make_shared<EncodeOptions>();
+  auto* cmd = bench.add_subcommand("encode",
+                                   "Full encode (or pose branch / pair) latency of every engine and peer, "
+                                   "with ratios to the int8 engine and the bare oneDNN int8 floor");
+  cmd->add_option("--network", options->network, "network preset, e.g. netvlad:vgg16, pose_regressor:vgg16")
+      ->capture_default_str();
+  cmd->add_option("--threads", options->threads, "thread counts to measure, e.g. 1,2")->delimiter(',')
+      ->capture_default_str();
+  cmd->add_option("--iterations", options->iterations, "timed iterations per subject (>= 50 for the table)")
+      ->check(CLI::PositiveNumber)->capture_default_str();
+  cmd->add_option("--warmup", options->warmup, "untimed iterations first")->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  cmd->add_option("--reference-iterations", options->reference_iterations,
+                  "timed iterations of the slow fp32 reference (stated in the output)")
+      ->check(CLI::PositiveNumber)->capture_default_str();
+  cmd->add_option("--json", options->json, "also write the results as JSON");
+  cmd->callback([options, &exit_code] {
+    if (auto s = run_encode(*options); !s) {
+      fmt::print(stderr, "retrace bench encode: {}\n", s.message());
+      exit_code = 1;
+    }
+  });
+}
+
+}  // namespace retrace::tools
