@@ -10,6 +10,8 @@
 #include <nlohmann/json.hpp>
 
 #include "platform/log.h"
+#include "tools/eval/eval_commands.h"
+#include "tools/eval/eval_output.h"
 #include "tools/eval/place_eval.h"
 #include "tools/retrace/commands.h"
 #include "tools/retrace/script_path.h"
@@ -27,12 +29,13 @@ struct ModelResult {
 platform::Status write_outputs(const std::string& out, const eval::PlaceEvalOptions& options,
                                bool same_recording, const std::string& db, const std::string& query,
                                std::size_t n_db, std::size_t n_query,
-                               const std::vector<ModelResult>& results) {
+                               const std::vector<ModelResult>& results, const std::string& command) {
   std::error_code ec;
   std::filesystem::create_directories(out, ec);
   if (ec) return platform::make_error("{}: cannot create folder: {}", out, ec.message());
 
   nlohmann::json j;
+  j["command"] = command;  // `retrace report` shows it
   j["database"] = {{"recording", db}, {"samples", n_db}};
   j["query"] = {{"recording", query}, {"samples", n_query}};
   j["options"] = {{"positive_radius_m", options.positive_radius_m},
@@ -92,6 +95,9 @@ void add_eval_command(CLI::App& app, int& exit_code) {
   auto args = std::make_shared<Args>();
   auto* eval_cmd = app.add_subcommand("eval", "Evaluate models on recordings with ground truth");
   eval_cmd->require_subcommand(1);
+  add_eval_pose_command(*eval_cmd, exit_code);
+  add_eval_loop_command(*eval_cmd, exit_code);
+  add_eval_drift_command(*eval_cmd, exit_code);
   auto* cmd =
       eval_cmd->add_subcommand("place", "Place recognition: recall@K and PR curves, forward/backward/all");
   cmd->add_option("--db", args->db, "Database recording (with groundtruth.tum)")->required();
@@ -171,7 +177,16 @@ void add_eval_command(CLI::App& app, int& exit_code) {
       }
     }
     if (auto status = write_outputs(args->out, options, same_recording, args->db, args->query,
-                                    db_samples->size(), query_samples->size(), results);
+                                    db_samples->size(), query_samples->size(), results, [&] {
+                                      std::vector<std::string> words = {"retrace", "eval", "place", "--db", args->db,
+                                                                        "--query", args->query};
+                                      for (const auto& m : args->models) words.insert(words.end(), {"--model", m});
+                                      words.insert(words.end(),
+                                                   {"--positive-radius-m", fmt::format("{}", options.positive_radius_m),
+                                                    "--heading-tol-deg", fmt::format("{}", options.heading_tol_deg),
+                                                    "--every", std::to_string(options.every), "--out", args->out});
+                                      return eval::command_line(words);
+                                    }());
         !status) {
       return fail(status.message());
     }

@@ -1,6 +1,7 @@
 # Training (libtorch). A separate binary, retrace-train, so the vehicle binary never links libtorch.
-add_library(retrace_train_lib torch_network.cpp dataset.cpp trainer.cpp)
-target_link_libraries(retrace_train_lib PUBLIC retrace_models retrace_platform torch
+# dataset.cpp is built once, torch-free, as retrace_mined_dataset (tools/eval/CMakeLists.txt).
+add_library(retrace_train_lib torch_network.cpp trainer.cpp)
+target_link_libraries(retrace_train_lib PUBLIC retrace_models retrace_mined_dataset retrace_platform torch
   PRIVATE nlohmann_json::nlohmann_json opencv_imgcodecs)
 execute_process(COMMAND git rev-parse --short HEAD WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}
   OUTPUT_VARIABLE RETRACE_GIT_COMMIT OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)

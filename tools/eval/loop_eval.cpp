@@ -1,0 +1,312 @@
+// Event-log parsing and loop-closure scoring of `retrace eval loop`; see loop_eval.h.
+#include "tools/eval/loop_eval.h"
+
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <utility>
+
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+
+#include "platform/text.h"
+#include "tools/eval/place_eval.h"
+
+namespace retrace::tools::eval {
+
+namespace {
+
+using nlohmann::json;
+using platform::make_error;
+
+// "<source>:<line>: field '<name>': expected <what>"
+platform::Error field_error(const std::string& source, int line, std::string_view name, std::string_view what) {
+  return make_error("{}:{}: field '{}': expected {}", source, line, name, what);
+}
+
+platform::Result<double> number(const json& object, const char* name, const std::string& source, int line) {
+  if (!object.contains(name) || !object[name].is_number()) return field_error(source, line, name, "a number");
+  return object[name].get<double>();
+}
+
+platform::Result<pipeline::KeyframeRef> keyframe_ref(const json& object, const std::string& prefix,
+                                                     const std::string& source, int line) {
+  const json* o = prefix.empty() ? &object : nullptr;
+  if (!prefix.empty()) {
+    if (!object.contains(prefix) || !object[prefix].is_object()) return field_error(source, line, prefix, "an object");
+    o = &object[prefix];
+  }
+  const std::string dot = prefix.empty() ? "" : prefix + ".";
+  pipeline::KeyframeRef ref;
+  for (const char* name : {"keyframe", "t_ns"}) {
+    if (!o->contains(name) || !(*o)[name].is_number_integer() || (*o)[name].get<std::int64_t>() < 0) {
+      return field_error(source, line, dot + name, "an integer >= 0");
+    }
+  }
+  ref.keyframe = (*o)["keyframe"].get<std::uint64_t>();
+  ref.t_ns = (*o)["t_ns"].get<platform::TimeNs>();
+  if (o->contains("s_m")) {
+    if (!(*o)["s_m"].is_number()) return field_error(source, line, dot + "s_m", "a number");
+    ref.s_m = (*o)["s_m"].get<double>();
+  }
+  if (o->contains("session")) {
+    if (!(*o)["session"].is_number_unsigned()) return field_error(source, line, dot + "session", "an integer >= 0");
+    ref.session = (*o)["session"].get<std::uint32_t>();
+  }
+  return ref;
+}
+
+platform::Result<platform::Pose> relative_pose(const json& value, const std::string& source, int line) {
+  auto numbers = [&](const char* name, std::size_t n) -> platform::Result<std::vector<double>> {
+    if (!value.contains(name) || !value[name].is_array() || value[name].size() != n) {
+      return field_error(source, line, std::string("relative_pose.") + name, fmt::format("{} numbers", n));
+    }
+    std::vector<double> out;
+    for (const json& x : value[name]) {
+      if (!x.is_number()) {
+        return field_error(source, line, std::string("relative_pose.") + name, fmt::format("{} numbers", n));
+      }
+      out.push_back(x.get<double>());
+    }
+    return out;
+  };
+  if (!value.is_object()) return field_error(source, line, "relative_pose", "an object or null");
+  auto t = numbers("t", 3);
+  if (!t) return t.error();
+  auto q = numbers("q", 4);
+  if (!q) return q.error();
+  const Eigen::Quaterniond quaternion((*q)[0], (*q)[1], (*q)[2], (*q)[3]);  // w, x, y, z
+  if (!(quaternion.norm() > 1e-9)) return field_error(source, line, "relative_pose.q", "a non-zero quaternion");
+  platform::Pose pose;
+  pose.t = Eigen::Vector3d((*t)[0], (*t)[1], (*t)[2]);
+  pose.q = quaternion.normalized();
+  return pose;
+}
+
+platform::Result<pipeline::LoopClosureEvent> loop_closure(const json& j, const std::string& source, int line) {
+  pipeline::LoopClosureEvent e;
+  auto query = keyframe_ref(j, "query", source, line);
+  if (!query) return query.error();
+  auto match = keyframe_ref(j, "match", source, line);
+  if (!match) return match.error();
+  e.query = *query;
+  e.match = *match;
+  auto score = number(j, "score", source, line);
+  if (!score) return score.error();
+  e.score = *score;
+  const std::string direction = j.contains("direction") && j["direction"].is_string() ? j["direction"].get<std::string>() : "";
+  if (direction == "same") {
+    e.direction = pipeline::Direction::kSame;
+  } else if (direction == "opposite") {
+    e.direction = pipeline::Direction::kOpposite;
+  } else if (direction == "unknown") {
+    e.direction = pipeline::Direction::kUnknown;
+  } else {
+    return field_error(source, line, "direction", "\"same\", \"opposite\" or \"unknown\"");
+  }
+  if (!j.contains("accepted") || !j["accepted"].is_boolean()) return field_error(source, line, "accepted", "true or false");
+  e.accepted = j["accepted"].get<bool>();
+  if (j.contains("reason") && j["reason"].is_string()) e.reason = j["reason"].get<std::string>();
+  if (j.contains("relative_pose") && !j["relative_pose"].is_null()) {
+    auto pose = relative_pose(j["relative_pose"], source, line);
+    if (!pose) return pose.error();
+    e.relative_pose = *pose;
+  }
+  return e;
+}
+
+// Keyframes are told apart by session and time (ids restart per session).
+using KeyframeKey = std::pair<std::uint32_t, platform::TimeNs>;
+KeyframeKey key(const pipeline::KeyframeRef& k) { return {k.session, k.t_ns}; }
+
+}  // namespace
+
+platform::Result<EventLog> parse_event_log(std::string_view text, const std::string& source) {
+  EventLog log;
+  platform::LineReader lines(text);
+  std::string_view line;
+  while (lines.next(line)) {
+    if (platform::trim(line).empty()) continue;
+    const int n = static_cast<int>(lines.line_number());
+    const json j = json::parse(line, nullptr, /*allow_exceptions=*/false);
+    if (j.is_discarded() || !j.is_object()) return make_error("{}:{}: not a JSON object", source, n);
+    if (!j.contains("type") || !j["type"].is_string()) return field_error(source, n, "type", "a string");
+    const std::string type = j["type"].get<std::string>();
+    if (type == "keyframe") {
+      auto ref = keyframe_ref(j, "", source, n);
+      if (!ref) return ref.error();
+      log.keyframes.push_back(*ref);
+    } else if (type == "loop_closure") {
+      auto e = loop_closure(j, source, n);
+      if (!e) return e.error();
+      log.loop_closures.push_back(std::move(*e));
+      log.loop_closure_lines.push_back(n);
+    }
+  }
+  return log;
+}
+
+platform::Result<Replay> open_replay(const std::string& events_path, const std::string& recording_path) {
+  auto recording = drivers::recording::Recording::open(recording_path);
+  if (!recording) return recording.error();
+  if (!recording->has_groundtruth()) return make_error("{}: no groundtruth.tum to score against", recording_path);
+  auto text = platform::read_file(events_path);
+  if (!text) return make_error("{}: cannot open", events_path);
+  auto events = parse_event_log(*text, events_path);
+  if (!events) return events.error();
+  return Replay{std::move(*recording), std::move(*events)};
+}
+
+std::string describe(const LoopEvalOptions& o) {
+  return fmt::format(
+      "eval loop: a match is valid when the ground-truth camera centres are within {} m, and for the "
+      "opposite direction the headings differ by more than 90 deg (by at most 90 deg for the same "
+      "direction); recall counts the query keyframes with a valid match among keyframes at least {} s "
+      "earlier",
+      o.radius_m, o.min_separation_s);
+}
+
+std::string_view to_string(Outcome outcome) {
+  switch (outcome) {
+    case Outcome::kNoMatch:
+      return "no_match";
+    case Outcome::kSingleValid:
+      return "single_valid";
+    case Outcome::kMultipleValid:
+      return "multiple_valid";
+    case Outcome::kValidWithFalsePositives:
+      return "valid_with_false_positives";
+    case Outcome::kInvalid:
+      return "invalid";
+  }
+  return "?";
+}
+
+Outcome classify(int valid, int invalid) {
+  if (valid == 0) return invalid == 0 ? Outcome::kNoMatch : Outcome::kInvalid;
+  if (invalid > 0) return Outcome::kValidWithFalsePositives;
+  return valid == 1 ? Outcome::kSingleValid : Outcome::kMultipleValid;
+}
+
+platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platform::Trajectory& truth,
+                                                const LoopEvalOptions& options) {
+  if (truth.empty()) return make_error("no ground truth to score against");
+  auto pose_at = [&](const pipeline::KeyframeRef& k, std::string_view what) -> platform::Result<platform::Pose> {
+    auto pose = truth.at(k.t_ns);
+    if (!pose) {
+      return make_error("{} keyframe {} (t_ns {}): outside the ground truth: {}", what, k.keyframe, k.t_ns,
+                        pose.message());
+    }
+    return *pose;
+  };
+
+  // Every keyframe the log knows of, by key, with its ground-truth pose.
+  std::map<KeyframeKey, std::pair<pipeline::KeyframeRef, platform::Pose>> keyframes;
+  auto add_keyframe = [&](const pipeline::KeyframeRef& k, std::string_view what) -> platform::Status {
+    if (keyframes.count(key(k)) != 0) return {};
+    auto pose = pose_at(k, what);
+    if (!pose) return pose.error();
+    keyframes.emplace(key(k), std::make_pair(k, *pose));
+    return {};
+  };
+  for (const auto& k : log.keyframes) {
+    if (auto s = add_keyframe(k, "keyframe event"); !s) return s.error();
+  }
+  std::vector<KeyframeKey> query_keys;
+  for (const auto& [k, value] : keyframes) query_keys.push_back(k);
+  for (const auto& e : log.loop_closures) {
+    if (auto s = add_keyframe(e.query, "query"); !s) return s.error();
+    if (auto s = add_keyframe(e.match, "match"); !s) return s.error();
+    if (log.keyframes.empty()) query_keys.push_back(key(e.query));
+  }
+  std::sort(query_keys.begin(), query_keys.end(),
+            [](const KeyframeKey& a, const KeyframeKey& b) { return std::tie(a.second, a.first) < std::tie(b.second, b.first); });
+  query_keys.erase(std::unique(query_keys.begin(), query_keys.end()), query_keys.end());
+
+  const double radius2 = options.radius_m * options.radius_m;
+  auto geometry = [&](const platform::Pose& a, const platform::Pose& b) {
+    return std::make_pair((a.t - b.t).squaredNorm(), heading_difference(a, b));
+  };
+
+  LoopEvaluation out;
+  out.before.stage = "before";
+  out.after.stage = "after";
+  for (const auto& e : log.loop_closures) {
+    const platform::Pose& q = keyframes.at(key(e.query)).second;
+    const platform::Pose& m = keyframes.at(key(e.match)).second;
+    const auto [d2, heading] = geometry(q, m);
+    ScoredCandidate c;
+    c.distance_m = std::sqrt(d2);
+    c.heading_deg = heading * 180.0 / M_PI;
+    const bool truth_opposite = heading > M_PI / 2;
+    c.opposite = e.direction == pipeline::Direction::kUnknown ? truth_opposite
+                                                               : e.direction == pipeline::Direction::kOpposite;
+    c.valid = d2 < radius2 && c.opposite == truth_opposite;
+    out.candidates.push_back(c);
+  }
+
+  // Per query: counts of valid/invalid candidates per stage and direction.
+  struct Counts {
+    int valid[2][2] = {{0, 0}, {0, 0}};    // [stage][opposite]
+    int invalid[2][2] = {{0, 0}, {0, 0}};
+  };
+  std::map<KeyframeKey, Counts> counts;
+  StageScore* stages[2] = {&out.before, &out.after};
+  for (std::size_t i = 0; i < log.loop_closures.size(); ++i) {
+    const auto& e = log.loop_closures[i];
+    const ScoredCandidate& c = out.candidates[i];
+    Counts& n = counts[key(e.query)];
+    for (int stage = 0; stage < 2; ++stage) {
+      if (stage == 1 && !e.accepted) continue;
+      (c.valid ? n.valid : n.invalid)[stage][c.opposite ? 1 : 0] += 1;
+      DirectionScore& d = c.opposite ? stages[stage]->opposite : stages[stage]->same;
+      for (DirectionScore* s : {&d, &stages[stage]->all}) {
+        s->candidates += 1;
+        s->valid += c.valid ? 1 : 0;
+      }
+    }
+  }
+
+  const double separation_ns = options.min_separation_s * 1e9;
+  for (const KeyframeKey& k : query_keys) {
+    const auto& [ref, pose] = keyframes.at(k);
+    QueryResult r;
+    r.keyframe = ref;
+    r.position = pose.t;
+    for (const auto& [other_key, other] : keyframes) {
+      if (static_cast<double>(other.first.t_ns) > static_cast<double>(ref.t_ns) - separation_ns) continue;
+      const auto [d2, heading] = geometry(pose, other.second);
+      if (d2 >= radius2) continue;
+      (heading > M_PI / 2 ? r.true_opposite : r.true_same) = true;
+    }
+    const Counts n = counts.count(k) != 0 ? counts.at(k) : Counts{};
+    for (int stage = 0; stage < 2; ++stage) {
+      const int valid = n.valid[stage][0] + n.valid[stage][1];
+      const int invalid = n.invalid[stage][0] + n.invalid[stage][1];
+      const Outcome o = classify(valid, invalid);
+      (stage == 0 ? r.before : r.after) = o;
+      stages[stage]->outcomes[static_cast<std::size_t>(o)] += 1;
+      const bool truths[2] = {r.true_same, r.true_opposite};
+      DirectionScore* scores[2] = {&stages[stage]->same, &stages[stage]->opposite};
+      for (int dir = 0; dir < 2; ++dir) {
+        if (!truths[dir]) continue;
+        scores[dir]->queries_with_truth += 1;
+        scores[dir]->queries_found += n.valid[stage][dir] > 0 ? 1 : 0;
+      }
+      if (r.true_same || r.true_opposite) {
+        stages[stage]->all.queries_with_truth += 1;
+        stages[stage]->all.queries_found += valid > 0 ? 1 : 0;
+      }
+    }
+    out.queries.push_back(r);
+  }
+  for (StageScore* stage : stages) {
+    for (DirectionScore* s : {&stage->same, &stage->opposite, &stage->all}) {
+      s->precision = s->candidates > 0 ? static_cast<double>(s->valid) / s->candidates : 0.0;
+      s->recall = s->queries_with_truth > 0 ? static_cast<double>(s->queries_found) / s->queries_with_truth : 0.0;
+    }
+  }
+  return out;
+}
+
+}  // namespace retrace::tools::eval

@@ -1,0 +1,101 @@
+// `retrace eval loop EVENTS.jsonl RECORDING` without the command line: reads a replay's events
+// (docs/events.md) and scores its loop-closure candidates against the recording's ground truth —
+// the paper's outcome categories per query keyframe (its causal loop-closure figures) and precision
+// and recall by direction, before (every candidate) and after (accepted only) neighbour confidence
+// sharing. Definitions in docs/evaluation.md.
+#pragma once
+
+#include <array>
+#include <cstddef>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "drivers/recording/recording.h"
+#include "pipeline/events.h"
+#include "platform/geometry.h"
+#include "platform/result.h"
+
+namespace retrace::tools::eval {
+
+// The events evaluation needs, in file order. `keyframes` are the `keyframe` events (may be empty:
+// older logs and UDP captures carry only loop closures); other event types are skipped.
+struct EventLog {
+  std::vector<pipeline::KeyframeRef> keyframes;
+  std::vector<pipeline::LoopClosureEvent> loop_closures;
+  std::vector<int> loop_closure_lines;  // 1-based line of each loop closure, for messages
+};
+// Parses JSON Lines; blank lines are skipped. Errors read "<source>:<line>: field '<name>': expected
+// ...". Unknown fields are ignored (the schema may grow, docs/events.md).
+platform::Result<EventLog> parse_event_log(std::string_view text, const std::string& source);
+
+// What `eval loop` and `eval drift` read: the replayed recording (which must have ground truth)
+// and its events file. Errors name the file.
+struct Replay {
+  drivers::recording::Recording recording;
+  EventLog events;
+};
+platform::Result<Replay> open_replay(const std::string& events_path, const std::string& recording_path);
+
+struct LoopEvalOptions {
+  double radius_m = 5.0;  // a match is valid within this ground-truth camera distance of the query
+  // Earlier keyframes closer in time than this are not loop closures (the same pass); they do not
+  // count as true matches for recall. As `eval place`'s same-recording exclusion.
+  double min_separation_s = 30.0;
+};
+std::string describe(const LoopEvalOptions& options);
+
+enum class Outcome { kNoMatch, kSingleValid, kMultipleValid, kValidWithFalsePositives, kInvalid };
+inline constexpr std::array<Outcome, 5> kAllOutcomes = {Outcome::kNoMatch, Outcome::kSingleValid,
+                                                        Outcome::kMultipleValid,
+                                                        Outcome::kValidWithFalsePositives, Outcome::kInvalid};
+std::string_view to_string(Outcome outcome);
+// The category of a query keyframe with `valid` and `invalid` candidates.
+Outcome classify(int valid, int invalid);
+
+// One candidate against ground truth.
+struct ScoredCandidate {
+  bool opposite = false;  // the direction it is scored as: the event's, or ground truth's if "unknown"
+  bool valid = false;     // within radius_m, and heading difference > 90 deg iff opposite
+  double distance_m = 0;  // ground-truth distance of the query and match cameras
+  double heading_deg = 0; // ground-truth heading difference, [0, 180]
+};
+
+// One query keyframe.
+struct QueryResult {
+  pipeline::KeyframeRef keyframe;
+  Eigen::Vector3d position = Eigen::Vector3d::Zero();  // ground-truth camera centre
+  bool true_same = false;      // an earlier keyframe (>= min_separation_s before) is a valid same-direction match
+  bool true_opposite = false;  // ... a valid opposite-direction match
+  Outcome before = Outcome::kNoMatch;  // over every candidate of this query
+  Outcome after = Outcome::kNoMatch;   // over its accepted candidates
+};
+
+struct DirectionScore {
+  int candidates = 0;        // candidates of this direction (before: all; after: accepted)
+  int valid = 0;             // of them valid
+  int queries_with_truth = 0;// recall's denominator: queries with a true match of this direction
+  int queries_found = 0;     // of them, queries with a valid candidate of this direction
+  double precision = 0;      // valid / candidates (0 without candidates)
+  double recall = 0;         // queries_found / queries_with_truth (0 without such queries)
+};
+
+struct StageScore {
+  std::string stage;  // "before" (all candidates) or "after" (accepted)
+  DirectionScore same, opposite, all;
+  std::array<int, 5> outcomes{};  // query keyframes per Outcome, kAllOutcomes order
+};
+
+struct LoopEvaluation {
+  std::vector<ScoredCandidate> candidates;  // parallel to EventLog::loop_closures
+  std::vector<QueryResult> queries;         // in time order
+  StageScore before, after;
+};
+
+// Query keyframes: the log's keyframe events if any (every keyframe was searched), else the
+// distinct query keyframes of its loop closures. Keyframes are told apart by (session, t_ns). The
+// ground truth is T_world_cam over time; every keyframe and match time must lie inside its span.
+platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platform::Trajectory& truth,
+                                                const LoopEvalOptions& options);
+
+}  // namespace retrace::tools::eval
