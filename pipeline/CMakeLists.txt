@@ -4,5 +4,11 @@ add_library(retrace_pipeline
   events.cpp
   keyframe_database.cpp
   keyframe_selector.cpp
+  map_store.cpp
+  odometry_source.cpp
+  pipeline.cpp
+  pipeline_config.cpp
+  stages.cpp
 )
-target_link_libraries(retrace_pipeline PUBLIC retrace_platform PRIVATE nlohmann_json::nlohmann_json)
+target_link_libraries(retrace_pipeline PUBLIC retrace_platform retrace_models retrace_drivers
+  PRIVATE nlohmann_json::nlohmann_json SQLite::SQLite3 opencv_imgproc opencv_imgcodecs)

@@ -15,10 +15,10 @@
 namespace retrace::pipeline {
 namespace {
 
-nlohmann::json ref_json(const KeyframeRef& k, bool with_session) {
-  nlohmann::json j = {{"keyframe", k.keyframe}, {"t_ns", k.t_ns}, {"s_m", k.s_m}};
-  if (with_session) j["session"] = k.session;
-  return j;
+// Both refs carry their session: keyframe ids restart per session, so (session, keyframe) is what
+// names a keyframe across a map's sessions.
+nlohmann::json ref_json(const KeyframeRef& k) {
+  return {{"keyframe", k.keyframe}, {"t_ns", k.t_ns}, {"s_m", k.s_m}, {"session", k.session}};
 }
 
 class FileSink final : public EventSink {
@@ -68,8 +68,8 @@ class UdpSink final : public EventSink {
 
 std::string to_json_line(const LoopClosureEvent& e) {
   nlohmann::json j = {{"type", "loop_closure"},
-                      {"query", ref_json(e.query, false)},
-                      {"match", ref_json(e.match, true)},
+                      {"query", ref_json(e.query)},
+                      {"match", ref_json(e.match)},
                       {"score", e.score},
                       {"direction", std::string(to_string(e.direction))},
                       {"accepted", e.accepted},

@@ -35,6 +35,7 @@ TEST(Events, LoopClosureLineHasTheDocumentedSchema) {
   EXPECT_EQ(j["query"]["keyframe"], 42);
   EXPECT_EQ(j["query"]["t_ns"], 123456789);
   EXPECT_DOUBLE_EQ(j["query"]["s_m"].get<double>(), 210.5);
+  EXPECT_EQ(j["query"]["session"], 3);
   EXPECT_EQ(j["match"]["keyframe"], 7);
   EXPECT_EQ(j["match"]["session"], 2);
   EXPECT_DOUBLE_EQ(j["score"].get<double>(), 0.81);

@@ -12,5 +12,9 @@ void add_replay_command(CLI::App& app, int& exit_code);
 void add_mine_command(CLI::App& app, int& exit_code);
 void add_train_command(CLI::App& app, int& exit_code);
 void add_eval_command(CLI::App& app, int& exit_code);
+void add_quantize_command(CLI::App& app, int& exit_code);  // tools/quantize/quantize_command.cpp
+void add_report_command(CLI::App& app, int& exit_code);  // tools/eval/report_command.cpp
+void add_bench_command(CLI::App& app, int& exit_code);  // tools/bench/bench_command.cpp
+void add_model_command(CLI::App& app, int& exit_code);  // model_command.cpp (ONNX export / import)
 
 }  // namespace retrace::tools

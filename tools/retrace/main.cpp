@@ -18,6 +18,10 @@ int main(int argc, char** argv) {
   retrace::tools::add_mine_command(app, exit_code);
   retrace::tools::add_train_command(app, exit_code);
   retrace::tools::add_eval_command(app, exit_code);
+  retrace::tools::add_quantize_command(app, exit_code);
+  retrace::tools::add_report_command(app, exit_code);
+  retrace::tools::add_bench_command(app, exit_code);
+  retrace::tools::add_model_command(app, exit_code);
 
   CLI11_PARSE(app, argc, argv);
   return exit_code;

@@ -1,14 +1,20 @@
-// `retrace replay RECORDING [--fast]`: plays a recording through the replay devices exactly as the
-// pipeline will consume them (one thread per camera, one per CAN interface, one shared clock), decodes
-// the odometry, and prints what came out. Later issues put the pipeline behind the same devices.
+// `retrace replay RECORDING [--config FILE] [--model FILE] [--pose-model FILE] [--events FILE]
+//                  [--map FILE] [--fast] [--stepped] [--trace FILE]`
+// With a place model (from --config or --model) it runs the loop-closure pipeline on the recording
+// through the replay devices, exactly as on the vehicle, and prints loop closures per direction and
+// the latency table (`retrace eval loop` scores the events file and draws the trajectory). Without one it only plays the devices and reports what came out (frames, CAN,
+// odometry): a check of a recording before anything else reads it.
 #include <atomic>
 #include <cstdio>
 #include <mutex>
 #include <thread>
 
+#include <fmt/format.h>
+
 #include "drivers/can/odometry/odometry.h"
 #include "drivers/recording/recording.h"
 #include "drivers/replay/replay_devices.h"
+#include "pipeline/pipeline.h"
 #include "platform/log.h"
 #include "tools/retrace/commands.h"
 
@@ -17,36 +23,47 @@ namespace {
 
 using drivers::ReadStatus;
 
+struct ReplayArgs {
+  std::string recording;
+  std::string config;
+  std::string model;
+  std::string pose_model;
+  std::string engine;
+  std::string events;
+  std::string map;
+  std::string trace;
+  bool fast = false;
+  bool stepped = false;
+};
+
+drivers::replay::ReplayOptions replay_options(bool fast) {
+  drivers::replay::ReplayOptions options;
+  options.mode =
+      fast ? drivers::ReplayClock::Mode::kAsFastAsPossible : drivers::ReplayClock::Mode::kRecordedPace;
+  return options;
+}
+
+// --- Devices only ---------------------------------------------------------------------------------
+
 struct CameraStats {
   std::uint64_t frames = 0;
   std::uint64_t errors = 0;
 };
 
-int run_replay(const std::string& directory, bool fast) {
+int run_devices(const drivers::recording::Recording& recording, const std::string& directory, bool fast) {
   auto log = platform::logger("replay");
-  auto recording = drivers::recording::Recording::open(directory);
-  if (!recording) {
-    std::fprintf(stderr, "retrace replay: %s\n", recording.message().c_str());
-    return 1;
-  }
-  const auto& info = recording->info();
+  const auto& info = recording.info();
   const drivers::odometry::OdometryOptions odometry_options;
   auto decoder = drivers::odometry::OdometryDecoder::create(info.can_signals, odometry_options);
   if (!decoder) {
     // The recording itself is valid (a camera-only run has no signals); replay it without odometry.
     log->warn("{}/recording.yaml: no odometry: {}", directory, decoder.message());
   }
-
-  drivers::replay::ReplayOptions options;
-  options.mode =
-      fast ? drivers::ReplayClock::Mode::kAsFastAsPossible : drivers::ReplayClock::Mode::kRecordedPace;
-  drivers::replay::ReplayDevices devices(*recording, options);
+  const auto options = replay_options(fast);
+  drivers::replay::ReplayDevices devices(recording, options);
   log->info("replaying {} ('{}'): {} cameras, {} frames, {} CAN frames, {}", directory, info.name,
-            info.cameras.size(), recording->frames().size(), recording->can_frames().size(),
+            info.cameras.size(), recording.frames().size(), recording.can_frames().size(),
             drivers::to_string(options.mode));
-  log->info("options: mode={}, camera.pool_buffers={}, odometry.stale_timeout_ms={}",
-            drivers::to_string(options.mode), options.camera.pool_buffers,
-            platform::ns_to_ms(odometry_options.stale_timeout_ns));
 
   // The timeout only bounds how long a read blocks, so a stuck device would still be noticed.
   constexpr platform::TimeNs kTimeout = 200 * platform::kNsPerMs;
@@ -93,13 +110,13 @@ int run_replay(const std::string& directory, bool fast) {
 
   platform::TimeNs first = 0;
   platform::TimeNs last = 0;
-  if (!recording->frames().empty()) {
-    first = recording->frames().front().t_ns;
-    last = recording->frames().back().t_ns;
+  if (!recording.frames().empty()) {
+    first = recording.frames().front().t_ns;
+    last = recording.frames().back().t_ns;
   }
-  if (!recording->can_frames().empty()) {
-    const auto& can = recording->can_frames();
-    first = recording->frames().empty() ? can.front().t_ns : std::min(first, can.front().t_ns);
+  if (!recording.can_frames().empty()) {
+    const auto& can = recording.can_frames();
+    first = recording.frames().empty() ? can.front().t_ns : std::min(first, can.front().t_ns);
     last = std::max(last, can.back().t_ns);
   }
 
@@ -136,16 +153,143 @@ int run_replay(const std::string& directory, bool fast) {
   return 0;
 }
 
+// --- The pipeline -----------------------------------------------------------------------------------
+
+// A loop closure agrees with ground truth when the two cameras were within this distance. It is the
+// place-recognition positive radius of `retrace eval` (docs/evaluation.md), so the numbers compare.
+constexpr double kTruthRadiusM = 5.0;
+
+struct TruthCheck {
+  bool known = false;
+  double distance_m = 0;
+};
+
+TruthCheck check_truth(const drivers::recording::Recording& recording, const pipeline::LoopClosureEvent& closure) {
+  if (!recording.has_groundtruth()) return {};
+  auto a = recording.groundtruth().at(closure.query.t_ns);
+  auto b = recording.groundtruth().at(closure.match.t_ns);
+  if (!a || !b) return {};
+  return {true, (a->t - b->t).norm()};
+}
+
+void print_summary(const drivers::recording::Recording& recording, const pipeline::RunSummary& s,
+                   double wall_s) {
+  std::printf("frames: %llu (%llu unreadable, %llu without odometry)\n", static_cast<unsigned long long>(s.frames),
+              static_cast<unsigned long long>(s.frame_errors), static_cast<unsigned long long>(s.odometry_unavailable));
+  std::printf("travelled distance: %.1f m\n", s.distance_m);
+  std::printf("keyframes: %llu (%llu from earlier sessions in the map, %llu failed to encode)\n",
+              static_cast<unsigned long long>(s.keyframes), static_cast<unsigned long long>(s.preloaded_keyframes),
+              static_cast<unsigned long long>(s.encode_errors));
+  struct Count {
+    std::uint64_t accepted = 0, rejected = 0, accepted_true = 0, checked = 0;
+  };
+  std::map<std::string, Count> by_direction;
+  for (const auto& c : s.closures) {
+    auto& count = by_direction[std::string(pipeline::to_string(c.direction))];
+    (c.accepted ? count.accepted : count.rejected)++;
+    const auto truth = check_truth(recording, c);
+    if (c.accepted && truth.known) {
+      ++count.checked;
+      if (truth.distance_m <= kTruthRadiusM) ++count.accepted_true;
+    }
+  }
+  std::printf("loop closures (candidates above tau, after neighbour confidence sharing):\n");
+  for (const auto& [direction, count] : by_direction) {
+    std::printf("  %-9s accepted %llu, rejected %llu", direction.c_str(), static_cast<unsigned long long>(count.accepted),
+                static_cast<unsigned long long>(count.rejected));
+    if (count.checked > 0) {
+      std::printf("; %llu of %llu accepted within %.0f m of ground truth", static_cast<unsigned long long>(count.accepted_true),
+                  static_cast<unsigned long long>(count.checked), kTruthRadiusM);
+    }
+    std::printf("\n");
+  }
+  if (by_direction.empty()) std::printf("  none\n");
+  std::printf("deadline misses: %llu, dropped: %llu, sink failures: %llu\n",
+              static_cast<unsigned long long>(s.deadline_misses), static_cast<unsigned long long>(s.dropped),
+              static_cast<unsigned long long>(s.sink_failures));
+  for (const auto& line : s.queue_report) std::printf("queue %s\n", line.c_str());
+  std::printf("latency per keyframe:\n%s", platform::format_table(s.latency).c_str());
+  std::printf("played in %.1f s\n", wall_s);
+}
+
+int run_pipeline(const drivers::recording::Recording& recording, const ReplayArgs& args) {
+  auto log = platform::logger("replay");
+  pipeline::PipelineOptions options;
+  if (!args.config.empty()) {
+    auto loaded = pipeline::load_pipeline_config(args.config);
+    if (!loaded) {
+      std::fprintf(stderr, "retrace replay: %s\n", loaded.message().c_str());
+      return 1;
+    }
+    options = std::move(*loaded);
+  }
+  // Flags override the config file.
+  if (!args.model.empty()) options.models.place = args.model;
+  if (!args.pose_model.empty()) options.models.pose = args.pose_model;
+  if (!args.engine.empty()) options.models.engine.kind = args.engine;
+  if (!args.events.empty()) options.events.file = args.events;
+  if (!args.map.empty()) options.map = args.map;
+  if (options.session_name.empty()) options.session_name = recording.info().name;
+  log->info("{}", pipeline::describe(options));
+
+  auto pipeline = pipeline::Pipeline::create(options);
+  if (!pipeline) {
+    std::fprintf(stderr, "retrace replay: %s\n", pipeline.message().c_str());
+    return 1;
+  }
+  log->info("engines: {}", (*pipeline)->describe_engines());
+
+  drivers::replay::ReplayDevices devices(recording, replay_options(args.fast));
+  pipeline::RunInputs inputs;
+  for (auto& camera : devices.cameras()) inputs.cameras.push_back(camera.get());
+  for (auto& bus : devices.buses()) inputs.buses.emplace_back(bus.interface, bus.bus.get());
+  inputs.signals = recording.info().can_signals;
+  inputs.as_fast_as_possible = args.fast;
+  inputs.name = options.session_name;
+  inputs.trace_file = args.trace;
+
+  const auto wall_start = platform::now_ns();
+  devices.clock().start();
+  auto summary = (*pipeline)->run(inputs, args.stepped ? pipeline::RunMode::kStepped : pipeline::RunMode::kThreaded);
+  if (!summary) {
+    std::fprintf(stderr, "retrace replay: %s\n", summary.message().c_str());
+    return 1;
+  }
+  std::printf("recording: %s\n", args.recording.c_str());
+  std::printf("mode: %s, %s\n", drivers::to_string(replay_options(args.fast).mode),
+              args.stepped ? "stepped" : "threaded");
+  print_summary(recording, *summary, platform::ns_to_seconds(platform::now_ns() - wall_start));
+  return 0;
+}
+
+int run_replay(const ReplayArgs& args) {
+  auto recording = drivers::recording::Recording::open(args.recording);
+  if (!recording) {
+    std::fprintf(stderr, "retrace replay: %s\n", recording.message().c_str());
+    return 1;
+  }
+  if (args.config.empty() && args.model.empty()) return run_devices(*recording, args.recording, args.fast);
+  return run_pipeline(*recording, args);
+}
+
 }  // namespace
 
 void add_replay_command(CLI::App& app, int& exit_code) {
-  auto* cmd =
-      app.add_subcommand("replay", "Play a recording through the replay devices and decode its odometry");
-  auto directory = std::make_shared<std::string>();
-  auto fast = std::make_shared<bool>(false);
-  cmd->add_option("RECORDING", *directory, "Recording folder (with recording.yaml)")->required();
-  cmd->add_flag("--fast", *fast, "Play as fast as possible instead of at the recorded pace");
-  cmd->callback([&exit_code, directory, fast] { exit_code = run_replay(*directory, *fast); });
+  auto* cmd = app.add_subcommand(
+      "replay",
+      "Replay a recording through the loop-closure pipeline (with a model), or just through the devices");
+  auto args = std::make_shared<ReplayArgs>();
+  cmd->add_option("RECORDING", args->recording, "Recording folder (with recording.yaml)")->required();
+  cmd->add_option("--config", args->config, "Pipeline config (TOML, docs/configuration.md)");
+  cmd->add_option("--model", args->model, "Place-recognition model file (overrides [models] place)");
+  cmd->add_option("--pose-model", args->pose_model, "Pose regressor model file (overrides [models] pose)");
+  cmd->add_option("--engine", args->engine, "Inference engine kind (overrides [models] engine)");
+  cmd->add_option("--events", args->events, "Append events as JSON lines to this file (overrides [events] file)");
+  cmd->add_option("--map", args->map, "SQLite map file: relocalise against earlier sessions, store this one");
+  cmd->add_option("--trace", args->trace, "Write a Chrome trace-event JSON file (opens in Perfetto)");
+  cmd->add_flag("--fast", args->fast, "Play as fast as possible, with backpressure (reproducible events)");
+  cmd->add_flag("--stepped", args->stepped, "Run every stage on one thread, in time order (deterministic)");
+  cmd->callback([&exit_code, args] { exit_code = run_replay(*args); });
 }
 
 }  // namespace retrace::tools

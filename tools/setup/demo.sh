@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
 # Quick start, command 1: installs what Retrace needs, builds it, and runs the main job on the
 # built-in default: a synthetic forest run with out-and-back passes (made once, then reused),
-# replayed through the replay devices, printing a summary.
+# replayed through the live pipeline (replay camera and CAN devices, keyframes by odometry, the
+# bundled place and pose models, neighbour confidence sharing) as fast as possible. Prints the loop
+# closures found per direction, checked against ground truth, and the latency table; writes the
+# events and a picture of the trajectory with accepted and rejected loop closures.
 #   RETRACE_DEMO_DIR   where the generated run is kept (default: out/demo)
-#   RETRACE_DEMO_SEED  world seed (default: 1)
+#   RETRACE_DEMO_SEED  world seed (default: 1; the bundled models were trained on seeds 101-105)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 bash tools/setup/install-deps.sh
@@ -19,4 +22,10 @@ if [ ! -f "$run_dir/recording.yaml" ]; then
 else
   echo "demo: reusing $run_dir (delete it to generate a new one)"
 fi
-"$bin" replay "$run_dir" --fast
+rm -f "$run_dir.events.jsonl"
+"$bin" replay "$run_dir" --config config/replay.toml --fast \
+  --events "$run_dir.events.jsonl" --trace "$run_dir.trace.json"
+# Scores the events against ground truth and draws the trajectory with the loop closures.
+"$bin" --log-level warn eval loop "$run_dir.events.jsonl" "$run_dir" --out "$run_dir.loop"
+echo "demo: events in $run_dir.events.jsonl, trace in $run_dir.trace.json (open in ui.perfetto.dev),"
+echo "      loop-closure outcomes and the trajectory picture in $run_dir.loop/ (loop.png)"

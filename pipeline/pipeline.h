@@ -1,0 +1,94 @@
+// The pipeline: frames and odometry in, keyframe and loop-closure events out (DESIGN.md, data flow).
+//
+//   capture (thread) ─▶ keyframe selection ─▶ [queue] ─▶ encode ─▶ [queue] ─▶ match ─▶ [queue] ─▶ regress + sinks
+//   CAN (one thread per bus) ─▶ OdometrySource ─┘ (distance at each frame's sensor time)
+//
+// Two ways to run the same stages (stages.h):
+//   - threaded: one worker per stage, joined by BoundedQueues whose policy comes from the config
+//     (drop-oldest live, backpressure when replaying as fast as possible, so nothing is lost and two
+//     runs give identical events);
+//   - stepped: everything on the calling thread, CAN and frames merged in time order; for tests.
+// Only the configured camera (`pipeline.camera`, the rig's left one) is captured: the place and pose
+// models take one image; the stereo partner serves training-data selection offline.
+//
+// Thread-safety: run() once at a time; request_stop() from any thread (a signal handler's thread).
+#pragma once
+
+#include <atomic>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "drivers/camera/camera.h"
+#include "drivers/can/can_bus.h"
+#include "drivers/recording/recording.h"
+#include "models/model_file.h"
+#include "pipeline/events.h"
+#include "pipeline/pipeline_config.h"
+#include "platform/result.h"
+#include "platform/telemetry.h"
+
+namespace retrace::pipeline {
+
+struct RunInputs {
+  std::vector<drivers::Camera*> cameras;                        // indexed like pipeline.camera
+  std::vector<std::pair<std::string, drivers::CanBus*>> buses;  // interface name, bus
+  std::vector<drivers::recording::CanSignal> signals;           // which CAN signals are odometry
+  bool as_fast_as_possible = false;                             // replay --fast: backpressure
+  std::string name;                                             // session name for the map
+  std::string trace_file;                                       // Chrome trace-event JSON ("" = none)
+};
+
+enum class RunMode { kThreaded, kStepped };
+
+struct RunSummary {
+  std::uint32_t session = 0;
+  std::uint64_t frames = 0;               // frames read from the keyframe camera
+  std::uint64_t frame_errors = 0;         // unreadable frames, skipped
+  std::uint64_t odometry_unavailable = 0; // frames without odometry (stale or absent), not keyframes
+  std::uint64_t keyframes = 0;            // keyframes selected
+  std::uint64_t encode_errors = 0;        // keyframes the models failed on, skipped
+  std::uint64_t dropped = 0;              // items dropped by drop-oldest queues
+  std::uint64_t deadline_misses = 0;      // events later than latency_budget_ms after capture
+  std::uint64_t sink_failures = 0;
+  std::uint64_t map_failures = 0;         // keyframes or closures the map could not store
+  std::uint64_t preloaded_keyframes = 0;  // from earlier sessions in the map
+  double distance_m = 0;
+  std::vector<KeyframeRef> keyframe_refs;       // every encoded keyframe, in order
+  std::vector<LoopClosureEvent> closures;       // every settled candidate, in order
+  platform::LatencyReport latency;              // per stage and capture_to_event, queues
+  std::vector<std::string> queue_report;        // "encode: capacity 4, high water 2, dropped 0"
+
+  std::uint64_t accepted(Direction direction) const;
+  std::uint64_t rejected() const;
+};
+
+class Pipeline {
+ public:
+  // Loads the models (and the map, when configured), makes the engines and opens the event sinks
+  // named in `options`. Errors name the file and what is wrong.
+  static platform::Result<std::unique_ptr<Pipeline>> create(PipelineOptions options);
+  ~Pipeline();
+
+  // Adds a sink besides the configured ones (tests, the demo's in-memory copy).
+  void add_sink(std::unique_ptr<EventSink> sink);
+
+  // Runs until every input ends (replay) or request_stop().
+  platform::Result<RunSummary> run(const RunInputs& inputs, RunMode mode);
+  void request_stop() { stop_.store(true); }
+
+  const PipelineOptions& options() const { return options_; }
+  std::string describe_engines() const;
+
+ private:
+  struct Impl;
+  explicit Pipeline(PipelineOptions options);
+
+  PipelineOptions options_;
+  std::unique_ptr<Impl> impl_;
+  std::atomic<bool> stop_{false};
+};
+
+}  // namespace retrace::pipeline

@@ -1,0 +1,172 @@
+#include "pipeline/pipeline_config.h"
+
+#include <filesystem>
+
+#include <fmt/format.h>
+
+#include "platform/config.h"
+
+namespace retrace::pipeline {
+namespace {
+
+using platform::ConfigTable;
+using platform::Status;
+
+Status expect(const ConfigTable& table, bool ok, std::string_view key, std::string_view expected) {
+  if (ok) return {};
+  return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
+}
+
+std::string resolve(const std::string& base_dir, const std::string& path) {
+  if (path.empty() || std::filesystem::path(path).is_absolute()) return path;
+  return (std::filesystem::path(base_dir) / path).lexically_normal().string();
+}
+
+Status load_pipeline_section(const ConfigTable& t, PipelineOptions& o) {
+  if (auto s = t.reject_unknown({"camera", "latency_budget_ms", "queue_capacity", "queue_policy", "map",
+                                 "session_name"});
+      !s) {
+    return s;
+  }
+  std::string policy = "auto";
+  for (auto s : {t.get("camera", o.camera), t.get("latency_budget_ms", o.latency_budget_ms),
+                 t.get("queue_capacity", o.queue_capacity), t.get("queue_policy", policy), t.get("map", o.map),
+                 t.get("session_name", o.session_name)}) {
+    if (!s) return s;
+  }
+  if (auto s = expect(t, o.camera >= 0, "camera", "a camera index >= 0"); !s) return s;
+  if (auto s = expect(t, o.latency_budget_ms > 0, "latency_budget_ms", "a positive time in ms"); !s) return s;
+  if (auto s = expect(t, o.queue_capacity >= 1 && o.queue_capacity <= 1024, "queue_capacity", "1..1024"); !s) {
+    return s;
+  }
+  if (policy == "auto") {
+    o.queue_mode = QueueMode::kAuto;
+  } else if (policy == "block") {
+    o.queue_mode = QueueMode::kBlock;
+  } else if (policy == "drop-oldest") {
+    o.queue_mode = QueueMode::kDropOldest;
+  } else {
+    return expect(t, false, "queue_policy", "\"auto\", \"block\" or \"drop-oldest\"");
+  }
+  return {};
+}
+
+Status load_match(const ConfigTable& t, MatchOptions& o) {
+  if (auto s = t.reject_unknown({"exclude_recent_m", "min_database"}); !s) return s;
+  for (auto s : {t.get("exclude_recent_m", o.exclude_recent_m), t.get("min_database", o.min_database)}) {
+    if (!s) return s;
+  }
+  if (auto s = expect(t, o.exclude_recent_m >= 0, "exclude_recent_m", "a distance >= 0"); !s) return s;
+  return expect(t, o.min_database >= 1, "min_database", "an integer >= 1");
+}
+
+Status load_models(const ConfigTable& t, ModelOptions& o) {
+  if (auto s = t.reject_unknown({"place", "pose", "engine", "threads"}); !s) return s;
+  for (auto s : {t.get("place", o.place), t.get("pose", o.pose), t.get("engine", o.engine.kind),
+                 t.get("threads", o.engine.threads)}) {
+    if (!s) return s;
+  }
+  bool known = false;
+  std::string kinds;
+  for (const auto& kind : models::engine_kinds()) {
+    known = known || kind == o.engine.kind;
+    kinds += (kinds.empty() ? "" : ", ") + kind;
+  }
+  if (auto s = expect(t, known, "engine", "one of: " + kinds); !s) return s;
+  return expect(t, o.engine.threads >= 0 && o.engine.threads <= 256, "threads", "0 (all cores) .. 256");
+}
+
+Status load_events(const ConfigTable& t, EventOptions& o) {
+  if (auto s = t.reject_unknown({"file", "stdout", "udp", "stats_interval_s", "keyframes"}); !s) return s;
+  for (auto s : {t.get("file", o.file), t.get("stdout", o.to_stdout), t.get("udp", o.udp),
+                 t.get("stats_interval_s", o.stats_interval_s), t.get("keyframes", o.keyframes)}) {
+    if (!s) return s;
+  }
+  if (!o.udp.empty()) {
+    const auto colon = o.udp.rfind(':');
+    const bool ok = colon != std::string::npos && colon > 0 && colon + 1 < o.udp.size() &&
+                    o.udp.find_first_not_of("0123456789", colon + 1) == std::string::npos;
+    if (auto s = expect(t, ok, "udp", "\"host:port\""); !s) return s;
+  }
+  return expect(t, o.stats_interval_s >= 0, "stats_interval_s", "a time >= 0 in seconds");
+}
+
+Status load_all(const ConfigTable& root, PipelineOptions& o) {
+  if (auto s = root.reject_unknown({"pipeline", "keyframes", "match", "confidence", "models", "events",
+                                    "odometry"});
+      !s) {
+    return s;
+  }
+  auto section = [&](std::string_view key, auto&& load) -> Status {
+    auto table = root.table(key);
+    if (!table) return platform::make_error("{}", table.message());
+    return load(*table);
+  };
+  if (auto s = section("pipeline", [&](const ConfigTable& t) { return load_pipeline_section(t, o); }); !s) return s;
+  if (auto s = section("keyframes", [&](const ConfigTable& t) { return load_options(t, o.keyframes); }); !s) {
+    return s;
+  }
+  if (auto s = section("match", [&](const ConfigTable& t) { return load_match(t, o.match); }); !s) return s;
+  if (auto s = section("confidence", [&](const ConfigTable& t) { return load_options(t, o.confidence); }); !s) {
+    return s;
+  }
+  if (auto s = section("models", [&](const ConfigTable& t) { return load_models(t, o.models); }); !s) return s;
+  if (auto s = section("events", [&](const ConfigTable& t) { return load_events(t, o.events); }); !s) return s;
+  return section("odometry",
+                 [&](const ConfigTable& t) { return drivers::odometry::load_options(t, o.odometry); });
+}
+
+}  // namespace
+
+namespace {
+
+platform::Result<PipelineOptions> options_from(platform::Result<platform::Config> config,
+                                               const std::string& base_dir) {
+  if (!config) return config.error();
+  PipelineOptions options;
+  if (auto s = load_all(config->root(), options); !s) return s.error();
+  options.models.place = resolve(base_dir, options.models.place);
+  options.models.pose = resolve(base_dir, options.models.pose);
+  options.map = resolve(base_dir, options.map);
+  options.events.file = resolve(base_dir, options.events.file);
+  return options;
+}
+
+}  // namespace
+
+platform::Result<PipelineOptions> parse_pipeline_config(std::string_view text, const std::string& source,
+                                                        const std::string& base_dir) {
+  return options_from(platform::Config::parse(text, source), base_dir);
+}
+
+platform::Result<PipelineOptions> load_pipeline_config(const std::string& path) {
+  const auto base = std::filesystem::path(path).parent_path().string();
+  return options_from(platform::Config::load_file(path), base.empty() ? "." : base);
+}
+
+platform::QueuePolicy queue_policy(QueueMode mode, bool as_fast_as_possible) {
+  switch (mode) {
+    case QueueMode::kBlock: return platform::QueuePolicy::kBlock;
+    case QueueMode::kDropOldest: return platform::QueuePolicy::kDropOldest;
+    case QueueMode::kAuto: break;
+  }
+  return as_fast_as_possible ? platform::QueuePolicy::kBlock : platform::QueuePolicy::kDropOldest;
+}
+
+std::string describe(const PipelineOptions& o) {
+  return fmt::format(
+      "pipeline: camera={} latency_budget_ms={} queue_capacity={} map='{}'\n"
+      "keyframes: spacing_m={}\n"
+      "match: exclude_recent_m={} min_database={}\n"
+      "{}\n"
+      "models: place='{}' pose='{}' engine={} threads={}\n"
+      "events: file='{}' stdout={} udp='{}' stats_interval_s={}\n"
+      "odometry: stale_timeout_ms={} signals={}",
+      o.camera, o.latency_budget_ms, o.queue_capacity, o.map, o.keyframes.spacing_m,
+      o.match.exclude_recent_m, o.match.min_database, pipeline::describe(o.confidence), o.models.place,
+      o.models.pose, o.models.engine.kind, o.models.engine.threads, o.events.file, o.events.to_stdout,
+      o.events.udp, o.events.stats_interval_s, platform::ns_to_ms(o.odometry.options.stale_timeout_ns),
+      o.odometry.signals.empty() ? "from the recording" : std::to_string(o.odometry.signals.size()));
+}
+
+}  // namespace retrace::pipeline

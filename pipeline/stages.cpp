@@ -1,0 +1,203 @@
+#include "pipeline/stages.h"
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "models/preprocess.h"
+
+namespace retrace::pipeline {
+namespace {
+
+double span_ms(platform::TimeNs from, platform::TimeNs to) {
+  return from > 0 && to >= from ? platform::ns_to_ms(to - from) : 0.0;
+}
+
+// The map keeps a thumbnail per keyframe so a person can look at what was matched; 160 px wide is
+// enough to recognise a place and costs a few kB.
+constexpr int kThumbnailWidth = 160;
+constexpr int kThumbnailQuality = 80;
+
+std::vector<std::uint8_t> thumbnail(const cv::Mat& image) {
+  cv::Mat small;
+  const double scale = static_cast<double>(kThumbnailWidth) / std::max(1, image.cols);
+  cv::resize(image, small, cv::Size(), scale, scale, cv::INTER_AREA);
+  std::vector<std::uint8_t> jpeg;
+  cv::imencode(".jpg", small, jpeg, {cv::IMWRITE_JPEG_QUALITY, kThumbnailQuality});
+  return jpeg;
+}
+
+}  // namespace
+
+std::map<std::string, double> latency_breakdown(const StageStamps& s) {
+  return {
+      {"select", span_ms(s.capture, s.selected)},
+      {"queue_encode", span_ms(s.selected, s.encode_start)},
+      {"encode", span_ms(s.encode_start, s.encode_end)},
+      {"queue_match", span_ms(s.encode_end, s.match_start)},
+      {"match", span_ms(s.match_start, s.match_end)},
+      {"queue_regress", span_ms(s.match_end, s.regress_start)},
+      {"regress", span_ms(s.regress_start, s.regress_end)},
+      {"total", span_ms(s.capture, s.regress_end)},
+  };
+}
+
+// --- Encode -----------------------------------------------------------------------------------
+
+EncodeStage::EncodeStage(models::InferenceEngine& place, const models::Preprocessing& place_preprocessing,
+                         models::InferenceEngine* pose, const models::Preprocessing* pose_preprocessing)
+    : place_(place), place_preprocessing_(place_preprocessing), pose_(pose) {
+  if (pose_preprocessing != nullptr) pose_preprocessing_ = *pose_preprocessing;
+}
+
+platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
+  job.stamps.encode_start = platform::now_ns();
+  EncodedKeyframe out;
+  out.ref = job.ref;
+  const cv::Mat image = job.frame.image();
+  auto input = models::preprocess(image, place_preprocessing_);
+  if (!input) return platform::make_error("keyframe {}: {}", job.ref.keyframe, input.message());
+  auto descriptor = place_.encode(*input);
+  if (!descriptor) return platform::make_error("keyframe {}: place model: {}", job.ref.keyframe, descriptor.message());
+  out.descriptor = std::move(*descriptor);
+  if (pose_ != nullptr) {
+    // The regressor often shares the place model's input size; preprocess once then.
+    const bool same_input = *pose_preprocessing_ == place_preprocessing_;
+    auto pose_input = same_input ? std::move(input) : models::preprocess(image, *pose_preprocessing_);
+    if (!pose_input) return platform::make_error("keyframe {}: {}", job.ref.keyframe, pose_input.message());
+    auto branch = pose_->branch_vector(*pose_input);
+    if (!branch) return platform::make_error("keyframe {}: pose model: {}", job.ref.keyframe, branch.message());
+    out.branch = std::move(*branch);
+  }
+  out.thumbnail_jpeg = thumbnail(image);
+  job.frame = drivers::Frame{};  // back to the camera's pool before the next stage
+  out.stamps = job.stamps;
+  out.stamps.encode_end = platform::now_ns();
+  return out;
+}
+
+// --- Match ------------------------------------------------------------------------------------
+
+MatchStage::MatchStage(const MatchOptions& match, const ConfidenceOptions& confidence, int dimension,
+                       std::uint32_t session)
+    : options_(match), session_(session), database_(dimension), confidence_(confidence) {}
+
+void MatchStage::preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
+                         std::vector<float> branch) {
+  database_.add_quantised({ref.keyframe, ref.session, ref.s_m, ref.t_ns}, codes, scale);
+  row_of_[key(ref.session, ref.keyframe)] = rows_.size();
+  rows_.push_back({ref, std::move(branch)});
+}
+
+void MatchStage::preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches) {
+  for (std::size_t row = 0; row < loaded.size(); ++row) {
+    const auto& info = loaded.info(row);
+    preload({info.id, info.t_ns, info.s_m, info.session}, loaded.codes(row), loaded.scale(row),
+            row < branches.size() ? std::move(branches[row]) : std::vector<float>{});
+  }
+}
+
+void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe& out) const {
+  for (const auto& decision : decisions) {
+    // A tentative candidate has no verdict yet; its one event comes when it is confirmed or expires.
+    if (decision.verdict == Verdict::kTentative) continue;
+    const auto& c = decision.candidate;
+    const auto query_row = row_of_.find(key(session_, c.query));
+    const auto match_row = row_of_.find(key(c.match_session, c.match));
+    if (query_row == row_of_.end() || match_row == row_of_.end()) continue;  // cannot happen: both were added
+    const Row& query = rows_[query_row->second];
+    const Row& match = rows_[match_row->second];
+    LoopClosureEvent event;
+    event.query = query.ref;
+    event.match = match.ref;
+    event.score = c.score;
+    event.direction = decision.direction;
+    event.accepted = decision.verdict == Verdict::kAccepted;
+    event.reason = decision.reason;
+    out.closures.push_back(std::move(event));
+    if (out.closures.back().accepted && !query.branch.empty() && !match.branch.empty()) {
+      out.pose_inputs.emplace_back(std::make_pair(query.branch, match.branch));
+    } else {
+      out.pose_inputs.emplace_back(std::nullopt);
+    }
+  }
+}
+
+MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
+  keyframe.stamps.match_start = platform::now_ns();
+  MatchedKeyframe out;
+  out.ref = keyframe.ref;
+
+  // Search before adding, so a keyframe never matches itself.
+  std::vector<SearchHit> hits;
+  out.database_ready = database_.size() >= static_cast<std::size_t>(options_.min_database);
+  if (out.database_ready) {
+    const SearchFilter filter{session_, keyframe.ref.s_m, options_.exclude_recent_m};
+    hits = database_.search(keyframe.descriptor, 1, filter);
+  }
+  database_.add({keyframe.ref.keyframe, keyframe.ref.session, keyframe.ref.s_m, keyframe.ref.t_ns},
+                keyframe.descriptor);
+  row_of_[key(keyframe.ref.session, keyframe.ref.keyframe)] = rows_.size();
+  rows_.push_back({keyframe.ref, keyframe.branch});
+  if (on_added_) {
+    const std::size_t row = database_.size() - 1;
+    on_added_(keyframe, database_.codes(row), database_.scale(row));
+  }
+
+  std::vector<Decision> decisions;
+  if (!hits.empty() && hits.front().score() >= confidence_.options().tau) {
+    const auto& info = database_.info(hits.front().row);
+    Candidate candidate;
+    candidate.query = keyframe.ref.keyframe;
+    candidate.query_s = keyframe.ref.s_m;
+    candidate.match = info.id;
+    candidate.match_session = info.session;
+    candidate.match_s = info.s_m;
+    candidate.score = hits.front().score();
+    decisions = confidence_.judge(candidate);
+  } else {
+    decisions = confidence_.advance(keyframe.ref.s_m);
+  }
+  settle(decisions, out);
+  out.stamps = keyframe.stamps;
+  out.stamps.match_end = platform::now_ns();
+  return out;
+}
+
+MatchedKeyframe MatchStage::finish(const StageStamps& stamps) {
+  MatchedKeyframe out;
+  out.stamps = stamps;
+  settle(confidence_.finish(), out);
+  return out;
+}
+
+// --- Regress ----------------------------------------------------------------------------------
+
+RegressStage::RegressStage(models::InferenceEngine* pose, std::optional<models::PoseScaling> scaling)
+    : pose_(pose), scaling_(std::move(scaling)) {}
+
+std::vector<std::string> RegressStage::process(MatchedKeyframe& keyframe) {
+  keyframe.stamps.regress_start = platform::now_ns();
+  std::vector<std::string> errors;
+  for (std::size_t i = 0; i < keyframe.closures.size(); ++i) {
+    auto& closure = keyframe.closures[i];
+    if (!closure.accepted || pose_ == nullptr || !scaling_ || !keyframe.pose_inputs[i]) continue;
+    const auto& [query_branch, match_branch] = *keyframe.pose_inputs[i];
+    // The regressor is trained on (query, positive) -> T_query_positive (docs/mining.md); the
+    // event carries the match's view of the query, T_match_query.
+    auto outputs = pose_->regress(query_branch, match_branch);
+    if (!outputs) {
+      errors.push_back(outputs.message());
+      continue;
+    }
+    auto pose = models::pose_from_outputs(*scaling_, *outputs);
+    if (!pose) {
+      errors.push_back(pose.message());
+      continue;
+    }
+    closure.relative_pose = pose->inverse();
+  }
+  keyframe.stamps.regress_end = platform::now_ns();
+  return errors;
+}
+
+}  // namespace retrace::pipeline

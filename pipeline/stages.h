@@ -1,0 +1,141 @@
+// The pipeline's stages as plain objects with a process() step each, so the same code runs
+// threaded (pipeline.h joins them with bounded queues, one worker each) and stepped on the calling
+// thread (tests, deterministic replays):
+//
+//   KeyframeJob ──EncodeStage──▶ EncodedKeyframe ──MatchStage──▶ MatchedKeyframe ──RegressStage──▶ (sinks)
+//
+// Every item carries StageStamps: when it was captured and when each stage took and finished it,
+// on the pipeline clock, so latency is measured per stage and queue waits are visible.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <optional>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "drivers/camera/camera.h"
+#include "models/engine.h"
+#include "models/model_file.h"
+#include "models/pose_scaling.h"
+#include "pipeline/confidence_sharing.h"
+#include "pipeline/events.h"
+#include "pipeline/keyframe_database.h"
+#include "pipeline/pipeline_config.h"
+#include "platform/clock.h"
+#include "platform/result.h"
+
+namespace retrace::pipeline {
+
+struct StageStamps {
+  platform::TimeNs capture = 0;   // the frame reached the pipeline (Frame::t_capture_ns)
+  platform::TimeNs selected = 0;  // odometry known, chosen as keyframe
+  platform::TimeNs encode_start = 0, encode_end = 0;
+  platform::TimeNs match_start = 0, match_end = 0;
+  platform::TimeNs regress_start = 0, regress_end = 0;
+};
+
+// Milliseconds per stage: "select" (capture -> keyframe decision, including the odometry wait),
+// "encode", "match", "regress", the waits in between ("queue_encode", "queue_match",
+// "queue_regress"), and "total" (capture -> regress_end, i.e. the event).
+std::map<std::string, double> latency_breakdown(const StageStamps& stamps);
+
+struct KeyframeJob {
+  KeyframeRef ref;  // id, sensor time, travelled distance, session
+  drivers::Frame frame;
+  StageStamps stamps;
+};
+
+struct EncodedKeyframe {
+  KeyframeRef ref;
+  std::vector<float> descriptor;              // unit-norm place descriptor
+  std::vector<float> branch;                  // pose-regressor branch vector (empty without one)
+  std::vector<std::uint8_t> thumbnail_jpeg;   // small JPEG of the keyframe, for the map
+  StageStamps stamps;
+};
+
+struct MatchedKeyframe {
+  KeyframeRef ref;
+  StageStamps stamps;
+  bool database_ready = false;                 // the database held min_database keyframes
+  std::vector<LoopClosureEvent> closures;      // every verdict settled by this keyframe
+  // Parallel to `closures`: the branch vectors of query and match for accepted ones (with a pose
+  // model), so the regress stage needs no access to the database.
+  std::vector<std::optional<std::pair<std::vector<float>, std::vector<float>>>> pose_inputs;
+};
+
+class EncodeStage {
+ public:
+  // `pose` may be null (no pose regressor). Engines and model files are borrowed.
+  EncodeStage(models::InferenceEngine& place, const models::Preprocessing& place_preprocessing,
+              models::InferenceEngine* pose, const models::Preprocessing* pose_preprocessing);
+  // Preprocesses and encodes the keyframe's image; the frame's buffer is released before it returns.
+  platform::Result<EncodedKeyframe> process(KeyframeJob job);
+
+ private:
+  models::InferenceEngine& place_;
+  models::Preprocessing place_preprocessing_;
+  models::InferenceEngine* pose_;
+  std::optional<models::Preprocessing> pose_preprocessing_;
+};
+
+// Keyframe database + neighbour confidence sharing. The current session's keyframes are added after
+// their own search; keyframes of earlier sessions come from the map before the run (preload()).
+class MatchStage {
+ public:
+  MatchStage(const MatchOptions& match, const ConfidenceOptions& confidence, int dimension,
+             std::uint32_t session);
+
+  void preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
+               std::vector<float> branch);
+  // Every row of `loaded` (keyframes read from the map), with branches[i] for row i (or none).
+  void preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches);
+
+  // Called after the keyframe is in the database (with its int8 codes and scale as stored there),
+  // before its events go downstream: the map store commits it here, so a keyframe event means the
+  // keyframe is durable. A failure is the callback owner's to report; matching goes on.
+  using AddedCallback =
+      std::function<void(const EncodedKeyframe&, std::span<const std::int8_t> codes, float scale)>;
+  void on_keyframe_added(AddedCallback callback) { on_added_ = std::move(callback); }
+
+  MatchedKeyframe process(EncodedKeyframe keyframe);
+  // Settles the candidates still tentative at the end of the run.
+  MatchedKeyframe finish(const StageStamps& stamps);
+
+  const KeyframeDatabase& database() const { return database_; }
+
+ private:
+  struct Row {
+    KeyframeRef ref;
+    std::vector<float> branch;
+  };
+  static std::uint64_t key(std::uint32_t session, std::uint64_t keyframe) {
+    return (static_cast<std::uint64_t>(session) << 40) | keyframe;
+  }
+  void settle(const std::vector<Decision>& decisions, MatchedKeyframe& out) const;
+
+  MatchOptions options_;
+  std::uint32_t session_;
+  KeyframeDatabase database_;
+  ConfidenceSharing confidence_;
+  std::vector<Row> rows_;                          // parallel to database_ rows
+  std::unordered_map<std::uint64_t, std::size_t> row_of_;
+  AddedCallback on_added_;
+};
+
+class RegressStage {
+ public:
+  // `pose` may be null: accepted closures then carry no relative pose.
+  RegressStage(models::InferenceEngine* pose, std::optional<models::PoseScaling> scaling);
+  // Fills relative_pose (T_match_query) of every accepted closure. A regression that fails leaves
+  // the closure without a pose and says why in the returned error list.
+  std::vector<std::string> process(MatchedKeyframe& keyframe);
+
+ private:
+  models::InferenceEngine* pose_;
+  std::optional<models::PoseScaling> scaling_;
+};
+
+}  // namespace retrace::pipeline

@@ -1,0 +1,266 @@
+// The pipeline end to end: config loading, and whole runs on the synthetic forest-small recording
+// (stepped and threaded), with a seeded random place model so the test does not depend on training.
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <set>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "drivers/recording/recording.h"
+#include "drivers/replay/replay_devices.h"
+#include "models/random_model.h"
+#include "pipeline/pipeline.h"
+#include "pipeline/pipeline_config.h"
+#include "tests/support/test_support.h"
+
+namespace retrace::pipeline {
+namespace {
+
+namespace fs = std::filesystem;
+using testing::ScratchDir;
+
+// --- Config ---------------------------------------------------------------------------------------
+
+TEST(PipelineConfig, DefaultsWhenSectionsAreAbsent) {
+  auto options = parse_pipeline_config("[models]\nplace = \"m.safetensors\"\n", "v.toml", "/etc/retrace");
+  ASSERT_TRUE(options) << options.message();
+  EXPECT_EQ(options->models.place, "/etc/retrace/m.safetensors");  // relative to the file's folder
+  EXPECT_EQ(options->keyframes.spacing_m, KeyframeOptions{}.spacing_m);
+  EXPECT_EQ(options->match.min_database, MatchOptions{}.min_database);
+  EXPECT_EQ(options->queue_mode, QueueMode::kAuto);
+  EXPECT_TRUE(options->map.empty());
+}
+
+TEST(PipelineConfig, ErrorsNameFileLineAndKey) {
+  auto bad_type = parse_pipeline_config("[keyframes]\n\nspacing_m = \"two\"\n", "v.toml", ".");
+  ASSERT_FALSE(bad_type);
+  EXPECT_NE(bad_type.message().find("v.toml:3"), std::string::npos) << bad_type.message();
+  EXPECT_NE(bad_type.message().find("keyframes.spacing_m"), std::string::npos) << bad_type.message();
+
+  auto unknown = parse_pipeline_config("[match]\nmin_databse = 3\n", "v.toml", ".");
+  ASSERT_FALSE(unknown);
+  EXPECT_NE(unknown.message().find("min_databse"), std::string::npos) << unknown.message();
+
+  auto range = parse_pipeline_config("[pipeline]\nqueue_policy = \"sometimes\"\n", "v.toml", ".");
+  ASSERT_FALSE(range);
+  EXPECT_NE(range.message().find("v.toml:2"), std::string::npos) << range.message();
+  EXPECT_NE(range.message().find("drop-oldest"), std::string::npos) << range.message();
+
+  auto udp = parse_pipeline_config("[events]\nudp = \"localhost\"\n", "v.toml", ".");
+  ASSERT_FALSE(udp);
+  EXPECT_NE(udp.message().find("host:port"), std::string::npos) << udp.message();
+
+  auto engine = parse_pipeline_config("[models]\nengine = \"gpu\"\n", "v.toml", ".");
+  ASSERT_FALSE(engine);
+  EXPECT_NE(engine.message().find("models.engine"), std::string::npos) << engine.message();
+}
+
+TEST(PipelineConfig, QueuePolicyFollowsTheMode) {
+  EXPECT_EQ(queue_policy(QueueMode::kAuto, true), platform::QueuePolicy::kBlock);
+  EXPECT_EQ(queue_policy(QueueMode::kAuto, false), platform::QueuePolicy::kDropOldest);
+  EXPECT_EQ(queue_policy(QueueMode::kBlock, false), platform::QueuePolicy::kBlock);
+  EXPECT_EQ(queue_policy(QueueMode::kDropOldest, true), platform::QueuePolicy::kDropOldest);
+}
+
+TEST(PipelineCreate, RefusesMissingAndWrongModels) {
+  PipelineOptions options;
+  auto none = Pipeline::create(options);
+  ASSERT_FALSE(none);
+  EXPECT_NE(none.message().find("place model"), std::string::npos);
+
+  ScratchDir dir("pipeline-create");
+  options.models.place = dir.file("absent.safetensors");
+  auto absent = Pipeline::create(options);
+  ASSERT_FALSE(absent);
+  EXPECT_NE(absent.message().find("absent.safetensors"), std::string::npos) << absent.message();
+
+  // A pose regressor given as the place model is refused by kind.
+  auto network = models::network_preset("pose_regressor:vgg16-w1/16@32");
+  ASSERT_TRUE(network) << network.message();
+  const auto path = dir.file("pose.safetensors");
+  ASSERT_TRUE(models::write_model_file(path, models::default_metadata(*network),
+                                       models::to_tensor_data(*network, models::random_weights(*network))));
+  options.models.place = path;
+  auto wrong = Pipeline::create(options);
+  ASSERT_FALSE(wrong);
+  EXPECT_NE(wrong.message().find("pose regressor"), std::string::npos) << wrong.message();
+}
+
+// --- Whole runs -------------------------------------------------------------------------------------
+
+// Keeps every line a run emits.
+class MemorySink final : public EventSink {
+ public:
+  explicit MemorySink(std::vector<std::string>& lines) : lines_(lines) {}
+  void write(std::string_view line) override { lines_.emplace_back(line); }
+
+ private:
+  std::vector<std::string>& lines_;
+};
+
+struct Models {
+  std::string place;
+  std::string pose;
+};
+
+// Small random networks: enough to exercise every stage on real frames in seconds.
+Models write_models(const ScratchDir& dir) {
+  Models m{dir.file("place.safetensors"), dir.file("pose.safetensors")};
+  for (const auto& [spec, path] : {std::pair{"netvlad:vgg16-w1/16@64", m.place},
+                                   std::pair{"pose_regressor:vgg16-w1/16@64", m.pose}}) {
+    auto network = models::network_preset(spec);
+    EXPECT_TRUE(network) << network.message();
+    auto status = models::write_model_file(path, models::default_metadata(*network),
+                                           models::to_tensor_data(*network, models::random_weights(*network)));
+    EXPECT_TRUE(status) << status.message();
+  }
+  return m;
+}
+
+struct RunOutput {
+  RunSummary summary;
+  std::vector<std::string> lines;
+};
+
+RunOutput run_on(const std::string& recording_dir, PipelineOptions options, RunMode mode) {
+  RunOutput out;
+  auto recording = drivers::recording::Recording::open(recording_dir);
+  EXPECT_TRUE(recording) << recording.message();
+  if (!recording) return out;
+  auto pipeline = Pipeline::create(options);
+  EXPECT_TRUE(pipeline) << pipeline.message();
+  if (!pipeline) return out;
+  (*pipeline)->add_sink(std::make_unique<MemorySink>(out.lines));
+  drivers::replay::ReplayOptions replay;
+  replay.mode = drivers::ReplayClock::Mode::kAsFastAsPossible;
+  drivers::replay::ReplayDevices devices(*recording, replay);
+  RunInputs inputs;
+  for (auto& camera : devices.cameras()) inputs.cameras.push_back(camera.get());
+  for (auto& bus : devices.buses()) inputs.buses.emplace_back(bus.interface, bus.bus.get());
+  inputs.signals = recording->info().can_signals;
+  inputs.as_fast_as_possible = true;
+  auto summary = (*pipeline)->run(inputs, mode);
+  EXPECT_TRUE(summary) << summary.message();
+  if (summary) out.summary = std::move(*summary);
+  return out;
+}
+
+PipelineOptions small_options(const Models& m) {
+  PipelineOptions options;
+  options.models.place = m.place;
+  options.models.pose = m.pose;
+  options.models.engine.kind = "reference";
+  // A random network scores everything alike; a low tau makes sure candidates flow through
+  // confidence sharing and regression, which is what these tests exercise.
+  options.confidence.tau = 0.0;
+  options.confidence.tau_strong = 0.999;
+  options.match.min_database = 5;
+  options.match.exclude_recent_m = 10;
+  return options;
+}
+
+// What must be identical between two runs: every keyframe and loop-closure event, but for its
+// latency. (Stats events are snapshots of counters taken while the capture thread runs ahead.)
+std::vector<std::string> without_latency(const std::vector<std::string>& lines) {
+  std::vector<std::string> out;
+  for (const auto& line : lines) {
+    auto j = nlohmann::json::parse(line);
+    if (j["type"] == "stats") continue;
+    j.erase("latency_ms");
+    out.push_back(j.dump());
+  }
+  return out;
+}
+
+class PipelineRun : public ::testing::Test {
+ protected:
+  ScratchDir dir{"pipeline-run"};
+  Models models = write_models(dir);
+};
+
+TEST_F(PipelineRun, SteppedRunSelectsKeyframesByDistanceAndEmitsValidEvents) {
+  auto options = small_options(models);
+  auto out = run_on(testing::forest_small_dir(), options, RunMode::kStepped);
+  const auto& s = out.summary;
+  ASSERT_GT(s.keyframes, 20U);
+  EXPECT_EQ(s.keyframes, s.keyframe_refs.size());
+  EXPECT_EQ(s.frame_errors, 0U);
+  EXPECT_EQ(s.encode_errors, 0U);
+  // Consecutive keyframes are at least spacing_m apart in odometry, and not much more: forest-small
+  // drives at most 3 m/s at 5 frames/s, i.e. 0.6 m per frame.
+  for (std::size_t i = 1; i < s.keyframe_refs.size(); ++i) {
+    const double gap = s.keyframe_refs[i].s_m - s.keyframe_refs[i - 1].s_m;
+    EXPECT_GE(gap, options.keyframes.spacing_m - 1e-9) << "keyframe " << i;
+    EXPECT_LE(gap, options.keyframes.spacing_m + 0.7) << "keyframe " << i;
+  }
+  EXPECT_NEAR(s.keyframe_refs.back().s_m, s.distance_m, options.keyframes.spacing_m + 0.7);
+
+  std::size_t keyframe_events = 0, closure_events = 0, stats_events = 0;
+  std::set<std::pair<std::uint64_t, std::uint64_t>> closures;
+  for (const auto& line : out.lines) {
+    auto j = nlohmann::json::parse(line);
+    const auto type = j.at("type").get<std::string>();
+    if (type == "keyframe") ++keyframe_events;
+    if (type == "stats") ++stats_events;
+    if (type != "loop_closure") continue;
+    ++closure_events;
+    EXPECT_TRUE(closures.emplace(j["query"]["keyframe"], j["match"]["keyframe"]).second) << "one verdict each";
+    // The match is always older than the query and outside the excluded recent travel.
+    EXPECT_LT(j["match"]["keyframe"].get<std::uint64_t>(), j["query"]["keyframe"].get<std::uint64_t>());
+    EXPECT_GE(j["query"]["s_m"].get<double>() - j["match"]["s_m"].get<double>(), options.match.exclude_recent_m);
+    EXPECT_GE(j["score"].get<double>(), options.confidence.tau);
+    if (j["accepted"].get<bool>()) {
+      ASSERT_TRUE(j.contains("relative_pose")) << line;
+      const auto q = j["relative_pose"]["q"];
+      const double norm = std::sqrt(q[0].get<double>() * q[0].get<double>() + q[1].get<double>() * q[1].get<double>() +
+                                    q[2].get<double>() * q[2].get<double>() + q[3].get<double>() * q[3].get<double>());
+      EXPECT_NEAR(norm, 1.0, 1e-6);
+    } else {
+      EXPECT_FALSE(j["reason"].get<std::string>().empty()) << line;
+    }
+  }
+  EXPECT_EQ(keyframe_events, s.keyframes);
+  EXPECT_EQ(closure_events, s.closures.size());
+  EXPECT_GT(closure_events, 0U) << "tau = 0: every keyframe past min_database has a candidate";
+  EXPECT_GE(stats_events, 1U);
+}
+
+TEST_F(PipelineRun, ThreadedFastReplayGivesTheSameEventsAsSteppedAndAsItself) {
+  auto options = small_options(models);
+  auto stepped = run_on(testing::forest_small_dir(), options, RunMode::kStepped);
+  auto threaded_a = run_on(testing::forest_small_dir(), options, RunMode::kThreaded);
+  auto threaded_b = run_on(testing::forest_small_dir(), options, RunMode::kThreaded);
+  ASSERT_GT(stepped.lines.size(), 20U);
+  EXPECT_EQ(threaded_a.summary.dropped, 0U);
+  EXPECT_EQ(without_latency(threaded_a.lines), without_latency(threaded_b.lines));
+  EXPECT_EQ(without_latency(stepped.lines), without_latency(threaded_a.lines));
+}
+
+TEST_F(PipelineRun, ACorruptKeyframeImageIsCountedAndSkipped) {
+  // Copy the recording and break one left image in the middle of the run.
+  const fs::path copy = dir.path() / "corrupt";
+  fs::copy(testing::forest_small_dir(), copy, fs::copy_options::recursive);
+  auto recording = drivers::recording::Recording::open(copy.string());
+  ASSERT_TRUE(recording) << recording.message();
+  std::string victim;
+  std::size_t left_seen = 0;
+  for (const auto& frame : recording->frames()) {
+    if (frame.camera == 0 && ++left_seen == 100) victim = (copy / frame.file).string();
+  }
+  ASSERT_FALSE(victim.empty());
+  std::ofstream(victim, std::ios::trunc) << "not an image";
+
+  auto options = small_options(models);
+  auto clean = run_on(testing::forest_small_dir(), options, RunMode::kStepped);
+  auto broken = run_on(copy.string(), options, RunMode::kStepped);
+  EXPECT_EQ(broken.summary.frame_errors, 1U);
+  EXPECT_EQ(broken.summary.frames + 1, clean.summary.frames);
+  // The run went on to the end.
+  EXPECT_NEAR(broken.summary.distance_m, clean.summary.distance_m, 1e-9);
+  EXPECT_GE(broken.summary.keyframes + 1, clean.summary.keyframes);
+}
+
+}  // namespace
+}  // namespace retrace::pipeline
