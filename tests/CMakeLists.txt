@@ -30,7 +30,7 @@ add_subdirectory(tools)
 
 # Every subcommand answers --help (CI smoke-runs each binary's help, as the conventions ask).
 add_test(NAME cli_help COMMAND retrace --help)
-set(subcommands synth replay mine eval)
+set(subcommands synth replay mine eval quantize bench model)
 if(RETRACE_TORCH_ENABLED)
   list(APPEND subcommands train)
   add_test(NAME cli_help_retrace_train COMMAND retrace-train --help)
@@ -39,3 +39,4 @@ foreach(subcommand ${subcommands})
   add_test(NAME cli_help_${subcommand} COMMAND retrace ${subcommand} --help)
 endforeach()
 add_test(NAME cli_help_random_model COMMAND retrace_random_model --help)
+add_test(NAME cli_help_bench_database COMMAND retrace bench database --help)

@@ -1,6 +1,8 @@
 add_subdirectory(synth)
 add_subdirectory(mine)
 add_subdirectory(eval)
+add_subdirectory(quantize)
+add_subdirectory(bench)
 add_subdirectory(retrace)
 if(RETRACE_TORCH_ENABLED)
   add_subdirectory(train)

@@ -9,14 +9,25 @@ packages=(
   # platform
   libeigen3-dev libspdlog-dev libfmt-dev libtomlplusplus-dev libcli11-dev libyaml-cpp-dev
   nlohmann-json3-dev
+  # the map store (pipeline/map_store.cpp)
+  libsqlite3-dev
   # images
   libopencv-dev
   # headless rendering for the synthetic world (EGL surfaceless + GLES 3 on Mesa)
   libegl-dev libgles-dev libgl1-mesa-dri libegl1-mesa
   # training (libtorch, the tools only) with a fast BLAS, plots
   libtorch-dev libopenblas0-openmp python3-matplotlib
+  # drift evaluation's pose graph (`retrace eval drift`; optional in CMake)
+  libceres-dev
+  # live camera drivers (optional in CMake): MJPEG decoding, GigE/USB3 Vision, CSI cameras; aravis-tools
+  # provides arv-fake-gv-camera-0.8 for the GigE Vision test
+  libturbojpeg0-dev libaravis-dev libusb-1.0-0-dev aravis-tools libcamera-dev
+  # fast inference engines (oneDNN, OpenMP) and ONNX export/import (optional in CMake)
+  libdnnl-dev libonnx-dev libprotobuf-dev protobuf-compiler
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev
+  # the peer of `retrace bench database` (optional in CMake)
+  libfaiss-dev
 )
 
 missing=()
