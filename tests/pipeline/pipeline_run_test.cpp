@@ -11,6 +11,7 @@
 #include "drivers/recording/recording.h"
 #include "drivers/replay/replay_devices.h"
 #include "models/random_model.h"
+#include "pipeline/map_store.h"
 #include "pipeline/pipeline.h"
 #include "pipeline/pipeline_config.h"
 #include "tests/support/test_support.h"
@@ -260,6 +261,38 @@ TEST_F(PipelineRun, ACorruptKeyframeImageIsCountedAndSkipped) {
   // The run went on to the end.
   EXPECT_NEAR(broken.summary.distance_m, clean.summary.distance_m, 1e-9);
   EXPECT_GE(broken.summary.keyframes + 1, clean.summary.keyframes);
+}
+
+TEST_F(PipelineRun, ASecondSessionRelocalisesAgainstTheFirstThroughTheMap) {
+  auto options = small_options(models);
+  options.map = dir.file("map.sqlite");
+  auto first = run_on(testing::forest_small_dir(), options, RunMode::kStepped);
+  auto second = run_on(testing::forest_small_dir(), options, RunMode::kStepped);
+  ASSERT_GT(first.summary.keyframes, 20U);
+  EXPECT_EQ(first.summary.preloaded_keyframes, 0U);
+  EXPECT_EQ(second.summary.preloaded_keyframes, first.summary.keyframes);
+  EXPECT_GT(second.summary.session, first.summary.session);
+  EXPECT_EQ(second.summary.map_failures, 0U);
+
+  // The same drive again: each keyframe's nearest neighbour is itself in the first session (same
+  // image, same int8 codes through the map), so the relocalised match has the same sensor time.
+  std::size_t relocalised = 0;
+  for (const auto& c : second.summary.closures) {
+    if (c.accepted && c.match.session == first.summary.session && c.match.t_ns == c.query.t_ns) ++relocalised;
+  }
+  EXPECT_GE(relocalised + 3, second.summary.keyframes) << "all but the bootstrapping keyframes";
+
+  // The map holds both sessions, every keyframe, and the closures.
+  auto map = MapStore::open(options.map);
+  ASSERT_TRUE(map) << map.message();
+  auto sessions = map->sessions();
+  ASSERT_TRUE(sessions) << sessions.message();
+  ASSERT_EQ(sessions->size(), 2U);
+  EXPECT_EQ((*sessions)[0].keyframes, first.summary.keyframes);
+  EXPECT_EQ((*sessions)[1].keyframes, second.summary.keyframes);
+  auto closures = map->loop_closures(second.summary.session);
+  ASSERT_TRUE(closures) << closures.message();
+  EXPECT_EQ(closures->size(), second.summary.closures.size());
 }
 
 }  // namespace
