@@ -64,6 +64,8 @@ struct Pipeline::Impl {
 
 namespace {
 
+enum class FrameRead { kFrame, kNone, kEnd };
+
 // Everything one run owns: the stages, the counters, and the sink side (events, stats, latency).
 class Run {
  public:
@@ -109,9 +111,17 @@ class Run {
     return job;
   }
 
-  void frame_error(const std::string& camera, const std::string& message) {
-    ++summary_.frame_errors;
-    log_->warn("camera {}: {} (skipped)", camera, message);
+  // One read of the capture camera: a frame, nothing yet (timeout, or an unreadable frame that is
+  // counted and skipped), or the end of a finite source.
+  FrameRead read_frame(drivers::Camera& camera, drivers::Frame& frame) {
+    const auto r = camera.read(frame, kPollNs);
+    if (r.status == ReadStatus::kEndOfStream) return FrameRead::kEnd;
+    if (r.status == ReadStatus::kOk) return FrameRead::kFrame;
+    if (r.status == ReadStatus::kError) {
+      ++summary_.frame_errors;
+      log_->warn("camera {}: {} (skipped)", camera.name(), r.message);
+    }
+    return FrameRead::kNone;
   }
 
   std::optional<EncodedKeyframe> encode(KeyframeJob job) {
@@ -299,8 +309,7 @@ platform::Result<std::unique_ptr<Pipeline>> Pipeline::create(PipelineOptions opt
   }
   if (o.events.to_stdout) sinks.push_back(make_stdout_sink());
   if (!o.events.udp.empty()) {
-    const auto colon = o.events.udp.rfind(':');
-    auto sink = open_udp_sink(o.events.udp.substr(0, colon), std::stoi(o.events.udp.substr(colon + 1)));
+    auto sink = open_udp_sink(o.events.udp_host, o.events.udp_port);
     if (!sink) return sink.error();
     sinks.push_back(std::move(*sink));
   }
@@ -385,10 +394,9 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
     };
     while (!stop_.load()) {
       drivers::Frame frame;
-      const auto r = camera.read(frame, kPollNs);
-      if (r.status == ReadStatus::kEndOfStream) break;
-      if (r.status == ReadStatus::kError) run.frame_error(camera.name(), r.message);
-      if (r.status != ReadStatus::kOk) continue;
+      const auto got = run.read_frame(camera, frame);
+      if (got == FrameRead::kEnd) break;
+      if (got == FrameRead::kNone) continue;
       last_t_ns = frame.t_sensor_ns;
       // Feed one frame past the camera frame so interpolation has both neighbours.
       feed_until(frame.t_sensor_ns + 1);
@@ -432,10 +440,9 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
         run.name_thread("capture");
         while (!stop_.load()) {
           drivers::Frame frame;
-          const auto r = camera.read(frame, kPollNs);
-          if (r.status == ReadStatus::kEndOfStream) break;
-          if (r.status == ReadStatus::kError) run.frame_error(camera.name(), r.message);
-          if (r.status != ReadStatus::kOk) continue;
+          const auto got = run.read_frame(camera, frame);
+          if (got == FrameRead::kEnd) break;
+          if (got == FrameRead::kNone) continue;
           last_frame_t.store(frame.t_sensor_ns);
           // Live, odometry lags a frame by at most a CAN period; replaying fast, the CAN thread may
           // be anywhere, and waiting for it is what keeps the run reproducible.

@@ -1,5 +1,6 @@
 #include "pipeline/pipeline_config.h"
 
+#include <charconv>
 #include <filesystem>
 
 #include <fmt/format.h>
@@ -84,9 +85,17 @@ Status load_events(const ConfigTable& t, EventOptions& o) {
   }
   if (!o.udp.empty()) {
     const auto colon = o.udp.rfind(':');
-    const bool ok = colon != std::string::npos && colon > 0 && colon + 1 < o.udp.size() &&
-                    o.udp.find_first_not_of("0123456789", colon + 1) == std::string::npos;
-    if (auto s = expect(t, ok, "udp", "\"host:port\""); !s) return s;
+    int port = 0;
+    bool ok = colon != std::string::npos && colon > 0;
+    if (ok) {
+      const char* begin = o.udp.data() + colon + 1;
+      const char* end = o.udp.data() + o.udp.size();
+      const auto [last, error] = std::from_chars(begin, end, port);
+      ok = error == std::errc{} && last == end && port >= 1 && port <= 65535;
+    }
+    if (auto s = expect(t, ok, "udp", "\"host:port\" with a port 1..65535"); !s) return s;
+    o.udp_host = o.udp.substr(0, colon);
+    o.udp_port = port;
   }
   return expect(t, o.stats_interval_s >= 0, "stats_interval_s", "a time >= 0 in seconds");
 }

@@ -30,7 +30,9 @@ struct ModelOptions {
 struct EventOptions {
   std::string file;                // JSON lines appended here ("" = none)
   bool to_stdout = false;          // key "stdout"
-  std::string udp;                 // "host:port" ("" = none)
+  std::string udp;                 // "host:port" ("" = none), as written in the config
+  std::string udp_host;            // its two parts, checked when the config is read
+  int udp_port = 0;
   double stats_interval_s = 5.0;   // a stats event every so often of sensor time (0 = only at the end)
   bool keyframes = true;           // emit keyframe events
 };

@@ -52,6 +52,14 @@ TEST(PipelineConfig, ErrorsNameFileLineAndKey) {
   auto udp = parse_pipeline_config("[events]\nudp = \"localhost\"\n", "v.toml", ".");
   ASSERT_FALSE(udp);
   EXPECT_NE(udp.message().find("host:port"), std::string::npos) << udp.message();
+  for (const char* bad : {"host:0", "host:70000", "host:99999999999999", "host:12a", ":9000"}) {
+    auto port = parse_pipeline_config(std::string("[events]\nudp = \"") + bad + "\"\n", "v.toml", ".");
+    EXPECT_FALSE(port) << bad;
+  }
+  auto good = parse_pipeline_config("[events]\nudp = \"127.0.0.1:9000\"\n", "v.toml", ".");
+  ASSERT_TRUE(good) << good.message();
+  EXPECT_EQ(good->events.udp_host, "127.0.0.1");
+  EXPECT_EQ(good->events.udp_port, 9000);
 
   auto engine = parse_pipeline_config("[models]\nengine = \"gpu\"\n", "v.toml", ".");
   ASSERT_FALSE(engine);
