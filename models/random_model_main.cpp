@@ -8,6 +8,7 @@
 #include <CLI/CLI.hpp>
 
 #include "models/random_model.h"
+#include "platform/clock.h"
 #include "platform/text.h"
 
 int main(int argc, char** argv) {
@@ -48,12 +49,7 @@ int main(int argc, char** argv) {
   std::string command;
   for (int i = 0; i < argc; ++i) command += (i > 0 ? " " : "") + std::string(argv[i]);
   provenance.command_line = command;
-  char date[32] = {};
-  const std::time_t now = std::time(nullptr);
-  std::tm utc{};
-  gmtime_r(&now, &utc);
-  std::strftime(date, sizeof(date), "%Y-%m-%dT%H:%M:%SZ", &utc);
-  provenance.date = date;
+  provenance.date = platform::utc_timestamp();
   models::RandomInitOptions options;
   options.seed = seed;
   options.random_biases = random_biases;

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <cstdint>
+#include <string>
 
 namespace retrace::platform {
 
@@ -16,6 +17,9 @@ TimeNs now_ns();
 
 // Sleeps until now_ns() >= deadline (absolute, monotonic). Returns at once if it has passed.
 void sleep_until_ns(TimeNs deadline);
+
+// The wall-clock time now as ISO 8601 UTC ("2026-12-13T20:41:07Z"), for provenance records.
+std::string utc_timestamp();
 
 constexpr double ns_to_seconds(TimeNs t) { return static_cast<double>(t) * 1e-9; }
 constexpr double ns_to_ms(TimeNs t) { return static_cast<double>(t) * 1e-6; }

@@ -11,6 +11,7 @@
 
 #include "models/model_file.h"
 #include "models/pose_scaling.h"
+#include "platform/clock.h"
 #include "platform/log.h"
 #include "tools/train/dataset.h"
 #include "tools/train/torch_network.h"
@@ -31,13 +32,6 @@ void progress(int epoch, std::size_t step, std::size_t steps, double loss) {
   fmt::print(stderr, "\repoch {:2d} [{:<{}}] {:5d}/{:<5d} loss {:.4f}", epoch, std::string(filled, '#'), kWidth,
              step, steps, loss);
   if (step == steps) fmt::print(stderr, "\n");
-}
-
-std::string utc_now() {
-  const std::time_t now = std::time(nullptr);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", std::gmtime(&now));
-  return buf;
 }
 
 models::Preprocessing preprocessing_for(const models::NetworkDescription& network) {
@@ -99,7 +93,7 @@ platform::Status save(const TrainOptions& options, Prepared& p, std::optional<mo
   metadata.provenance.training_data = options.data + " (validation: " + options.val + ")";
   metadata.provenance.command_line = options.command_line;
   metadata.provenance.git_commit = RETRACE_GIT_COMMIT;
-  metadata.provenance.date = utc_now();
+  metadata.provenance.date = platform::utc_timestamp();
   {
     torch::NoGradGuard no_grad;
     for (const auto& [name, tensor] : best) p.net->parameter(name).copy_(tensor);
