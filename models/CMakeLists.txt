@@ -1,6 +1,6 @@
 # Models: network descriptions, the model file, inference engines. No libtorch here.
 # Dependencies point down: models -> platform. OpenCV only for preprocessing (camera image ->
-# float CHW); the engines take float tensors.
+# float CHW) and the ORB-VLAD baseline (models/orb_vlad/); the engines take float tensors.
 add_library(retrace_models
   json_util.cpp
   network.cpp
@@ -14,10 +14,11 @@ add_library(retrace_models
   quantisation.cpp
   int8/int8_engine.cpp
   int8/quantize.cpp
+  orb_vlad/orb_vlad.cpp
 )
 target_link_libraries(retrace_models
   PUBLIC retrace_platform Eigen3::Eigen nlohmann_json::nlohmann_json opencv_core
-  PRIVATE opencv_imgproc)
+  PRIVATE opencv_imgproc opencv_features2d)
 
 # The fp32 fast path on oneDNN (models/onednn/), registered in engine.cpp as "onednn-fp32".
 if(RETRACE_DNNL_ENABLED)

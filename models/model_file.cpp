@@ -318,8 +318,6 @@ platform::Result<Preprocessing> preprocessing_from_json(std::string_view text) {
   return p;
 }
 
-namespace {
-
 std::string provenance_to_json(const Provenance& p) {
   json j = json::object();
   for (const auto& [k, v] : p.extra) j[k] = v;
@@ -353,7 +351,6 @@ platform::Result<Provenance> provenance_from_json(std::string_view text) {
   return p;
 }
 
-}  // namespace
 
 // --- Metadata -------------------------------------------------------------------------------
 
@@ -385,6 +382,10 @@ platform::Result<ModelMetadata> metadata_from_strings(const std::map<std::string
   }
   ModelMetadata m;
   const std::string* network = field("network");
+  if (const std::string* kind = field(kModelKindKey); network == nullptr && kind != nullptr) {
+    return make_error("{}: holds a \"{}\" model, not a network (only `retrace eval place` reads it)", label,
+                      *kind);
+  }
   if (network == nullptr) return make_error("{}: metadata \"network\" missing", label);
   auto n = network_from_json(*network);
   if (!n) return make_error("{}: metadata \"network\": {}", label, n.message());
@@ -658,14 +659,31 @@ platform::Status write_model_file(const std::string& path, const ModelMetadata& 
   auto image = serialise_safetensors(tensors, strings);
   if (!image) return make_error("{}: {}", path, image.message());
 
+  return write_file_atomically(path, *image);
+}
+
+platform::Result<std::vector<std::byte>> read_file_bytes(const std::string& path) {
+  std::FILE* f = std::fopen(path.c_str(), "rb");
+  if (f == nullptr) return make_error("{}: cannot open: {}", path, std::strerror(errno));
+  std::vector<std::byte> bytes;
+  std::byte chunk[65536];
+  std::size_t n = 0;
+  while ((n = std::fread(chunk, 1, sizeof chunk, f)) > 0) bytes.insert(bytes.end(), chunk, chunk + n);
+  const bool failed = std::ferror(f) != 0;
+  std::fclose(f);
+  if (failed) return make_error("{}: read failed", path);
+  return bytes;
+}
+
+platform::Status write_file_atomically(const std::string& path, std::span<const std::byte> bytes) {
   const std::string temp = path + ".tmp";
   std::FILE* f = std::fopen(temp.c_str(), "wb");
   if (f == nullptr) return make_error("{}: cannot create: {}", temp, std::strerror(errno));
-  const bool written = std::fwrite(image->data(), 1, image->size(), f) == image->size();
+  const bool written = std::fwrite(bytes.data(), 1, bytes.size(), f) == bytes.size();
   const bool closed = std::fclose(f) == 0;
   if (!written || !closed) {
     std::remove(temp.c_str());
-    return make_error("{}: write failed ({} bytes)", temp, image->size());
+    return make_error("{}: write failed ({} bytes)", temp, bytes.size());
   }
   if (std::rename(temp.c_str(), path.c_str()) != 0) {
     const int err = errno;

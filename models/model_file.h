@@ -32,6 +32,9 @@ namespace retrace::models {
 
 inline constexpr std::string_view kFormatKey = "retrace_model_format";
 inline constexpr std::string_view kFormatVersion = "1";
+// Set by files in this container that hold something other than a network (models/orb_vlad/:
+// "orb_vlad"); a network model has no such key.
+inline constexpr std::string_view kModelKindKey = "retrace_model_kind";
 
 // The dtypes a Retrace model may hold (safetensors names: "F32", "F16", "I32", "I8", "U8").
 enum class DType { f32, f16, i32, i8, u8 };
@@ -95,6 +98,11 @@ struct Provenance {
 
   bool operator==(const Provenance&) const = default;
 };
+
+// The "provenance" metadata value (a JSON object of strings), shared with files that hold no
+// network (models/orb_vlad/).
+std::string provenance_to_json(const Provenance& provenance);
+platform::Result<Provenance> provenance_from_json(std::string_view text);
 
 struct ModelMetadata {
   NetworkDescription network;
@@ -193,5 +201,11 @@ platform::Result<std::vector<std::byte>> serialise_safetensors(
 // `path` through a temporary file and a rename, so a reader never sees half a model.
 platform::Status write_model_file(const std::string& path, const ModelMetadata& metadata,
                                   const std::vector<TensorData>& tensors);
+
+// The whole file, for containers small enough to read rather than map.
+platform::Result<std::vector<std::byte>> read_file_bytes(const std::string& path);
+
+// Writes `bytes` to `path` through a temporary file and a rename.
+platform::Status write_file_atomically(const std::string& path, std::span<const std::byte> bytes);
 
 }  // namespace retrace::models

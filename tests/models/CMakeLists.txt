@@ -12,3 +12,5 @@ retrace_test(quantize_command_test SOURCES quantize_command_test.cpp
 if(RETRACE_ONNX_ENABLED AND TARGET opencv_dnn)
   retrace_test(onnx_model_test SOURCES onnx_model_test.cpp LIBS retrace_models_onnx onnx_proto protobuf::libprotobuf opencv_dnn)
 endif()
+# ORB-VLAD baseline (models/orb_vlad/), with real images from tests/data/rtabmap_loop_samples.
+retrace_test(orb_vlad_test SOURCES orb_vlad_test.cpp LIBS retrace_models opencv_core opencv_imgcodecs opencv_imgproc)

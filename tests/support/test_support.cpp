@@ -53,6 +53,8 @@ std::string forest_small_dir() {
   return env != nullptr ? env : RETRACE_FOREST_SMALL_DIR;
 }
 
+std::string test_data_dir() { return RETRACE_TEST_DATA_DIR; }
+
 int run_command(const std::string& command, std::string* output) {
   FILE* pipe = ::popen((command + " 2>&1").c_str(), "r");
   if (pipe == nullptr) return -1;

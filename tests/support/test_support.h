@@ -37,6 +37,9 @@ std::string retrace_binary();
 // for tests registered with FOREST_SMALL; RETRACE_FOREST_SMALL overrides.
 std::string forest_small_dir();
 
+// tests/data in the source tree: small real data committed with its licence (tests/data/*/LICENSE).
+std::string test_data_dir();
+
 // Runs a shell command, returning its exit status; stdout+stderr go to `output` when given.
 int run_command(const std::string& command, std::string* output = nullptr);
 
