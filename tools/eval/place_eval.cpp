@@ -3,12 +3,17 @@
 
 #include <algorithm>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <map>
 #include <numeric>
+#include <optional>
 
 #include <fmt/format.h>
 
 #include "models/preprocess.h"
-#include "models/reference/reference_engine.h"
+#include "models/engine.h"
+#include "models/orb_vlad/orb_vlad.h"
 #include "tools/mine/mining.h"
 
 namespace retrace::tools::eval {
@@ -113,27 +118,146 @@ std::vector<std::vector<Relation>> ground_truth(const std::vector<EvalSample>& q
   return relations;
 }
 
+struct PlaceDescriber::Impl {
+  std::string kind;
+  std::optional<models::orb_vlad::OrbVladModel> orb_vlad;
+  std::optional<models::ModelFile> model;  // outlives the engine, which may view its weights
+  std::unique_ptr<models::InferenceEngine> engine;
+};
+
+PlaceDescriber::PlaceDescriber(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+PlaceDescriber::PlaceDescriber(PlaceDescriber&&) noexcept = default;
+PlaceDescriber& PlaceDescriber::operator=(PlaceDescriber&&) noexcept = default;
+PlaceDescriber::~PlaceDescriber() = default;
+
+platform::Result<PlaceDescriber> PlaceDescriber::open(const std::string& path, const std::string& engine) {
+  auto impl = std::make_unique<Impl>();
+  auto bytes = models::read_file_bytes(path);
+  if (!bytes) return bytes.error();
+  if (auto header = models::parse_safetensors(*bytes, path); header && models::orb_vlad::is_orb_vlad(*header)) {
+    auto orb = models::orb_vlad::OrbVladModel::parse(*bytes, path);
+    if (!orb) return orb.error();
+    impl->kind = std::string(models::orb_vlad::kKind);
+    impl->orb_vlad = std::move(*orb);
+    return PlaceDescriber(std::move(impl));
+  }
+  auto model = models::ModelFile::from_bytes(std::move(*bytes), path);
+  if (!model) return model.error();
+  const models::HeadKind head = model->network().head_kind;
+  if (head == models::HeadKind::pose_regressor) {
+    return platform::make_error("{}: a pose regressor, not a place model (netvlad, fc, fcnorm or orb_vlad)", path);
+  }
+  impl->kind = std::string(models::to_string(head));
+  impl->model = std::move(*model);
+  auto made = models::make_engine(*impl->model, {.kind = engine});
+  if (!made) return platform::make_error("{}: {}", path, made.message());
+  impl->engine = std::move(*made);
+  return PlaceDescriber(std::move(impl));
+}
+
+const std::string& PlaceDescriber::kind() const { return impl_->kind; }
+
+platform::Result<std::vector<float>> PlaceDescriber::describe(const cv::Mat& image) {
+  if (impl_->orb_vlad) return impl_->orb_vlad->describe(image);
+  auto input = models::preprocess(image, impl_->model->metadata().preprocessing);
+  if (!input) return input.error();
+  auto descriptor = impl_->engine->encode(*input);
+  if (!descriptor) return platform::make_error("{}: {}", impl_->model->label(), descriptor.message());
+  return descriptor;
+}
+
 platform::Result<std::vector<std::vector<float>>> compute_descriptors(
-    const models::ModelFile& model, const drivers::recording::Recording& recording,
+    PlaceDescriber& describer, const drivers::recording::Recording& recording,
     const std::vector<EvalSample>& samples) {
-  auto engine = models::reference::ReferenceEngine::create(model);
-  if (!engine) return engine.error();
   std::vector<std::vector<float>> descriptors;
   descriptors.reserve(samples.size());
   for (const EvalSample& s : samples) {
     const auto& entry = recording.frames()[s.frame];
     auto image = recording.load_image(entry);
     if (!image) return image.error();
-    auto input = models::preprocess(*image, model.metadata().preprocessing);
-    if (!input) return platform::make_error("{}/{}: {}", recording.directory(), entry.file, input.message());
-    auto descriptor = engine->encode(*input);
-    if (!descriptor) {
-      return platform::make_error("{}: encoding {}/{}: {}", model.label(), recording.directory(), entry.file,
-                                  descriptor.message());
-    }
+    auto descriptor = describer.describe(*image);
+    if (!descriptor) return platform::make_error("{}/{}: {}", recording.directory(), entry.file, descriptor.message());
     descriptors.push_back(std::move(*descriptor));
   }
   return descriptors;
+}
+
+platform::Result<ImageSet> load_image_set(const std::string& directory, const std::string& pairs_csv) {
+  namespace fs = std::filesystem;
+  ImageSet set;
+  set.directory = directory;
+  std::error_code ec;
+  std::vector<std::pair<long, std::string>> numbered;
+  for (const auto& entry : fs::directory_iterator(directory, ec)) {
+    const std::string name = entry.path().filename().string();
+    const std::string stem = entry.path().stem().string();
+    const std::string ext = entry.path().extension().string();
+    if (ext != ".jpg" && ext != ".jpeg" && ext != ".png") continue;
+    char* end = nullptr;
+    const long number = std::strtol(stem.c_str(), &end, 10);
+    if (stem.empty() || end != stem.c_str() + stem.size()) {
+      return platform::make_error("{}/{}: expected images named by their sequence number (1.jpg, 2.jpg, ...)",
+                                  directory, name);
+    }
+    numbered.emplace_back(number, name);
+  }
+  if (ec) return platform::make_error("{}: cannot list: {}", directory, ec.message());
+  if (numbered.empty()) return platform::make_error("{}: no .jpg or .png images", directory);
+  std::sort(numbered.begin(), numbered.end());
+  std::map<std::string, std::size_t> index;
+  for (const auto& [number, name] : numbered) {
+    index[name] = set.files.size();
+    set.files.push_back(name);
+  }
+
+  std::ifstream in(pairs_csv);
+  if (!in) return platform::make_error("{}: cannot open", pairs_csv);
+  std::string line;
+  int line_number = 0;
+  while (std::getline(in, line)) {
+    ++line_number;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (line_number == 1) {
+      if (line != "query_image,matching_image") {
+        return platform::make_error("{}:1: expected the header \"query_image,matching_image\", found \"{}\"",
+                                    pairs_csv, line);
+      }
+      continue;
+    }
+    if (line.empty()) continue;
+    const std::size_t comma = line.find(',');
+    if (comma == std::string::npos || line.find(',', comma + 1) != std::string::npos) {
+      return platform::make_error("{}:{}: expected \"query_image,matching_image\", found \"{}\"", pairs_csv,
+                                  line_number, line);
+    }
+    const std::string query = line.substr(0, comma);
+    const std::string match = line.substr(comma + 1);
+    const auto q = index.find(query);
+    const auto m = index.find(match);
+    if (q == index.end() || m == index.end()) {
+      return platform::make_error("{}:{}: no image \"{}\" in {}", pairs_csv, line_number,
+                                  q == index.end() ? query : match, directory);
+    }
+    if (m->second >= q->second) {
+      return platform::make_error("{}:{}: the match {} is not earlier than the query {}", pairs_csv, line_number,
+                                  match, query);
+    }
+    set.pairs.emplace_back(q->second, m->second);
+  }
+  if (set.pairs.empty()) return platform::make_error("{}: no pairs", pairs_csv);
+  return set;
+}
+
+std::vector<std::vector<Relation>> image_set_ground_truth(const ImageSet& set, int exclude_recent) {
+  const std::size_t n = set.files.size();
+  std::vector<std::vector<Relation>> relations(n, std::vector<Relation>(n, Relation::kExcluded));
+  for (std::size_t q = 0; q < n; ++q) {
+    for (std::size_t d = 0; d + static_cast<std::size_t>(exclude_recent) < q; ++d) relations[q][d] = Relation::kNegative;
+  }
+  for (const auto& [q, d] : set.pairs) {
+    if (relations[q][d] == Relation::kNegative) relations[q][d] = Relation::kForward;
+  }
+  return relations;
 }
 
 std::vector<CaseMetrics> evaluate(const std::vector<std::vector<float>>& query_descriptors,

@@ -4,9 +4,12 @@
 #pragma once
 
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <string_view>
 #include <vector>
+
+#include <opencv2/core.hpp>
 
 #include "drivers/recording/recording.h"
 #include "models/model_file.h"
@@ -53,10 +56,49 @@ std::vector<std::vector<Relation>> ground_truth(const std::vector<EvalSample>& q
                                                 const std::vector<EvalSample>& database, bool same_recording,
                                                 const PlaceEvalOptions& options);
 
-// The model's descriptor of each sample's image (reference engine, the model's preprocessing).
+// Turns an image into a place descriptor, whatever the model file holds: a network (netvlad, fc,
+// fcnorm; run by an engine of models/engine.h) or an ORB-VLAD vocabulary (models/orb_vlad/).
+class PlaceDescriber {
+ public:
+  // `engine` is an engine kind for network models ("auto": the fastest, parity-tested against the
+  // reference); ORB-VLAD ignores it.
+  static platform::Result<PlaceDescriber> open(const std::string& path, const std::string& engine = "auto");
+  PlaceDescriber(PlaceDescriber&&) noexcept;
+  PlaceDescriber& operator=(PlaceDescriber&&) noexcept;
+  ~PlaceDescriber();
+
+  // `image` BGR or gray, 8-bit, as a camera or recording delivers it.
+  platform::Result<std::vector<float>> describe(const cv::Mat& image);
+  // "netvlad", "fc", "fcnorm" or "orb_vlad".
+  const std::string& kind() const;
+
+ private:
+  struct Impl;
+  explicit PlaceDescriber(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+// The descriptor of each sample's image.
 platform::Result<std::vector<std::vector<float>>> compute_descriptors(
-    const models::ModelFile& model, const drivers::recording::Recording& recording,
+    PlaceDescriber& describer, const drivers::recording::Recording& recording,
     const std::vector<EvalSample>& samples);
+
+// A folder of real images with ground-truth loop pairs and no poses (tests/data/rtabmap_loop_samples):
+// the images in the numeric order of their file names ("1.jpg", "2.jpg", ...), and a CSV with the
+// header "query_image,matching_image" and one pair of file names per line.
+struct ImageSet {
+  std::string directory;
+  std::vector<std::string> files;                           // in sequence order
+  std::vector<std::pair<std::size_t, std::size_t>> pairs;  // (query, match) indices into files
+};
+// Errors name the CSV's line and what was expected (an unknown file, a malformed line, a pair
+// whose match is not earlier than its query).
+platform::Result<ImageSet> load_image_set(const std::string& directory, const std::string& pairs_csv);
+
+// Causal relations over an image set, as a loop closer sees it: every image is a query against the
+// images before it, except the `exclude_recent` just before; a listed pair is a (same-direction)
+// positive, everything else a negative.
+std::vector<std::vector<Relation>> image_set_ground_truth(const ImageSet& set, int exclude_recent);
 
 struct CaseMetrics {
   EvalCase kind = EvalCase::kAll;

@@ -39,8 +39,12 @@ def main():
             ax.legend(loc="lower left", fontsize=8)
     axes[0].set_ylabel("precision")
     opts = result["options"]
-    fig.suptitle("Place recognition: positives within %.1f m, heading tolerance %.0f°"
-                 % (opts["positive_radius_m"], opts["heading_tol_deg"]))
+    if "pairs" in result["query"]:  # an image folder with ground-truth pairs, no poses
+        fig.suptitle("Place recognition on %s: ground-truth pairs from %s"
+                     % (result["query"]["images"], result["query"]["pairs"]))
+    else:
+        fig.suptitle("Place recognition: positives within %.1f m, heading tolerance %.0f°"
+                     % (opts["positive_radius_m"], opts["heading_tol_deg"]))
     fig.tight_layout()
     fig.savefig(sys.argv[2], dpi=110)
 
