@@ -1,1 +1,2 @@
 retrace_test(train_test SOURCES torch_network_test.cpp LIBS retrace_train_lib opencv_imgcodecs opencv_imgproc)
+retrace_test(window_sweep_test SOURCES window_sweep_test.cpp LIBS retrace_train_lib FOREST_SMALL)
