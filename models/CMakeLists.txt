@@ -20,10 +20,12 @@ target_link_libraries(retrace_models
   PUBLIC retrace_platform Eigen3::Eigen nlohmann_json::nlohmann_json opencv_core
   PRIVATE opencv_imgproc opencv_features2d)
 
-# The fp32 fast path on oneDNN (models/onednn/), registered in engine.cpp as "onednn-fp32".
+# The fast paths on oneDNN (models/onednn/), registered in engine.cpp as "onednn-fp32" and
+# "int8-onednn".
 if(RETRACE_DNNL_ENABLED)
   find_package(OpenMP REQUIRED)
-  target_sources(retrace_models PRIVATE onednn/onednn_fp32_engine.cpp)
+  target_sources(retrace_models PRIVATE onednn/onednn_common.cpp onednn/onednn_fp32_engine.cpp
+                                        onednn/onednn_int8_engine.cpp)
   target_link_libraries(retrace_models PRIVATE DNNL::dnnl OpenMP::OpenMP_CXX)
   target_compile_definitions(retrace_models PUBLIC RETRACE_DNNL_ENABLED=1)
 endif()

@@ -46,6 +46,15 @@ struct EngineOptions {
 
 std::vector<std::string> engine_kinds();
 
+// The checks an engine makes before it runs, so every engine refuses a wrong call with the same
+// message (prefixed by `engine`, its kind): encode() on a pose regressor, branch_vector() or
+// regress() on a place network, an input of the wrong size, branch vectors of the wrong length.
+enum class EngineCall { encode, branch_vector, regress };
+platform::Status check_call(std::string_view engine, const NetworkDescription& network, EngineCall call);
+platform::Status check_input(std::string_view engine, const NetworkDescription& network, const FeatureMap& input);
+platform::Status check_branches(std::string_view engine, const NetworkDescription& network,
+                                const std::vector<float>& branch_a, const std::vector<float>& branch_b);
+
 // Makes an engine for `model`. The model must outlive the engine (weights may be viewed in place).
 // Fails with a message naming the kind and why (an int8 kind on an fp32 model, a CPU without the
 // instructions the kernels need, ...).

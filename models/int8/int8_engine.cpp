@@ -24,24 +24,6 @@ int clamp_to(int v, int lo, int hi) { return std::min(std::max(v, lo), hi); }
 
 using Layer = Int8ReferenceEngine::Layer;
 
-// int32 accumulator of output channel o -> the output tensor's quantised value, activation fused:
-// ReLU clamps at the zero point, leaky ReLU uses the multiplier scaled by the slope below zero.
-int requantize(std::int32_t acc, const Layer& layer, int o) {
-  const bool negative_side = acc < 0 && layer.activation == Activation::leaky_relu;
-  const QuantizedMultiplier m = negative_side ? layer.negative_multiplier[o] : layer.multiplier[o];
-  const int lo = layer.activation == Activation::relu ? std::max(layer.output.qmin(), layer.output.zero_point)
-                                                      : layer.output.qmin();
-  return clamp_to(layer.output.zero_point + multiply_by_quantized_multiplier(acc, m), lo, layer.output.qmax());
-}
-
-// The dequantised value of a last layer's accumulator, activation in fp32.
-float dequantize_accumulator(std::int32_t acc, const Layer& layer, int o) {
-  float v = static_cast<float>(acc) * (layer.input.scale * layer.weight_scales[o]);
-  if (layer.activation == Activation::relu) v = std::max(v, 0.0F);
-  if (layer.activation == Activation::leaky_relu && v < 0.0F) v *= layer.negative_slope;
-  return v;
-}
-
 // acc = W (x - zp_in) + bias, exact in int32: |w| <= 127 and |x - zp| <= 255, so even VGG16's
 // 4608-long conv5 patches stay below 2^28.
 IntMatrix accumulate(const Layer& layer, const IntMatrix& centred) {
@@ -106,17 +88,11 @@ QTensor max_pool_2x2(const QTensor& in) {
   return out;
 }
 
-// Global average on quantised values: round(sum(q - zp) / n) + zp, ties away from zero; the scale
-// is kept.
+// Global average on quantised values, the scale kept (mean_quantised).
 QTensor global_average(const QTensor& in) {
   QTensor out{in.channels, 1, 1, in.q, std::vector<std::int32_t>(static_cast<std::size_t>(in.channels))};
   const auto n = static_cast<std::int64_t>(in.height) * in.width;
-  for (int c = 0; c < in.channels; ++c) {
-    std::int64_t sum = 0;
-    for (std::int64_t i = 0; i < n; ++i) sum += in.data[static_cast<std::size_t>(c * n + i)] - in.q.zero_point;
-    const std::int64_t mean = sum >= 0 ? (sum + n / 2) / n : -((-sum + n / 2) / n);
-    out.data[c] = clamp_to(static_cast<int>(mean) + in.q.zero_point, in.q.qmin(), in.q.qmax());
-  }
+  for (int c = 0; c < in.channels; ++c) out.data[c] = mean_quantised(in.data.data() + c * n, n, in.q);
   return out;
 }
 
@@ -141,18 +117,36 @@ std::vector<float> dense_dequantised(const QTensor& x, const Layer& layer) {
   return out;
 }
 
-QTensor quantize_vector(std::span<const float> v, const ActivationQuant& q) {
-  QTensor t{static_cast<int>(v.size()), 1, 1, q, std::vector<std::int32_t>(v.size())};
-  for (std::size_t i = 0; i < v.size(); ++i) t.data[i] = quantize_value(v[i], q.scale, q.zero_point, q.qmin(), q.qmax());
-  return t;
-}
-
 template <typename T>
 std::vector<std::int32_t> widen(const std::vector<T>& v) {
   return {v.begin(), v.end()};
 }
 
 }  // namespace
+
+// int32 accumulator of output channel o -> the output tensor's quantised value, activation fused:
+// ReLU clamps at the zero point, leaky ReLU uses the multiplier scaled by the slope below zero.
+int requantize(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o) {
+  const bool negative_side = acc < 0 && layer.activation == Activation::leaky_relu;
+  const QuantizedMultiplier m = negative_side ? layer.negative_multiplier[o] : layer.multiplier[o];
+  const int lo = layer.activation == Activation::relu ? std::max(layer.output.qmin(), layer.output.zero_point)
+                                                      : layer.output.qmin();
+  return clamp_to(layer.output.zero_point + multiply_by_quantized_multiplier(acc, m), lo, layer.output.qmax());
+}
+
+// The dequantised value of a last layer's accumulator, activation in fp32.
+float dequantize_accumulator(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o) {
+  float v = static_cast<float>(acc) * (layer.input.scale * layer.weight_scales[o]);
+  if (layer.activation == Activation::relu) v = std::max(v, 0.0F);
+  if (layer.activation == Activation::leaky_relu && v < 0.0F) v *= layer.negative_slope;
+  return v;
+}
+
+QTensor quantize_vector(std::span<const float> v, const ActivationQuant& q) {
+  QTensor t{static_cast<int>(v.size()), 1, 1, q, std::vector<std::int32_t>(v.size())};
+  for (std::size_t i = 0; i < v.size(); ++i) t.data[i] = quantize_value(v[i], q.scale, q.zero_point, q.qmin(), q.qmax());
+  return t;
+}
 
 FeatureMap dequantize(const QTensor& t) {
   FeatureMap m(t.channels, t.height, t.width);
@@ -176,7 +170,7 @@ Int8ReferenceEngine::Int8ReferenceEngine(NetworkDescription network, std::map<st
       params_(std::move(params)),
       centroids_(std::move(centroids)) {}
 
-platform::Result<Int8ReferenceEngine> Int8ReferenceEngine::create(const ModelFile& model) {
+platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model) {
   const NetworkDescription& network = model.network();
   if (!model.metadata().is_int8()) {
     return make_error("{}: int8 engine: this is an fp32 model (empty \"quantisation\"); quantise it with "
@@ -194,18 +188,11 @@ platform::Result<Int8ReferenceEngine> Int8ReferenceEngine::create(const ModelFil
   if (const FcHead* f = network.fc()) note_dense("fc", f->layers);
   if (const PoseRegressorHead* p = network.pose_regressor()) note_dense("regressor", p->layers);
 
-  std::map<std::string, Layer> layers;
+  Int8LayerPlan plan;
   for (const QuantisedLayer& spec : quantised_layers(network)) {
-    auto w = model.read_i8(spec.weight);
-    if (!w) return w.error();
-    auto b = model.read_i32(spec.bias);
-    if (!b) return b.error();
     Layer layer;
     layer.name = spec.weight.substr(0, spec.weight.size() - std::string_view(".weight").size());
     layer.out = spec.out_channels;
-    layer.in = static_cast<int>(w->size() / static_cast<std::size_t>(spec.out_channels));
-    layer.weight = widen(*w);
-    layer.bias = widen(*b);
     layer.weight_scales = params->weights.at(spec.weight);
     layer.input = params->activations.at(spec.input);
     layer.requantised = !spec.output.empty();
@@ -223,42 +210,61 @@ platform::Result<Int8ReferenceEngine> Int8ReferenceEngine::create(const ModelFil
       layer.multiplier.push_back(quantize_multiplier(m));
       layer.negative_multiplier.push_back(quantize_multiplier(m * layer.negative_slope));
     }
-    layers.emplace(layer.name, std::move(layer));
+    plan.layers.emplace(layer.name, std::move(layer));
+  }
+  plan.params = std::move(*params);
+  return plan;
+}
+
+platform::Result<Int8ReferenceEngine> Int8ReferenceEngine::create(const ModelFile& model) {
+  auto plan = plan_int8_layers(model);
+  if (!plan) return plan.error();
+  for (auto& [name, layer] : plan->layers) {
+    auto w = model.read_i8(name + ".weight");
+    if (!w) return w.error();
+    auto b = model.read_i32(name + ".bias");
+    if (!b) return b.error();
+    layer.in = static_cast<int>(w->size() / static_cast<std::size_t>(layer.out));
+    layer.weight = widen(*w);
+    layer.bias = widen(*b);
   }
   std::vector<float> centroids;
-  if (network.netvlad() != nullptr) {
+  if (model.network().netvlad() != nullptr) {
     auto c = model.read_f32("netvlad.centroids");
     if (!c) return c.error();
     centroids = std::move(*c);
   }
-  return Int8ReferenceEngine(network, std::move(layers), std::move(*params), std::move(centroids));
+  return Int8ReferenceEngine(model.network(), std::move(plan->layers), std::move(plan->params),
+                             std::move(centroids));
 }
 
-platform::Result<QTensor> Int8ReferenceEngine::run_backbone(const FeatureMap& input, Intermediates* intermediates,
-                                                            QIntermediates* quantised) const {
+void Int8ReferenceEngine::Trace::take(const std::string& name, QTensor& t) const {
+  if (fp != nullptr) (*fp)[name] = dequantize(t);
+  if (q != nullptr) (*q)[name] = t;
+  if (feed == nullptr) return;
+  if (const auto it = feed->find(name); it != feed->end()) t = it->second;
+}
+
+platform::Result<QTensor> Int8ReferenceEngine::run_backbone(const FeatureMap& input, const Trace& trace) const {
   const BackboneSpec& bb = network_.backbone;
   if (input.channels != bb.input_channels || input.height != bb.input_height || input.width != bb.input_width ||
       input.data.size() != static_cast<std::size_t>(input.channels) * input.plane()) {
     return make_error("int8 engine: input is {}x{}x{} (CxHxW), the network expects {}x{}x{}", input.channels,
                       input.height, input.width, bb.input_channels, bb.input_height, bb.input_width);
   }
-  const auto record = [&](const std::string& name, const QTensor& t) {
-    if (intermediates != nullptr) (*intermediates)[name] = dequantize(t);
-    if (quantised != nullptr) (*quantised)[name] = t;
-  };
   QTensor x = quantize(input, params_.activations.at("input"));
-  record("input", x);
+  trace.take("input", x);
   const std::vector<std::string> names = conv_layer_names(bb);
   std::size_t conv = 0;
   for (std::size_t b = 0; b < bb.blocks.size(); ++b) {
     for (int i = 0; i < bb.blocks[b].convs; ++i, ++conv) {
       const std::string name = "backbone." + names[conv];
       x = conv3x3(x, layer(name));
-      record(name, x);
+      trace.take(name, x);
     }
     if (b + 1 < bb.blocks.size() || bb.pool_after_last_block) {
       x = max_pool_2x2(x);
-      record(fmt::format("backbone.pool{}", b + 1), x);
+      trace.take(fmt::format("backbone.pool{}", b + 1), x);
     }
   }
   return x;
@@ -266,25 +272,27 @@ platform::Result<QTensor> Int8ReferenceEngine::run_backbone(const FeatureMap& in
 
 std::vector<float> Int8ReferenceEngine::run_dense(QTensor x, std::string_view prefix,
                                                   const std::vector<DenseLayer>& layers,
-                                                  Intermediates* intermediates) const {
+                                                  const Trace& trace) const {
   for (std::size_t i = 0; i + 1 < layers.size(); ++i) {
     const std::string name = fmt::format("{}.fc{}", prefix, i + 1);
     x = dense_quantised(x, layer(name));
-    if (intermediates != nullptr) (*intermediates)[name] = dequantize(x);
+    trace.take(name, x);
   }
   const std::string last = fmt::format("{}.fc{}", prefix, layers.size());
   std::vector<float> y = dense_dequantised(x, layer(last));
-  if (intermediates != nullptr) (*intermediates)[last] = FeatureMap::vector(y);
+  if (trace.fp != nullptr) (*trace.fp)[last] = FeatureMap::vector(y);
   return y;
 }
 
 platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMap& input,
                                                                  Intermediates* intermediates,
-                                                                 QIntermediates* quantised) const {
+                                                                 QIntermediates* quantised,
+                                                                 const QIntermediates* feed) const {
   if (network_.head_kind == HeadKind::pose_regressor) {
     return make_error("int8 engine: encode() needs a place-recognition network, this is a pose regressor");
   }
-  auto x = run_backbone(input, intermediates, quantised);
+  const Trace trace{intermediates, quantised, feed};
+  auto x = run_backbone(input, trace);
   if (!x) return x.error();
   std::vector<float> out;
   if (const NetVladHead* h = network_.netvlad()) {
@@ -300,7 +308,8 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
         for (int c = 0; c < d; ++c) features.data[c * n + i] *= inv;
       }
       assign_input = quantize(features, params_.activations.at("netvlad.input"));
-      if (quantised != nullptr) (*quantised)["netvlad.input"] = assign_input;
+      const Trace assign_trace{nullptr, quantised, feed};  // int8 only, as before: no fp32 tensor of this name
+      assign_trace.take("netvlad.input", assign_input);
     }
     // Soft assignment: int8 1x1 conv to int32 logits, dequantised, softmax over k in fp32.
     const Layer& assign = layer("netvlad.assign");
@@ -334,15 +343,16 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
     reference::l2_normalize(out);
     if (intermediates != nullptr) (*intermediates)["netvlad.vlad"] = FeatureMap::vector(out);
     if (h->output_dim > 0) {
-      const QTensor qv = quantize_vector(out, params_.activations.at("netvlad.vlad"));
-      if (quantised != nullptr) (*quantised)["netvlad.vlad"] = qv;
+      QTensor qv = quantize_vector(out, params_.activations.at("netvlad.vlad"));
+      const Trace vlad_trace{nullptr, quantised, feed};  // the fp32 "netvlad.vlad" is the unquantised vector
+      vlad_trace.take("netvlad.vlad", qv);
       out = dense_dequantised(qv, layer("projection"));
       if (intermediates != nullptr) (*intermediates)["projection"] = FeatureMap::vector(out);
       reference::l2_normalize(out);
     }
   } else if (const FcHead* f = network_.fc()) {
     QTensor v = f->vectorisation == Vectorisation::flatten ? *x : global_average(*x);
-    out = run_dense(std::move(v), "fc", f->layers, intermediates);
+    out = run_dense(std::move(v), "fc", f->layers, trace);
     if (network_.head_kind == HeadKind::fcnorm) reference::l2_normalize(out);
   }
   if (intermediates != nullptr) (*intermediates)["descriptor"] = FeatureMap::vector(out);
@@ -351,20 +361,23 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
 
 platform::Result<std::vector<float>> Int8ReferenceEngine::branch_vector(const FeatureMap& input,
                                                                         Intermediates* intermediates,
-                                                                        QIntermediates* quantised) const {
+                                                                        QIntermediates* quantised,
+                                                                        const QIntermediates* feed) const {
   const PoseRegressorHead* p = network_.pose_regressor();
   if (p == nullptr) {
     return make_error("int8 engine: branch_vector() needs a pose regressor, this is a {} network",
                       to_string(network_.head_kind));
   }
-  auto x = run_backbone(input, intermediates, quantised);
+  auto x = run_backbone(input, {intermediates, quantised, feed});
   if (!x) return x.error();
   return dequantize(p->vectorisation == Vectorisation::flatten ? *x : global_average(*x)).data;
 }
 
 platform::Result<std::array<float, 7>> Int8ReferenceEngine::regress(const std::vector<float>& branch_a,
                                                                     const std::vector<float>& branch_b,
-                                                                    Intermediates* intermediates) const {
+                                                                    Intermediates* intermediates,
+                                                                    QIntermediates* quantised,
+                                                                    const QIntermediates* feed) const {
   const PoseRegressorHead* p = network_.pose_regressor();
   if (p == nullptr) {
     return make_error("int8 engine: regress() needs a pose regressor, this is a {} network",
@@ -377,10 +390,12 @@ platform::Result<std::array<float, 7>> Int8ReferenceEngine::regress(const std::v
   }
   std::vector<float> joined = branch_a;
   joined.insert(joined.end(), branch_b.begin(), branch_b.end());
-  if (intermediates != nullptr) (*intermediates)["regressor.input"] = FeatureMap::vector(joined);
-  // Both branches carry the backbone output's scale, so this re-quantisation is exact.
+  // Both branches carry the backbone output's scale, so this re-quantisation is exact (and the
+  // dequantised "regressor.input" is the joined vector itself).
   QTensor x = quantize_vector(joined, layer("regressor.fc1").input);
-  const std::vector<float> y = run_dense(std::move(x), "regressor", p->layers, intermediates);
+  const Trace trace{intermediates, quantised, feed};
+  trace.take("regressor.input", x);
+  const std::vector<float> y = run_dense(std::move(x), "regressor", p->layers, trace);
   std::array<float, 7> out{};
   std::copy(y.begin(), y.end(), out.begin());
   return out;

@@ -13,6 +13,7 @@
 #include <array>
 #include <cstdint>
 #include <map>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -39,8 +40,35 @@ using QIntermediates = std::map<std::string, QTensor>;
 
 FeatureMap dequantize(const QTensor& t);
 QTensor quantize(const FeatureMap& m, const ActivationQuant& q);
+QTensor quantize_vector(std::span<const float> v, const ActivationQuant& q);
 
-class Int8ReferenceEngine final : public InferenceEngine {
+// round(sum(q - zp) / n) + zp, ties away from zero, clamped: the int8 global average of one
+// channel of n values (the scale is kept). A template so engines average their own buffers.
+template <typename T>
+int mean_quantised(const T* values, std::int64_t n, const ActivationQuant& q) {
+  std::int64_t sum = 0;
+  for (std::int64_t i = 0; i < n; ++i) sum += static_cast<std::int64_t>(values[i]) - q.zero_point;
+  const std::int64_t mean = sum >= 0 ? (sum + n / 2) / n : -((-sum + n / 2) / n);
+  const auto v = static_cast<int>(mean) + q.zero_point;
+  return v < q.qmin() ? q.qmin() : (v > q.qmax() ? q.qmax() : v);
+}
+
+// The debug hook every int8 engine implements: the same results as encode() / branch_vector() /
+// regress(), and every int8 intermediate by the reference's names ("input", "backbone.conv1_1",
+// "backbone.pool1", ..., "netvlad.input", "netvlad.vlad", "fc.fc1", "regressor.input",
+// "regressor.fc1", ...), so parity tests compare engines tensor by tensor. Slow: for tests.
+class Int8Traced {
+ public:
+  virtual ~Int8Traced() = default;
+  virtual platform::Result<std::vector<float>> encode_traced(const FeatureMap& input, QIntermediates& out) = 0;
+  virtual platform::Result<std::vector<float>> branch_vector_traced(const FeatureMap& input,
+                                                                    QIntermediates& out) = 0;
+  virtual platform::Result<std::array<float, 7>> regress_traced(const std::vector<float>& branch_a,
+                                                                const std::vector<float>& branch_b,
+                                                                QIntermediates& out) = 0;
+};
+
+class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
  public:
   // Reads the I8 / I32 / F32 tensors and the quantisation metadata of an int8 model file (which
   // the loader already checked) and precomputes every layer's fixed-point multipliers.
@@ -50,24 +78,43 @@ class Int8ReferenceEngine final : public InferenceEngine {
   std::string describe() const override { return "int8-reference (portable C++, gemmlowp rounding)"; }
 
   // As the fp32 reference's methods; `intermediates` receives the dequantised tensors under the
-  // same names, `quantised` the int8 tensors themselves.
+  // same names, `quantised` the int8 tensors themselves. With `feed`, each int8 tensor is recorded
+  // and then replaced by feed's tensor of that name, if any, before the run continues: given a
+  // faster engine's intermediates, every recorded tensor is then the reference's layer applied to
+  // the faster engine's input of that layer, so parity tests bound each layer's own rounding
+  // instead of differences compounded through the network.
   platform::Result<std::vector<float>> encode(const FeatureMap& input) override { return encode(input, nullptr); }
   platform::Result<std::vector<float>> encode(const FeatureMap& input, Intermediates* intermediates,
-                                              QIntermediates* quantised = nullptr) const;
+                                              QIntermediates* quantised = nullptr,
+                                              const QIntermediates* feed = nullptr) const;
   // The branch vector is dequantised (each value is exactly scale * (q - zero_point)), so regress()
   // re-quantises it losslessly.
   platform::Result<std::vector<float>> branch_vector(const FeatureMap& input) override {
     return branch_vector(input, nullptr);
   }
   platform::Result<std::vector<float>> branch_vector(const FeatureMap& input, Intermediates* intermediates,
-                                                     QIntermediates* quantised = nullptr) const;
+                                                     QIntermediates* quantised = nullptr,
+                                                     const QIntermediates* feed = nullptr) const;
   platform::Result<std::array<float, 7>> regress(const std::vector<float>& branch_a,
                                                  const std::vector<float>& branch_b) override {
     return regress(branch_a, branch_b, nullptr);
   }
   platform::Result<std::array<float, 7>> regress(const std::vector<float>& branch_a,
-                                                 const std::vector<float>& branch_b,
-                                                 Intermediates* intermediates) const;
+                                                 const std::vector<float>& branch_b, Intermediates* intermediates,
+                                                 QIntermediates* quantised = nullptr,
+                                                 const QIntermediates* feed = nullptr) const;
+
+  platform::Result<std::vector<float>> encode_traced(const FeatureMap& input, QIntermediates& out) override {
+    return encode(input, nullptr, &out);
+  }
+  platform::Result<std::vector<float>> branch_vector_traced(const FeatureMap& input, QIntermediates& out) override {
+    return branch_vector(input, nullptr, &out);
+  }
+  platform::Result<std::array<float, 7>> regress_traced(const std::vector<float>& branch_a,
+                                                        const std::vector<float>& branch_b,
+                                                        QIntermediates& out) override {
+    return regress(branch_a, branch_b, nullptr, &out);
+  }
 
   // One conv or dense layer ready to run: int32 weights (for the exact int32 product), biases,
   // the fixed-point multipliers of each output channel.
@@ -88,12 +135,19 @@ class Int8ReferenceEngine final : public InferenceEngine {
   };
 
  private:
+  // Where a run records its tensors and which it continues from (see encode()).
+  struct Trace {
+    Intermediates* fp = nullptr;
+    QIntermediates* q = nullptr;
+    const QIntermediates* feed = nullptr;
+    void take(const std::string& name, QTensor& t) const;
+  };
+
   Int8ReferenceEngine(NetworkDescription network, std::map<std::string, Layer> layers,
                       QuantisationParams params, std::vector<float> centroids);
-  platform::Result<QTensor> run_backbone(const FeatureMap& input, Intermediates* intermediates,
-                                         QIntermediates* quantised) const;
+  platform::Result<QTensor> run_backbone(const FeatureMap& input, const Trace& trace) const;
   std::vector<float> run_dense(QTensor x, std::string_view prefix, const std::vector<DenseLayer>& layers,
-                               Intermediates* intermediates) const;
+                               const Trace& trace) const;
   const Layer& layer(const std::string& name) const { return layers_.at(name); }
 
   NetworkDescription network_;
@@ -101,5 +155,19 @@ class Int8ReferenceEngine final : public InferenceEngine {
   QuantisationParams params_;
   std::vector<float> centroids_;  // NetVLAD only, [K, D]
 };
+
+// What every int8 engine derives from a model file before touching weights: the validated
+// quantisation metadata and each layer's constants (Layer without weight and bias), by layer name.
+// The one place an int8 file is refused for a missing or bad scale (the message names the tensor).
+struct Int8LayerPlan {
+  QuantisationParams params;
+  std::map<std::string, Int8ReferenceEngine::Layer> layers;
+};
+platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model);
+
+// An int32 accumulator of output channel o -> the output's quantised value, activation fused, with
+// gemmlowp rounding; and the dequantised value of a last layer's accumulator.
+int requantize(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o);
+float dequantize_accumulator(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o);
 
 }  // namespace retrace::models::int8

@@ -6,11 +6,11 @@
 #include <cmath>
 #include <cstring>
 #include <functional>
-#include <unordered_map>
 
 #include <fmt/format.h>
 #include <oneapi/dnnl/dnnl.hpp>
 
+#include "models/onednn/onednn_common.h"
 #include "models/reference/ops.h"
 
 namespace retrace::models::onednn {
@@ -21,22 +21,13 @@ using dnnl::memory;
 using platform::make_error;
 using Tag = memory::format_tag;
 using DataType = memory::data_type;
+using detail::element_count;
+using detail::Step;
 
 // Where weights come from: a model file or a map in memory; the error names the tensor.
 using WeightSource = std::function<platform::Result<std::vector<float>>(const std::string&)>;
 
-struct Step {
-  dnnl::primitive primitive;
-  std::unordered_map<int, memory> args;
-};
-
 float* data_of(const memory& m) { return static_cast<float*>(m.get_data_handle()); }
-
-memory::dim element_count(const memory::dims& dims) {
-  memory::dim n = 1;
-  for (const memory::dim d : dims) n *= d;
-  return n;
-}
 
 dnnl::primitive_attr activation_attr(Activation activation, float negative_slope) {
   dnnl::primitive_attr attr;
@@ -74,9 +65,7 @@ class Fp32Engine final : public InferenceEngine {
   memory add_pool(std::vector<Step>& steps, const memory& src);
   platform::Status build_dense(const std::vector<DenseLayer>& layers, std::string_view prefix,
                                memory::dim in_features, const WeightSource& weights);
-  void note(std::string_view what, const char* impl);
 
-  platform::Status check_input(const FeatureMap& input) const;
   void run(const std::vector<Step>& steps);
   platform::Status run_backbone(const FeatureMap& input);
   void vectorise_into(Vectorisation how, float* out) const;
@@ -86,7 +75,7 @@ class Fp32Engine final : public InferenceEngine {
   int threads_;
   dnnl::engine engine_{dnnl::engine::kind::cpu, 0};
   dnnl::stream stream_{engine_};
-  std::vector<std::string> impls_;  // "conv: brgconv:avx512_core", in first-use order, no repeats
+  detail::KernelLog kernels_;
 
   std::vector<Step> backbone_;
   memory input_;     // nchw view onto the caller's FeatureMap, re-pointed every call
@@ -100,6 +89,7 @@ class Fp32Engine final : public InferenceEngine {
   std::vector<Step> aggregate_;
   memory vlad_;
   std::vector<float> centroids_;
+  std::vector<float> mass_;  // sum_i a_ki per cluster
   std::vector<Step> projection_;
   memory projected_;
 
@@ -108,11 +98,6 @@ class Fp32Engine final : public InferenceEngine {
   std::vector<Step> dense_;
   memory dense_out_;
 };
-
-void Fp32Engine::note(std::string_view what, const char* impl) {
-  std::string entry = fmt::format("{}: {}", what, impl);
-  if (std::find(impls_.begin(), impls_.end(), entry) == impls_.end()) impls_.push_back(std::move(entry));
-}
 
 platform::Result<memory> Fp32Engine::load(const WeightSource& weights, const std::string& name,
                                           const memory::dims& dims, Tag user_tag, const memory::desc& wanted) {
@@ -130,12 +115,7 @@ platform::Result<memory> Fp32Engine::load(const WeightSource& weights, const std
 }
 
 memory Fp32Engine::to_layout(std::vector<Step>& steps, const memory& current, const memory::desc& wanted) {
-  if (current.get_desc() == wanted) return current;
-  memory out(wanted, engine_);
-  const dnnl::reorder::primitive_desc pd(current, out);
-  note("reorder", pd.impl_info_str());
-  steps.push_back({dnnl::reorder(pd), {{DNNL_ARG_FROM, current}, {DNNL_ARG_TO, out}}});
-  return out;
+  return detail::to_layout(engine_, steps, current, wanted, kernels_);
 }
 
 platform::Result<memory> Fp32Engine::add_conv(std::vector<Step>& steps, const memory& src,
@@ -154,7 +134,7 @@ platform::Result<memory> Fp32Engine::add_conv(std::vector<Step>& steps, const me
                                              {1, 1}, {pad, pad}, {pad, pad});
   const dnnl::convolution_forward::primitive_desc pd(
       desc, activation_attr(relu ? Activation::relu : Activation::none, 0.0F), engine_);
-  note("conv", pd.impl_info_str());
+  kernels_.note("conv", pd.impl_info_str());
   const memory in = to_layout(steps, src, pd.src_desc());
   auto w = load(weights, prefix + ".weight", w_dims, Tag::oihw, pd.weights_desc());
   if (!w) return w.error();
@@ -173,7 +153,7 @@ memory Fp32Engine::add_pool(std::vector<Step>& steps, const memory& src) {
   const dnnl::pooling_forward::desc desc(dnnl::prop_kind::forward_inference, dnnl::algorithm::pooling_max,
                                          src.get_desc(), dst_any, {2, 2}, {2, 2}, {0, 0}, {0, 0});
   const dnnl::pooling_forward::primitive_desc pd(desc, engine_);
-  note("pool", pd.impl_info_str());
+  kernels_.note("pool", pd.impl_info_str());
   memory dst(pd.dst_desc(), engine_);
   steps.push_back({dnnl::pooling_forward(pd), {{DNNL_ARG_SRC, src}, {DNNL_ARG_DST, dst}}});
   return dst;
@@ -193,7 +173,7 @@ platform::Status Fp32Engine::build_dense(const std::vector<DenseLayer>& layers, 
                                                  b_md, dst_md);
     const dnnl::inner_product_forward::primitive_desc pd(
         desc, activation_attr(layers[i].activation, layers[i].negative_slope), engine_);
-    note("ip", pd.impl_info_str());
+    kernels_.note("ip", pd.impl_info_str());
     auto w = load(weights, name + ".weight", {out, in}, Tag::oi, pd.weights_desc());
     if (!w) return w.error();
     auto b = load(weights, name + ".bias", {out}, Tag::x, b_md);
@@ -254,7 +234,7 @@ platform::Status Fp32Engine::build(const WeightSource& weights) {
     const memory::desc xt_md({n, channels}, DataType::f32, memory::dims{1, n});
     const memory::desc v_md({k, channels}, DataType::f32, Tag::ab);
     const dnnl::matmul::primitive_desc mm(dnnl::matmul::desc(a_md, xt_md, v_md), engine_);
-    note("matmul", mm.impl_info_str());
+    kernels_.note("matmul", mm.impl_info_str());
     vlad_ = memory(v_md, engine_);
     aggregate_.push_back({dnnl::matmul(mm),
                           {{DNNL_ARG_SRC, memory(a_md, engine_, logits_.get_data_handle())},
@@ -267,6 +247,7 @@ platform::Status Fp32Engine::build(const WeightSource& weights) {
                         c->size());
     }
     centroids_ = std::move(*c);
+    mass_.assign(static_cast<std::size_t>(k), 0.0F);
     if (head->output_dim > 0) {
       const memory::dim out = head->output_dim;
       const memory::desc src_md({1, k * channels}, DataType::f32, Tag::nc);
@@ -276,7 +257,7 @@ platform::Status Fp32Engine::build(const WeightSource& weights) {
       const dnnl::inner_product_forward::primitive_desc pd(
           dnnl::inner_product_forward::desc(dnnl::prop_kind::forward_inference, src_md, w_any, b_md, dst_md),
           engine_);
-      note("ip", pd.impl_info_str());
+      kernels_.note("ip", pd.impl_info_str());
       auto pw = load(weights, "projection.weight", {out, k * channels}, Tag::oi, pd.weights_desc());
       if (!pw) return pw.error();
       auto pb = load(weights, "projection.bias", {out}, Tag::x, b_md);
@@ -310,29 +291,13 @@ platform::Status Fp32Engine::build(const WeightSource& weights) {
 }
 
 std::string Fp32Engine::describe() const {
-  std::string text = fmt::format("onednn-fp32 ({} threads", threads_);
-  for (const std::string& impl : impls_) text += "; " + impl;
-  return text + ")";
+  return fmt::format("onednn-fp32 ({} threads{})", threads_, kernels_.text());
 }
 
-platform::Status Fp32Engine::check_input(const FeatureMap& input) const {
-  const BackboneSpec& bb = network_.backbone;
-  if (input.channels != bb.input_channels || input.height != bb.input_height || input.width != bb.input_width ||
-      input.data.size() != static_cast<std::size_t>(input.channels) * input.plane()) {
-    return make_error("onednn-fp32: input is {}x{}x{} (CxHxW) with {} values, the network expects {}x{}x{}",
-                      input.channels, input.height, input.width, input.data.size(), bb.input_channels,
-                      bb.input_height, bb.input_width);
-  }
-  return {};
-}
-
-void Fp32Engine::run(const std::vector<Step>& steps) {
-  for (const Step& step : steps) step.primitive.execute(stream_, step.args);
-  stream_.wait();
-}
+void Fp32Engine::run(const std::vector<Step>& steps) { detail::run(stream_, steps); }
 
 platform::Status Fp32Engine::run_backbone(const FeatureMap& input) {
-  if (auto s = check_input(input); !s) return s;
+  if (auto s = models::check_input(kFp32Kind, network_, input); !s) return s;
   // OpenMP's thread count is per calling thread, so it is set on every call, not once.
   omp_set_num_threads(threads_);
   // oneDNN only reads the source; the handle is non-const in its API.
@@ -392,11 +357,9 @@ void Fp32Engine::netvlad_head(float* out) {
   for (memory::dim c = 0; c < k; ++c) {
     double mass = 0.0;
     for (memory::dim i = 0; i < n; ++i) mass += a[c * n + i];
-    const auto m = static_cast<float>(mass);
-    for (memory::dim j = 0; j < d; ++j) v[c * d + j] -= m * centroids_[static_cast<std::size_t>(c * d + j)];
-    reference::l2_normalize(std::span<float>(v + c * d, static_cast<std::size_t>(d)));
+    mass_[static_cast<std::size_t>(c)] = static_cast<float>(mass);
   }
-  reference::l2_normalize(std::span<float>(v, static_cast<std::size_t>(k * d)));
+  detail::finish_vlad(std::span<float>(v, static_cast<std::size_t>(k * d)), mass_, centroids_, static_cast<int>(d));
   if (head.output_dim == 0) {
     std::copy(v, v + k * d, out);
     return;
@@ -408,9 +371,7 @@ void Fp32Engine::netvlad_head(float* out) {
 }
 
 platform::Result<std::vector<float>> Fp32Engine::encode(const FeatureMap& input) {
-  if (network_.head_kind == HeadKind::pose_regressor) {
-    return make_error("onednn-fp32: encode() needs a place-recognition network, this is a pose regressor");
-  }
+  if (auto s = check_call(kFp32Kind, network_, EngineCall::encode); !s) return s.error();
   try {
     if (auto s = run_backbone(input); !s) return s.error();
     std::vector<float> out(static_cast<std::size_t>(network_.output_size()));
@@ -431,11 +392,8 @@ platform::Result<std::vector<float>> Fp32Engine::encode(const FeatureMap& input)
 }
 
 platform::Result<std::vector<float>> Fp32Engine::branch_vector(const FeatureMap& input) {
+  if (auto s = check_call(kFp32Kind, network_, EngineCall::branch_vector); !s) return s.error();
   const PoseRegressorHead* pose = network_.pose_regressor();
-  if (pose == nullptr) {
-    return make_error("onednn-fp32: branch_vector() needs a pose regressor, this is a {} network",
-                      to_string(network_.head_kind));
-  }
   try {
     if (auto s = run_backbone(input); !s) return s.error();
     std::vector<float> out(static_cast<std::size_t>(network_.branch_vector_size()));
@@ -448,15 +406,8 @@ platform::Result<std::vector<float>> Fp32Engine::branch_vector(const FeatureMap&
 
 platform::Result<std::array<float, 7>> Fp32Engine::regress(const std::vector<float>& branch_a,
                                                            const std::vector<float>& branch_b) {
-  if (network_.pose_regressor() == nullptr) {
-    return make_error("onednn-fp32: regress() needs a pose regressor, this is a {} network",
-                      to_string(network_.head_kind));
-  }
+  if (auto s = check_branches(kFp32Kind, network_, branch_a, branch_b); !s) return s.error();
   const auto expected = static_cast<std::size_t>(network_.branch_vector_size());
-  if (branch_a.size() != expected || branch_b.size() != expected) {
-    return make_error("onednn-fp32: branch vectors have {} and {} values, expected {}", branch_a.size(),
-                      branch_b.size(), expected);
-  }
   try {
     omp_set_num_threads(threads_);
     float* in = data_of(dense_in_);

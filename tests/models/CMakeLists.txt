@@ -4,6 +4,9 @@ retrace_test(models_test
   LIBS retrace_models opencv_core)
 if(RETRACE_DNNL_ENABLED)
   retrace_test(onednn_fp32_engine_test SOURCES onednn_fp32_engine_test.cpp LIBS retrace_models)
+  # The int8 engine against the int8 reference, also on frames of the forest-small recording.
+  retrace_test(onednn_int8_engine_test SOURCES onednn_int8_engine_test.cpp
+    LIBS retrace_models opencv_core opencv_imgcodecs FOREST_SMALL)
 endif()
 # The int8 path (docs/quantization.md): fixed point, quantisation, the int8 reference, broken files.
 retrace_test(int8_test SOURCES int8_test.cpp LIBS retrace_models opencv_core nlohmann_json::nlohmann_json)

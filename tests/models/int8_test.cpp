@@ -18,6 +18,7 @@
 #include "models/quantisation.h"
 #include "models/random_model.h"
 #include "models/reference/reference_engine.h"
+#include "tests/models/int8_fixture.h"
 #include "tests/models/naive.h"
 #include "tests/models/tiny_networks.h"
 #include "tests/support/test_support.h"
@@ -164,50 +165,10 @@ TEST(QuantiseRoundTrip, WeightsPerOutputChannelSymmetric) {
 
 // --- Whole networks -------------------------------------------------------------------------
 
-std::vector<FeatureMap> random_inputs(std::mt19937_64& rng, const NetworkDescription& n, int count) {
-  std::vector<FeatureMap> inputs;
-  for (int i = 0; i < count; ++i) {
-    FeatureMap m = naive::random_map(rng, n.backbone.input_channels, n.backbone.input_height, n.backbone.input_width);
-    for (float& v : m.data) v *= 2.0F;  // about the spread of ImageNet-normalised pixels
-    inputs.push_back(std::move(m));
-  }
-  return inputs;
-}
-
-struct Quantised {
-  reference::ReferenceEngine fp32;
-  ModelFile int8;
-};
-
-// An int8 model file image of `network` with random weights, calibrated on `calibration` inputs.
-Quantised make_quantised(const NetworkDescription& network, const std::vector<FeatureMap>& calibration,
-                         RangeMethod method = RangeMethod::minmax) {
-  auto weights = random_weights(network, {.seed = 3, .random_biases = true});
-  auto fp32 = reference::ReferenceEngine::create(network, weights);
-  EXPECT_TRUE(fp32) << fp32.message();
-  Calibrator calibrator(network, {.method = method, .percentile = 99.9});
-  for (const FeatureMap& input : calibration) EXPECT_TRUE(calibrator.add_frame(*fp32, input));
-  EXPECT_TRUE(calibrator.add_pairs(*fp32));
-  auto ranges = calibrator.ranges();
-  EXPECT_TRUE(ranges) << ranges.message();
-  auto q = quantize_model(default_metadata(network), weights, *ranges, {});
-  EXPECT_TRUE(q) << q.message();
-  auto bytes = serialise_safetensors(q->tensors, metadata_to_strings(q->metadata));
-  EXPECT_TRUE(bytes) << bytes.message();
-  auto file = ModelFile::from_bytes(std::move(*bytes), "int8.safetensors");
-  EXPECT_TRUE(file) << file.message();
-  return {std::move(*fp32), std::move(*file)};
-}
-
-double cosine(const std::vector<float>& a, const std::vector<float>& b) {
-  double ab = 0, aa = 0, bb = 0;
-  for (std::size_t i = 0; i < a.size(); ++i) {
-    ab += static_cast<double>(a[i]) * b[i];
-    aa += static_cast<double>(a[i]) * a[i];
-    bb += static_cast<double>(b[i]) * b[i];
-  }
-  return ab / std::sqrt(aa * bb);
-}
+using testing::cosine;
+using testing::make_quantised;
+using testing::Quantised;
+using testing::random_inputs;
 
 TEST(Int8Reference, FirstConvolutionEqualsANaiveIntegerConvolution) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(21);
@@ -256,7 +217,7 @@ TEST(Int8Reference, PlaceDescriptorsCloseToFp32OnASmallRandomNetwork) {
   ASSERT_TRUE(network) << network.message();
   for (const RangeMethod method : {RangeMethod::minmax, RangeMethod::percentile}) {
     Quantised q = make_quantised(*network, random_inputs(rng, *network, 8), method);
-    auto engine = make_engine(q.int8, {.kind = "auto"});
+    auto engine = make_engine(q.int8, {.kind = "int8-reference"});
     ASSERT_TRUE(engine) << engine.message();
     EXPECT_NE((*engine)->describe().find("int8-reference"), std::string::npos);
     double worst = 1.0;

@@ -25,24 +25,12 @@ constexpr double kTolerance = 1e-4;
 using testing::preset;
 using testing::random_input;
 
-struct Case {
-  std::string label;
-  NetworkDescription network;
-};
+using Case = testing::NamedNetwork;
 
 std::vector<Case> cases() {
-  NetworkDescription unnormalised = testing::tiny_netvlad(5);
-  std::get<NetVladHead>(unnormalised.head).normalize_input = false;
-  return {{"tiny-netvlad", testing::tiny_netvlad(5)},
-          {"tiny-netvlad-raw", testing::tiny_netvlad(0)},
-          {"tiny-netvlad-unnormalised", unnormalised},
-          {"tiny-fc", testing::tiny_fc(false)},
-          {"tiny-fcnorm", testing::tiny_fc(true)},
-          {"tiny-pose-flatten", testing::tiny_pose(Vectorisation::flatten)},
-          {"tiny-pose-mean", testing::tiny_pose(Vectorisation::global_average)},
-          {"netvlad:vgg16-w1/4@112", preset("netvlad:vgg16-w1/4@112")},
-          {"fcnorm:vgg16-w1/8@64", preset("fcnorm:vgg16-w1/8@64")},
-          {"pose_regressor:vgg16-w1/4@112", preset("pose_regressor:vgg16-w1/4@112")}};
+  std::vector<Case> all = testing::tiny_networks_of_every_kind();
+  for (const char* spec : {"netvlad:vgg16-w1/4@112", "fcnorm:vgg16-w1/8@64", "pose_regressor:vgg16-w1/4@112"}) all.push_back({spec, preset(spec)});
+  return all;
 }
 
 

@@ -1,6 +1,9 @@
 // Small networks of every family, so model-file and engine tests run in milliseconds.
 #pragma once
 
+#include <string>
+#include <vector>
+
 #include "models/network.h"
 
 namespace retrace::models::testing {
@@ -52,6 +55,26 @@ inline NetworkDescription tiny_pose(Vectorisation v = Vectorisation::flatten) {
               {7, Activation::none, 0.01F, 0.0F}};
   n.head = h;
   return n;
+}
+
+// A network with the label a test prints for it.
+struct NamedNetwork {
+  std::string label;
+  NetworkDescription network;
+};
+
+// One tiny network of each head kind and variant an engine must handle: NetVLAD with and without
+// projection or input normalisation, fc, fcnorm, the pose regressor with both vectorisations.
+inline std::vector<NamedNetwork> tiny_networks_of_every_kind() {
+  NetworkDescription unnormalised = tiny_netvlad(5);
+  std::get<NetVladHead>(unnormalised.head).normalize_input = false;
+  return {{"tiny-netvlad", tiny_netvlad(5)},
+          {"tiny-netvlad-raw", tiny_netvlad(0)},
+          {"tiny-netvlad-unnormalised", unnormalised},
+          {"tiny-fc", tiny_fc(false)},
+          {"tiny-fcnorm", tiny_fc(true)},
+          {"tiny-pose-flatten", tiny_pose(Vectorisation::flatten)},
+          {"tiny-pose-mean", tiny_pose(Vectorisation::global_average)}};
 }
 
 }  // namespace retrace::models::testing

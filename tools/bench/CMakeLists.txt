@@ -1,5 +1,10 @@
+# What bench encode and retrace-bench-torch share (timing, the int8 model, the table); torch-free.
+add_library(retrace_bench_timing encode_timing.cpp)
+target_link_libraries(retrace_bench_timing PUBLIC retrace_models nlohmann_json::nlohmann_json)
+
 # `retrace bench`: benchmark subcommands, each in its own file, grouped by bench_command.cpp.
 add_library(retrace_bench bench_command.cpp bench_database.cpp bench_encode.cpp)
+target_link_libraries(retrace_bench PRIVATE retrace_bench_timing)
 # bench encode: the engines, OpenCV DNN on the ONNX export, and the oneDNN int8 floor.
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 target_link_libraries(retrace_bench PRIVATE retrace_models OpenMP::OpenMP_CXX)
@@ -33,3 +38,11 @@ if(NOT RETRACE_WITH_FAISS STREQUAL "OFF")
   endif()
 endif()
 message(STATUS "retrace: bench database with FAISS: ${RETRACE_FAISS_ENABLED}")
+
+# retrace-bench-torch: the libtorch fp32 peer next to int8-onednn in one process. Built only with
+# libtorch (as tools/train, whose TorchNetwork it runs), so `retrace` never links libtorch.
+if(RETRACE_TORCH_ENABLED AND RETRACE_DNNL_ENABLED)
+  add_executable(retrace-bench-torch torch_bench_main.cpp)
+  target_link_libraries(retrace-bench-torch PRIVATE retrace_bench_timing retrace_train_lib CLI11::CLI11
+    OpenMP::OpenMP_CXX)
+endif()

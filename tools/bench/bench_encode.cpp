@@ -5,15 +5,16 @@
 // bare oneDNN int8 floor. Preprocessing (camera image -> float CHW) is timed on its own. For a
 // pose regressor, "branch" is one image's branch vector and "both" two branches plus the head.
 //
+// The int8 engines run the same weights quantised by the library (calibrated on a few random
+// inputs, as `retrace quantize` does on frames). The slow portable references (fp32 and int8) run
+// fewer iterations, stated in the output.
+//
 // Peers: OpenCV DNN on this network exported to ONNX (models/onnx), the oneDNN int8 floor. The
 // libtorch peer is not in this program: `retrace` is the vehicle binary and never links libtorch.
 #include <omp.h>
 #include <unistd.h>
 
-#include <algorithm>
-#include <chrono>
 #include <filesystem>
-#include <fstream>
 #include <functional>
 #include <random>
 
@@ -26,6 +27,7 @@
 #include "models/random_model.h"
 #include "platform/log.h"
 #include "tools/bench/bench_command.h"
+#include "tools/bench/encode_timing.h"
 #if RETRACE_ONNX_ENABLED
 #include <opencv2/dnn.hpp>
 
@@ -38,6 +40,9 @@
 namespace retrace::tools {
 namespace {
 
+using bench::measure;
+using bench::random_input;
+using bench::Timing;
 using platform::make_error;
 
 struct EncodeOptions {
@@ -45,43 +50,12 @@ struct EncodeOptions {
   std::vector<int> threads = {1, 2};
   int iterations = 50;
   int warmup = 5;
-  int reference_iterations = 5;  // the fp32 reference takes seconds per frame at 224x224
+  int reference_iterations = 5;  // the portable references take seconds per frame at 224x224
+  int calibration_frames = 2;    // random inputs the int8 model is calibrated on
   std::string json;
 };
 
-struct Timing {
-  std::string subject;
-  std::string part;  // encode, branch, both, preprocess, backbone, projection
-  std::string detail;
-  int threads = 0;
-  int iterations = 0;
-  double median_ms = 0.0;
-  double p99_ms = 0.0;
-};
-
-Timing measure(const std::function<bool()>& step, int warmup, int iterations) {
-  Timing t;
-  for (int i = 0; i < warmup; ++i) step();
-  std::vector<double> ms;
-  for (int i = 0; i < iterations; ++i) {
-    const auto start = std::chrono::steady_clock::now();
-    if (!step()) break;
-    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count());
-  }
-  t.iterations = static_cast<int>(ms.size());
-  if (ms.empty()) return t;
-  std::sort(ms.begin(), ms.end());
-  t.median_ms = ms[ms.size() / 2];
-  t.p99_ms = ms[std::min(ms.size() - 1, static_cast<std::size_t>(0.99 * static_cast<double>(ms.size())))];
-  return t;
-}
-
-models::FeatureMap random_input(std::mt19937_64& rng, const models::BackboneSpec& bb) {
-  models::FeatureMap m(bb.input_channels, bb.input_height, bb.input_width);
-  std::normal_distribution<float> normal(0.0F, 1.0F);
-  for (float& v : m.data) v = normal(rng);
-  return m;
-}
+bool slow_reference(const std::string& kind) { return kind == "reference" || kind == "int8-reference"; }
 
 platform::Status run_encode(const EncodeOptions& o) {
   auto network = models::network_preset(o.network);
@@ -94,6 +68,9 @@ platform::Status run_encode(const EncodeOptions& o) {
   auto model = models::ModelFile::open(model_path);
   if (!model) return model.error();
   std::mt19937_64 rng(1);
+  platform::logger("bench")->info("encode: quantising the model on {} random inputs", o.calibration_frames);
+  auto int8_model = bench::quantise_for_bench(*model, o.calibration_frames, rng);
+  if (!int8_model) return int8_model.error();
   const models::FeatureMap a = random_input(rng, network->backbone);
   const models::FeatureMap b = random_input(rng, network->backbone);
   std::vector<Timing> results;
@@ -126,14 +103,14 @@ platform::Status run_encode(const EncodeOptions& o) {
     };
     for (const std::string& kind : models::engine_kinds()) {
       if (kind == "auto") continue;
-      auto engine = models::make_engine(*model, {kind, threads});
+      auto engine = models::make_engine(kind.starts_with("int8") ? *int8_model : *model, {kind, threads});
       if (!engine) {
         fmt::print("bench encode: engine {} not measured: {}\n", kind, engine.message());
         continue;
       }
       models::InferenceEngine& e = **engine;
-      const int n = kind == "reference" ? o.reference_iterations : o.iterations;
-      const int warm = kind == "reference" ? 1 : o.warmup;
+      const int n = slow_reference(kind) ? o.reference_iterations : o.iterations;
+      const int warm = slow_reference(kind) ? 1 : o.warmup;
       if (!pose) {
         add(measure([&] { return static_cast<bool>(e.encode(a)); }, warm, n), kind, "encode", e.describe());
         continue;
@@ -185,45 +162,12 @@ platform::Status run_encode(const EncodeOptions& o) {
   }
   std::filesystem::remove_all(dir);
 
-  // Ratios per thread count and part: to the fastest int8 engine (else the fastest subject), and
-  // to the floor.
-  fmt::print("\nretrace bench encode --network {} ({} iterations after {} warm-up; the fp32 reference {} after 1)\n",
-             o.network, o.iterations, o.warmup, o.reference_iterations);
-  fmt::print("{:<26} {:>8} {:>3} {:>10} {:>10} {:>5} {:>9} {:>9}\n", "subject", "part", "thr", "median ms",
-             "p99 ms", "n", "x base", "x floor");
   nlohmann::json j = {{"network", o.network}, {"iterations", o.iterations}, {"warmup", o.warmup},
-                      {"reference_iterations", o.reference_iterations}, {"results", nlohmann::json::array()}};
-  for (const Timing& t : results) {
-    const Timing* base = nullptr;
-    const Timing* floor = nullptr;
-    for (const Timing& u : results) {
-      if (u.threads != t.threads || u.iterations == 0) continue;
-      const bool same_part = u.part == t.part || (u.subject == "onednn-int8-floor" && t.part == "both");
-      if (u.subject == "onednn-int8-floor" && same_part) floor = &u;
-      if (u.part != t.part || u.subject == "onednn-int8-floor") continue;
-      const bool u_int8 = u.subject.starts_with("int8");
-      const bool base_int8 = base != nullptr && base->subject.starts_with("int8");
-      if (base == nullptr || (u_int8 && !base_int8) || (u_int8 == base_int8 && u.median_ms < base->median_ms)) base = &u;
-    }
-    const std::string x_base = base != nullptr && t.part != "preprocess" ? fmt::format("{:.2f}", t.median_ms / base->median_ms) : "-";
-    const std::string x_floor = floor != nullptr && t.part != "preprocess" ? fmt::format("{:.2f}", t.median_ms / floor->median_ms) : "-";
-    fmt::print("{:<26} {:>8} {:>3} {:>10.2f} {:>10.2f} {:>5} {:>9} {:>9}\n", t.subject, t.part, t.threads, t.median_ms,
-               t.p99_ms, t.iterations, x_base, x_floor);
-    j["results"].push_back({{"subject", t.subject}, {"part", t.part}, {"threads", t.threads}, {"detail", t.detail},
-                            {"iterations", t.iterations}, {"median_ms", t.median_ms}, {"p99_ms", t.p99_ms},
-                            {"base", base != nullptr ? base->subject : ""}, {"ratio_to_base", x_base},
-                            {"ratio_to_floor", x_floor}});
-  }
-  fmt::print("\nkernels:\n");
-  for (const Timing& t : results) {
-    if (!t.detail.empty() && t.threads == o.threads.front()) fmt::print("  {} {}: {}\n", t.subject, t.part, t.detail);
-  }
-  if (!o.json.empty()) {
-    std::ofstream out(o.json);
-    out << j.dump(2) << "\n";
-    if (!out) return make_error("{}: cannot write", o.json);
-  }
-  return {};
+                      {"reference_iterations", o.reference_iterations}};
+  return bench::report_encode(
+      fmt::format("retrace bench encode --network {} ({} iterations after {} warm-up; the references {} after 1)",
+                  o.network, o.iterations, o.warmup, o.reference_iterations),
+      results, o.threads.front(), std::move(j), o.json);
 }
 
 }  // namespace
@@ -242,7 +186,10 @@ void add_bench_encode_command(CLI::App& bench, int& exit_code) {
   cmd->add_option("--warmup", options->warmup, "untimed iterations first")->check(CLI::NonNegativeNumber)
       ->capture_default_str();
   cmd->add_option("--reference-iterations", options->reference_iterations,
-                  "timed iterations of the slow fp32 reference (stated in the output)")
+                  "timed iterations of the slow fp32 and int8 references (stated in the output)")
+      ->check(CLI::PositiveNumber)->capture_default_str();
+  cmd->add_option("--calibration-frames", options->calibration_frames,
+                  "random inputs the int8 engines' model is calibrated on")
       ->check(CLI::PositiveNumber)->capture_default_str();
   cmd->add_option("--json", options->json, "also write the results as JSON");
   cmd->callback([options, &exit_code] {

@@ -1,0 +1,52 @@
+// The fast int8 engine: every int8 model file the int8 reference runs (VGG-style backbones of any
+// width and input size, NetVLAD, fc / fcnorm, the pose regressor's branch and dense layers),
+// computed with oneDNN 2.6 u8 x s8 primitives. It may differ from the reference by at most 1 LSB
+// per element of every quantised tensor (tests/models/onednn_int8_engine_test.cpp): oneDNN
+// requantises in float with round-half-even where the reference uses gemmlowp's fixed point, so
+// the two differ only where the exact value lies within float error of a rounding tie.
+//
+// How the scheme (docs/quantization.md) maps onto oneDNN:
+// - Everything is set up in make_int8_engine(): one primitive per layer for the network's input
+//   size, weights reordered once into the primitives' layouts, activations kept in them across
+//   layers (u8, or s8 for a backbone output without ReLU); per-channel output scales
+//   s_in * s_w[o] / s_out, ReLU fused as a post-op, max-pool as a u8 pooling (the scale kept).
+// - oneDNN's int8 kernels read u8 sources: an I8 tensor is fed shifted by +128, and every input
+//   zero point z is folded into the bias, bias - (z + 128 * signed) * sum_i w[o, i]; exact, since
+//   sum w (x - z) = sum w x - z sum w. The first conv, whose input has a zero point, reads an
+//   explicitly padded image whose border holds that zero point (a real 0), so the fold stays
+//   exact at the edges.
+// - Dense layers (fc heads, the regressor) produce int32 accumulators that are requantised with the
+//   reference's own fixed-point code; the NetVLAD assignment and the projection are dequantised to
+//   fp32 by oneDNN's output scales; NetVLAD's normalisation, softmax, aggregation and L2 in fp32
+//   as the reference.
+// - It needs VNNI (avx512_core_vnni or avx2_vnni): without it oneDNN halves the int8 weights to
+//   avoid vpmaddubsw saturation, which rounds them and breaks parity. make_int8_engine() refuses
+//   such a CPU with the reason; "auto" then falls back to int8-reference.
+//
+// Threads: OpenMP, the count set on every call from EngineOptions::threads. A call allocates only
+// the std::vector it returns (the traced variants allocate freely). Thread safety: one thread at a
+// time per engine (activations are members). oneDNN's exceptions become error results.
+#pragma once
+
+#include <memory>
+#include <string>
+#include <string_view>
+
+#include "models/engine.h"
+#include "models/model_file.h"
+#include "platform/result.h"
+
+namespace retrace::models::onednn {
+
+// The kind make_engine() knows this engine by.
+inline constexpr std::string_view kInt8Kind = "int8-onednn";
+
+// Empty when this CPU has the instructions the engine needs, else why not (names the ISA found).
+std::string int8_unsupported_reason();
+
+// `threads` <= 0 means the machine's core count. The model must be an int8 file; one with a
+// missing or bad scale is refused by the same check as the reference (int8::plan_int8_layers).
+// The engine also implements int8::Int8Traced (dynamic_cast) for parity tests.
+platform::Result<std::unique_ptr<InferenceEngine>> make_int8_engine(const ModelFile& model, int threads);
+
+}  // namespace retrace::models::onednn
