@@ -16,6 +16,7 @@ add_library(retrace_drivers
   can/slcan/slcan.cpp
   can/slcan/slcan_bus.cpp
   device/reconnect.cpp
+  device/open_devices.cpp
   camera/convert.cpp
   camera/live_options.cpp
   camera/v4l2/v4l2_camera.cpp
@@ -25,33 +26,25 @@ target_link_libraries(retrace_drivers PRIVATE opencv_imgproc)
 
 # Optional camera libraries of the live drivers: RETRACE_WITH_<LIB> = AUTO (use if found), ON (fail
 # if missing) or OFF. Each found one compiles its driver in and defines RETRACE_<LIB>_ENABLED.
-set(RETRACE_WITH_TURBOJPEG AUTO CACHE STRING "libturbojpeg for MJPEG cameras: AUTO, ON or OFF")
-set(RETRACE_WITH_ARAVIS AUTO CACHE STRING "Aravis 0.8 for GigE Vision / USB3 Vision cameras: AUTO, ON or OFF")
-set(RETRACE_WITH_LIBCAMERA AUTO CACHE STRING "libcamera for CSI cameras: AUTO, ON or OFF")
-set(RETRACE_TURBOJPEG_ENABLED OFF)
-set(RETRACE_ARAVIS_ENABLED OFF)
-set(RETRACE_LIBCAMERA_ENABLED OFF)
 foreach(lib TURBOJPEG ARAVIS LIBCAMERA)
   if(lib STREQUAL "TURBOJPEG")
     set(module libturbojpeg)
     set(package libturbojpeg0-dev)
+    set(purpose "libturbojpeg for MJPEG cameras")
   elseif(lib STREQUAL "ARAVIS")
     set(module aravis-0.8)
     set(package "libaravis-dev libusb-1.0-0-dev")
+    set(purpose "Aravis 0.8 for GigE Vision / USB3 Vision cameras")
   else()
     set(module libcamera)
     set(package libcamera-dev)
+    set(purpose "libcamera for CSI cameras")
   endif()
-  if(NOT RETRACE_WITH_${lib} STREQUAL "OFF")
+  retrace_optional_begin(${lib} "${purpose}")
+  if(RETRACE_LOOK_FOR)
     pkg_check_modules(RETRACE_${lib} QUIET IMPORTED_TARGET ${module})
-    if(RETRACE_${lib}_FOUND)
-      set(RETRACE_${lib}_ENABLED ON)
-    elseif(RETRACE_WITH_${lib} STREQUAL "ON")
-      message(FATAL_ERROR "RETRACE_WITH_${lib}=ON but ${module} was not found (apt-get install ${package})")
-    else()
-      message(STATUS "retrace: ${module} not found, its camera support is left out (apt-get install ${package})")
-    endif()
   endif()
+  retrace_optional_end(${lib} RETRACE_${lib}_FOUND "${module}" "${package}" "its camera support is left out")
 endforeach()
 if(RETRACE_TURBOJPEG_ENABLED)
   target_link_libraries(retrace_drivers PRIVATE PkgConfig::RETRACE_TURBOJPEG)

@@ -103,6 +103,18 @@ std::string to_json_line(const StatsEvent& e) {
   return j.dump();
 }
 
+std::string to_json_line(const DeviceEvent& e) {
+  nlohmann::json j = {{"type", "device"}, {"t_ns", e.t_ns},     {"device", e.device},
+                      {"camera", e.camera}, {"status", e.status}};
+  if (e.status == "lost") {
+    j["message"] = e.message;
+  } else {
+    j["gap_ms"] = e.gap_ms;
+    j["errors"] = e.errors;
+  }
+  return j.dump();
+}
+
 void EventSink::count_failure(std::string_view what) {
   if (failures_++ == 0) platform::logger("events")->warn("event sink failed (further failures counted): {}", what);
 }

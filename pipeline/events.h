@@ -52,10 +52,24 @@ struct StatsEvent {
   std::uint64_t loop_closures_rejected = 0;
 };
 
+// A camera stopped delivering frames (unplugged, hung, a corrupt or unreadable frame) or came back.
+// The pipeline reports each gap twice: "lost" at the first failed read after a good frame, "back" at
+// the first good frame after it, with how long the gap lasted and how many reads failed meanwhile.
+struct DeviceEvent {
+  platform::TimeNs t_ns = 0;  // "lost": when the failed read returned; "back": the good frame's capture time
+  std::string device;         // Camera::name(): "aravis:Fake_1", "v4l2:/dev/video0"
+  int camera = 0;
+  std::string status;         // "lost" or "back"
+  std::string message;        // the driver's reason ("lost" only)
+  double gap_ms = 0;          // "back": since the last good frame before the gap
+  std::uint64_t errors = 0;   // "back": failed reads during the gap
+};
+
 // One line of JSON each, without the newline.
 std::string to_json_line(const LoopClosureEvent& event);
 std::string to_json_line(const KeyframeEvent& event);
 std::string to_json_line(const StatsEvent& event);
+std::string to_json_line(const DeviceEvent& event);
 
 // Receives event lines. A sink never blocks the pipeline for long: failures are counted, and the
 // first one is logged.

@@ -72,7 +72,7 @@ class Run {
   Run(const PipelineOptions& options, models::InferenceEngine& place, const models::Preprocessing& place_pre,
       models::InferenceEngine* pose, const models::Preprocessing* pose_pre,
       std::optional<models::PoseScaling> scaling, std::vector<std::unique_ptr<EventSink>>& sinks,
-      std::uint32_t session, platform::TraceWriter* trace)
+      std::uint32_t session, platform::TraceWriter* trace, ProgressCounters& progress)
       : options_(options),
         selector_(options.keyframes),
         encode_(place, place_pre, pose, pose_pre),
@@ -81,7 +81,8 @@ class Run {
         sinks_(sinks),
         log_(platform::logger("pipeline")),
         profile_(static_cast<TimeNs>(options.latency_budget_ms * static_cast<double>(platform::kNsPerMs))),
-        trace_(trace) {
+        trace_(trace),
+        progress_(progress) {
     summary_.session = session;
   }
 
@@ -89,6 +90,7 @@ class Run {
   // thread (threaded) or the caller (stepped).
   std::optional<KeyframeJob> select(drivers::Frame frame, OdometrySource& odometry, TimeNs wait_ns) {
     frames_.fetch_add(1);
+    progress_.frames.fetch_add(1);
     auto s = odometry.distance_at(frame.t_sensor_ns, wait_ns);
     if (!s) {
       // Without odometry there is no travelled distance, so no keyframe (DESIGN: keyframes by
@@ -108,18 +110,40 @@ class Run {
     span("select", job.stamps.capture, job.stamps.selected, job.ref.keyframe);
     job.frame = std::move(frame);
     keyframes_.fetch_add(1);
+    progress_.keyframes_selected.fetch_add(1);
     return job;
   }
 
   // One read of the capture camera: a frame, nothing yet (timeout, or an unreadable frame that is
-  // counted and skipped), or the end of a finite source.
+  // counted and skipped), or the end of a finite source. A failed read after a good frame opens a
+  // gap, the next good frame closes it; both are "device" events, so a consumer sees where the
+  // camera was missing (the driver itself reconnects with backoff meanwhile).
   FrameRead read_frame(drivers::Camera& camera, drivers::Frame& frame) {
     const auto r = camera.read(frame, kPollNs);
     if (r.status == ReadStatus::kEndOfStream) return FrameRead::kEnd;
-    if (r.status == ReadStatus::kOk) return FrameRead::kFrame;
+    if (r.status == ReadStatus::kOk) {
+      if (in_gap_) {
+        // Between the good frames either side of the gap, both stamped by the capture clock.
+        DeviceEvent event{frame.t_capture_ns, camera.name(), options_.camera, "back", {}, 0, gap_errors_};
+        event.gap_ms = platform::ns_to_ms(frame.t_capture_ns - last_good_ns_);
+        log_->info("camera {}: frames again after {:.0f} ms ({} failed reads)", camera.name(), event.gap_ms,
+                   gap_errors_);
+        write(to_json_line(event));
+        in_gap_ = false;
+      }
+      last_good_ns_ = frame.t_capture_ns;
+      return FrameRead::kFrame;
+    }
     if (r.status == ReadStatus::kError) {
       ++summary_.frame_errors;
       log_->warn("camera {}: {} (skipped)", camera.name(), r.message);
+      if (!in_gap_) {
+        in_gap_ = true;
+        gap_errors_ = 0;
+        progress_.device_gaps.fetch_add(1);
+        write(to_json_line(DeviceEvent{platform::now_ns(), camera.name(), options_.camera, "lost", r.message, 0, 0}));
+      }
+      ++gap_errors_;
     }
     return FrameRead::kNone;
   }
@@ -128,6 +152,7 @@ class Run {
     auto encoded = encode_.process(std::move(job));
     if (!encoded) {
       ++summary_.encode_errors;
+      progress_.keyframes_done.fetch_add(1);
       log_->warn("{} (skipped)", encoded.message());
       return std::nullopt;
     }
@@ -173,13 +198,17 @@ class Run {
       write(to_json_line(closure));
       summary_.closures.push_back(closure);
     }
-    if (is_keyframe) maybe_stats(keyframe.ref.t_ns);
+    if (is_keyframe) {
+      maybe_stats(keyframe.ref.t_ns);
+      progress_.keyframes_done.fetch_add(1);
+    }
   }
 
   void finish(std::uint64_t dropped, TimeNs last_t_ns) {
     summary_.frames = frames_.load();
     summary_.keyframes = keyframes_.load();
     summary_.dropped = dropped;
+    summary_.device_gaps = progress_.device_gaps.load();
     StatsEvent stats = stats_event(last_t_ns);
     write(to_json_line(stats));
     for (auto& sink : sinks_) {
@@ -219,7 +248,9 @@ class Run {
     if (summary_.map_failures++ == 0) log_->error("map {}: {} (the run goes on without storing)", map_->path(), message);
   }
 
+  // Device events come from the capture thread, the rest from the sink stage.
   void write(const std::string& line) {
+    std::lock_guard lock(sinks_mutex_);
     for (auto& sink : sinks_) sink->write(line);
   }
 
@@ -260,6 +291,7 @@ class Run {
   MatchStage match_;
   RegressStage regress_;
   std::vector<std::unique_ptr<EventSink>>& sinks_;
+  std::mutex sinks_mutex_;
   std::shared_ptr<spdlog::logger> log_;
   RunSummary summary_;
   std::uint64_t next_keyframe_ = 0;
@@ -271,11 +303,31 @@ class Run {
   platform::LatencyProfile profile_;
   platform::TraceWriter* trace_;
   std::function<std::uint64_t()> dropped_now_;
+  ProgressCounters& progress_;
+  // Capture thread only: the current camera gap.
+  bool in_gap_ = false;
+  std::uint64_t gap_errors_ = 0;
+  TimeNs last_good_ns_ = 0;
   MapStore* map_ = nullptr;
   std::mutex map_mutex_;
 };
 
 }  // namespace
+
+bool made_progress(const Progress& before, const Progress& now) {
+  return now.frames > before.frames && now.keyframes_settled >= before.keyframes_selected;
+}
+
+void ProgressCounters::reset() {
+  for (auto* counter : {&frames, &keyframes_selected, &keyframes_done, &keyframes_dropped, &device_gaps}) {
+    counter->store(0);
+  }
+}
+
+Progress Pipeline::progress() const {
+  return {progress_.frames.load(), progress_.keyframes_selected.load(),
+          progress_.keyframes_done.load() + progress_.keyframes_dropped.load(), progress_.device_gaps.load()};
+}
 
 Pipeline::Pipeline(PipelineOptions options) : options_(std::move(options)), impl_(std::make_unique<Impl>()) {}
 Pipeline::~Pipeline() = default;
@@ -326,6 +378,7 @@ std::string Pipeline::describe_engines() const {
 
 platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode) {
   stop_.store(false);
+  progress_.reset();
   if (options_.camera >= static_cast<int>(inputs.cameras.size())) {
     return platform::make_error("pipeline.camera = {}: the input has {} camera(s)", options_.camera,
                                 inputs.cameras.size());
@@ -366,7 +419,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
           impl_->pose ? impl_->pose->engine.get() : nullptr,
           pose_file != nullptr ? &pose_file->metadata().preprocessing : nullptr,
           pose_file != nullptr ? pose_file->metadata().pose_scaling : std::nullopt, impl_->sinks, session,
-          trace.get());
+          trace.get(), progress_);
   run.summary().preloaded_keyframes = earlier.size();
   run.match_stage().preload(earlier, std::move(earlier_branches));
   if (map) run.attach_map(*map);
@@ -419,9 +472,14 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
         [&] { return encode_queue.dropped() + match_queue.dropped() + regress_queue.dropped(); });
     std::atomic<TimeNs> last_frame_t{0};
     // Hands an item to the next stage and samples that queue's depth for the latency report.
-    auto forward = [&run](auto& queue, std::string_view name, auto item) {
+    auto forward = [&](auto& queue, std::string_view name, auto item) {
       queue.push(std::move(item));
       run.profile().record_queue_depth(name, queue.size());
+      // Keyframes a drop-oldest queue let go have left the pipeline too (Progress); the sum only grows.
+      const std::uint64_t dropped = encode_queue.dropped() + match_queue.dropped() + regress_queue.dropped();
+      std::uint64_t seen = progress_.keyframes_dropped.load();
+      while (dropped > seen && !progress_.keyframes_dropped.compare_exchange_weak(seen, dropped)) {
+      }
     };
     {
       std::vector<std::jthread> threads;

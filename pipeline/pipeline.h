@@ -47,6 +47,7 @@ struct RunSummary {
   std::uint32_t session = 0;
   std::uint64_t frames = 0;               // frames read from the keyframe camera
   std::uint64_t frame_errors = 0;         // unreadable frames, skipped
+  std::uint64_t device_gaps = 0;          // camera gaps ("device" events), each reported lost and back
   std::uint64_t odometry_unavailable = 0; // frames without odometry (stale or absent), not keyframes
   std::uint64_t keyframes = 0;            // keyframes selected
   std::uint64_t encode_errors = 0;        // keyframes the models failed on, skipped
@@ -65,6 +66,29 @@ struct RunSummary {
   std::uint64_t rejected() const;
 };
 
+// How far a run has got, readable from any thread while it runs (a service watchdog, a status line).
+struct Progress {
+  std::uint64_t frames = 0;             // frames read from the keyframe camera
+  std::uint64_t keyframes_selected = 0; // keyframes that entered encode
+  std::uint64_t keyframes_settled = 0;  // of those, the ones that left the pipeline (emitted, failed, dropped)
+  std::uint64_t device_gaps = 0;        // camera gaps reported ("device" events with status "lost")
+};
+
+// True when the pipeline moved between two snapshots taken a watchdog period apart: frames keep
+// coming, and every keyframe selected before `before` has left by `now` (so a stage that hangs is
+// noticed even while capture, dropping the oldest items, carries on).
+bool made_progress(const Progress& before, const Progress& now);
+
+// The live counters behind Pipeline::progress(), updated by the stage threads of a run.
+struct ProgressCounters {
+  std::atomic<std::uint64_t> frames{0};
+  std::atomic<std::uint64_t> keyframes_selected{0};
+  std::atomic<std::uint64_t> keyframes_done{0};     // emitted or failed to encode
+  std::atomic<std::uint64_t> keyframes_dropped{0};  // by drop-oldest queues
+  std::atomic<std::uint64_t> device_gaps{0};
+  void reset();
+};
+
 class Pipeline {
  public:
   // Loads the models (and the map, when configured), makes the engines and opens the event sinks
@@ -78,6 +102,8 @@ class Pipeline {
   // Runs until every input ends (replay) or request_stop().
   platform::Result<RunSummary> run(const RunInputs& inputs, RunMode mode);
   void request_stop() { stop_.store(true); }
+  // Thread-safe; zeros until run() starts.
+  Progress progress() const;
 
   const PipelineOptions& options() const { return options_; }
   std::string describe_engines() const;
@@ -89,6 +115,7 @@ class Pipeline {
   PipelineOptions options_;
   std::unique_ptr<Impl> impl_;
   std::atomic<bool> stop_{false};
+  ProgressCounters progress_;
 };
 
 }  // namespace retrace::pipeline

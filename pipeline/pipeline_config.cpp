@@ -101,8 +101,9 @@ Status load_events(const ConfigTable& t, EventOptions& o) {
 }
 
 Status load_all(const ConfigTable& root, PipelineOptions& o) {
+  // [cameras] and [can] are the vehicle's devices, read by drivers/device/open_devices.h.
   if (auto s = root.reject_unknown({"pipeline", "keyframes", "match", "confidence", "models", "events",
-                                    "odometry"});
+                                    "odometry", "cameras", "can"});
       !s) {
     return s;
   }

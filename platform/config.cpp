@@ -1,5 +1,6 @@
 #include "platform/config.h"
 
+#include <algorithm>
 #include <fstream>
 #include <sstream>
 
@@ -86,6 +87,18 @@ std::string ConfigTable::where(std::string_view key) const {
 
 bool ConfigTable::contains(std::string_view key) const {
   return table_ != nullptr && table_->contains(key);
+}
+
+std::vector<std::string> ConfigTable::keys() const {
+  std::vector<std::pair<std::uint32_t, std::string>> ordered;
+  if (table_ != nullptr) {
+    for (const auto& [key, node] : *table_) ordered.emplace_back(key.source().begin.line, std::string(key.str()));
+  }
+  std::stable_sort(ordered.begin(), ordered.end(),
+                   [](const auto& a, const auto& b) { return a.first < b.first; });
+  std::vector<std::string> out;
+  for (auto& [line, key] : ordered) out.push_back(std::move(key));
+  return out;
 }
 
 template <typename T>

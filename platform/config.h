@@ -37,6 +37,9 @@ class ConfigTable {
   Status require(std::string_view key, T& out) const;
 
   bool contains(std::string_view key) const;
+  // The keys of this table in the order the file wrote them (for tables of named sections such as
+  // [cameras.left], [cameras.right], whose order is meaningful).
+  std::vector<std::string> keys() const;
   // A nested table; an absent key yields an empty table (so its defaults apply).
   Result<ConfigTable> table(std::string_view key) const;
   // An array of tables ([[key]]); absent yields an empty vector.

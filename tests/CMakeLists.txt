@@ -30,7 +30,7 @@ add_subdirectory(tools)
 
 # Every subcommand answers --help (CI smoke-runs each binary's help, as the conventions ask).
 add_test(NAME cli_help COMMAND retrace --help)
-set(subcommands synth replay mine eval quantize bench model)
+set(subcommands synth replay record run mine eval quantize bench model)
 if(RETRACE_TORCH_ENABLED)
   list(APPEND subcommands train)
   add_test(NAME cli_help_retrace_train COMMAND retrace-train --help)
@@ -44,3 +44,4 @@ endforeach()
 add_test(NAME cli_help_random_model COMMAND retrace_random_model --help)
 add_test(NAME cli_help_bench_database COMMAND retrace bench database --help)
 add_test(NAME cli_help_bench_encode COMMAND retrace bench encode --help)
+add_test(NAME cli_help_bench_pipeline COMMAND retrace bench pipeline --help)

@@ -10,6 +10,10 @@
 #include "drivers/can/candump/candump.h"
 #include "drivers/recording/recording.h"
 
+#ifdef RETRACE_TURBOJPEG_ENABLED
+#include <turbojpeg.h>
+#endif
+
 namespace retrace::drivers::recording {
 namespace {
 
@@ -49,6 +53,52 @@ std::string seconds_text(TimeNs t_ns) {
       t_ns < 0 ? -static_cast<unsigned long long>(t_ns) : static_cast<unsigned long long>(t_ns);
   return fmt::format("{}{}.{:09d}", sign, magnitude / 1'000'000'000ULL, magnitude % 1'000'000'000ULL);
 }
+
+#ifdef RETRACE_TURBOJPEG_ENABLED
+// JPEG through libturbojpeg: several times faster than OpenCV's libjpeg build, which matters when
+// `retrace record` encodes every frame of several cameras on the vehicle's CPU.
+class TurboJpegEncoder {
+ public:
+  TurboJpegEncoder() : handle_(tjInitCompress()) {}
+  ~TurboJpegEncoder() {
+    if (handle_ != nullptr) tjDestroy(handle_);
+    tjFree(buffer_);
+  }
+  TurboJpegEncoder(const TurboJpegEncoder&) = delete;
+  TurboJpegEncoder& operator=(const TurboJpegEncoder&) = delete;
+
+  Status write(const cv::Mat& image, int quality, const std::string& path) {
+    if (handle_ == nullptr) return make_error("{}: cannot create a JPEG compressor: {}", path, tjGetErrorStr());
+    const cv::Mat packed = image.isContinuous() ? image : image.clone();
+    const bool gray = packed.channels() == 1;
+    // 4:2:0 chroma, as OpenCV's imwrite writes colour JPEGs, so either encoder gives similar files.
+    const int subsampling = gray ? TJSAMP_GRAY : TJSAMP_420;
+    // The worst-case size, allocated once per image size; libturbojpeg then never reallocates.
+    const unsigned long needed = tjBufSize(packed.cols, packed.rows, subsampling);
+    if (needed > capacity_) {
+      tjFree(buffer_);
+      buffer_ = tjAlloc(static_cast<int>(needed));
+      capacity_ = buffer_ != nullptr ? needed : 0;
+      if (buffer_ == nullptr) return make_error("{}: cannot allocate {} bytes for the JPEG", path, needed);
+    }
+    unsigned long size = capacity_;
+    if (tjCompress2(handle_, packed.data, packed.cols, 0, packed.rows, gray ? TJPF_GRAY : TJPF_BGR, &buffer_, &size,
+                    subsampling, quality, TJFLAG_NOREALLOC) != 0) {
+      return make_error("{}: cannot encode the image: {}", path, tjGetErrorStr2(handle_));
+    }
+    std::ofstream out(path, std::ios::binary | std::ios::trunc);
+    out.write(reinterpret_cast<const char*>(buffer_), static_cast<std::streamsize>(size));
+    out.flush();
+    if (!out) return make_error("{}: cannot write the image", path);
+    return {};
+  }
+
+ private:
+  tjhandle handle_;
+  unsigned char* buffer_ = nullptr;  // reused across frames
+  unsigned long capacity_ = 0;
+};
+#endif
 
 }  // namespace
 
@@ -105,6 +155,10 @@ struct RecordingWriter::State {
   RecordingInfo info;
   ImageEncoding encoding = ImageEncoding::kPng;
   std::vector<int> encode_params;
+  int jpeg_quality = 92;
+#ifdef RETRACE_TURBOJPEG_ENABLED
+  std::unique_ptr<TurboJpegEncoder> jpeg;
+#endif
   std::ofstream frames;
   std::ofstream can;
   std::ofstream groundtruth;  // opened on the first pose: groundtruth.tum is optional
@@ -116,6 +170,17 @@ struct RecordingWriter::State {
   bool finished = false;
 
   std::string path(const char* name) const { return (directory / name).string(); }
+  Status write_image(const cv::Mat& image, const std::string& file) {
+#ifdef RETRACE_TURBOJPEG_ENABLED
+    if (jpeg) return jpeg->write(image, jpeg_quality, file);
+#endif
+    try {
+      if (!cv::imwrite(file, image, encode_params)) return make_error("{}: cannot write the image", file);
+    } catch (const cv::Exception& e) {
+      return make_error("{}: cannot write the image: {}", file, e.what());
+    }
+    return {};
+  }
   Status check_open() const {
     if (finished) return make_error("{}: the recording writer is already finished", directory.string());
     return {};
@@ -155,6 +220,10 @@ platform::Result<RecordingWriter> RecordingWriter::create(const std::string& dir
     state->encode_params = {cv::IMWRITE_PNG_COMPRESSION, 1};
   } else {
     state->encode_params = {cv::IMWRITE_JPEG_QUALITY, jpeg_quality};
+    state->jpeg_quality = jpeg_quality;
+#ifdef RETRACE_TURBOJPEG_ENABLED
+    state->jpeg = std::make_unique<TurboJpegEncoder>();
+#endif
   }
   for (const auto& camera : state->info.cameras) {
     fs::create_directories(state->directory / camera.name, ec);
@@ -198,12 +267,7 @@ Status RecordingWriter::add_frame(int camera, TimeNs t_ns, const cv::Mat& image)
   const std::string file = fmt::format("{}/{:06d}.{}", calibration.name, state_->frame_count[index],
                                        state_->encoding == ImageEncoding::kPng ? "png" : "jpg");
   const std::string path = (state_->directory / file).string();
-  try {
-    if (!cv::imwrite(path, image, state_->encode_params))
-      return make_error("{}: cannot write the image", path);
-  } catch (const cv::Exception& e) {
-    return make_error("{}: cannot write the image: {}", path, e.what());
-  }
+  if (auto s = state_->write_image(image, path); !s) return s;
   state_->frames << t_ns << ',' << calibration.name << ',' << file << '\n';
   if (!state_->frames) return make_error("{}: write failed", state_->path("frames.csv"));
   state_->last_frame_t[index] = t_ns;

@@ -5,6 +5,8 @@ retrace_test(drivers_test
 retrace_test(vehicle_can_test
   SOURCES vehicle/socketcan_test.cpp vehicle/slcan_test.cpp vehicle/dbc_test.cpp vehicle/odometry_signals_test.cpp
   LIBS retrace_drivers)
+retrace_test(vehicle_devices_test SOURCES vehicle/open_devices_test.cpp LIBS retrace_drivers)
+target_compile_definitions(vehicle_devices_test PRIVATE RETRACE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 retrace_test(vehicle_camera_test
   SOURCES vehicle/v4l2_test.cpp
   LIBS retrace_drivers opencv_imgproc opencv_imgcodecs)

@@ -14,6 +14,7 @@
 #include "pipeline/map_store.h"
 #include "pipeline/pipeline.h"
 #include "pipeline/pipeline_config.h"
+#include "tests/pipeline/pipeline_fixture.h"
 #include "tests/support/test_support.h"
 
 namespace retrace::pipeline {
@@ -98,35 +99,6 @@ TEST(PipelineCreate, RefusesMissingAndWrongModels) {
 }
 
 // --- Whole runs -------------------------------------------------------------------------------------
-
-// Keeps every line a run emits.
-class MemorySink final : public EventSink {
- public:
-  explicit MemorySink(std::vector<std::string>& lines) : lines_(lines) {}
-  void write(std::string_view line) override { lines_.emplace_back(line); }
-
- private:
-  std::vector<std::string>& lines_;
-};
-
-struct Models {
-  std::string place;
-  std::string pose;
-};
-
-// Small random networks: enough to exercise every stage on real frames in seconds.
-Models write_models(const ScratchDir& dir) {
-  Models m{dir.file("place.safetensors"), dir.file("pose.safetensors")};
-  for (const auto& [spec, path] : {std::pair{"netvlad:vgg16-w1/16@64", m.place},
-                                   std::pair{"pose_regressor:vgg16-w1/16@64", m.pose}}) {
-    auto network = models::network_preset(spec);
-    EXPECT_TRUE(network) << network.message();
-    auto status = models::write_model_file(path, models::default_metadata(*network),
-                                           models::to_tensor_data(*network, models::random_weights(*network)));
-    EXPECT_TRUE(status) << status.message();
-  }
-  return m;
-}
 
 struct RunOutput {
   RunSummary summary;

@@ -9,6 +9,10 @@ namespace retrace::tools {
 // (the message is printed), 2 usage error (CLI11 prints it).
 void add_synth_command(CLI::App& app, int& exit_code);
 void add_replay_command(CLI::App& app, int& exit_code);
+// `retrace bench pipeline`, registered on the `bench` command (replay_command.cpp: it is a replay).
+void add_bench_pipeline_command(CLI::App& bench, int& exit_code);
+void add_record_command(CLI::App& app, int& exit_code);  // record_command.cpp
+void add_run_command(CLI::App& app, int& exit_code);     // run_command.cpp
 void add_mine_command(CLI::App& app, int& exit_code);
 void add_train_command(CLI::App& app, int& exit_code);
 void add_eval_command(CLI::App& app, int& exit_code);

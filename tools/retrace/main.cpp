@@ -15,12 +15,15 @@ int main(int argc, char** argv) {
   int exit_code = 0;
   retrace::tools::add_synth_command(app, exit_code);
   retrace::tools::add_replay_command(app, exit_code);
+  retrace::tools::add_record_command(app, exit_code);
+  retrace::tools::add_run_command(app, exit_code);
   retrace::tools::add_mine_command(app, exit_code);
   retrace::tools::add_train_command(app, exit_code);
   retrace::tools::add_eval_command(app, exit_code);
   retrace::tools::add_quantize_command(app, exit_code);
   retrace::tools::add_report_command(app, exit_code);
   retrace::tools::add_bench_command(app, exit_code);
+  retrace::tools::add_bench_pipeline_command(*app.get_subcommand("bench"), exit_code);
   retrace::tools::add_model_command(app, exit_code);
 
   CLI11_PARSE(app, argc, argv);

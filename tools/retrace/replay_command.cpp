@@ -1,11 +1,15 @@
 // `retrace replay RECORDING [--config FILE] [--model FILE] [--pose-model FILE] [--events FILE]
-//                  [--map FILE] [--fast] [--stepped] [--trace FILE]`
+//                  [--map FILE] [--fast] [--stepped] [--trace FILE]`, and
+// `retrace bench pipeline RECORDING [...] [--out DIR]`, the same replay measured.
 // With a place model (from --config or --model) it runs the loop-closure pipeline on the recording
 // through the replay devices, exactly as on the vehicle, and prints loop closures per direction and
 // the latency table (`retrace eval loop` scores the events file and draws the trajectory). Without one it only plays the devices and reports what came out (frames, CAN,
 // odometry): a check of a recording before anything else reads it.
 #include <atomic>
 #include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
 #include <mutex>
 #include <thread>
 
@@ -17,6 +21,9 @@
 #include "pipeline/pipeline.h"
 #include "platform/log.h"
 #include "tools/retrace/commands.h"
+#include "tools/retrace/pipeline_setup.h"
+#include "tools/retrace/script_path.h"
+#include "tools/retrace/stop_signals.h"
 
 namespace retrace::tools {
 namespace {
@@ -25,13 +32,7 @@ using drivers::ReadStatus;
 
 struct ReplayArgs {
   std::string recording;
-  std::string config;
-  std::string model;
-  std::string pose_model;
-  std::string engine;
-  std::string events;
-  std::string map;
-  std::string trace;
+  PipelineFlags pipeline;
   bool fast = false;
   bool stepped = false;
 };
@@ -155,15 +156,6 @@ int run_devices(const drivers::recording::Recording& recording, const std::strin
 
 // --- The pipeline -----------------------------------------------------------------------------------
 
-// A loop closure agrees with ground truth when the two cameras were within this distance. It is the
-// place-recognition positive radius of `retrace eval` (docs/evaluation.md), so the numbers compare.
-constexpr double kTruthRadiusM = 5.0;
-
-struct TruthCheck {
-  bool known = false;
-  double distance_m = 0;
-};
-
 TruthCheck check_truth(const drivers::recording::Recording& recording, const pipeline::LoopClosureEvent& closure) {
   if (!recording.has_groundtruth()) return {};
   auto a = recording.groundtruth().at(closure.query.t_ns);
@@ -172,72 +164,16 @@ TruthCheck check_truth(const drivers::recording::Recording& recording, const pip
   return {true, (a->t - b->t).norm()};
 }
 
-void print_summary(const drivers::recording::Recording& recording, const pipeline::RunSummary& s,
-                   double wall_s) {
-  std::printf("frames: %llu (%llu unreadable, %llu without odometry)\n", static_cast<unsigned long long>(s.frames),
-              static_cast<unsigned long long>(s.frame_errors), static_cast<unsigned long long>(s.odometry_unavailable));
-  std::printf("travelled distance: %.1f m\n", s.distance_m);
-  std::printf("keyframes: %llu (%llu from earlier sessions in the map, %llu failed to encode)\n",
-              static_cast<unsigned long long>(s.keyframes), static_cast<unsigned long long>(s.preloaded_keyframes),
-              static_cast<unsigned long long>(s.encode_errors));
-  struct Count {
-    std::uint64_t accepted = 0, rejected = 0, accepted_true = 0, checked = 0;
-  };
-  std::map<std::string, Count> by_direction;
-  for (const auto& c : s.closures) {
-    auto& count = by_direction[std::string(pipeline::to_string(c.direction))];
-    (c.accepted ? count.accepted : count.rejected)++;
-    const auto truth = check_truth(recording, c);
-    if (c.accepted && truth.known) {
-      ++count.checked;
-      if (truth.distance_m <= kTruthRadiusM) ++count.accepted_true;
-    }
-  }
-  std::printf("loop closures (candidates above tau, after neighbour confidence sharing):\n");
-  for (const auto& [direction, count] : by_direction) {
-    std::printf("  %-9s accepted %llu, rejected %llu", direction.c_str(), static_cast<unsigned long long>(count.accepted),
-                static_cast<unsigned long long>(count.rejected));
-    if (count.checked > 0) {
-      std::printf("; %llu of %llu accepted within %.0f m of ground truth", static_cast<unsigned long long>(count.accepted_true),
-                  static_cast<unsigned long long>(count.checked), kTruthRadiusM);
-    }
-    std::printf("\n");
-  }
-  if (by_direction.empty()) std::printf("  none\n");
-  std::printf("deadline misses: %llu, dropped: %llu, sink failures: %llu\n",
-              static_cast<unsigned long long>(s.deadline_misses), static_cast<unsigned long long>(s.dropped),
-              static_cast<unsigned long long>(s.sink_failures));
-  for (const auto& line : s.queue_report) std::printf("queue %s\n", line.c_str());
-  std::printf("latency per keyframe:\n%s", platform::format_table(s.latency).c_str());
-  std::printf("played in %.1f s\n", wall_s);
-}
-
-int run_pipeline(const drivers::recording::Recording& recording, const ReplayArgs& args) {
-  auto log = platform::logger("replay");
-  pipeline::PipelineOptions options;
-  if (!args.config.empty()) {
-    auto loaded = pipeline::load_pipeline_config(args.config);
-    if (!loaded) {
-      std::fprintf(stderr, "retrace replay: %s\n", loaded.message().c_str());
-      return 1;
-    }
-    options = std::move(*loaded);
-  }
-  // Flags override the config file.
-  if (!args.model.empty()) options.models.place = args.model;
-  if (!args.pose_model.empty()) options.models.pose = args.pose_model;
-  if (!args.engine.empty()) options.models.engine.kind = args.engine;
-  if (!args.events.empty()) options.events.file = args.events;
-  if (!args.map.empty()) options.map = args.map;
-  if (options.session_name.empty()) options.session_name = recording.info().name;
-  log->info("{}", pipeline::describe(options));
-
-  auto pipeline = pipeline::Pipeline::create(options);
-  if (!pipeline) {
-    std::fprintf(stderr, "retrace replay: %s\n", pipeline.message().c_str());
-    return 1;
-  }
-  log->info("engines: {}", (*pipeline)->describe_engines());
+// Runs the pipeline over the recording and prints the summary; `options_out` receives the
+// effective options (bench pipeline reads the latency budget from them).
+platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording::Recording& recording,
+                                                       const ReplayArgs& args,
+                                                       pipeline::PipelineOptions* options_out = nullptr) {
+  auto options = pipeline_options(args.pipeline, recording.info().name);
+  if (!options) return options.error();
+  if (options_out != nullptr) *options_out = *options;
+  auto pipeline = create_pipeline(*options, "replay");
+  if (!pipeline) return pipeline.error();
 
   drivers::replay::ReplayDevices devices(recording, replay_options(args.fast));
   pipeline::RunInputs inputs;
@@ -245,20 +181,72 @@ int run_pipeline(const drivers::recording::Recording& recording, const ReplayArg
   for (auto& bus : devices.buses()) inputs.buses.emplace_back(bus.interface, bus.bus.get());
   inputs.signals = recording.info().can_signals;
   inputs.as_fast_as_possible = args.fast;
-  inputs.name = options.session_name;
-  inputs.trace_file = args.trace;
+  inputs.name = options->session_name;
+  inputs.trace_file = args.pipeline.trace;
 
+  // Ctrl-C ends the replay early with the summary of what ran.
+  StopSignals signals([&](int) { (*pipeline)->request_stop(); });
   const auto wall_start = platform::now_ns();
   devices.clock().start();
   auto summary = (*pipeline)->run(inputs, args.stepped ? pipeline::RunMode::kStepped : pipeline::RunMode::kThreaded);
+  if (!summary) return summary.error();
+  std::printf("recording: %s\n", args.recording.c_str());
+  std::printf("mode: %s, %s\n", drivers::to_string(replay_options(args.fast).mode),
+              args.stepped ? "stepped" : "threaded");
+  print_run_summary(*summary, platform::ns_to_seconds(platform::now_ns() - wall_start),
+                    [&](const pipeline::LoopClosureEvent& closure) { return check_truth(recording, closure); });
+  return summary;
+}
+
+int run_pipeline(const drivers::recording::Recording& recording, const ReplayArgs& args) {
+  auto summary = replay_pipeline(recording, args);
   if (!summary) {
     std::fprintf(stderr, "retrace replay: %s\n", summary.message().c_str());
     return 1;
   }
-  std::printf("recording: %s\n", args.recording.c_str());
-  std::printf("mode: %s, %s\n", drivers::to_string(replay_options(args.fast).mode),
-              args.stepped ? "stepped" : "threaded");
-  print_summary(recording, *summary, platform::ns_to_seconds(platform::now_ns() - wall_start));
+  return 0;
+}
+
+// --- bench pipeline ---------------------------------------------------------------------------------
+
+int run_bench_pipeline(ReplayArgs args, const std::string& out) {
+  auto log = platform::logger("bench");
+  auto recording = drivers::recording::Recording::open(args.recording);
+  if (!recording) {
+    std::fprintf(stderr, "retrace bench pipeline: %s\n", recording.message().c_str());
+    return 1;
+  }
+  std::error_code ec;
+  std::filesystem::create_directories(out, ec);
+  if (ec) {
+    std::fprintf(stderr, "retrace bench pipeline: %s: cannot create: %s\n", out.c_str(), ec.message().c_str());
+    return 1;
+  }
+  args.pipeline.events = out + "/events.jsonl";
+  args.pipeline.trace = out + "/trace.json";
+  pipeline::PipelineOptions options;
+  auto summary = replay_pipeline(*recording, args, &options);
+  if (!summary) {
+    std::fprintf(stderr, "retrace bench pipeline: %s\n", summary.message().c_str());
+    return 1;
+  }
+  const std::string json_path = out + "/latency.json";
+  {
+    std::ofstream f(json_path);
+    f << platform::to_json(summary->latency) << "\n";
+    if (!f) {
+      std::fprintf(stderr, "retrace bench pipeline: %s: write failed\n", json_path.c_str());
+      return 1;
+    }
+  }
+  const double budget_ms = options.latency_budget_ms;
+  const std::string plot = fmt::format("'{}' '{}' '{}' '{}/latency.png' {}", plot_python(), script_path("plot_latency.py"),
+                                       args.pipeline.events, out, budget_ms);
+  if (std::system(plot.c_str()) != 0) {
+    log->warn("could not draw {}/latency.png (needs python3-matplotlib): {}", out, plot);
+  }
+  std::printf("latency: %s, distribution %s/latency.png, events %s, trace %s (opens in Perfetto)\n",
+              json_path.c_str(), out.c_str(), args.pipeline.events.c_str(), args.pipeline.trace.c_str());
   return 0;
 }
 
@@ -268,11 +256,27 @@ int run_replay(const ReplayArgs& args) {
     std::fprintf(stderr, "retrace replay: %s\n", recording.message().c_str());
     return 1;
   }
-  if (args.config.empty() && args.model.empty()) return run_devices(*recording, args.recording, args.fast);
+  if (args.pipeline.config.empty() && args.pipeline.model.empty()) return run_devices(*recording, args.recording, args.fast);
   return run_pipeline(*recording, args);
 }
 
 }  // namespace
+
+void add_bench_pipeline_command(CLI::App& bench, int& exit_code) {
+  auto* cmd = bench.add_subcommand(
+      "pipeline",
+      "The whole pipeline on a recording at its recorded pace: per-stage and capture-to-event latency "
+      "table, deadline misses, drops, and a plot of the latency distribution");
+  auto args = std::make_shared<ReplayArgs>();
+  auto out = std::make_shared<std::string>("bench_pipeline");
+  args->pipeline.config = std::string(RETRACE_SOURCE_DIR) + "/config/replay.toml";
+  cmd->add_option("RECORDING", args->recording, "Recording folder (with recording.yaml)")->required();
+  add_pipeline_flags(*cmd, args->pipeline, true);
+  cmd->add_flag("--fast", args->fast, "As fast as possible with backpressure, instead of the recorded pace");
+  cmd->add_option("--out", *out, "Folder for latency.json, latency.png, events.jsonl, trace.json")
+      ->capture_default_str();
+  cmd->callback([&exit_code, args, out] { exit_code = run_bench_pipeline(*args, *out); });
+}
 
 void add_replay_command(CLI::App& app, int& exit_code) {
   auto* cmd = app.add_subcommand(
@@ -280,13 +284,7 @@ void add_replay_command(CLI::App& app, int& exit_code) {
       "Replay a recording through the loop-closure pipeline (with a model), or just through the devices");
   auto args = std::make_shared<ReplayArgs>();
   cmd->add_option("RECORDING", args->recording, "Recording folder (with recording.yaml)")->required();
-  cmd->add_option("--config", args->config, "Pipeline config (TOML, docs/configuration.md)");
-  cmd->add_option("--model", args->model, "Place-recognition model file (overrides [models] place)");
-  cmd->add_option("--pose-model", args->pose_model, "Pose regressor model file (overrides [models] pose)");
-  cmd->add_option("--engine", args->engine, "Inference engine kind (overrides [models] engine)");
-  cmd->add_option("--events", args->events, "Append events as JSON lines to this file (overrides [events] file)");
-  cmd->add_option("--map", args->map, "SQLite map file: relocalise against earlier sessions, store this one");
-  cmd->add_option("--trace", args->trace, "Write a Chrome trace-event JSON file (opens in Perfetto)");
+  add_pipeline_flags(*cmd, args->pipeline, true);
   cmd->add_flag("--fast", args->fast, "Play as fast as possible, with backpressure (reproducible events)");
   cmd->add_flag("--stepped", args->stepped, "Run every stage on one thread, in time order (deterministic)");
   cmd->callback([&exit_code, args] { exit_code = run_replay(*args); });

@@ -22,6 +22,8 @@ packages=(
   # live camera drivers (optional in CMake): MJPEG decoding, GigE/USB3 Vision, CSI cameras; aravis-tools
   # provides arv-fake-gv-camera-0.8 for the GigE Vision test
   libturbojpeg0-dev libaravis-dev libusb-1.0-0-dev aravis-tools libcamera-dev
+  # `retrace run` as a systemd service: sd_notify readiness and watchdog (optional in CMake)
+  libsystemd-dev
   # fast inference engines (oneDNN, OpenMP) and ONNX export/import (optional in CMake)
   libdnnl-dev libonnx-dev libprotobuf-dev protobuf-compiler
   # tests and benchmarks

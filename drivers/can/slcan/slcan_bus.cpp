@@ -55,7 +55,7 @@ int poll_ms(TimeNs timeout_ns) {
 }  // namespace
 
 platform::Status load_options(const platform::ConfigTable& table, SlcanOptions& options) {
-  if (auto s = table.reject_unknown({"device", "baud", "bitrate", "timestamps", "listen_only",
+  if (auto s = table.reject_unknown({"kind", "device", "baud", "bitrate", "timestamps", "listen_only",
                                      "command_timeout_ms", "reconnect_initial_ms", "reconnect_max_ms"});
       !s) {
     return s;

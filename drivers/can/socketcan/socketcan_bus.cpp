@@ -235,7 +235,7 @@ ErrorFrameInfo describe_error_frame(const CanFrame& frame) {
 
 platform::Status load_options(const platform::ConfigTable& table, SocketCanOptions& options) {
   if (auto s = table.reject_unknown(
-          {"interface", "error_frames", "filters", "reconnect_initial_ms", "reconnect_max_ms"});
+          {"kind", "interface", "error_frames", "filters", "reconnect_initial_ms", "reconnect_max_ms"});
       !s) {
     return s;
   }

@@ -48,7 +48,7 @@ struct SocketCanOptions {
   device::BackoffOptions reconnect;
 };
 
-// Reads a [can.*] table: interface, error_frames, filters = [{id, mask, extended, invert}, ...],
+// Reads a [can.*] table (its `kind` is open_devices'): interface, error_frames, filters = [{id, mask, extended, invert}, ...],
 // reconnect_initial_ms, reconnect_max_ms. Errors name the file, line and key.
 platform::Status load_options(const platform::ConfigTable& table, SocketCanOptions& options);
 

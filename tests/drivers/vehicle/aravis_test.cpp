@@ -12,6 +12,7 @@
 #include <sys/wait.h>
 
 #include "drivers/camera/aravis/aravis_camera.h"
+#include "tests/drivers/vehicle/aravis_feed.h"
 #include "drivers/recording/recording.h"
 #include "tests/support/test_support.h"
 
@@ -21,24 +22,6 @@ namespace retrace::drivers::aravis {
 namespace {
 
 using platform::kNsPerMs;
-
-// The first frames of the recording's left camera, greyscale, as the fake sensor's images.
-struct Feed {
-  std::vector<cv::Mat> images;
-  std::size_t next = 0;
-};
-
-void fill_from_recording(ArvBuffer* buffer, void* data, guint32, guint32, ArvPixelFormat) {
-  auto* feed = static_cast<Feed*>(data);
-  const cv::Mat& image = feed->images[feed->next++ % feed->images.size()];
-  // The callback gets the camera's region; the buffer was allocated with the payload the driver read
-  // for that region (Aravis reports no received size to a fill pattern).
-  std::size_t size = 0;
-  auto* pixels = static_cast<std::uint8_t*>(const_cast<void*>(arv_buffer_get_image_data(buffer, &size)));
-  if (arv_buffer_get_image_width(buffer) == image.cols && arv_buffer_get_image_height(buffer) == image.rows) {
-    std::memcpy(pixels, image.data, image.total());
-  }
-}
 
 class AravisFake : public ::testing::Test {
  protected:
@@ -71,10 +54,7 @@ class AravisFake : public ::testing::Test {
     o.live.output = PixelFormat::kGray8;
     o.live.reconnect.initial_ns = 5 * kNsPerMs;
     o.live.reconnect.max_ns = 20 * kNsPerMs;
-    o.on_open = [this](ArvCamera* camera) {
-      auto* fake = arv_fake_device_get_fake_camera(ARV_FAKE_DEVICE(arv_camera_get_device(camera)));
-      arv_fake_camera_set_fill_pattern(fake, fill_from_recording, &feed_);
-    };
+    o.on_open = [this](ArvCamera* camera) { testing::feed_fake_camera(camera, &feed_); };
     return o;
   }
 
@@ -95,7 +75,8 @@ class AravisFake : public ::testing::Test {
     return r;
   }
 
-  Feed feed_;
+  // The first frames of the recording's left camera, greyscale, as the fake sensor's images.
+  testing::AravisFeed feed_;
 };
 
 TEST_F(AravisFake, RecordingFramesArriveIntactThroughTheStream) {

@@ -1,0 +1,157 @@
+// The device faults of a live run (issue 6, item 7), injected through fakes behind the Camera and
+// CanBus interfaces, the pipeline run stepped so the test is deterministic:
+//   * a camera that stops delivering (unplugged, hung: the driver reports errors while it
+//     reconnects with backoff) -> the run goes on, the gap is marked by "device" events;
+//   * CAN silence -> frames in it have no odometry, are counted and never keyframes; keyframes
+//     resume with the signal;
+//   * corrupt frames are counted (pipeline_run_test: ACorruptKeyframeImageIsCountedAndSkipped).
+// The drivers' own reconnect and timeout handling is tested per driver (tests/drivers/vehicle).
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "drivers/can/odometry/j1939.h"
+#include "drivers/can/odometry/signals.h"
+#include "pipeline/pipeline.h"
+#include "tests/pipeline/pipeline_fixture.h"
+
+namespace retrace::pipeline {
+namespace {
+
+using platform::kNsPerMs;
+using platform::TimeNs;
+
+constexpr TimeNs kFramePeriod = 100 * kNsPerMs;
+
+// Frames every 100 ms of sensor time; reads [gap_from, gap_to) fail as a driver reports an
+// unplugged camera while it reconnects.
+class FlakyCamera final : public drivers::Camera {
+ public:
+  FlakyCamera(int frames, int gap_from, int gap_to)
+      : frames_(frames), gap_from_(gap_from), gap_to_(gap_to), pool_(4, 64 * 64 * 3) {}
+  std::string name() const override { return "fake:flaky"; }
+  int width() const override { return 64; }
+  int height() const override { return 64; }
+  drivers::PixelFormat format() const override { return drivers::PixelFormat::kBgr8; }
+  drivers::ReadResult read(drivers::Frame& frame, TimeNs) override {
+    frame.buffer = {};
+    if (next_ >= frames_) return {drivers::ReadStatus::kEndOfStream, {}};
+    const int i = next_++;
+    if (i >= gap_from_ && i < gap_to_) {
+      return {drivers::ReadStatus::kError, "fake:flaky: device gone (ENODEV); reconnecting"};
+    }
+    frame.buffer = pool_.acquire();
+    frame.sequence = static_cast<std::uint64_t>(i);
+    frame.t_sensor_ns = frame.t_capture_ns = i * kFramePeriod;
+    frame.width = frame.height = 64;
+    frame.format = drivers::PixelFormat::kBgr8;
+    // Different content per frame, so the encoder sees real variety.
+    for (std::size_t p = 0; p < 64 * 64 * 3; ++p) frame.buffer.data()[p] = static_cast<std::uint8_t>(p * (i + 1));
+    return {};
+  }
+
+ private:
+  int frames_, gap_from_, gap_to_;
+  int next_ = 0;
+  platform::BufferPool pool_;
+};
+
+// CCVS wheel speed every 20 ms at 2 m/s, silent in [silence_from, silence_to).
+class SilentBus final : public drivers::CanBus {
+ public:
+  SilentBus(TimeNs end, TimeNs silence_from, TimeNs silence_to)
+      : end_(end), silence_from_(silence_from), silence_to_(silence_to) {}
+  std::string name() const override { return "fake:can0"; }
+  drivers::ReadResult read(drivers::CanFrame& frame, TimeNs) override {
+    if (t_ >= silence_from_ && t_ < silence_to_) t_ = silence_to_;
+    if (t_ > end_) return {drivers::ReadStatus::kEndOfStream, {}};
+    frame = drivers::j1939::encode_ccvs(t_, 2.0, 0);
+    t_ += 20 * kNsPerMs;
+    return {};
+  }
+
+ private:
+  TimeNs end_, silence_from_, silence_to_;
+  TimeNs t_ = 0;
+};
+
+class PipelineFaults : public ::testing::Test {
+ protected:
+  RunSummary run(drivers::Camera& camera, drivers::CanBus& bus) {
+    PipelineOptions options;
+    options.models.place = models_.place;
+    options.models.engine.kind = "reference";
+    options.keyframes.spacing_m = 1.0;
+    options.odometry.signals = {drivers::odometry::j1939_ccvs_preset(0)};
+    auto pipeline = Pipeline::create(options);
+    EXPECT_TRUE(pipeline) << pipeline.message();
+    if (!pipeline) return {};
+    (*pipeline)->add_sink(std::make_unique<MemorySink>(lines_));
+    RunInputs inputs;
+    inputs.cameras = {&camera};
+    inputs.buses = {{"can0", &bus}};
+    auto summary = (*pipeline)->run(inputs, RunMode::kStepped);
+    EXPECT_TRUE(summary) << summary.message();
+    return summary ? *summary : RunSummary{};
+  }
+  std::vector<nlohmann::json> events(const std::string& type) const {
+    std::vector<nlohmann::json> out;
+    for (const auto& line : lines_) {
+      auto j = nlohmann::json::parse(line);
+      if (j["type"] == type) out.push_back(j);
+    }
+    return out;
+  }
+
+  testing::ScratchDir dir_{"pipeline-faults"};
+  Models models_ = write_models(dir_);
+  std::vector<std::string> lines_;
+};
+
+TEST_F(PipelineFaults, ACameraGapIsMarkedInTheEventsAndTheRunGoesOn) {
+  FlakyCamera camera(60, 20, 32);  // 12 failed reads from frame 20 on
+  SilentBus bus(7 * platform::kNsPerSecond, INT64_MAX, INT64_MAX);
+  const auto summary = run(camera, bus);
+  EXPECT_EQ(summary.frames, 48U);
+  EXPECT_EQ(summary.frame_errors, 12U);
+  EXPECT_EQ(summary.device_gaps, 1U);
+  const auto device = events("device");
+  ASSERT_EQ(device.size(), 2U);
+  EXPECT_EQ(device[0]["status"], "lost");
+  EXPECT_EQ(device[0]["device"], "fake:flaky");
+  EXPECT_NE(device[0]["message"].get<std::string>().find("ENODEV"), std::string::npos);
+  EXPECT_EQ(device[1]["status"], "back");
+  EXPECT_EQ(device[1]["errors"], 12);
+  // From the last frame before the gap (19) to the first after it (32), on the capture clock.
+  EXPECT_NEAR(device[1]["gap_ms"].get<double>(), 13 * 100.0, 1e-6);
+  // Keyframes before and after the gap: the run did not stop at it.
+  const auto keyframes = events("keyframe");
+  ASSERT_FALSE(keyframes.empty());
+  EXPECT_LT(keyframes.front()["t_ns"].get<TimeNs>(), 20 * kFramePeriod);
+  EXPECT_GE(keyframes.back()["t_ns"].get<TimeNs>(), 32 * kFramePeriod);
+}
+
+TEST_F(PipelineFaults, CanSilenceMarksOdometryStaleAndKeyframesResumeAfterIt) {
+  FlakyCamera camera(60, -1, -1);
+  // No CAN between 2 s and 4 s: with the default 500 ms stale timeout, frames from 2.5 s to 4 s
+  // have no odometry.
+  SilentBus bus(7 * platform::kNsPerSecond, 2 * platform::kNsPerSecond, 4 * platform::kNsPerSecond);
+  const auto summary = run(camera, bus);
+  EXPECT_EQ(summary.frames, 60U);
+  EXPECT_EQ(summary.frame_errors, 0U);
+  EXPECT_GE(summary.odometry_unavailable, 14U);
+  EXPECT_LE(summary.odometry_unavailable, 17U);
+  bool before = false, after = false;
+  for (const auto& k : events("keyframe")) {
+    const auto t = k["t_ns"].get<TimeNs>();
+    // No keyframe is chosen where odometry was stale.
+    EXPECT_FALSE(t > 2'500 * kNsPerMs && t < 4'000 * kNsPerMs) << t;
+    before = before || t < 2'000 * kNsPerMs;
+    after = after || t > 4'000 * kNsPerMs;
+  }
+  EXPECT_TRUE(before);
+  EXPECT_TRUE(after);
+  EXPECT_TRUE(events("device").empty());
+}
+
+}  // namespace
+}  // namespace retrace::pipeline

@@ -1,0 +1,1 @@
+retrace_test(bench_pipeline_test SOURCES bench_pipeline_test.cpp LIBS nlohmann_json::nlohmann_json FOREST_SMALL)

@@ -1,0 +1,6 @@
+# `retrace record` and `retrace run` on Aravis' fake camera and a replayed CAN log.
+if(RETRACE_ARAVIS_ENABLED)
+  retrace_test(vehicle_record_test SOURCES record_test.cpp LIBS retrace_vehicle opencv_imgproc)
+  retrace_test(vehicle_run_test SOURCES run_test.cpp LIBS retrace_vehicle nlohmann_json::nlohmann_json)
+  target_compile_definitions(vehicle_run_test PRIVATE RETRACE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+endif()

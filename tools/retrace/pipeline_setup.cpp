@@ -1,0 +1,96 @@
+#include "tools/retrace/pipeline_setup.h"
+
+#include <cstdio>
+#include <map>
+
+#include "platform/log.h"
+
+namespace retrace::tools {
+namespace {
+
+// A loop closure agrees with ground truth when the two cameras were within this distance. It is the
+// place-recognition positive radius of `retrace eval` (docs/evaluation.md), so the numbers compare.
+constexpr double kTruthRadiusM = 5.0;
+
+unsigned long long u(std::uint64_t value) { return static_cast<unsigned long long>(value); }
+
+}  // namespace
+
+void add_pipeline_flags(CLI::App& command, PipelineFlags& flags, bool models) {
+  command.add_option("--config", flags.config, "Pipeline config (TOML, docs/configuration.md)");
+  if (models) {
+    command.add_option("--model", flags.model, "Place-recognition model file (overrides [models] place)");
+    command.add_option("--pose-model", flags.pose_model, "Pose regressor model file (overrides [models] pose)");
+    command.add_option("--engine", flags.engine, "Inference engine kind (overrides [models] engine)");
+  }
+  command.add_option("--events", flags.events, "Append events as JSON lines to this file (overrides [events] file)");
+  command.add_option("--map", flags.map, "SQLite map file: relocalise against earlier sessions, store this one");
+  command.add_option("--trace", flags.trace, "Write a Chrome trace-event JSON file (opens in Perfetto)");
+}
+
+platform::Result<pipeline::PipelineOptions> pipeline_options(const PipelineFlags& flags,
+                                                             const std::string& session_name) {
+  pipeline::PipelineOptions options;
+  if (!flags.config.empty()) {
+    auto loaded = pipeline::load_pipeline_config(flags.config);
+    if (!loaded) return loaded.error();
+    options = std::move(*loaded);
+  }
+  // Flags override the config file.
+  if (!flags.model.empty()) options.models.place = flags.model;
+  if (!flags.pose_model.empty()) options.models.pose = flags.pose_model;
+  if (!flags.engine.empty()) options.models.engine.kind = flags.engine;
+  if (!flags.events.empty()) options.events.file = flags.events;
+  if (!flags.map.empty()) options.map = flags.map;
+  if (options.session_name.empty()) options.session_name = session_name;
+  return options;
+}
+
+platform::Result<std::unique_ptr<pipeline::Pipeline>> create_pipeline(const pipeline::PipelineOptions& options,
+                                                                       const std::string& logger) {
+  auto log = platform::logger(logger);
+  log->info("{}", pipeline::describe(options));
+  auto created = pipeline::Pipeline::create(options);
+  if (!created) return created.error();
+  log->info("engines: {}", (*created)->describe_engines());
+  return created;
+}
+
+void print_run_summary(const pipeline::RunSummary& s, double wall_s, const TruthFunction& truth) {
+  std::printf("frames: %llu (%llu unreadable, %llu without odometry)\n", u(s.frames), u(s.frame_errors),
+              u(s.odometry_unavailable));
+  if (s.device_gaps > 0) std::printf("camera gaps: %llu (see the \"device\" events)\n", u(s.device_gaps));
+  std::printf("travelled distance: %.1f m\n", s.distance_m);
+  std::printf("keyframes: %llu (%llu from earlier sessions in the map, %llu failed to encode)\n", u(s.keyframes),
+              u(s.preloaded_keyframes), u(s.encode_errors));
+  struct Count {
+    std::uint64_t accepted = 0, rejected = 0, accepted_true = 0, checked = 0;
+  };
+  std::map<std::string, Count> by_direction;
+  for (const auto& c : s.closures) {
+    auto& count = by_direction[std::string(pipeline::to_string(c.direction))];
+    (c.accepted ? count.accepted : count.rejected)++;
+    const auto check = truth ? truth(c) : TruthCheck{};
+    if (c.accepted && check.known) {
+      ++count.checked;
+      if (check.distance_m <= kTruthRadiusM) ++count.accepted_true;
+    }
+  }
+  std::printf("loop closures (candidates above tau, after neighbour confidence sharing):\n");
+  for (const auto& [direction, count] : by_direction) {
+    std::printf("  %-9s accepted %llu, rejected %llu", direction.c_str(), u(count.accepted), u(count.rejected));
+    if (count.checked > 0) {
+      std::printf("; %llu of %llu accepted within %.0f m of ground truth", u(count.accepted_true), u(count.checked),
+                  kTruthRadiusM);
+    }
+    std::printf("\n");
+  }
+  if (by_direction.empty()) std::printf("  none\n");
+  std::printf("deadline misses: %llu, dropped: %llu, sink failures: %llu\n", u(s.deadline_misses), u(s.dropped),
+              u(s.sink_failures));
+  for (const auto& line : s.queue_report) std::printf("queue %s\n", line.c_str());
+  std::printf("latency per keyframe:\n%s", platform::format_table(s.latency).c_str());
+  std::printf("ran for %.1f s\n", wall_s);
+}
+
+}  // namespace retrace::tools
