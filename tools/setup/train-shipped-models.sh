@@ -1,19 +1,26 @@
 #!/usr/bin/env bash
-# Reproduces the models shipped in models/shipped/ (the demo's bundled models):
-#   1. six synthetic forest-small runs, world seeds 101-106 (no test or demo uses these seeds:
-#      tests use 7, the demo 1, the held-out evaluation 2 and 3);
-#   2. `retrace mine` on 101-105 (training) and 106 (validation);
-#   3. `retrace train place` and `retrace train pose` on the CPU variant of the paper's networks.
-# Takes about half an hour on 2 cores. Writes into out/train/ and models/shipped/.
-# Each training is capped in minutes (14 for place, 12 for pose) as the shipped ones were, so a
-# faster machine trains more epochs; the model files record the exact command in their provenance.
+# Reproduces the models shipped in models/shipped/ (the demo's bundled place and pose models) and
+# the baselines of docs/results.md (VGG-FC, VGG-FCnorm, ORB-VLAD) in out/train/baselines/:
+#   1. synthetic runs no test or demo uses: forest-small seeds 101-106 and forest-run seed 201
+#      (tests use 7, the demo 1, the held-out evaluation 7 and 2-3);
+#   2. `retrace mine` on fs-101..105 + fr-201 (training) and fs-106 (validation), negatives from
+#      15 m (config/mine-forest-small.toml: forest-small's road is only 34 m long);
+#   3. `retrace train place|pose|baseline` on the CPU variant of the paper's networks, two at a
+#      time on one thread each (a 2-core machine).
+# About 90 minutes on 2 idle cores (forest-run synthesis ~25, mining ~10, training ~45). Each
+# training is capped in minutes, so a faster machine trains more epochs; the model files record
+# the exact command in their provenance.
+# RETRACE_BIN=path/to/retrace uses an existing build instead of building build/release.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-bash tools/setup/install-deps.sh
-bash tools/setup/build.sh release retrace retrace-train
-bin=build/release/tools/retrace/retrace
+if [ -z "${RETRACE_BIN:-}" ]; then
+  bash tools/setup/install-deps.sh
+  bash tools/setup/build.sh release retrace retrace-train
+fi
+bin=${RETRACE_BIN:-build/release/tools/retrace/retrace}
 work=out/train
-mkdir -p "$work" models/shipped
+net=vgg16-w1/8@112
+mkdir -p "$work" "$work/baselines" models/shipped
 
 train_runs=()
 for seed in 101 102 103 104 105 106; do
@@ -21,11 +28,25 @@ for seed in 101 102 103 104 105 106; do
   [ -f "$run/recording.yaml" ] || "$bin" --log-level warn synth --preset forest-small --seed "$seed" --out "$run"
   [ "$seed" = 106 ] || train_runs+=("$run")
 done
-[ -f "$work/mined-train/manifest.json" ] || "$bin" --log-level warn mine "${train_runs[@]}" --config config/mine-forest-small.toml --out "$work/mined-train"
+[ -f "$work/fr-201/recording.yaml" ] || "$bin" --log-level warn synth --preset forest-run --seed 201 --out "$work/fr-201"
+train_runs+=("$work/fr-201")
+[ -f "$work/mined-train-v2/manifest.json" ] || "$bin" --log-level warn mine "${train_runs[@]}" --config config/mine-forest-small.toml --out "$work/mined-train-v2"
 [ -f "$work/mined-val/manifest.json" ] || "$bin" --log-level warn mine "$work/fs-106" --config config/mine-forest-small.toml --out "$work/mined-val"
 
-"$bin" train place --data "$work/mined-train" --val "$work/mined-val" --network "netvlad:vgg16-w1/8@112" \
-  --epochs 6 --lr 1e-4 --lr-decay 0.5 --max-minutes 14 --seed 1 --threads 2 --out models/shipped/place.safetensors
-"$bin" train pose --data "$work/mined-train" --val "$work/mined-val" --network "pose_regressor:vgg16-w1/8@112" \
-  --epochs 8 --lr 1e-4 --lr-decay 0.7 --max-minutes 12 --seed 1 --threads 2 --out models/shipped/pose.safetensors
-ls -l models/shipped/
+data=(--data "$work/mined-train-v2" --val "$work/mined-val" --seed 1 --threads 1 --max-steps 300)
+"$bin" train place "${data[@]}" --network "netvlad:$net" --epochs 8 --lr 1e-4 --lr-decay 0.5 --max-minutes 30 \
+  --out models/shipped/place.safetensors > "$work/train-place.log" 2>&1 &
+place=$!
+"$bin" train pose "${data[@]}" --network "pose_regressor:$net" --epochs 10 --lr 1e-4 --lr-decay 0.7 --max-minutes 30 \
+  --out models/shipped/pose.safetensors > "$work/train-pose.log" 2>&1 &
+pose=$!
+wait "$place" "$pose"
+"$bin" train baseline fc "${data[@]}" --backbone "$net" --epochs 4 --lr 1e-4 --lr-decay 0.5 --max-minutes 10 \
+  --out "$work/baselines/vgg-fc.safetensors" > "$work/train-fc.log" 2>&1 &
+fc=$!
+"$bin" train baseline fcnorm "${data[@]}" --backbone "$net" --epochs 4 --lr 1e-4 --lr-decay 0.5 --max-minutes 10 \
+  --out "$work/baselines/vgg-fcnorm.safetensors" > "$work/train-fcnorm.log" 2>&1 &
+fcnorm=$!
+wait "$fc" "$fcnorm"
+"$bin" train baseline orb-vlad --data "$work/mined-train-v2" --seed 1 --out "$work/baselines/orb-vlad.safetensors"
+ls -l models/shipped/ "$work/baselines/"

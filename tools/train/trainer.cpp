@@ -186,12 +186,14 @@ class EpochSchedule {
     }
     lr_ *= options_.lr_decay;
     for (auto& group : optimizer_.param_groups()) static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr_);
-    if (options_.max_minutes > 0 && minutes_since(start_) > options_.max_minutes) {
+    if (out_of_time()) {
       log->info("time budget of {} minutes reached", options_.max_minutes);
       return false;
     }
     return true;
   }
+  // Checked between steps too, so an epoch longer than the budget ends (and is validated) in time.
+  bool out_of_time() const { return options_.max_minutes > 0 && minutes_since(start_) > options_.max_minutes; }
   double minutes() const { return minutes_since(start_); }
 
  private:
@@ -238,7 +240,8 @@ platform::Status train_place(const TrainOptions& options) {
     const std::size_t steps = schedule.steps(order.size());
     p.net->train();
     double sum = 0;
-    for (std::size_t s = 0; s < steps; ++s) {
+    std::size_t done = 0;  // steps taken: fewer than `steps` when the time budget ends the epoch early
+    for (std::size_t s = 0; s < steps && !schedule.out_of_time(); ++s, ++done) {
       std::vector<const DatasetTriplet*> batch(order.begin() + s * options.batch,
                                                order.begin() + std::min(order.size(), (s + 1) * options.batch));
       auto score = triplet_step(p, p.train, batch, options.margin, &optimizer);
@@ -261,7 +264,7 @@ platform::Status train_place(const TrainOptions& options) {
     }
     val.loss /= counted;
     val.accuracy /= counted;
-    const double train_loss = sum / std::max<std::size_t>(steps, 1);
+    const double train_loss = sum / std::max<std::size_t>(done, 1);
     log->info("epoch {}: train loss {:.4f}, validation loss {:.4f}, triplet accuracy {:.3f}, lr {:.2e}", epoch,
               train_loss, val.loss, val.accuracy, schedule.lr());
     metrics << fmt::format("{},{:.6f},{:.6f},{:.4f},{:.3e},{:.2f}\n", epoch, train_loss, val.loss, val.accuracy,
@@ -331,7 +334,8 @@ platform::Status train_pose(const TrainOptions& options) {
     const std::size_t steps = schedule.steps(order.size());
     p.net->train();
     double sum = 0;
-    for (std::size_t s = 0; s < steps; ++s) {
+    std::size_t done = 0;  // steps taken: fewer than `steps` when the time budget ends the epoch early
+    for (std::size_t s = 0; s < steps && !schedule.out_of_time(); ++s, ++done) {
       std::vector<std::size_t> idx(order.begin() + s * options.batch,
                                    order.begin() + std::min(order.size(), (s + 1) * options.batch));
       auto predicted = forward(p.train, idx);
@@ -366,7 +370,7 @@ platform::Status train_pose(const TrainOptions& options) {
     }
     const double n = static_cast<double>(p.val.pairs.size());
     val_mse /= n;
-    const double train_mse = sum / std::max<std::size_t>(steps, 1);
+    const double train_mse = sum / std::max<std::size_t>(done, 1);
     log->info("epoch {}: train MSE {:.5f}, validation MSE {:.5f}, error {:.2f} m {:.2f}°, lr {:.2e}", epoch, train_mse,
               val_mse, t_err / n, r_err / n, schedule.lr());
     metrics << fmt::format("{},{:.6f},{:.6f},{:.4f},{:.4f},{:.3e},{:.2f}\n", epoch, train_mse, val_mse, t_err / n,
