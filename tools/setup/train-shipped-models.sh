@@ -7,7 +7,7 @@
 #      15 m (config/mine-forest-small.toml: forest-small's road is only 34 m long);
 #   3. `retrace train place|pose|baseline` on the CPU variant of the paper's networks, two at a
 #      time on one thread each (a 2-core machine).
-# About 90 minutes on 2 idle cores (forest-run synthesis ~25, mining ~10, training ~45). Each
+# About 90 minutes on 2 idle cores (forest-run synthesis ~25, mining ~10, training ~40). Each
 # training is capped in minutes, so a faster machine trains more epochs; the model files record
 # the exact command in their provenance.
 # RETRACE_BIN=path/to/retrace uses an existing build instead of building build/release.
@@ -34,17 +34,17 @@ train_runs+=("$work/fr-201")
 [ -f "$work/mined-val/manifest.json" ] || "$bin" --log-level warn mine "$work/fs-106" --config config/mine-forest-small.toml --out "$work/mined-val"
 
 data=(--data "$work/mined-train-v2" --val "$work/mined-val" --seed 1 --threads 1 --max-steps 300)
-"$bin" train place "${data[@]}" --network "netvlad:$net" --epochs 8 --lr 1e-4 --lr-decay 0.5 --max-minutes 30 \
+"$bin" train place "${data[@]}" --network "netvlad:$net" --epochs 8 --lr 1e-4 --lr-decay 0.5 --max-minutes 20 \
   --out models/shipped/place.safetensors > "$work/train-place.log" 2>&1 &
 place=$!
-"$bin" train pose "${data[@]}" --network "pose_regressor:$net" --epochs 10 --lr 1e-4 --lr-decay 0.7 --max-minutes 30 \
+"$bin" train pose "${data[@]}" --network "pose_regressor:$net" --epochs 10 --lr 1e-4 --lr-decay 0.7 --max-minutes 20 \
   --out models/shipped/pose.safetensors > "$work/train-pose.log" 2>&1 &
 pose=$!
 wait "$place" "$pose"
-"$bin" train baseline fc "${data[@]}" --backbone "$net" --epochs 4 --lr 1e-4 --lr-decay 0.5 --max-minutes 10 \
+"$bin" train baseline fc "${data[@]}" --backbone "$net" --epochs 4 --lr 1e-4 --lr-decay 0.5 --max-minutes 8 \
   --out "$work/baselines/vgg-fc.safetensors" > "$work/train-fc.log" 2>&1 &
 fc=$!
-"$bin" train baseline fcnorm "${data[@]}" --backbone "$net" --epochs 4 --lr 1e-4 --lr-decay 0.5 --max-minutes 10 \
+"$bin" train baseline fcnorm "${data[@]}" --backbone "$net" --epochs 4 --lr 1e-4 --lr-decay 0.5 --max-minutes 8 \
   --out "$work/baselines/vgg-fcnorm.safetensors" > "$work/train-fcnorm.log" 2>&1 &
 fcnorm=$!
 wait "$fc" "$fcnorm"

@@ -18,6 +18,8 @@ void add_common(CLI::App* cmd, retrace::tools::train::TrainOptions& o) {
   cmd->add_option("--val", o.val, "Validation dataset folder, mined from other recordings");
   cmd->add_option("--out", o.out, "Model file to write (.safetensors)")->required();
   cmd->add_option("--init", o.init, "Model file whose backbone initialises the network (e.g. imported VGG16)");
+  cmd->add_flag("--freeze-backbone", o.freeze_backbone,
+                "Train the head only: the backbone keeps its initialisation (--init, or random)");
   cmd->add_option("--metrics", o.metrics, "Per-epoch metrics CSV (default: OUT.metrics.csv)");
   cmd->add_option("--epochs", o.epochs, "Maximum epochs")->capture_default_str();
   cmd->add_option("--batch", o.batch, "Triplets or pairs per step")->capture_default_str();

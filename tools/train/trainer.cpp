@@ -11,6 +11,7 @@
 
 #include "models/model_file.h"
 #include "models/pose_scaling.h"
+#include "models/random_model.h"
 #include "platform/clock.h"
 #include "platform/log.h"
 #include "tools/train/dataset.h"
@@ -49,6 +50,19 @@ struct Prepared {
   std::unique_ptr<ImageCache> cache;
 };
 
+// With a frozen backbone only the head learns (the backbone keeps its initialisation: imported
+// weights, or the random convolutions, whose features already separate places), which is what a
+// small dataset can support; frozen tensors get no gradient at all.
+std::vector<torch::Tensor> trainable_parameters(TorchNetwork& net, bool freeze_backbone) {
+  std::vector<torch::Tensor> trainable;
+  for (auto& item : net->named_parameters()) {
+    const bool frozen = freeze_backbone && item.key().rfind("backbone_", 0) == 0;  // registered with "_" for "."
+    item.value().set_requires_grad(!frozen);
+    if (!frozen) trainable.push_back(item.value());
+  }
+  return trainable;
+}
+
 platform::Result<Prepared> prepare(const TrainOptions& options) {
   Prepared p;
   auto train = read_dataset(options.data);
@@ -63,6 +77,22 @@ platform::Result<Prepared> prepare(const TrainOptions& options) {
   torch::manual_seed(options.seed);
   torch::set_num_threads(options.threads);
   p.net = TorchNetwork(p.network);
+  // torchvision's VGG initialisation (Kaiming-normal convs, zero biases), the same weights
+  // retrace_random_model writes for this seed. libtorch's default (Kaiming-uniform with a = sqrt(5)
+  // and uniform biases) leaves deep features dominated by the biases: every image then gets nearly
+  // the same descriptor and training starts from nothing.
+  {
+    models::RandomInitOptions init;
+    init.seed = options.seed;
+    auto image = models::serialise_safetensors(
+        models::to_tensor_data(p.network, models::random_weights(p.network, init)),
+        models::metadata_to_strings(models::default_metadata(p.network)));
+    if (!image) return image.error();
+    auto random = models::ModelFile::from_bytes(std::move(*image), "random initialisation");
+    if (!random) return random.error();
+    auto copied = p.net->load_from(*random, /*backbone_only=*/false);
+    if (!copied) return copied.error();
+  }
   p.cache = std::make_unique<ImageCache>(preprocessing_for(p.network));
   if (!options.init.empty()) {
     auto init = models::ModelFile::open(options.init);
@@ -227,7 +257,7 @@ platform::Status train_place(const TrainOptions& options) {
     p.net->init_netvlad_from_features(*features, options.seed);
     log->info("NetVLAD centroids initialised by k-means over {} local features", features->size(0));
   }
-  torch::optim::Adam optimizer(p.net->parameters(), torch::optim::AdamOptions(options.lr));
+  torch::optim::Adam optimizer(trainable_parameters(p.net, options.freeze_backbone), torch::optim::AdamOptions(options.lr));
   const std::string metrics_path = options.metrics.empty() ? options.out + ".metrics.csv" : options.metrics;
   std::ofstream metrics(metrics_path);
   metrics << "epoch,train_loss,val_loss,val_triplet_accuracy,lr,minutes\n";
@@ -322,7 +352,7 @@ platform::Status train_pose(const TrainOptions& options) {
   };
 
   std::mt19937_64 rng(options.seed);
-  torch::optim::Adam optimizer(p.net->parameters(), torch::optim::AdamOptions(options.lr));
+  torch::optim::Adam optimizer(trainable_parameters(p.net, options.freeze_backbone), torch::optim::AdamOptions(options.lr));
   const std::string metrics_path = options.metrics.empty() ? options.out + ".metrics.csv" : options.metrics;
   std::ofstream metrics(metrics_path);
   metrics << "epoch,train_mse,val_mse,val_translation_m,val_rotation_deg,lr,minutes\n";

@@ -15,6 +15,7 @@ struct TrainOptions {
   std::string val;                  // validation dataset folder: other recordings, whole sequences
   std::string network = "netvlad:vgg16-w1/4";
   std::string init;                 // model file whose backbone initialises this one (e.g. imported VGG16)
+  bool freeze_backbone = false;     // train the head only; the backbone keeps its initialisation
   std::string out;                  // model file to write
   std::string metrics;              // per-epoch CSV (default: <out>.metrics.csv)
   int epochs = 10;

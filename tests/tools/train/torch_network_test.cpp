@@ -2,7 +2,9 @@
 // short training run that must lower the loss.
 #include "tools/train/torch_network.h"
 
+#include <algorithm>
 #include <filesystem>
+#include <map>
 #include <fstream>
 
 #include <fmt/format.h>
@@ -10,6 +12,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "models/random_model.h"
 #include "models/reference/reference_engine.h"
 #include "platform/text.h"
 #include "tests/support/test_support.h"
@@ -110,22 +113,35 @@ void write_texture_dataset(const std::filesystem::path& dir, std::mt19937_64& rn
   }
 }
 
-TEST(Training, AShortPlaceRunLowersTheLoss) {
-  auto rng = testing::seeded_rng(42);
-  testing::ScratchDir dir("train");
-  write_texture_dataset(dir.path() / "train", rng, 16);
-  write_texture_dataset(dir.path() / "val", rng, 8);
+// Options for a short place run on texture datasets written into `dir`.
+TrainOptions texture_run(const testing::ScratchDir& dir, std::uint64_t seed, int train_textures, int val_textures) {
+  auto rng = testing::seeded_rng(seed);
+  write_texture_dataset(dir.path() / "train", rng, train_textures);
+  write_texture_dataset(dir.path() / "val", rng, val_textures);
   TrainOptions options;
   options.data = (dir.path() / "train").string();
   options.val = (dir.path() / "val").string();
   options.network = "netvlad:vgg16-w1/8@32";
   options.out = dir.file("place.safetensors");
+  options.seed = testing::test_seed(seed);
+  return options;
+}
+
+// The weights retrace_random_model writes for `seed`, by tensor name.
+std::map<std::string, std::vector<float>> initial_weights(const models::ModelFile& model, std::uint64_t seed) {
+  models::RandomInitOptions init;
+  init.seed = seed;
+  return models::random_weights(model.network(), init);
+}
+
+TEST(Training, AShortPlaceRunLowersTheLoss) {
+  testing::ScratchDir dir("train");
+  TrainOptions options = texture_run(dir, 42, 16, 8);
   options.epochs = 4;
   options.batch = 8;
   options.lr = 1e-3;
   options.lr_decay = 1.0;
   options.patience = 10;
-  options.seed = testing::test_seed(42);
   ASSERT_TRUE(train_place(options).ok());
   auto metrics = platform::read_file(options.out + ".metrics.csv");
   ASSERT_TRUE(metrics.has_value());
@@ -140,6 +156,49 @@ TEST(Training, AShortPlaceRunLowersTheLoss) {
   auto model = models::ModelFile::open(options.out);
   ASSERT_TRUE(model.ok()) << model.message();
   EXPECT_TRUE(models::reference::ReferenceEngine::create(*model).ok());
+}
+
+TEST(Training, StartsFromTorchvisionsVggInitialisation) {
+  // libtorch's default initialisation leaves deep features dominated by the biases (every image
+  // gets almost the same descriptor); training must start from Kaiming-normal convs with zero
+  // biases, exactly the weights retrace_random_model writes for the same seed. With a learning
+  // rate of 0 the saved backbone is that initialisation.
+  testing::ScratchDir dir("train_init");
+  TrainOptions options = texture_run(dir, 43, 4, 4);
+  options.epochs = 1;
+  options.max_steps_per_epoch = 1;
+  options.lr = 0.0;
+  ASSERT_TRUE(train_place(options).ok());
+  auto model = models::ModelFile::open(options.out);
+  ASSERT_TRUE(model.ok()) << model.message();
+  const auto expected = initial_weights(*model, options.seed);
+  for (const char* name : {"backbone.conv1_1.weight", "backbone.conv5_3.weight", "backbone.conv3_2.bias"}) {
+    auto got = model->read_f32(name);
+    ASSERT_TRUE(got.ok()) << got.message();
+    EXPECT_EQ(*got, expected.at(name)) << name;
+  }
+  auto bias = model->read_f32("backbone.conv2_1.bias");
+  ASSERT_TRUE(bias.ok());
+  EXPECT_TRUE(std::all_of(bias->begin(), bias->end(), [](float b) { return b == 0.0F; }));
+}
+
+TEST(Training, AFrozenBackboneKeepsItsWeightsWhileTheHeadLearns) {
+  testing::ScratchDir dir("train_freeze");
+  TrainOptions options = texture_run(dir, 44, 8, 4);
+  options.epochs = 1;
+  options.max_steps_per_epoch = 2;
+  options.lr = 1e-2;
+  options.freeze_backbone = true;
+  ASSERT_TRUE(train_place(options).ok());
+  auto model = models::ModelFile::open(options.out);
+  ASSERT_TRUE(model.ok()) << model.message();
+  const auto initial = initial_weights(*model, options.seed);
+  auto conv = model->read_f32("backbone.conv4_1.weight");
+  ASSERT_TRUE(conv.ok());
+  EXPECT_EQ(*conv, initial.at("backbone.conv4_1.weight"));
+  auto projection = model->read_f32("projection.weight");
+  ASSERT_TRUE(projection.ok()) << projection.message();
+  EXPECT_NE(*projection, initial.at("projection.weight"));
 }
 
 }  // namespace
