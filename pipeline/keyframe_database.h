@@ -51,6 +51,8 @@ class KeyframeDatabase {
   std::size_t size() const { return infos_.size(); }
   const KeyframeInfo& info(std::size_t row) const { return infos_[row]; }
   void reserve(std::size_t rows);
+  // What one more row costs: its padded codes, scale, norm and info (vector slack aside).
+  std::size_t bytes_per_row() const { return stride_ + 2 * sizeof(float) + sizeof(KeyframeInfo); }
 
   // Quantises and stores a descriptor (dimension() floats).
   void add(const KeyframeInfo& info, std::span<const float> descriptor);

@@ -201,6 +201,8 @@ class Run {
     if (is_keyframe) {
       maybe_stats(keyframe.ref.t_ns);
       progress_.keyframes_done.fetch_add(1);
+      const std::uint64_t emitted = summary_.keyframe_refs.size();
+      if (emitted % kMemorySampleKeyframes == 0) memory_.sample(emitted);
     }
   }
 
@@ -216,7 +218,13 @@ class Run {
       summary_.sink_failures += sink->failures();
     }
     summary_.latency = profile_.report();
+    memory_.sample(summary_.keyframe_refs.size());
+    summary_.memory = memory_.report();
+    summary_.database_bytes_per_keyframe = match_.bytes_per_keyframe();
   }
+
+  // Before the first frame (models loaded, map preloaded): the baseline of the memory report.
+  void sample_memory_at_start() { memory_.sample(0); }
 
   // Keyframes are committed from the match thread, loop closures from the sink thread; the store
   // itself is single-threaded, hence the mutex.
@@ -301,6 +309,7 @@ class Run {
   bool odometry_ok_ = true;
   TimeNs last_stats_ns_ = 0;
   platform::LatencyProfile profile_;
+  platform::MemorySampler memory_;  // the sink stage's (and, before and after, the caller's)
   platform::TraceWriter* trace_;
   std::function<std::uint64_t()> dropped_now_;
   ProgressCounters& progress_;
@@ -425,6 +434,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   if (map) run.attach_map(*map);
   drivers::Camera& camera = *inputs.cameras[static_cast<std::size_t>(options_.camera)];
   TimeNs last_t_ns = 0;
+  run.sample_memory_at_start();
 
   if (mode == RunMode::kStepped) {
     // One thread, in time order: before each frame, feed CAN until the speed signal covers it.

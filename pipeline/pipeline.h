@@ -43,6 +43,10 @@ struct RunInputs {
 
 enum class RunMode { kThreaded, kStepped };
 
+// How often the sink stage samples resident memory: reading /proc costs a few microseconds, so
+// every keyframe would do, but a sample every few keyframes is plenty for a slope.
+constexpr std::uint64_t kMemorySampleKeyframes = 10;
+
 struct RunSummary {
   std::uint32_t session = 0;
   std::uint64_t frames = 0;               // frames read from the keyframe camera
@@ -60,6 +64,11 @@ struct RunSummary {
   std::vector<KeyframeRef> keyframe_refs;       // every encoded keyframe, in order
   std::vector<LoopClosureEvent> closures;       // every settled candidate, in order
   platform::LatencyReport latency;              // per stage and capture_to_event, queues
+  // Resident memory sampled at the start, every kMemorySampleKeyframes keyframes and at the end
+  // (count: keyframes emitted), and what the keyframe database needs per keyframe, so a run's
+  // growth per keyframe can be read against the database's own.
+  platform::MemoryReport memory;
+  std::size_t database_bytes_per_keyframe = 0;
   std::vector<std::string> queue_report;        // "encode: capacity 4, high water 2, dropped 0"
 
   std::uint64_t accepted(Direction direction) const;

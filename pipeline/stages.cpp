@@ -122,6 +122,13 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
   }
 }
 
+std::size_t MatchStage::bytes_per_keyframe() const {
+  const std::size_t branch = rows_.empty() ? 0 : rows_.back().branch.size() * sizeof(float);
+  // An unordered_map node: the key-value pair and the next pointer, plus its bucket slot.
+  const std::size_t index = sizeof(std::pair<const std::uint64_t, std::size_t>) + 2 * sizeof(void*);
+  return database_.bytes_per_row() + sizeof(Row) + branch + index;
+}
+
 MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   keyframe.stamps.match_start = platform::now_ns();
   MatchedKeyframe out;

@@ -105,6 +105,10 @@ class MatchStage {
   MatchedKeyframe finish(const StageStamps& stamps);
 
   const KeyframeDatabase& database() const { return database_; }
+  // What one more keyframe costs this stage: its database row, its pose-regressor branch vector and
+  // its index entry. The memory that grows with a run's length, against which a run's resident-set
+  // growth is read (retrace bench pipeline).
+  std::size_t bytes_per_keyframe() const;
 
  private:
   struct Row {

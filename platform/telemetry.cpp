@@ -4,9 +4,11 @@
 #include <bit>
 #include <cerrno>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <iterator>
 
+#include <fcntl.h>
 #include <unistd.h>
 
 #include <nlohmann/json.hpp>
@@ -212,6 +214,60 @@ std::string to_json(const LatencyReport& report) {
                         {"stages", stages},
                         {"queues", queues}}
       .dump();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Resident memory
+
+std::optional<std::uint64_t> resident_bytes() {
+  // statm: "size resident shared text lib data dt", in pages.
+  const int fd = ::open("/proc/self/statm", O_RDONLY | O_CLOEXEC);
+  if (fd < 0) return std::nullopt;
+  char text[128];
+  const ssize_t n = ::read(fd, text, sizeof(text) - 1);
+  ::close(fd);
+  if (n <= 0) return std::nullopt;
+  text[n] = '\0';
+  char* end = nullptr;
+  std::strtoull(text, &end, 10);  // size
+  if (end == text) return std::nullopt;
+  const char* resident = end;
+  const unsigned long long pages = std::strtoull(resident, &end, 10);
+  if (end == resident) return std::nullopt;
+  const long page = ::sysconf(_SC_PAGESIZE);
+  return static_cast<std::uint64_t>(pages) * static_cast<std::uint64_t>(page > 0 ? page : 4096);
+}
+
+bool MemorySampler::sample(std::uint64_t count) {
+  const auto bytes = resident_bytes();
+  if (!bytes) return false;
+  add(count, *bytes);
+  return true;
+}
+
+void MemorySampler::add(std::uint64_t count, std::uint64_t bytes) {
+  if (report_.samples == 0) {
+    report_.start_bytes = bytes;
+    first_count_ = count;
+  }
+  ++report_.samples;
+  report_.peak_bytes = std::max(report_.peak_bytes, bytes);
+  report_.end_bytes = bytes;
+  const double x = static_cast<double>(count) - static_cast<double>(first_count_);
+  const double y = static_cast<double>(bytes) - static_cast<double>(report_.start_bytes);
+  sum_x_ += x;
+  sum_y_ += y;
+  sum_xx_ += x * x;
+  sum_xy_ += x * y;
+}
+
+MemoryReport MemorySampler::report() const {
+  MemoryReport out = report_;
+  const auto n = static_cast<double>(report_.samples);
+  const double spread = n * sum_xx_ - sum_x_ * sum_x_;
+  out.growth_bytes_per_count =
+      report_.samples >= 2 && spread > 0 ? (n * sum_xy_ - sum_x_ * sum_y_) / spread : 0;
+  return out;
 }
 
 // ---------------------------------------------------------------------------------------------

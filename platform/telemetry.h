@@ -1,6 +1,6 @@
 // Latency telemetry: HDR-style histograms of nanosecond latencies, a per-stage table with deadline
-// misses, drops and queue depths (printed as text or JSON), and a Chrome trace-event writer whose
-// files open in Perfetto (ui.perfetto.dev) and chrome://tracing.
+// misses, drops and queue depths (printed as text or JSON), a Chrome trace-event writer whose
+// files open in Perfetto (ui.perfetto.dev) and chrome://tracing, and resident-memory sampling.
 #pragma once
 
 #include <cstdint>
@@ -123,6 +123,37 @@ std::string format_table(const LatencyReport& report);
 //  "p50_ms":..,"p90_ms":..,"p99_ms":..,"max_ms":..}},"queues":{"<name>":{"dropped":..,
 //  "depth_max":..,"depth_mean":..}}}
 std::string to_json(const LatencyReport& report);
+
+// The process's resident set size in bytes (/proc/self/statm), or nullopt where it cannot be read.
+// Reads into a stack buffer: no allocation, so it may be called on the real-time path.
+std::optional<std::uint64_t> resident_bytes();
+
+struct MemoryReport {
+  std::uint64_t samples = 0;
+  std::uint64_t start_bytes = 0;  // first sample
+  std::uint64_t peak_bytes = 0;   // largest sample (not the kernel's high-water mark, which
+                                  // includes what happened before the first sample)
+  std::uint64_t end_bytes = 0;    // last sample
+  // Least-squares slope of resident bytes against the count given with each sample (keyframes):
+  // what each one costs once warm-up is spread over the run. 0 with fewer than two counts.
+  double growth_bytes_per_count = 0;
+};
+
+// Resident memory over a run, sampled against a growing count (keyframes). Running sums only, so
+// sampling never allocates. Thread-safety: none; one thread samples.
+class MemorySampler {
+ public:
+  // Samples resident_bytes() at `count`; false (and nothing recorded) where it cannot be read.
+  bool sample(std::uint64_t count);
+  void add(std::uint64_t count, std::uint64_t bytes);
+  MemoryReport report() const;
+
+ private:
+  MemoryReport report_;
+  // Sums for the slope; x centred on the first count so the products stay well within double precision.
+  std::uint64_t first_count_ = 0;
+  double sum_x_ = 0, sum_y_ = 0, sum_xx_ = 0, sum_xy_ = 0;
+};
 
 // Writes Chrome trace-event JSON (the "JSON Array Format" of the Trace Event Format document):
 // complete events ("ph":"X") with ts and dur in microseconds, pid and tid, and the keyframe id in

@@ -8,6 +8,7 @@
 
 #include "drivers/camera/replay/replay_camera.h"
 #include "drivers/can/candump/candump.h"
+#include "drivers/can/candump/candump_bus.h"
 #include "drivers/recording/recording.h"
 #include "drivers/replay/replay_clock.h"
 #include "platform/log.h"
@@ -154,42 +155,27 @@ class LiveReplayCamera final : public Camera {
 };
 
 // A candump log played at its recorded pace, stamped on the live clock; with `loop`, played again
-// and again, each pass continuing where the last one's time ended.
+// and again (CandumpBus passes), each pass continuing where the last one's time ended.
 class LiveLogBus final : public CanBus {
  public:
-  LiveLogBus(std::string name, std::vector<CanFrame> frames, bool loop, ReplayClock& clock)
-      : name_(std::move(name)), frames_(std::move(frames)), loop_(loop), clock_(clock) {
-    if (frames_.size() >= 2) {
-      // One pass lasts the log plus one frame interval, so the first frame of the next pass never
-      // shares a time with the last of this one.
-      const TimeNs span = frames_.back().t_ns - frames_.front().t_ns;
-      period_ = span + std::max<TimeNs>(span / static_cast<TimeNs>(frames_.size() - 1), 1);
-    } else {
-      period_ = platform::kNsPerSecond;
+  LiveLogBus(const std::string& name, std::vector<CanFrame> frames, bool loop, ReplayClock& clock)
+      : clock_(clock) {
+    ReplayPasses passes;
+    if (loop && !frames.empty()) {
+      passes = {0, ReplayPasses::period_of(frames.front().t_ns, frames.back().t_ns, frames.size())};
     }
+    inner_ = std::make_unique<candump::CandumpBus>(name, std::move(frames), clock, passes);
   }
-  std::string name() const override { return name_; }
+  std::string name() const override { return inner_->name(); }
   ReadResult read(CanFrame& frame, TimeNs timeout_ns) override {
-    if (next_ >= frames_.size()) {
-      if (!loop_ || frames_.empty()) return {ReadStatus::kEndOfStream, {}};
-      next_ = 0;
-      offset_ += period_;
-    }
-    const TimeNs t_log = frames_[next_].t_ns + offset_;
-    if (!clock_.wait_until(t_log, timeout_ns)) return {ReadStatus::kTimeout, {}};
-    frame = frames_[next_++];
-    frame.t_ns = clock_.due_ns(t_log);
-    return {ReadStatus::kOk, {}};
+    auto result = inner_->read(frame, timeout_ns);
+    if (result.status == ReadStatus::kOk) frame.t_ns = clock_.due_ns(frame.t_ns);
+    return result;
   }
 
  private:
-  std::string name_;
-  std::vector<CanFrame> frames_;
-  bool loop_;
+  std::unique_ptr<candump::CandumpBus> inner_;
   ReplayClock& clock_;
-  std::size_t next_ = 0;
-  TimeNs offset_ = 0;
-  TimeNs period_ = 0;
 };
 
 // Moves an opened device into `out`, or returns why it did not open.

@@ -1,6 +1,8 @@
 // ReplayClock: maps recording time to wall time for paced replay.
 #include "drivers/replay/replay_clock.h"
 
+#include <algorithm>
+
 namespace retrace::drivers {
 namespace {
 
@@ -41,6 +43,13 @@ bool ReplayClock::wait_until(platform::TimeNs t_ns, platform::TimeNs timeout_ns)
   }
   source_.sleep_until_ns(due);
   return true;
+}
+
+platform::TimeNs ReplayPasses::period_of(platform::TimeNs first_ns, platform::TimeNs last_ns,
+                                         std::size_t items) {
+  if (items < 2 || last_ns <= first_ns) return platform::kNsPerSecond;
+  const platform::TimeNs span = last_ns - first_ns;
+  return span + std::max<platform::TimeNs>(span / static_cast<platform::TimeNs>(items - 1), 1);
 }
 
 }  // namespace retrace::drivers

@@ -11,6 +11,7 @@
 #pragma once
 
 #include <atomic>
+#include <cstddef>
 #include <cstdint>
 
 #include "platform/clock.h"
@@ -55,6 +56,26 @@ class ReplayClock {
   ClockSource& source_;
   static constexpr platform::TimeNs kUnset = INT64_MIN;
   std::atomic<platform::TimeNs> anchor_ns_{kUnset};
+};
+
+// A recording or log played several times back to back (`bench pipeline --repeat`, a candump bus
+// with `loop`): pass k plays every item k * period_ns later than recorded, so time, and the distance
+// integrated from wheel speed, keep increasing, and a short recording stands in for a long run.
+struct ReplayPasses {
+  int count = 1;                   // passes to play; 0: endless
+  platform::TimeNs period_ns = 0;  // how much later each pass starts than the one before
+
+  // The period for items spanning [first_ns, last_ns]: the span plus one mean interval between
+  // items, so the next pass's first item never shares a time with this pass's last (1 s with
+  // fewer than two items).
+  static platform::TimeNs period_of(platform::TimeNs first_ns, platform::TimeNs last_ns, std::size_t items);
+  bool last(int pass) const { return count != 0 && pass + 1 >= count; }
+  platform::TimeNs offset_ns(int pass) const { return static_cast<platform::TimeNs>(pass) * period_ns; }
+  // A time of a later pass mapped back into the first (the one ground truth describes); `origin_ns`
+  // is the first pass's start.
+  platform::TimeNs in_first_pass(platform::TimeNs t_ns, platform::TimeNs origin_ns) const {
+    return period_ns > 0 && t_ns >= origin_ns ? origin_ns + (t_ns - origin_ns) % period_ns : t_ns;
+  }
 };
 
 constexpr const char* to_string(ReplayClock::Mode mode) {

@@ -17,12 +17,23 @@ platform::TimeNs ReplayDevices::origin_of(const recording::Recording& recording)
   return origin;
 }
 
+platform::TimeNs ReplayDevices::pass_period_of(const recording::Recording& recording) {
+  platform::TimeNs last = origin_of(recording);
+  if (!recording.frames().empty()) last = std::max(last, recording.frames().back().t_ns);
+  if (!recording.can_frames().empty()) last = std::max(last, recording.can_frames().back().t_ns);
+  const std::size_t cameras = std::max<std::size_t>(recording.info().cameras.size(), 1);
+  const std::size_t items =
+      recording.frames().empty() ? recording.can_frames().size() : recording.frames().size() / cameras;
+  return ReplayPasses::period_of(origin_of(recording), last, items);
+}
+
 ReplayDevices::ReplayDevices(const recording::Recording& recording, const ReplayOptions& options,
                              ClockSource& source)
-    : clock_(options.mode, origin_of(recording), source) {
+    : clock_(options.mode, origin_of(recording), source),
+      passes_{options.passes, options.passes == 1 ? 0 : pass_period_of(recording)} {
   for (std::size_t i = 0; i < recording.info().cameras.size(); ++i) {
     cameras_.push_back(
-        std::make_unique<ReplayCamera>(recording, static_cast<int>(i), clock_, options.camera));
+        std::make_unique<ReplayCamera>(recording, static_cast<int>(i), clock_, options.camera, passes_));
   }
   std::vector<std::string> interfaces = recording.can_interfaces();
   for (const auto& signal : recording.info().can_signals) {
@@ -31,7 +42,7 @@ ReplayDevices::ReplayDevices(const recording::Recording& recording, const Replay
     }
   }
   for (const auto& interface : interfaces) {
-    buses_.push_back({interface, candump::CandumpBus::from_recording(recording, interface, clock_)});
+    buses_.push_back({interface, candump::CandumpBus::from_recording(recording, interface, clock_, passes_)});
   }
 }
 

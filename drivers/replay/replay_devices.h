@@ -20,6 +20,7 @@ namespace retrace::drivers::replay {
 struct ReplayOptions {
   ReplayClock::Mode mode = ReplayClock::Mode::kRecordedPace;
   ReplayCameraOptions camera;
+  int passes = 1;  // play the recording this often back to back, each pass later (ReplayPasses)
 };
 
 struct ReplayBus {
@@ -36,6 +37,8 @@ class ReplayDevices {
   ReplayDevices& operator=(const ReplayDevices&) = delete;
 
   ReplayClock& clock() { return clock_; }
+  // How the passes are laid out in time (one pass unless ReplayOptions::passes says more).
+  const ReplayPasses& passes() const { return passes_; }
   // In the order of recording.info().cameras.
   std::vector<std::unique_ptr<ReplayCamera>>& cameras() { return cameras_; }
   // One per interface found in can.log, plus one (empty) per interface a signal names but the log
@@ -44,9 +47,13 @@ class ReplayDevices {
 
   // The first timestamp of the recording (frames and CAN), which the clock maps to start().
   static platform::TimeNs origin_of(const recording::Recording& recording);
+  // One pass of the recording: from its origin to its last item, plus one frame interval of its
+  // cameras (the coarsest stream), so devices of one recording stay in step from pass to pass.
+  static platform::TimeNs pass_period_of(const recording::Recording& recording);
 
  private:
   ReplayClock clock_;
+  ReplayPasses passes_;
   std::vector<std::unique_ptr<ReplayCamera>> cameras_;
   std::vector<ReplayBus> buses_;
 };

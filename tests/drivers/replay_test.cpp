@@ -254,6 +254,49 @@ TEST_F(ReplayTest, DevicesOnThreadsDeliverEverythingAndOdometry) {
   EXPECT_NEAR(*decoder->distance_at(times[0][2]), 0.6, 1e-3);
 }
 
+TEST_F(ReplayTest, PassesPlayTheRecordingAgainLaterInTime) {
+  replay::ReplayOptions options;
+  options.mode = ReplayClock::Mode::kAsFastAsPossible;
+  options.passes = 2;
+  replay::ReplayDevices devices(*recording_, options);
+  const TimeNs period = devices.passes().period_ns;
+  // The tiny recording spans 0.9 s .. 1.5 s (CAN) with frames every 100 ms: one pass is the span
+  // plus one frame interval.
+  EXPECT_EQ(period, replay::ReplayDevices::pass_period_of(*recording_));
+  EXPECT_GT(period, 600 * kNsPerMs);
+
+  auto& camera = *devices.cameras()[0];
+  Frame frame;
+  std::vector<TimeNs> times;
+  std::vector<std::uint64_t> sequences;
+  while (camera.read(frame, 0).status == ReadStatus::kOk) {
+    times.push_back(frame.t_sensor_ns);
+    sequences.push_back(frame.sequence);
+  }
+  ASSERT_EQ(times.size(), 10U);
+  for (std::size_t i = 0; i < 5; ++i) {
+    EXPECT_EQ(times[i + 5], times[i] + period) << i;
+    EXPECT_EQ(sequences[i + 5], sequences[i] + 5) << "sequence numbers continue: " << i;
+  }
+  EXPECT_GT(times[5], times[4]);
+  EXPECT_EQ(devices.passes().in_first_pass(times[7], devices.clock().origin_ns()), times[2]);
+
+  auto decoder = odometry::OdometryDecoder::create(recording_->info().can_signals);
+  ASSERT_TRUE(decoder);
+  CanFrame can;
+  TimeNs last_can = INT64_MIN;
+  std::size_t can_frames = 0;
+  while (devices.buses()[0].bus->read(can, 0).status == ReadStatus::kOk) {
+    EXPECT_GE(can.t_ns, last_can) << "CAN time never goes back, also across passes";
+    last_can = can.t_ns;
+    ++can_frames;
+    decoder->add(can, "can0");
+  }
+  EXPECT_EQ(can_frames, 2 * recording_->can_frames().size());
+  // Distance keeps growing: both passes' 1.2 m (and the seam between them at the same speed).
+  EXPECT_GE(decoder->total_distance_m(), 2.4 - 1e-3);
+}
+
 TEST_F(ReplayTest, ReplayCommandPrintsSummary) {
   const std::string binary = retrace::testing::retrace_binary();
   if (binary.empty()) GTEST_SKIP() << "RETRACE_BIN is not set (run through ctest)";

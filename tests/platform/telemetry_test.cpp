@@ -222,5 +222,38 @@ TEST(TraceWriter, AnUnwritablePathIsAnErrorNamingIt) {
   EXPECT_NE(trace.message().find("/nonexistent-dir/trace.json"), std::string::npos) << trace.message();
 }
 
+TEST(MemorySampler, ReportsStartPeakEndAndTheSlopePerCount) {
+  MemorySampler sampler;
+  EXPECT_EQ(sampler.report().samples, 0U);
+  // 1000 bytes per count plus noise that averages out, and a peak in the middle.
+  sampler.add(0, 50000);
+  sampler.add(10, 60500);
+  sampler.add(20, 69500);
+  sampler.add(30, 80000);
+  const auto report = sampler.report();
+  EXPECT_EQ(report.samples, 4U);
+  EXPECT_EQ(report.start_bytes, 50000U);
+  EXPECT_EQ(report.peak_bytes, 80000U);
+  EXPECT_EQ(report.end_bytes, 80000U);
+  EXPECT_NEAR(report.growth_bytes_per_count, 990.0, 1e-9);  // least squares of the four points
+
+  MemorySampler one;
+  one.add(5, 1000);
+  EXPECT_EQ(one.report().growth_bytes_per_count, 0.0) << "one sample has no slope";
+}
+
+TEST(MemorySampler, SamplesThisProcess) {
+  const auto bytes = resident_bytes();
+  ASSERT_TRUE(bytes.has_value()) << "/proc/self/statm unreadable";
+  EXPECT_GT(*bytes, 1U << 20);  // a running test binary holds more than 1 MiB
+  MemorySampler sampler;
+  ASSERT_TRUE(sampler.sample(0));
+  std::vector<char> touched(64U << 20, 1);     // 64 MiB written: resident
+  const volatile char* keep = touched.data();  // the volatile read keeps the buffer from being elided
+  EXPECT_EQ(keep[touched.size() / 2], 1);
+  ASSERT_TRUE(sampler.sample(1));
+  EXPECT_GE(sampler.report().end_bytes, sampler.report().start_bytes + (60U << 20));
+}
+
 }  // namespace
 }  // namespace retrace::platform

@@ -1,10 +1,12 @@
 // `retrace replay RECORDING [--config FILE] [--model FILE] [--pose-model FILE] [--events FILE]
 //                  [--map FILE] [--fast] [--stepped] [--trace FILE]`, and
-// `retrace bench pipeline RECORDING [...] [--out DIR]`, the same replay measured.
+// `retrace bench pipeline RECORDING [...] [--repeat N] [--out DIR]`, the same replay measured
+// (latency, and resident memory against the keyframe database's growth).
 // With a place model (from --config or --model) it runs the loop-closure pipeline on the recording
 // through the replay devices, exactly as on the vehicle, and prints loop closures per direction and
-// the latency table (`retrace eval loop` scores the events file and draws the trajectory). Without one it only plays the devices and reports what came out (frames, CAN,
-// odometry): a check of a recording before anything else reads it.
+// the latency table (`retrace eval loop` scores the events file and draws the trajectory). Without one it
+// only plays the devices and reports what came out (frames, CAN, odometry): a check of a recording before
+// anything else reads it.
 #include <atomic>
 #include <cstdio>
 #include <cstdlib>
@@ -14,6 +16,7 @@
 #include <thread>
 
 #include <fmt/format.h>
+#include <nlohmann/json.hpp>
 
 #include "drivers/can/odometry/odometry.h"
 #include "drivers/recording/recording.h"
@@ -35,12 +38,14 @@ struct ReplayArgs {
   PipelineFlags pipeline;
   bool fast = false;
   bool stepped = false;
+  int repeat = 1;  // bench pipeline: passes of the recording, back to back
 };
 
-drivers::replay::ReplayOptions replay_options(bool fast) {
+drivers::replay::ReplayOptions replay_options(bool fast, int passes = 1) {
   drivers::replay::ReplayOptions options;
   options.mode =
       fast ? drivers::ReplayClock::Mode::kAsFastAsPossible : drivers::ReplayClock::Mode::kRecordedPace;
+  options.passes = passes;
   return options;
 }
 
@@ -156,10 +161,13 @@ int run_devices(const drivers::recording::Recording& recording, const std::strin
 
 // --- The pipeline -----------------------------------------------------------------------------------
 
-TruthCheck check_truth(const drivers::recording::Recording& recording, const pipeline::LoopClosureEvent& closure) {
+// Ground truth covers one pass: times of later passes (--repeat) are mapped back into it.
+TruthCheck check_truth(const drivers::recording::Recording& recording,
+                       drivers::replay::ReplayDevices& devices, const pipeline::LoopClosureEvent& closure) {
   if (!recording.has_groundtruth()) return {};
-  auto a = recording.groundtruth().at(closure.query.t_ns);
-  auto b = recording.groundtruth().at(closure.match.t_ns);
+  const auto origin = devices.clock().origin_ns();
+  auto a = recording.groundtruth().at(devices.passes().in_first_pass(closure.query.t_ns, origin));
+  auto b = recording.groundtruth().at(devices.passes().in_first_pass(closure.match.t_ns, origin));
   if (!a || !b) return {};
   return {true, (a->t - b->t).norm()};
 }
@@ -175,7 +183,7 @@ platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording:
   auto pipeline = create_pipeline(*options, "replay");
   if (!pipeline) return pipeline.error();
 
-  drivers::replay::ReplayDevices devices(recording, replay_options(args.fast));
+  drivers::replay::ReplayDevices devices(recording, replay_options(args.fast, args.repeat));
   pipeline::RunInputs inputs;
   for (auto& camera : devices.cameras()) inputs.cameras.push_back(camera.get());
   for (auto& bus : devices.buses()) inputs.buses.emplace_back(bus.interface, bus.bus.get());
@@ -191,10 +199,14 @@ platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording:
   auto summary = (*pipeline)->run(inputs, args.stepped ? pipeline::RunMode::kStepped : pipeline::RunMode::kThreaded);
   if (!summary) return summary.error();
   std::printf("recording: %s\n", args.recording.c_str());
-  std::printf("mode: %s, %s\n", drivers::to_string(replay_options(args.fast).mode),
+  std::printf("mode: %s, %s", drivers::to_string(replay_options(args.fast).mode),
               args.stepped ? "stepped" : "threaded");
-  print_run_summary(*summary, platform::ns_to_seconds(platform::now_ns() - wall_start),
-                    [&](const pipeline::LoopClosureEvent& closure) { return check_truth(recording, closure); });
+  if (args.repeat > 1)
+    std::printf(", %d passes of %.1f s", args.repeat, platform::ns_to_seconds(devices.passes().period_ns));
+  std::printf("\n");
+  print_run_summary(
+      *summary, platform::ns_to_seconds(platform::now_ns() - wall_start),
+      [&](const pipeline::LoopClosureEvent& closure) { return check_truth(recording, devices, closure); });
   return summary;
 }
 
@@ -208,6 +220,36 @@ int run_pipeline(const drivers::recording::Recording& recording, const ReplayArg
 }
 
 // --- bench pipeline ---------------------------------------------------------------------------------
+
+double mib(double bytes) { return bytes / (1024.0 * 1024.0); }
+
+// Resident memory over the run against the keyframe database: "memory flat except the database"
+// reads as growth per keyframe close to the database's bytes per keyframe.
+nlohmann::json memory_json(const pipeline::RunSummary& summary) {
+  const auto& m = summary.memory;
+  return {{"samples", m.samples},
+          {"rss_start_bytes", m.start_bytes},
+          {"rss_peak_bytes", m.peak_bytes},
+          {"rss_end_bytes", m.end_bytes},
+          {"keyframes", summary.keyframe_refs.size()},
+          {"growth_bytes_per_keyframe", m.growth_bytes_per_count},
+          {"database_bytes_per_keyframe", summary.database_bytes_per_keyframe}};
+}
+
+void print_memory(const pipeline::RunSummary& summary) {
+  const auto& m = summary.memory;
+  if (m.samples == 0) {
+    std::printf("memory: not sampled (/proc/self/statm unreadable)\n");
+    return;
+  }
+  std::printf(
+      "memory (resident, %llu samples): start %.1f MiB, peak %.1f MiB, end %.1f MiB; growth %.0f B per "
+      "keyframe "
+      "(least squares over %zu keyframes), keyframe database %zu B per keyframe\n",
+      static_cast<unsigned long long>(m.samples), mib(static_cast<double>(m.start_bytes)),
+      mib(static_cast<double>(m.peak_bytes)), mib(static_cast<double>(m.end_bytes)), m.growth_bytes_per_count,
+      summary.keyframe_refs.size(), summary.database_bytes_per_keyframe);
+}
 
 int run_bench_pipeline(ReplayArgs args, const std::string& out) {
   auto log = platform::logger("bench");
@@ -233,12 +275,16 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
   const std::string json_path = out + "/latency.json";
   {
     std::ofstream f(json_path);
-    f << platform::to_json(summary->latency) << "\n";
+    auto report = nlohmann::json::parse(platform::to_json(summary->latency));
+    report["memory"] = memory_json(*summary);
+    report["repeat"] = args.repeat;
+    f << report.dump() << "\n";
     if (!f) {
       std::fprintf(stderr, "retrace bench pipeline: %s: write failed\n", json_path.c_str());
       return 1;
     }
   }
+  print_memory(*summary);
   const double budget_ms = options.latency_budget_ms;
   const std::string plot = fmt::format("'{}' '{}' '{}' '{}/latency.png' {}", plot_python(), script_path("plot_latency.py"),
                                        args.pipeline.events, out, budget_ms);
@@ -273,6 +319,11 @@ void add_bench_pipeline_command(CLI::App& bench, int& exit_code) {
   cmd->add_option("RECORDING", args->recording, "Recording folder (with recording.yaml)")->required();
   add_pipeline_flags(*cmd, args->pipeline, true);
   cmd->add_flag("--fast", args->fast, "As fast as possible with backpressure, instead of the recorded pace");
+  cmd->add_option("--repeat", args->repeat,
+                  "Play the recording N times back to back, times shifted so time and distance keep "
+                  "increasing (a long run from a short recording)")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   cmd->add_option("--out", *out, "Folder for latency.json, latency.png, events.jsonl, trace.json")
       ->capture_default_str();
   cmd->callback([&exit_code, args, out] { exit_code = run_bench_pipeline(*args, *out); });

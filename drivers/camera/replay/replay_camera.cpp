@@ -67,13 +67,14 @@ std::optional<ImageSize> probe_size(const std::uint8_t* data, std::size_t size) 
 }  // namespace
 
 ReplayCamera::ReplayCamera(const recording::Recording& recording, int camera, ReplayClock& clock,
-                           const ReplayCameraOptions& options)
+                           const ReplayCameraOptions& options, const ReplayPasses& passes)
     : camera_(camera),
       name_(recording.info().cameras.at(static_cast<std::size_t>(camera)).name),
       width_(recording.info().cameras.at(static_cast<std::size_t>(camera)).width),
       height_(recording.info().cameras.at(static_cast<std::size_t>(camera)).height),
       options_(options),
       clock_(clock),
+      passes_(passes),
       pool_(options.pool_buffers, static_cast<std::size_t>(width_) * static_cast<std::size_t>(height_) *
                                       static_cast<std::size_t>(bytes_per_pixel(options.format))) {
   for (const auto& entry : recording.frames()) {
@@ -117,9 +118,14 @@ ReadResult ReplayCamera::read(Frame& frame, platform::TimeNs timeout_ns) {
   // The caller's previous frame is handed back first, so a consumer reusing one Frame needs one
   // buffer, not two.
   frame.buffer.release();
-  if (next_ >= entries_.size()) return {ReadStatus::kEndOfStream, {}};
+  if (next_ >= entries_.size()) {
+    if (entries_.empty() || passes_.last(pass_)) return {ReadStatus::kEndOfStream, {}};
+    ++pass_;
+    next_ = 0;
+  }
   const Entry& entry = entries_[next_];
-  if (!clock_.wait_until(entry.t_ns, timeout_ns)) return {ReadStatus::kTimeout, {}};
+  const platform::TimeNs t_ns = entry.t_ns + passes_.offset_ns(pass_);
+  if (!clock_.wait_until(t_ns, timeout_ns)) return {ReadStatus::kTimeout, {}};
 
   // Waiting for a buffer is real waiting (for the consumer), so it uses the real clock, not the
   // replay clock's source.
@@ -172,9 +178,9 @@ ReadResult ReplayCamera::read(Frame& frame, platform::TimeNs timeout_ns) {
             fmt::format("{} (frames.csv:{}): image is {}x{}, camera '{}' is {}x{}", entry.path, entry.line,
                         target.cols, target.rows, name_, width_, height_)};
   }
-  frame.sequence = index;
+  frame.sequence = index + static_cast<std::size_t>(pass_) * entries_.size();
   frame.camera = camera_;
-  frame.t_sensor_ns = entry.t_ns;
+  frame.t_sensor_ns = t_ns;
   frame.t_capture_ns = platform::now_ns();
   frame.width = width_;
   frame.height = height_;

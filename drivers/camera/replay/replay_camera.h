@@ -39,7 +39,7 @@ class ReplayCamera final : public Camera {
   // `recording` and `clock` are borrowed and must outlive the camera. `camera` indexes
   // recording.info().cameras.
   ReplayCamera(const recording::Recording& recording, int camera, ReplayClock& clock,
-               const ReplayCameraOptions& options = {});
+               const ReplayCameraOptions& options = {}, const ReplayPasses& passes = {});
 
   std::string name() const override { return name_; }
   int width() const override { return width_; }
@@ -47,7 +47,8 @@ class ReplayCamera final : public Camera {
   PixelFormat format() const override { return options_.format; }
   // Releases any buffer `frame` holds, then delivers the next frame once it is due. kTimeout if it is
   // not due (or no pool buffer frees up) within timeout_ns (negative: no limit); kEndOfStream after
-  // the last frame; kError for an unreadable image, which is then skipped.
+  // the last frame (of the last pass); kError for an unreadable image, which is then skipped. Each
+  // pass adds passes.offset_ns(pass) to the recorded times and continues Frame::sequence.
   ReadResult read(Frame& frame, platform::TimeNs timeout_ns) override;
 
   std::size_t frame_count() const { return entries_.size(); }
@@ -71,7 +72,9 @@ class ReplayCamera final : public Camera {
   const ReplayCameraOptions options_;
   ReplayClock& clock_;
   std::vector<Entry> entries_;
+  const ReplayPasses passes_;
   std::size_t next_ = 0;
+  int pass_ = 0;
   std::vector<std::uint8_t> encoded_;
   std::size_t encoded_size_ = 0;
   platform::BufferPool pool_;

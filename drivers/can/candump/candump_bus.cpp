@@ -6,11 +6,13 @@
 
 namespace retrace::drivers::candump {
 
-CandumpBus::CandumpBus(std::string name, std::vector<CanFrame> frames, ReplayClock& clock)
-    : name_(std::move(name)), frames_(std::move(frames)), clock_(clock) {}
+CandumpBus::CandumpBus(std::string name, std::vector<CanFrame> frames, ReplayClock& clock,
+                       const ReplayPasses& passes)
+    : name_(std::move(name)), frames_(std::move(frames)), clock_(clock), passes_(passes) {}
 
 std::unique_ptr<CandumpBus> CandumpBus::from_recording(const recording::Recording& recording,
-                                                       const std::string& interface, ReplayClock& clock) {
+                                                       const std::string& interface, ReplayClock& clock,
+                                                       const ReplayPasses& passes) {
   std::vector<CanFrame> frames;
   const auto& names = recording.can_interfaces();
   const auto& which = recording.can_frame_interface();
@@ -18,7 +20,7 @@ std::unique_ptr<CandumpBus> CandumpBus::from_recording(const recording::Recordin
     if (names[which[i]] == interface) frames.push_back(recording.can_frames()[i]);
   }
   return std::make_unique<CandumpBus>(fmt::format("candump:{}/can.log#{}", recording.directory(), interface),
-                                      std::move(frames), clock);
+                                      std::move(frames), clock, passes);
 }
 
 platform::Result<std::unique_ptr<CandumpBus>> CandumpBus::open_log(const std::string& path,
@@ -39,9 +41,15 @@ platform::Result<std::unique_ptr<CandumpBus>> CandumpBus::open_log(const std::st
 }
 
 ReadResult CandumpBus::read(CanFrame& frame, platform::TimeNs timeout_ns) {
-  if (next_ >= frames_.size()) return {ReadStatus::kEndOfStream, {}};
-  if (!clock_.wait_until(frames_[next_].t_ns, timeout_ns)) return {ReadStatus::kTimeout, {}};
+  if (next_ >= frames_.size()) {
+    if (frames_.empty() || passes_.last(pass_)) return {ReadStatus::kEndOfStream, {}};
+    ++pass_;
+    next_ = 0;
+  }
+  const platform::TimeNs t_ns = frames_[next_].t_ns + passes_.offset_ns(pass_);
+  if (!clock_.wait_until(t_ns, timeout_ns)) return {ReadStatus::kTimeout, {}};
   frame = frames_[next_++];
+  frame.t_ns = t_ns;
   return {ReadStatus::kOk, {}};
 }
 

@@ -20,11 +20,14 @@ class CandumpBus final : public CanBus {
  public:
   // `clock` is borrowed and must outlive the bus. `frames` must be in time order (parse_log and
   // Recording::open guarantee it).
-  CandumpBus(std::string name, std::vector<CanFrame> frames, ReplayClock& clock);
+  // `passes`: how often the frames play, each pass passes.offset_ns(pass) later.
+  CandumpBus(std::string name, std::vector<CanFrame> frames, ReplayClock& clock,
+             const ReplayPasses& passes = {});
 
   // The frames of `interface` in a recording ("candump:DIR/can.log#can0").
   static std::unique_ptr<CandumpBus> from_recording(const recording::Recording& recording,
-                                                    const std::string& interface, ReplayClock& clock);
+                                                    const std::string& interface, ReplayClock& clock,
+                                                    const ReplayPasses& passes = {});
   // The frames of `interface` in a candump log file (all interfaces if `interface` is empty).
   static platform::Result<std::unique_ptr<CandumpBus>> open_log(const std::string& path,
                                                                 const std::string& interface,
@@ -32,7 +35,7 @@ class CandumpBus final : public CanBus {
 
   std::string name() const override { return name_; }
   // kOk with the next frame once it is due, kTimeout if it is not due within timeout_ns (negative:
-  // wait as long as needed), kEndOfStream after the last frame.
+  // wait as long as needed), kEndOfStream after the last frame of the last pass.
   ReadResult read(CanFrame& frame, platform::TimeNs timeout_ns) override;
 
   std::size_t size() const { return frames_.size(); }
@@ -43,6 +46,8 @@ class CandumpBus final : public CanBus {
   std::vector<CanFrame> frames_;
   std::size_t next_ = 0;
   ReplayClock& clock_;
+  ReplayPasses passes_;
+  int pass_ = 0;
 };
 
 }  // namespace retrace::drivers::candump

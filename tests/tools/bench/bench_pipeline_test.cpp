@@ -1,8 +1,11 @@
 // `retrace bench pipeline` on the forest-small run: the latency report covers every keyframe event,
-// its figures are ordered as percentiles must be, and the plot, events and trace are written.
+// its figures are ordered as percentiles must be, and the plot, events and trace are written;
+// `--repeat 2` plays the run twice and the memory report brackets the run.
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <string>
+#include <vector>
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
@@ -12,31 +15,48 @@
 namespace retrace::tools {
 namespace {
 
+// Runs `retrace bench pipeline --fast` on forest-small with `extra` flags into `out`; the output.
+std::string bench(const std::string& binary, const std::string& out, const std::string& extra = "") {
+  std::string output;
+  const int rc =
+      testing::run_command(binary + " --log-level warn bench pipeline '" + testing::forest_small_dir() +
+                               "' --fast " + extra + " --out '" + out + "'",
+                           &output);
+  EXPECT_EQ(rc, 0) << output;
+  std::cout << output;
+  return output;
+}
+
+// Keyframe events in out/events.jsonl, and the s_m of each in order.
+std::vector<double> keyframe_distances(const std::string& out) {
+  std::vector<double> s;
+  std::ifstream events(out + "/events.jsonl");
+  EXPECT_TRUE(events) << out;
+  for (std::string line; std::getline(events, line);) {
+    const auto event = nlohmann::json::parse(line);
+    if (event["type"] == "keyframe") s.push_back(event["s_m"].get<double>());
+  }
+  return s;
+}
+
+nlohmann::json latency_report(const std::string& out) {
+  std::ifstream f(out + "/latency.json");
+  EXPECT_TRUE(f) << out;
+  return f ? nlohmann::json::parse(f) : nlohmann::json::object();
+}
+
 TEST(BenchPipeline, ReportsTheLatencyOfEveryKeyframe) {
   const std::string binary = testing::retrace_binary();
   if (binary.empty()) GTEST_SKIP() << "RETRACE_BIN not set (run through ctest)";
   testing::ScratchDir scratch("bench_pipeline");
   const std::string out = scratch.file("out");
-  std::string output;
-  ASSERT_EQ(testing::run_command(binary + " --log-level warn bench pipeline '" + testing::forest_small_dir() +
-                                     "' --fast --out '" + out + "'",
-                                 &output),
-            0)
-      << output;
-  std::cout << output;
+  const std::string output = bench(binary, out);
   EXPECT_NE(output.find("capture_to_event"), std::string::npos) << output;
 
-  int keyframe_events = 0;
-  std::ifstream events(out + "/events.jsonl");
-  ASSERT_TRUE(events);
-  for (std::string line; std::getline(events, line);) {
-    keyframe_events += nlohmann::json::parse(line)["type"] == "keyframe" ? 1 : 0;
-  }
+  const int keyframe_events = static_cast<int>(keyframe_distances(out).size());
   ASSERT_GT(keyframe_events, 10);
 
-  std::ifstream f(out + "/latency.json");
-  ASSERT_TRUE(f);
-  const auto report = nlohmann::json::parse(f);
+  const auto report = latency_report(out);
   EXPECT_DOUBLE_EQ(report["budget_ms"].get<double>(), 100.0);  // config/replay.toml, the default config
   for (const char* stage : {"capture_to_event", "encode", "match", "select"}) {
     SCOPED_TRACE(stage);
@@ -52,6 +72,44 @@ TEST(BenchPipeline, ReportsTheLatencyOfEveryKeyframe) {
   EXPECT_LE(report["deadline_misses"].get<int>(), keyframe_events);
   EXPECT_TRUE(std::filesystem::exists(out + "/latency.png")) << output;
   EXPECT_GT(std::filesystem::file_size(out + "/trace.json"), 100U);
+}
+
+TEST(BenchPipeline, RepeatPlaysTheRecordingAgainAndReportsMemory) {
+  const std::string binary = testing::retrace_binary();
+  if (binary.empty()) GTEST_SKIP() << "RETRACE_BIN not set (run through ctest)";
+  testing::ScratchDir scratch("bench_pipeline_repeat");
+  const std::string once = scratch.file("once");
+  const std::string twice = scratch.file("twice");
+  bench(binary, once);
+  const std::string output = bench(binary, twice, "--repeat 2");
+  EXPECT_NE(output.find("memory (resident"), std::string::npos) << output;
+
+  const auto single = keyframe_distances(once);
+  const auto repeated = keyframe_distances(twice);
+  ASSERT_GT(single.size(), 10U);
+  // Twice the keyframes: the second pass is selected like the first (one either way where the
+  // spacing falls across the seam between passes).
+  EXPECT_NEAR(static_cast<double>(repeated.size()), 2.0 * static_cast<double>(single.size()), 1.0);
+  // Travelled distance keeps increasing through the second pass, to about twice the first's.
+  for (std::size_t i = 1; i < repeated.size(); ++i)
+    ASSERT_GE(repeated[i], repeated[i - 1]) << "keyframe " << i;
+  EXPECT_GT(repeated.back(), 1.9 * single.back());
+
+  const auto report = latency_report(twice);
+  ASSERT_TRUE(report.contains("memory")) << report.dump();
+  const auto& memory = report["memory"];
+  EXPECT_EQ(report["repeat"].get<int>(), 2);
+  EXPECT_EQ(memory["keyframes"].get<std::size_t>(), repeated.size());
+  // A sample at the start, one every 10 keyframes, one at the end.
+  EXPECT_GE(memory["samples"].get<std::size_t>(), 2 + repeated.size() / 10);
+  const auto start = memory["rss_start_bytes"].get<std::uint64_t>();
+  const auto peak = memory["rss_peak_bytes"].get<std::uint64_t>();
+  const auto end = memory["rss_end_bytes"].get<std::uint64_t>();
+  EXPECT_GT(start, 1U << 20);  // a process with models loaded holds more than 1 MiB
+  EXPECT_LE(start, peak);
+  EXPECT_LE(end, peak);
+  // int8 codes padded to 64 bytes, plus scale, norm, info and index entry: more than one row's 64.
+  EXPECT_GT(memory["database_bytes_per_keyframe"].get<std::size_t>(), 64U);
 }
 
 }  // namespace
