@@ -60,36 +60,18 @@ void add_mine_command(CLI::App& app, int& exit_code) {
     }
     log->info("{}", mine::describe(options));
 
-    std::vector<drivers::recording::Recording> recordings;
-    for (const auto& dir : args->recordings) {
-      auto recording = drivers::recording::Recording::open(dir);
-      if (!recording) {
-        log->error("{}", recording.message());
-        exit_code = 1;
-        return;
-      }
-      recordings.push_back(std::move(*recording));
-    }
-    std::vector<mine::MinedRecording> mined;
-    for (const auto& recording : recordings) {
-      auto dataset = mine::mine(recording, options);
-      if (!dataset) {
-        log->error("{}", dataset.message());
-        exit_code = 1;
-        return;
-      }
-      int forward = 0;
-      int backward = 0;
-      for (const auto& p : dataset->pairs) (p.kind == mine::Case::kForward ? forward : backward)++;
-      fmt::print("{}: {} queries, {} forward pairs, {} backward pairs, {} triplets\n", recording.directory(),
-                 dataset->queries.size(), forward, backward, dataset->triplets.size());
-      for (const auto& [reason, n] : dataset->rejected) fmt::print("  rejected {:6d}  {}\n", n, reason);
-      mined.push_back({&recording, std::move(*dataset)});
-    }
     std::string command_line = "retrace mine";
     for (const auto& r : args->recordings) command_line += " " + r;
     command_line += " --out " + args->out;
-    if (auto status = mine::write_dataset(args->out, mined, options, command_line); !status) {
+    const auto print = [](const drivers::recording::Recording& recording, const mine::Dataset& dataset) {
+      int forward = 0;
+      int backward = 0;
+      for (const auto& p : dataset.pairs) (p.kind == mine::Case::kForward ? forward : backward)++;
+      fmt::print("{}: {} queries, {} forward pairs, {} backward pairs, {} triplets\n", recording.directory(),
+                 dataset.queries.size(), forward, backward, dataset.triplets.size());
+      for (const auto& [reason, n] : dataset.rejected) fmt::print("  rejected {:6d}  {}\n", n, reason);
+    };
+    if (auto status = mine::mine_recordings(args->recordings, options, args->out, command_line, print); !status) {
       log->error("{}", status.message());
       exit_code = 1;
       return;

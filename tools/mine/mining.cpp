@@ -446,4 +446,25 @@ platform::Status write_dataset(const std::string& directory, const std::vector<M
   return {};
 }
 
+platform::Status mine_recordings(const std::vector<std::string>& directories, const MineOptions& options,
+                                 const std::string& out, const std::string& command_line,
+                                 const std::function<void(const drivers::recording::Recording&, const Dataset&)>&
+                                     on_mined) {
+  // All opened first, so a bad folder is reported before minutes of mining.
+  std::vector<drivers::recording::Recording> recordings;
+  for (const auto& dir : directories) {
+    auto recording = drivers::recording::Recording::open(dir);
+    if (!recording) return recording.error();
+    recordings.push_back(std::move(*recording));
+  }
+  std::vector<MinedRecording> mined;
+  for (const auto& recording : recordings) {
+    auto dataset = mine(recording, options);
+    if (!dataset) return dataset.error();
+    if (on_mined) on_mined(recording, *dataset);
+    mined.push_back({&recording, std::move(*dataset)});
+  }
+  return write_dataset(out, mined, options, command_line);
+}
+
 }  // namespace retrace::tools::mine

@@ -17,6 +17,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <random>
 #include <string>
@@ -117,5 +118,13 @@ struct MinedRecording {
 // first recording's query with the most backward positives).
 platform::Status write_dataset(const std::string& directory, const std::vector<MinedRecording>& mined,
                                const MineOptions& options, const std::string& command_line);
+
+// Opens and mines every recording in `directories`, then writes the dataset to `out`. `on_mined`,
+// when set, sees each recording's result before the write (the command prints it). Used by
+// `retrace mine` and by the backward-window sweep of retrace-train.
+platform::Status mine_recordings(const std::vector<std::string>& directories, const MineOptions& options,
+                                 const std::string& out, const std::string& command_line,
+                                 const std::function<void(const drivers::recording::Recording&, const Dataset&)>&
+                                     on_mined = {});
 
 }  // namespace retrace::tools::mine

@@ -22,23 +22,15 @@ std::string window_name(const BackwardWindow& w) { return fmt::format("window-{:
 // Mines `recordings` with `options` into `directory`; returns the counts of backward pairs and triplets.
 platform::Result<std::pair<int, int>> mine_into(const std::vector<std::string>& recordings,
                                                 const mine::MineOptions& options, const std::string& directory) {
-  std::vector<drivers::recording::Recording> opened;
-  for (const std::string& dir : recordings) {
-    auto r = drivers::recording::Recording::open(dir);
-    if (!r) return r.error();
-    opened.push_back(std::move(*r));
-  }
-  std::vector<mine::MinedRecording> mined;
   int backward = 0;
   int triplets = 0;
-  for (const auto& recording : opened) {
-    auto dataset = mine::mine(recording, options);
-    if (!dataset) return dataset.error();
-    for (const auto& p : dataset->pairs) backward += p.kind == mine::Case::kBackward ? 1 : 0;
-    triplets += static_cast<int>(dataset->triplets.size());
-    mined.push_back({&recording, std::move(*dataset)});
+  const auto count = [&](const drivers::recording::Recording&, const mine::Dataset& dataset) {
+    for (const auto& p : dataset.pairs) backward += p.kind == mine::Case::kBackward ? 1 : 0;
+    triplets += static_cast<int>(dataset.triplets.size());
+  };
+  if (auto s = mine::mine_recordings(recordings, options, directory, "retrace train sweep-window", count); !s) {
+    return s.error();
   }
-  if (auto s = mine::write_dataset(directory, mined, options, "retrace train sweep-window"); !s) return s.error();
   return std::pair{backward, triplets};
 }
 
