@@ -12,7 +12,7 @@ constexpr std::size_t kLocalisedHistory = 64;
 
 platform::Status load_options(const platform::ConfigTable& table, ConfidenceOptions& options) {
   if (auto s = table.reject_unknown({"tau", "tau_strong", "neighbours", "min_agree", "neighbour_window_m",
-                                     "tol_abs_m", "tol_rel", "max_tentative"});
+                                     "tol_abs_m", "tol_rel", "max_tentative", "relocalise_support"});
       !s) {
     return s;
   }
@@ -20,7 +20,8 @@ platform::Status load_options(const platform::ConfigTable& table, ConfidenceOpti
                       table.get("neighbours", options.neighbours), table.get("min_agree", options.min_agree),
                       table.get("neighbour_window_m", options.neighbour_window_m),
                       table.get("tol_abs_m", options.tol_abs_m), table.get("tol_rel", options.tol_rel),
-                      table.get("max_tentative", options.max_tentative)}) {
+                      table.get("max_tentative", options.max_tentative),
+                      table.get("relocalise_support", options.relocalise_support)}) {
     if (!status) return status;
   }
   auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
@@ -33,15 +34,18 @@ platform::Status load_options(const platform::ConfigTable& table, ConfidenceOpti
   if (auto s = check(options.neighbour_window_m > 0, "neighbour_window_m", "a positive distance"); !s) return s;
   if (auto s = check(options.tol_abs_m >= 0, "tol_abs_m", "a distance >= 0"); !s) return s;
   if (auto s = check(options.tol_rel >= 0, "tol_rel", "a ratio >= 0"); !s) return s;
+  if (auto s = check(options.relocalise_support >= 0, "relocalise_support", "an integer >= 0 (0: never)"); !s) {
+    return s;
+  }
   return check(options.max_tentative >= 1, "max_tentative", "an integer >= 1");
 }
 
 std::string describe(const ConfidenceOptions& o) {
   return fmt::format(
       "confidence: tau={} tau_strong={} neighbours={} min_agree={} neighbour_window_m={} tol_abs_m={} "
-      "tol_rel={} max_tentative={}",
+      "tol_rel={} max_tentative={} relocalise_support={}",
       o.tau, o.tau_strong, o.neighbours, o.min_agree, o.neighbour_window_m, o.tol_abs_m, o.tol_rel,
-      o.max_tentative);
+      o.max_tentative, o.relocalise_support);
 }
 
 std::string_view to_string(Direction direction) {
@@ -75,6 +79,7 @@ ConfidenceSharing::Comparison ConfidenceSharing::compare(const Candidate& c, con
   const bool direction_agrees =
       implied == Direction::kUnknown || n.direction == Direction::kUnknown || implied == n.direction;
   result.agrees = error <= tolerance && direction_agrees;
+  result.implied = implied;
   result.direction = implied != Direction::kUnknown ? implied : n.direction;
   if (!result.agrees) {
     if (error > tolerance) {
@@ -95,13 +100,37 @@ void ConfidenceSharing::remember(const Candidate& candidate, Direction direction
   if (localised_.size() > kLocalisedHistory) localised_.pop_front();
 }
 
+void ConfidenceSharing::forget_rejected_before(double query_s) {
+  while (!rejected_.empty() &&
+         (query_s - rejected_.front().query_s > options_.neighbour_window_m || rejected_.size() > kLocalisedHistory)) {
+    rejected_.pop_front();
+  }
+}
+
 void ConfidenceSharing::expire_before(double query_s, std::vector<Decision>& out) {
+  forget_rejected_before(query_s);
   while (!tentative_.empty() && query_s - tentative_.front().candidate.query_s > options_.neighbour_window_m) {
     out.push_back({tentative_.front().candidate, Verdict::kRejected, Direction::kUnknown,
                    fmt::format("tentative expired: no consistent follower within {:.0f} m",
                                options_.neighbour_window_m)});
     tentative_.pop_front();
   }
+}
+
+ConfidenceSharing::Run ConfidenceSharing::relocalising_run(const Candidate& candidate, int contradicting) const {
+  Run same{Direction::kSame, {}};
+  Run opposite{Direction::kOpposite, {}};
+  if (options_.relocalise_support == 0) return {};
+  for (const Candidate& r : rejected_) {
+    const Comparison cmp = compare(candidate, Localised{r, Direction::kUnknown});
+    if (!cmp.comparable || !cmp.agrees) continue;
+    if (cmp.implied == Direction::kSame) same.members.push_back(r);
+    if (cmp.implied == Direction::kOpposite) opposite.members.push_back(r);
+  }
+  const Run& best = same.members.size() >= opposite.members.size() ? same : opposite;
+  const auto support = static_cast<int>(best.members.size());
+  if (support < options_.relocalise_support || support < contradicting) return {};
+  return best;
 }
 
 std::vector<Decision> ConfidenceSharing::advance(double query_s) {
@@ -129,18 +158,29 @@ std::vector<Decision> ConfidenceSharing::judge(const Candidate& candidate) {
   }
 
   // Confirms every tentative candidate that agrees with an accepted one (they are older queries).
+  // Confirms the tentative candidates that agree with an accepted one (they are older queries).
+  // Only a pair whose matches moved apart says the two are one pass: a follower matched to the same
+  // keyframe as a tentative one (a keyframe many queries resemble) confirms nothing. Those confirmed
+  // together must also agree with each other, newest first, in one direction.
   auto confirm_tentatives = [&](const Candidate& accepted, Direction& direction) {
-    for (auto it = tentative_.begin(); it != tentative_.end();) {
+    std::vector<Localised> confirmed;  // newest first
+    for (auto it = tentative_.rbegin(); it != tentative_.rend(); ++it) {
       const Comparison cmp = compare(accepted, *it);
-      if (cmp.comparable && cmp.agrees) {
-        if (direction == Direction::kUnknown) direction = cmp.direction;
-        out.push_back({it->candidate, Verdict::kAccepted, cmp.direction,
-                       fmt::format("confirmed by follower query {}", accepted.query)});
-        remember(it->candidate, cmp.direction);
-        it = tentative_.erase(it);
-      } else {
-        ++it;
-      }
+      if (!cmp.comparable || !cmp.agrees || cmp.implied == Direction::kUnknown) continue;
+      if (direction != Direction::kUnknown && cmp.implied != direction) continue;
+      const bool consistent = std::ranges::all_of(confirmed, [&](const Localised& newer) {
+        const Comparison c = compare(newer.candidate, *it);
+        return !c.comparable || c.agrees;
+      });
+      if (!consistent) continue;
+      direction = cmp.implied;
+      confirmed.push_back({it->candidate, cmp.implied});
+    }
+    for (auto it = confirmed.rbegin(); it != confirmed.rend(); ++it) {
+      out.push_back({it->candidate, Verdict::kAccepted, it->direction,
+                     fmt::format("confirmed by follower query {}", accepted.query)});
+      remember(it->candidate, it->direction);
+      std::erase_if(tentative_, [&](const Localised& t) { return t.candidate.query == it->candidate.query; });
     }
   };
 
@@ -167,7 +207,7 @@ std::vector<Decision> ConfidenceSharing::judge(const Candidate& candidate) {
 
   if (consulted > 0) {
     const int needed = std::min(options_.min_agree, consulted);
-    if (agree >= needed && agree >= contradict) {
+    if (agree >= needed && agree > contradict) {
       Direction direction = same > opposite ? Direction::kSame
                             : opposite > same ? Direction::kOpposite
                                               : Direction::kUnknown;
@@ -175,9 +215,23 @@ std::vector<Decision> ConfidenceSharing::judge(const Candidate& candidate) {
       out.push_back({candidate, Verdict::kAccepted, direction,
                      fmt::format("agrees with {} of {} localised neighbours", agree, consulted)});
       remember(candidate, direction);
+    } else if (auto run = relocalising_run(candidate, contradict); run.direction != Direction::kUnknown) {
+      // The neighbours are outvoted: their hypothesis is dropped and the run becomes the neighbours.
+      localised_.clear();
+      for (const Candidate& member : run.members) remember(member, run.direction);
+      out.push_back({candidate, Verdict::kAccepted, run.direction,
+                     fmt::format("relocalised: agrees ({}) with {} candidates rejected within {:.0f} m, "
+                                 "which outvote the neighbours: {}",
+                                 to_string(run.direction), run.members.size(), options_.neighbour_window_m,
+                                 first_contradiction)});
+      remember(candidate, run.direction);
+      std::erase_if(rejected_, [&](const Candidate& r) {
+        return std::ranges::any_of(run.members, [&](const Candidate& m) { return m.query == r.query; });
+      });
     } else {
       out.push_back({candidate, Verdict::kRejected, Direction::kUnknown,
                      fmt::format("{} ({} of {} neighbours disagree)", first_contradiction, contradict, consulted)});
+      rejected_.push_back(candidate);
     }
     return out;
   }

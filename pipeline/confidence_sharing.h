@@ -10,12 +10,18 @@
 //        | Δs_q - |Δs_m| |  <=  tol_abs_m + tol_rel · Δs_q
 //   and the direction — sign of Δs_m against Δs_q: same (+) or opposite (-) pass — equals the
 //   neighbour's (a |Δs_m| below tol_abs_m says nothing about direction and is not held against it).
-//   Accept when at least min(min_agree, #neighbours) neighbours agree and no more contradict than
-//   agree; otherwise reject, naming the neighbour it contradicts.
+//   Accept when at least min(min_agree, #neighbours) neighbours agree and more agree than
+//   contradict; otherwise reject, naming the neighbour it contradicts — unless the candidate
+//   relocalises: it agrees, in a known direction, with at least relocalise_support candidates
+//   rejected within the window (and with no fewer than the neighbours it contradicts). Then the
+//   rejected run is the better-supported hypothesis: the candidate is accepted and that run
+//   replaces the localised neighbours, so one wrong early acceptance cannot veto the truth for
+//   neighbour_window_m of travel.
 //   Bootstrapping, with no neighbours: a score >= tau_strong is accepted alone; any other candidate
-//   is held as tentative. A later candidate that agrees with a tentative one confirms it: both are
-//   accepted. A tentative candidate with no consistent follower within neighbour_window_m of travel
-//   is rejected as expired.
+//   is held as tentative. A later candidate that agrees with a tentative one in a known direction
+//   (the matches moved apart, not just the query) confirms it: both are accepted. A tentative
+//   candidate with no consistent follower within neighbour_window_m of travel is rejected as
+//   expired.
 //
 // Thread-safety: none; the match stage owns one instance.
 #pragma once
@@ -39,6 +45,7 @@ struct ConfidenceOptions {
   double tol_abs_m = 3.0;
   double tol_rel = 0.25;
   int max_tentative = 8;            // the oldest tentative candidate is expired beyond this
+  int relocalise_support = 2;       // rejected candidates that, agreeing, override the neighbours (0: never)
 };
 
 // Reads [confidence] keys; unknown keys and out-of-range values are errors naming file and line.
@@ -92,17 +99,26 @@ class ConfidenceSharing {
   struct Comparison {
     bool comparable = false;
     bool agrees = false;
-    Direction direction = Direction::kUnknown;  // implied by this pair
+    Direction implied = Direction::kUnknown;    // what this pair alone says (matches moved apart)
+    Direction direction = Direction::kUnknown;  // implied, else the neighbour's
     std::string detail;
   };
 
+  struct Run {
+    Direction direction = Direction::kUnknown;  // kUnknown: no run outvotes the neighbours
+    std::vector<Candidate> members;             // rejected candidates that agree with the new one
+  };
+
   Comparison compare(const Candidate& candidate, const Localised& neighbour) const;
+  Run relocalising_run(const Candidate& candidate, int contradicting) const;
   void remember(const Candidate& candidate, Direction direction);
   void expire_before(double query_s, std::vector<Decision>& out);
+  void forget_rejected_before(double query_s);
 
   ConfidenceOptions options_;
   std::deque<Localised> localised_;  // most recent last
   std::deque<Localised> tentative_;  // oldest first
+  std::deque<Candidate> rejected_;   // rejected by neighbours within the window, oldest first
 };
 
 }  // namespace retrace::pipeline
