@@ -41,9 +41,9 @@ cv::Mat to_gray(const cv::Mat& image) {
   return gray;
 }
 
-double horizontal_fov(const CameraCalibration& c) { return 2.0 * std::atan(c.width / (2.0 * c.fx)); }
-
 }  // namespace
+
+double horizontal_fov(const CameraCalibration& c) { return 2.0 * std::atan(c.width / (2.0 * c.fx)); }
 
 std::string_view to_string(Case c) { return c == Case::kForward ? "forward" : "backward"; }
 
@@ -146,6 +146,38 @@ std::string backward_rejection(const Pose& T_world_query, const Pose& T_world_ca
   if (p_query.z() > options.backward_max_m) return "backward: farther than the window";
   if (std::abs(std::atan2(p_query.x(), p_query.z())) > hfov_rad / 2) return "backward: outside the field of view";
   return "";
+}
+
+std::string closure_rejection(const Pose& T_world_query, const Pose& T_world_match, ClosureDirection direction,
+                              double hfov_rad, const MineOptions& options, double radius_m) {
+  auto forward = [&]() -> std::string {
+    if ((T_world_query.t - T_world_match.t).norm() > radius_m) {
+      return fmt::format("same: farther than {:.0f} m", radius_m);
+    }
+    if (heading_difference(T_world_query, T_world_match) > options.heading_tol_deg * kDegToRad) {
+      return "same: heading not the same";
+    }
+    return "";
+  };
+  // Facing back at the same place (the eval's backward positive), or at one in view ahead within
+  // the backward window (a training pair): both are true revisits from the other direction.
+  auto backward = [&]() -> std::string {
+    if (M_PI - heading_difference(T_world_query, T_world_match) > options.heading_tol_deg * kDegToRad) {
+      return "opposite: heading not opposite";
+    }
+    if ((T_world_query.t - T_world_match.t).norm() <= radius_m) return "";
+    return backward_rejection(T_world_query, T_world_match, hfov_rad, options);
+  };
+  switch (direction) {
+    case ClosureDirection::kSame: return forward();
+    case ClosureDirection::kOpposite: return backward();
+    default: {
+      const std::string same = forward();
+      if (same.empty()) return "";
+      const std::string opposite = backward();
+      return opposite.empty() ? "" : same + "; " + opposite;
+    }
+  }
 }
 
 Validation validate_forward(const cv::Mat& query_left, const cv::Mat& query_right, const cv::Mat& positive_left,

@@ -93,6 +93,19 @@ platform::Result<std::vector<PoseSample>> collect_samples(const drivers::recordi
 std::string backward_rejection(const platform::Pose& T_world_query, const platform::Pose& T_world_candidate,
                                double hfov_rad, const MineOptions& options);
 
+// Whether a loop closure found on a run with ground truth is a true one. Same direction: within
+// `radius_m` (the positive radius of `retrace eval`) and heading within heading_tol_deg. Opposite:
+// heading 180° ± heading_tol_deg and either within `radius_m` (eval's backward positive) or in the
+// backward window ahead (the backward rule above, as training pairs are chosen). Direction not known
+// yet: either. "" if true, else why not.
+enum class ClosureDirection { kSame, kOpposite, kUnknown };
+std::string closure_rejection(const platform::Pose& T_world_query, const platform::Pose& T_world_match,
+                              ClosureDirection direction, double hfov_rad, const MineOptions& options,
+                              double radius_m = 5.0);
+
+// The horizontal field of view of a camera, in radians.
+double horizontal_fov(const drivers::recording::CameraCalibration& calibration);
+
 // Stereo validation of one forward pair (images BGR or gray). T_query_positive from ground truth.
 struct Validation {
   bool accepted = false;

@@ -8,10 +8,6 @@
 namespace retrace::tools {
 namespace {
 
-// A loop closure agrees with ground truth when the two cameras were within this distance. It is the
-// place-recognition positive radius of `retrace eval` (docs/evaluation.md), so the numbers compare.
-constexpr double kTruthRadiusM = 5.0;
-
 unsigned long long u(std::uint64_t value) { return static_cast<unsigned long long>(value); }
 
 }  // namespace
@@ -73,15 +69,14 @@ void print_run_summary(const pipeline::RunSummary& s, double wall_s, const Truth
     const auto check = truth ? truth(c) : TruthCheck{};
     if (c.accepted && check.known) {
       ++count.checked;
-      if (check.distance_m <= kTruthRadiusM) ++count.accepted_true;
+      if (check.agrees) ++count.accepted_true;
     }
   }
   std::printf("loop closures (candidates above tau, after neighbour confidence sharing):\n");
   for (const auto& [direction, count] : by_direction) {
     std::printf("  %-9s accepted %llu, rejected %llu", direction.c_str(), u(count.accepted), u(count.rejected));
     if (count.checked > 0) {
-      std::printf("; %llu of %llu accepted within %.0f m of ground truth", u(count.accepted_true), u(count.checked),
-                  kTruthRadiusM);
+      std::printf("; %llu of %llu accepted agree with ground truth", u(count.accepted_true), u(count.checked));
     }
     std::printf("\n");
   }

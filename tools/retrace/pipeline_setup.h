@@ -40,7 +40,7 @@ platform::Result<std::unique_ptr<pipeline::Pipeline>> create_pipeline(const pipe
 // Whether a loop closure agrees with ground truth (replay of a recording that has it).
 struct TruthCheck {
   bool known = false;
-  double distance_m = 0;
+  bool agrees = false;
 };
 using TruthFunction = std::function<TruthCheck(const pipeline::LoopClosureEvent&)>;
 

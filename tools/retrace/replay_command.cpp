@@ -23,6 +23,7 @@
 #include "drivers/replay/replay_devices.h"
 #include "pipeline/pipeline.h"
 #include "platform/log.h"
+#include "tools/mine/mining.h"
 #include "tools/retrace/commands.h"
 #include "tools/retrace/pipeline_setup.h"
 #include "tools/retrace/script_path.h"
@@ -161,15 +162,23 @@ int run_devices(const drivers::recording::Recording& recording, const std::strin
 
 // --- The pipeline -----------------------------------------------------------------------------------
 
-// Ground truth covers one pass: times of later passes (--repeat) are mapped back into it.
+// Ground truth covers one pass: times of later passes (--repeat) are mapped back into it. A closure
+// is judged as the training data is (docs/mining.md): opposite-direction ones by the backward rule.
 TruthCheck check_truth(const drivers::recording::Recording& recording,
                        drivers::replay::ReplayDevices& devices, const pipeline::LoopClosureEvent& closure) {
   if (!recording.has_groundtruth()) return {};
+  const auto& info = recording.info();
+  const int camera = std::max(0, recording.camera_index(info.groundtruth_frame));
+  if (info.cameras.empty()) return {};
   const auto origin = devices.clock().origin_ns();
   auto a = recording.groundtruth().at(devices.passes().in_first_pass(closure.query.t_ns, origin));
   auto b = recording.groundtruth().at(devices.passes().in_first_pass(closure.match.t_ns, origin));
   if (!a || !b) return {};
-  return {true, (a->t - b->t).norm()};
+  const auto direction = closure.direction == pipeline::Direction::kSame       ? mine::ClosureDirection::kSame
+                         : closure.direction == pipeline::Direction::kOpposite ? mine::ClosureDirection::kOpposite
+                                                                               : mine::ClosureDirection::kUnknown;
+  const double hfov = mine::horizontal_fov(info.cameras[static_cast<std::size_t>(camera)]);
+  return {true, mine::closure_rejection(*a, *b, direction, hfov, mine::MineOptions{}).empty()};
 }
 
 // Runs the pipeline over the recording and prints the summary; `options_out` receives the

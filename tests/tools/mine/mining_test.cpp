@@ -54,6 +54,28 @@ TEST(BackwardRule, AcceptsOppositeHeadingInsideTheWindowAndFieldOfView) {
   EXPECT_EQ(backward_rejection(query, camera_at(1.5, 0, M_PI), hfov, options), "");
 }
 
+TEST(ClosureTruth, JudgesEachDirectionAsTheTrainingDataIsChosen) {
+  const MineOptions options;
+  const double hfov = 2 * std::atan(kW / (2 * kFx));
+  const Pose query = camera_at(0, 0, 0);
+  using D = ClosureDirection;
+  EXPECT_EQ(closure_rejection(query, camera_at(3, 2, 0.2), D::kSame, hfov, options), "");
+  EXPECT_EQ(closure_rejection(query, camera_at(6, 0, 0), D::kSame, hfov, options), "same: farther than 5 m");
+  EXPECT_EQ(closure_rejection(query, camera_at(1, 0, M_PI), D::kSame, hfov, options), "same: heading not the same");
+  // Opposite: facing back at the same place, or at one ahead inside the backward window.
+  EXPECT_EQ(closure_rejection(query, camera_at(-1, 0, M_PI), D::kOpposite, hfov, options), "");
+  EXPECT_EQ(closure_rejection(query, camera_at(9, 0, M_PI), D::kOpposite, hfov, options), "");
+  EXPECT_EQ(closure_rejection(query, camera_at(-9, 0, M_PI), D::kOpposite, hfov, options),
+            "backward: behind or closer than the window");
+  EXPECT_EQ(closure_rejection(query, camera_at(1, 0, 0), D::kOpposite, hfov, options),
+            "opposite: heading not opposite");
+  // Direction not known yet: either will do, and both reasons are given when neither holds.
+  EXPECT_EQ(closure_rejection(query, camera_at(1, 0, 0), D::kUnknown, hfov, options), "");
+  EXPECT_EQ(closure_rejection(query, camera_at(9, 0, M_PI), D::kUnknown, hfov, options), "");
+  EXPECT_EQ(closure_rejection(query, camera_at(20, 0, 0), D::kUnknown, hfov, options),
+            "same: farther than 5 m; opposite: heading not opposite");
+}
+
 // Views of a fronto-parallel textured wall at depth `wall_z` in front of a camera that has moved
 // (dx, dz) in its own frame: the image is the wall image scaled about the principal point and shifted.
 cv::Mat view_of_wall(const cv::Mat& texture, double wall_z, double dx, double dz) {
