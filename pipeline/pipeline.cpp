@@ -7,7 +7,10 @@
 
 #include <fmt/format.h>
 
+#include <opencv2/core.hpp>
+
 #include "models/engine.h"
+#include "models/preprocess.h"
 #include "pipeline/keyframe_selector.h"
 #include "pipeline/map_store.h"
 #include "pipeline/odometry_source.h"
@@ -29,6 +32,25 @@ struct LoadedModel {
   std::unique_ptr<models::InferenceEngine> engine;
 };
 
+// The first inference creates oneDNN's primitives, JIT-compiles its kernels and faults the weights
+// in: 2.5x a steady one on the stress run (126 ms against 50). One inference on a grey image here,
+// before any camera runs, keeps that out of the first keyframes' latency.
+platform::Status warm_up(const LoadedModel& model) {
+  const cv::Mat grey(480, 640, CV_8UC3, cv::Scalar(128, 128, 128));
+  auto input = models::preprocess(grey, model.file->metadata().preprocessing);
+  if (!input) return input.error();
+  if (model.file->network().head_kind != models::HeadKind::pose_regressor) {
+    auto descriptor = model.engine->encode(*input);
+    if (!descriptor) return descriptor.error();
+    return {};
+  }
+  auto branch = model.engine->branch_vector(*input);
+  if (!branch) return branch.error();
+  auto outputs = model.engine->regress(*branch, *branch);
+  if (!outputs) return outputs.error();
+  return {};
+}
+
 platform::Result<LoadedModel> load_model(const std::string& path, const models::EngineOptions& engine_options,
                                          std::string_view role) {
   auto file = models::ModelFile::open(path);
@@ -38,6 +60,7 @@ platform::Result<LoadedModel> load_model(const std::string& path, const models::
   auto engine = models::make_engine(*loaded.file, engine_options);
   if (!engine) return platform::make_error("{} model {}: {}", role, path, engine.message());
   loaded.engine = std::move(*engine);
+  if (auto warm = warm_up(loaded); !warm) return platform::make_error("{} model {}: {}", role, path, warm.message());
   return loaded;
 }
 
