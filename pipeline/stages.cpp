@@ -26,6 +26,9 @@ std::vector<std::uint8_t> thumbnail(const cv::Mat& image) {
   return jpeg;
 }
 
+std::vector<_Float16> to_half(std::span<const float> values) { return {values.begin(), values.end()}; }
+std::vector<float> to_float(const std::vector<_Float16>& values) { return {values.begin(), values.end()}; }
+
 }  // namespace
 
 std::map<std::string, double> latency_breakdown(const StageStamps& s) {
@@ -85,7 +88,7 @@ void MatchStage::preload(const KeyframeRef& ref, std::span<const std::int8_t> co
                          std::vector<float> branch) {
   database_.add_quantised({ref.keyframe, ref.session, ref.s_m, ref.t_ns}, codes, scale);
   row_of_[key(ref.session, ref.keyframe)] = rows_.size();
-  rows_.push_back({ref, std::move(branch)});
+  rows_.push_back({ref, to_half(branch)});
 }
 
 void MatchStage::preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches) {
@@ -115,7 +118,7 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
     event.reason = decision.reason;
     out.closures.push_back(std::move(event));
     if (out.closures.back().accepted && !query.branch.empty() && !match.branch.empty()) {
-      out.pose_inputs.emplace_back(std::make_pair(query.branch, match.branch));
+      out.pose_inputs.emplace_back(std::make_pair(to_float(query.branch), to_float(match.branch)));
     } else {
       out.pose_inputs.emplace_back(std::nullopt);
     }
@@ -123,7 +126,7 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
 }
 
 std::size_t MatchStage::bytes_per_keyframe() const {
-  const std::size_t branch = rows_.empty() ? 0 : rows_.back().branch.size() * sizeof(float);
+  const std::size_t branch = rows_.empty() ? 0 : rows_.back().branch.size() * sizeof(_Float16);
   // An unordered_map node: the key-value pair and the next pointer, plus its bucket slot.
   const std::size_t index = sizeof(std::pair<const std::uint64_t, std::size_t>) + 2 * sizeof(void*);
   return database_.bytes_per_row() + sizeof(Row) + branch + index;
@@ -144,7 +147,7 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   database_.add({keyframe.ref.keyframe, keyframe.ref.session, keyframe.ref.s_m, keyframe.ref.t_ns},
                 keyframe.descriptor);
   row_of_[key(keyframe.ref.session, keyframe.ref.keyframe)] = rows_.size();
-  rows_.push_back({keyframe.ref, keyframe.branch});
+  rows_.push_back({keyframe.ref, to_half(keyframe.branch)});
   if (on_added_) {
     const std::size_t row = database_.size() - 1;
     on_added_(keyframe, database_.codes(row), database_.scale(row));

@@ -113,7 +113,10 @@ class MatchStage {
  private:
   struct Row {
     KeyframeRef ref;
-    std::vector<float> branch;
+    // The pose regressor's branch vector in fp16: it is most of what a keyframe costs in memory
+    // (VGG16 conv5 at 224², 25 088 values: 49 KiB instead of 98), and the regressor head sees it
+    // quantised to int8 anyway. docs/benchmarks.md measures what it changes in the poses.
+    std::vector<_Float16> branch;
   };
   static std::uint64_t key(std::uint32_t session, std::uint64_t keyframe) {
     return (static_cast<std::uint64_t>(session) << 40) | keyframe;
