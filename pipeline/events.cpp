@@ -97,6 +97,7 @@ std::string to_json_line(const StatsEvent& e) {
                       {"frames", e.frames},
                       {"keyframes", e.keyframes},
                       {"dropped", e.dropped},
+                      {"camera_dropped", e.camera_dropped},
                       {"deadline_misses", e.deadline_misses},
                       {"loop_closures_accepted", e.loop_closures_accepted},
                       {"loop_closures_rejected", e.loop_closures_rejected}};

@@ -46,7 +46,8 @@ struct StatsEvent {
   platform::TimeNs t_ns = 0;
   std::uint64_t frames = 0;
   std::uint64_t keyframes = 0;
-  std::uint64_t dropped = 0;
+  std::uint64_t dropped = 0;          // keyframes dropped by drop-oldest queues
+  std::uint64_t camera_dropped = 0;   // frames the camera lost before the pipeline saw them (sequence gaps)
   std::uint64_t deadline_misses = 0;
   std::uint64_t loop_closures_accepted = 0;
   std::uint64_t loop_closures_rejected = 0;

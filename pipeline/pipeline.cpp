@@ -145,6 +145,14 @@ class Run {
     const auto r = camera.read(frame, kPollNs);
     if (r.status == ReadStatus::kEndOfStream) return FrameRead::kEnd;
     if (r.status == ReadStatus::kOk) {
+      // A driver that had no free buffer when a frame came (the consumer held them all) loses it and
+      // says so by a gap in the sequence; frames skipped as unreadable are counted already.
+      if (last_sequence_ && frame.sequence > *last_sequence_ + 1) {
+        const std::uint64_t gap = frame.sequence - *last_sequence_ - 1;
+        camera_dropped_.fetch_add(gap > errors_since_frame_ ? gap - errors_since_frame_ : 0);
+      }
+      last_sequence_ = frame.sequence;
+      errors_since_frame_ = 0;
       if (in_gap_) {
         // Between the good frames either side of the gap, both stamped by the capture clock.
         DeviceEvent event{frame.t_capture_ns, camera.name(), options_.camera, "back", {}, 0, gap_errors_};
@@ -159,6 +167,7 @@ class Run {
     }
     if (r.status == ReadStatus::kError) {
       ++summary_.frame_errors;
+      ++errors_since_frame_;
       log_->warn("camera {}: {} (skipped)", camera.name(), r.message);
       if (!in_gap_) {
         in_gap_ = true;
@@ -233,6 +242,7 @@ class Run {
     summary_.frames = frames_.load();
     summary_.keyframes = keyframes_.load();
     summary_.dropped = dropped;
+    summary_.camera_dropped = camera_dropped_.load();
     summary_.device_gaps = progress_.device_gaps.load();
     StatsEvent stats = stats_event(last_t_ns);
     write(to_json_line(stats));
@@ -302,6 +312,7 @@ class Run {
     stats.frames = frames_.load();
     stats.keyframes = keyframes_.load();
     stats.dropped = dropped_now_ ? dropped_now_() : summary_.dropped;
+    stats.camera_dropped = camera_dropped_.load();
     stats.deadline_misses = summary_.deadline_misses;
     for (const auto& c : summary_.closures) (c.accepted ? stats.loop_closures_accepted : stats.loop_closures_rejected)++;
     return stats;
@@ -339,6 +350,9 @@ class Run {
   // Capture thread only: the current camera gap.
   bool in_gap_ = false;
   std::uint64_t gap_errors_ = 0;
+  std::optional<std::uint64_t> last_sequence_;
+  std::uint64_t errors_since_frame_ = 0;
+  std::atomic<std::uint64_t> camera_dropped_{0};  // written by capture, read by the sinks' stats
   TimeNs last_good_ns_ = 0;
   MapStore* map_ = nullptr;
   std::mutex map_mutex_;

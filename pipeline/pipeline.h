@@ -56,6 +56,7 @@ struct RunSummary {
   std::uint64_t keyframes = 0;            // keyframes selected
   std::uint64_t encode_errors = 0;        // keyframes the models failed on, skipped
   std::uint64_t dropped = 0;              // items dropped by drop-oldest queues
+  std::uint64_t camera_dropped = 0;       // frames the camera lost (gaps in Frame::sequence not due to errors)
   std::uint64_t deadline_misses = 0;      // events later than latency_budget_ms after capture
   std::uint64_t sink_failures = 0;
   std::uint64_t map_failures = 0;         // keyframes or closures the map could not store

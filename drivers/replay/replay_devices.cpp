@@ -31,9 +31,11 @@ ReplayDevices::ReplayDevices(const recording::Recording& recording, const Replay
                              ClockSource& source)
     : clock_(options.mode, origin_of(recording), source),
       passes_{options.passes, options.passes == 1 ? 0 : pass_period_of(recording)} {
+  // At recorded pace the cameras behave as live ones: a frame with no free buffer is lost.
+  ReplayCameraOptions camera = options.camera;
+  camera.drop_when_no_buffer = options.mode == ReplayClock::Mode::kRecordedPace;
   for (std::size_t i = 0; i < recording.info().cameras.size(); ++i) {
-    cameras_.push_back(
-        std::make_unique<ReplayCamera>(recording, static_cast<int>(i), clock_, options.camera, passes_));
+    cameras_.push_back(std::make_unique<ReplayCamera>(recording, static_cast<int>(i), clock_, camera, passes_));
   }
   std::vector<std::string> interfaces = recording.can_interfaces();
   for (const auto& signal : recording.info().can_signals) {

@@ -184,6 +184,50 @@ TEST_F(ReplayTest, ExhaustedPoolIsBackpressureNotLoss) {
   EXPECT_EQ(next.sequence, 1u) << "nothing was dropped while the pool was empty";
 }
 
+TEST_F(ReplayTest, AtRecordedPaceAFrameWithNoFreeBufferIsLostAsInALiveDriver) {
+  FakeClock fake(0);
+  ReplayClock clock(ReplayClock::Mode::kRecordedPace, 0, fake);
+  clock.start();
+  replay::ReplayCameraOptions options;
+  options.pool_buffers = 2;
+  options.drop_when_no_buffer = true;
+  replay::ReplayCamera camera(*recording_, 0, clock, options);
+  Frame a, b, c;
+  ASSERT_EQ(camera.read(a, -1).status, ReadStatus::kOk);
+  ASSERT_EQ(camera.read(b, -1).status, ReadStatus::kOk);
+  a.buffer.release();  // the consumer kept up: frame 2 finds a buffer
+  ASSERT_EQ(camera.read(c, -1).status, ReadStatus::kOk);
+  EXPECT_EQ(c.sequence, 2u);
+  EXPECT_EQ(camera.dropped(), 0u);
+  // b and c still held when frames 3 and 4 come: both are lost, and the stream ends.
+  EXPECT_EQ(camera.read(a, -1).status, ReadStatus::kEndOfStream);
+  EXPECT_EQ(camera.dropped(), 2u);
+}
+
+TEST_F(ReplayTest, DevicesDropOnlyAtRecordedPace) {
+  for (const auto mode : {ReplayClock::Mode::kRecordedPace, ReplayClock::Mode::kAsFastAsPossible}) {
+    FakeClock fake(0);
+    replay::ReplayOptions options;
+    options.mode = mode;
+    options.camera.pool_buffers = 1;
+    replay::ReplayDevices devices(*recording_, options, fake);
+    devices.clock().start();
+    auto& camera = *devices.cameras().front();
+    Frame held, next;
+    ASSERT_EQ(camera.read(held, -1).status, ReadStatus::kOk);
+    const bool paced = mode == ReplayClock::Mode::kRecordedPace;
+    // Paced, the fake clock jumps to each frame's time; as fast as possible, the pool wait is real.
+    const auto status = camera.read(next, paced ? -1 : 2 * kNsPerMs);
+    if (paced) {
+      EXPECT_EQ(status.status, ReadStatus::kEndOfStream);
+      EXPECT_EQ(camera.dropped(), 4u);
+    } else {
+      EXPECT_EQ(status.status, ReadStatus::kTimeout) << "as fast as possible waits: backpressure";
+      EXPECT_EQ(camera.dropped(), 0u);
+    }
+  }
+}
+
 TEST_F(ReplayTest, CandumpBusReplaysOneInterface) {
   ReplayClock clock(ReplayClock::Mode::kAsFastAsPossible, 0);
   auto bus = candump::CandumpBus::from_recording(*recording_, "can0", clock);

@@ -65,10 +65,12 @@ TEST(Events, KeyframeAndStatsLines) {
   StatsEvent s;
   s.frames = 100;
   s.dropped = 3;
+  s.camera_dropped = 2;
   const nlohmann::json st = nlohmann::json::parse(to_json_line(s));
   EXPECT_EQ(st["type"], "stats");
   EXPECT_EQ(st["frames"], 100);
   EXPECT_EQ(st["dropped"], 3);
+  EXPECT_EQ(st["camera_dropped"], 2);
 }
 
 TEST(FileSink, AppendsOneLinePerEvent) {

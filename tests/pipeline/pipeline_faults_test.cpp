@@ -26,8 +26,10 @@ constexpr TimeNs kFramePeriod = 100 * kNsPerMs;
 // unplugged camera while it reconnects.
 class FlakyCamera final : public drivers::Camera {
  public:
-  FlakyCamera(int frames, int gap_from, int gap_to)
-      : frames_(frames), gap_from_(gap_from), gap_to_(gap_to), pool_(4, 64 * 64 * 3) {}
+  // `lose_every` > 0: every lose_every-th frame is lost in the driver (no buffer free), which shows
+  // only as a gap in the sequence.
+  FlakyCamera(int frames, int gap_from, int gap_to, int lose_every = 0)
+      : frames_(frames), gap_from_(gap_from), gap_to_(gap_to), lose_every_(lose_every), pool_(4, 64 * 64 * 3) {}
   std::string name() const override { return "fake:flaky"; }
   int width() const override { return 64; }
   int height() const override { return 64; }
@@ -35,7 +37,11 @@ class FlakyCamera final : public drivers::Camera {
   drivers::ReadResult read(drivers::Frame& frame, TimeNs) override {
     frame.buffer = {};
     if (next_ >= frames_) return {drivers::ReadStatus::kEndOfStream, {}};
-    const int i = next_++;
+    int i = next_++;
+    if (lose_every_ > 0 && i % lose_every_ == lose_every_ - 1) {
+      if (next_ >= frames_) return {drivers::ReadStatus::kEndOfStream, {}};
+      i = next_++;
+    }
     if (i >= gap_from_ && i < gap_to_) {
       return {drivers::ReadStatus::kError, "fake:flaky: device gone (ENODEV); reconnecting"};
     }
@@ -50,7 +56,7 @@ class FlakyCamera final : public drivers::Camera {
   }
 
  private:
-  int frames_, gap_from_, gap_to_;
+  int frames_, gap_from_, gap_to_, lose_every_;
   int next_ = 0;
   platform::BufferPool pool_;
 };
@@ -106,6 +112,20 @@ class PipelineFaults : public ::testing::Test {
   Models models_ = write_models(dir_);
   std::vector<std::string> lines_;
 };
+
+TEST_F(PipelineFaults, FramesTheCameraLostAreCountedFromSequenceGapsApartFromUnreadableOnes) {
+  // Frames 9, 19, ..., 59 lost, reads of 20-22 fail. The gap around 19 is 4 frames, 3 of them the
+  // failed reads; frame 59, lost after the last delivered one, shows in no gap.
+  FlakyCamera camera(60, 20, 23, 10);
+  SilentBus bus(7 * platform::kNsPerSecond, INT64_MAX, INT64_MAX);
+  const auto summary = run(camera, bus);
+  EXPECT_EQ(summary.camera_dropped, 5U);
+  EXPECT_EQ(summary.frame_errors, 3U);
+  EXPECT_EQ(summary.frames, 51U);
+  const auto stats = events("stats");
+  ASSERT_FALSE(stats.empty());
+  EXPECT_EQ(stats.back()["camera_dropped"], 5);
+}
 
 TEST_F(PipelineFaults, ACameraGapIsMarkedInTheEventsAndTheRunGoesOn) {
   FlakyCamera camera(60, 20, 32);  // 12 failed reads from frame 20 on

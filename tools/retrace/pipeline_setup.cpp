@@ -81,7 +81,8 @@ void print_run_summary(const pipeline::RunSummary& s, double wall_s, const Truth
     std::printf("\n");
   }
   if (by_direction.empty()) std::printf("  none\n");
-  std::printf("deadline misses: %llu, dropped: %llu, sink failures: %llu\n", u(s.deadline_misses), u(s.dropped),
+  std::printf("deadline misses: %llu, dropped: %llu, camera dropped: %llu, sink failures: %llu\n",
+              u(s.deadline_misses), u(s.dropped), u(s.camera_dropped),
               u(s.sink_failures));
   for (const auto& line : s.queue_report) std::printf("queue %s\n", line.c_str());
   std::printf("latency per keyframe:\n%s", platform::format_table(s.latency).c_str());

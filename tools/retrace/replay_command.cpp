@@ -287,6 +287,7 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
     auto report = nlohmann::json::parse(platform::to_json(summary->latency));
     report["memory"] = memory_json(*summary);
     report["repeat"] = args.repeat;
+    report["camera_dropped"] = summary->camera_dropped;  // frames lost for want of a buffer (paced)
     f << report.dump() << "\n";
     if (!f) {
       std::fprintf(stderr, "retrace bench pipeline: %s: write failed\n", json_path.c_str());

@@ -118,18 +118,25 @@ ReadResult ReplayCamera::read(Frame& frame, platform::TimeNs timeout_ns) {
   // The caller's previous frame is handed back first, so a consumer reusing one Frame needs one
   // buffer, not two.
   frame.buffer.release();
-  if (next_ >= entries_.size()) {
-    if (entries_.empty() || passes_.last(pass_)) return {ReadStatus::kEndOfStream, {}};
-    ++pass_;
-    next_ = 0;
+  platform::PooledBuffer buffer;
+  platform::TimeNs t_ns = 0;
+  for (;;) {
+    if (next_ >= entries_.size()) {
+      if (entries_.empty() || passes_.last(pass_)) return {ReadStatus::kEndOfStream, {}};
+      ++pass_;
+      next_ = 0;
+    }
+    t_ns = entries_[next_].t_ns + passes_.offset_ns(pass_);
+    if (!clock_.wait_until(t_ns, timeout_ns)) return {ReadStatus::kTimeout, {}};
+    buffer = pool_.acquire();
+    if (buffer || !options_.drop_when_no_buffer) break;
+    ++dropped_;  // its time has passed with nowhere to put it: lost, as in a live driver
+    ++next_;
   }
   const Entry& entry = entries_[next_];
-  const platform::TimeNs t_ns = entry.t_ns + passes_.offset_ns(pass_);
-  if (!clock_.wait_until(t_ns, timeout_ns)) return {ReadStatus::kTimeout, {}};
 
   // Waiting for a buffer is real waiting (for the consumer), so it uses the real clock, not the
   // replay clock's source.
-  platform::PooledBuffer buffer = pool_.acquire();
   const platform::TimeNs pool_wait_start = platform::now_ns();
   while (!buffer) {
     if (timeout_ns >= 0 && platform::now_ns() - pool_wait_start >= timeout_ns)

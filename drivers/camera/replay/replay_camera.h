@@ -32,6 +32,10 @@ struct ReplayCameraOptions {
   // When every buffer is lent out, read() polls for a returned one at this period (BufferPool has no
   // wait); the consumer holding all buffers is backpressure in as-fast-as-possible mode.
   platform::TimeNs pool_poll_ns = platform::kNsPerMs;
+  // As a live driver does: a frame whose time has come while the consumer holds every buffer is
+  // lost (a gap in Frame::sequence), not delivered late. On for recorded pace, where waiting would
+  // hide an overloaded consumer; off for as-fast-as-possible, where waiting is the backpressure.
+  bool drop_when_no_buffer = false;
 };
 
 class ReplayCamera final : public Camera {
@@ -54,6 +58,7 @@ class ReplayCamera final : public Camera {
   std::size_t frame_count() const { return entries_.size(); }
   std::size_t position() const { return next_; }
   const platform::BufferPool& pool() const { return pool_; }
+  std::uint64_t dropped() const { return dropped_; }  // frames lost for want of a buffer
 
  private:
   struct Entry {
@@ -74,6 +79,7 @@ class ReplayCamera final : public Camera {
   std::vector<Entry> entries_;
   const ReplayPasses passes_;
   std::size_t next_ = 0;
+  std::uint64_t dropped_ = 0;
   int pass_ = 0;
   std::vector<std::uint8_t> encoded_;
   std::size_t encoded_size_ = 0;
