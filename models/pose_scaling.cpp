@@ -64,7 +64,9 @@ platform::Result<platform::Pose> pose_from_outputs(const PoseScaling& scaling,
 }
 
 PoseVector pose_to_vector(const platform::Pose& pose) {
-  return {pose.t.x(), pose.t.y(), pose.t.z(), pose.q.x(), pose.q.y(), pose.q.z(), pose.q.w()};
+  const double sign = pose.q.w() + pose.q.y() >= 0 ? 1.0 : -1.0;
+  return {pose.t.x(), pose.t.y(), pose.t.z(), sign * pose.q.x(), sign * pose.q.y(), sign * pose.q.z(),
+          sign * pose.q.w()};
 }
 
 std::string to_json(const PoseScaling& s) {

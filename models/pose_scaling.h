@@ -46,6 +46,14 @@ platform::Result<platform::Pose> pose_from_outputs(const PoseScaling& scaling,
                                                    const std::array<float, 7>& outputs);
 
 // A pose as the 7 raw (unscaled) targets in kPoseComponents order, for training data.
+//
+// q and -q are the same rotation, but not the same regression target: with signs as they come
+// (from ground-truth files and quaternion products), half the opposite-direction pairs had qy = +1
+// and half qy = -1 for the same half turn, and the MSE optimum between them is no rotation at all.
+// So the sign is fixed: the quaternion is taken on the side of the quarter turn about the camera's
+// vertical axis (y, down), i.e. with qw + qy >= 0. Relative rotations of loop closures are turns
+// about the vertical near 0° (same direction) or near 180° (opposite); on this hemisphere both are
+// continuous, and the cut lies at -90°, where no loop closure is.
 PoseVector pose_to_vector(const platform::Pose& pose);
 
 // JSON text of the "pose_scaling" metadata value and its strict parser.

@@ -73,6 +73,34 @@ TEST(PoseScalingTest, OutputsBecomeAPoseWithAUnitQuaternion) {
   EXPECT_THAT(bad.message(), ::testing::HasSubstr("cannot be normalised"));
 }
 
+// A relative pose turned by `yaw_deg` about the camera's vertical (y) axis, its quaternion negated
+// when `negate` (the same rotation).
+platform::Pose turned(double yaw_deg, bool negate) {
+  platform::Pose p;
+  p.q = Eigen::Quaterniond(Eigen::AngleAxisd(yaw_deg * M_PI / 180.0, Eigen::Vector3d::UnitY()));
+  if (negate) p.q.coeffs() *= -1.0;
+  return p;
+}
+
+TEST(PoseScalingTest, TargetsAreOneQuaternionPerRotationAndContinuousAcrossTheHalfTurn) {
+  for (const double yaw : {-80.0, -30.0, 0.0, 30.0, 150.0, 179.0, 180.0, 181.0, 210.0, 260.0}) {
+    const PoseVector a = pose_to_vector(turned(yaw, false));
+    const PoseVector b = pose_to_vector(turned(yaw, true));
+    for (std::size_t i = 0; i < 7; ++i) EXPECT_DOUBLE_EQ(a[i], b[i]) << "yaw " << yaw << " component " << i;
+    EXPECT_GE(a[6] + a[4], 0.0) << yaw;
+  }
+  // Opposite-direction loop closures (about 180°) get nearby targets on both sides of the half turn,
+  // not qy = +1 on one side and -1 on the other.
+  const PoseVector before = pose_to_vector(turned(179.0, false));
+  const PoseVector after = pose_to_vector(turned(181.0, true));
+  EXPECT_NEAR(before[4], after[4], 1e-3);
+  EXPECT_NEAR(before[4], 1.0, 1e-3);
+  EXPECT_NEAR(before[6], -after[6], 1e-12);  // qw passes through 0
+  // Same-direction ones (about 0°) likewise.
+  EXPECT_NEAR(pose_to_vector(turned(-2.0, true))[6], pose_to_vector(turned(2.0, false))[6], 1e-12);
+  EXPECT_GT(pose_to_vector(turned(0.0, true))[6], 0.99);
+}
+
 TEST(PoseScalingTest, JsonRoundTripIsExactAndStrict) {
   PoseScaling s = sample_scaling();
   s.min[0] = -0.1 - 0.2;  // not representable briefly: exercises 17-digit output
