@@ -212,7 +212,8 @@ class Run {
     if (is_keyframe) {
       record_latency(latency);
       if (latency.at("total") > options_.latency_budget_ms) ++summary_.deadline_misses;
-      summary_.keyframe_refs.push_back(keyframe.ref);
+      ++summary_.keyframes_emitted;
+      if (keep_records_) summary_.keyframe_refs.push_back(keyframe.ref);
       if (options_.events.keyframes) {
         KeyframeEvent event;
         event.keyframe = keyframe.ref;
@@ -228,12 +229,13 @@ class Run {
         if (auto status = map_->add_loop_closure(closure); !status) map_failure(status.message());
       }
       write(to_json_line(closure));
-      summary_.closures.push_back(closure);
+      ++(closure.accepted ? summary_.closures_accepted : summary_.closures_rejected);
+      if (keep_records_) summary_.closures.push_back(closure);
     }
     if (is_keyframe) {
       maybe_stats(keyframe.ref.t_ns);
       progress_.keyframes_done.fetch_add(1);
-      const std::uint64_t emitted = summary_.keyframe_refs.size();
+      const std::uint64_t emitted = summary_.keyframes_emitted;
       if (emitted % kMemorySampleKeyframes == 0) memory_.sample(emitted);
     }
   }
@@ -251,7 +253,7 @@ class Run {
       summary_.sink_failures += sink->failures();
     }
     summary_.latency = profile_.report();
-    memory_.sample(summary_.keyframe_refs.size());
+    memory_.sample(summary_.keyframes_emitted);
     summary_.memory = memory_.report();
     summary_.database_bytes_per_keyframe = match_.bytes_per_keyframe();
   }
@@ -277,6 +279,7 @@ class Run {
     if (trace_ != nullptr) trace_->name_thread(name);
   }
   void set_dropped_source(std::function<std::uint64_t()> dropped) { dropped_now_ = std::move(dropped); }
+  void keep_records(bool keep) { keep_records_ = keep; }
 
  private:
   void span(std::string_view name, TimeNs start, TimeNs end, std::uint64_t keyframe) {
@@ -314,7 +317,8 @@ class Run {
     stats.dropped = dropped_now_ ? dropped_now_() : summary_.dropped;
     stats.camera_dropped = camera_dropped_.load();
     stats.deadline_misses = summary_.deadline_misses;
-    for (const auto& c : summary_.closures) (c.accepted ? stats.loop_closures_accepted : stats.loop_closures_rejected)++;
+    stats.loop_closures_accepted = summary_.closures_accepted;
+    stats.loop_closures_rejected = summary_.closures_rejected;
     return stats;
   }
 
@@ -348,6 +352,7 @@ class Run {
   std::function<std::uint64_t()> dropped_now_;
   ProgressCounters& progress_;
   // Capture thread only: the current camera gap.
+  bool keep_records_ = true;
   bool in_gap_ = false;
   std::uint64_t gap_errors_ = 0;
   std::optional<std::uint64_t> last_sequence_;
@@ -466,6 +471,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
           pose_file != nullptr ? &pose_file->metadata().preprocessing : nullptr,
           pose_file != nullptr ? pose_file->metadata().pose_scaling : std::nullopt, impl_->sinks, session,
           trace.get(), progress_);
+  run.keep_records(inputs.keep_records);
   run.summary().preloaded_keyframes = earlier.size();
   run.match_stage().preload(earlier, std::move(earlier_branches));
   if (map) run.attach_map(*map);

@@ -39,6 +39,10 @@ struct RunInputs {
   bool as_fast_as_possible = false;                             // replay --fast: backpressure
   std::string name;                                             // session name for the map
   std::string trace_file;                                       // Chrome trace-event JSON ("" = none)
+  // Keep every keyframe reference and loop closure in RunSummary (a replay's report checks each
+  // against ground truth). A live run of unbounded length keeps only the counts: about 1.3 KB a
+  // keyframe on the stress run, the only memory besides the database that grew with the run.
+  bool keep_records = true;
 };
 
 enum class RunMode { kThreaded, kStepped };
@@ -62,8 +66,11 @@ struct RunSummary {
   std::uint64_t map_failures = 0;         // keyframes or closures the map could not store
   std::uint64_t preloaded_keyframes = 0;  // from earlier sessions in the map
   double distance_m = 0;
-  std::vector<KeyframeRef> keyframe_refs;       // every encoded keyframe, in order
-  std::vector<LoopClosureEvent> closures;       // every settled candidate, in order
+  std::vector<KeyframeRef> keyframe_refs;       // every encoded keyframe, in order (RunInputs::keep_records)
+  std::vector<LoopClosureEvent> closures;       // every settled candidate, in order (RunInputs::keep_records)
+  std::uint64_t keyframes_emitted = 0;          // counted whether or not records are kept
+  std::uint64_t closures_accepted = 0;
+  std::uint64_t closures_rejected = 0;
   platform::LatencyReport latency;              // per stage and capture_to_event, queues
   // Resident memory sampled at the start, every kMemorySampleKeyframes keyframes and at the end
   // (count: keyframes emitted), and what the keyframe database needs per keyframe, so a run's

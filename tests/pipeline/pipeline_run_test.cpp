@@ -105,7 +105,7 @@ struct RunOutput {
   std::vector<std::string> lines;
 };
 
-RunOutput run_on(const std::string& recording_dir, PipelineOptions options, RunMode mode) {
+RunOutput run_on(const std::string& recording_dir, PipelineOptions options, RunMode mode, bool keep_records = true) {
   RunOutput out;
   auto recording = drivers::recording::Recording::open(recording_dir);
   EXPECT_TRUE(recording) << recording.message();
@@ -122,6 +122,7 @@ RunOutput run_on(const std::string& recording_dir, PipelineOptions options, RunM
   for (auto& bus : devices.buses()) inputs.buses.emplace_back(bus.interface, bus.bus.get());
   inputs.signals = recording->info().can_signals;
   inputs.as_fast_as_possible = true;
+  inputs.keep_records = keep_records;
   auto summary = (*pipeline)->run(inputs, mode);
   EXPECT_TRUE(summary) << summary.message();
   if (summary) out.summary = std::move(*summary);
@@ -206,6 +207,35 @@ TEST_F(PipelineRun, SteppedRunSelectsKeyframesByDistanceAndEmitsValidEvents) {
   EXPECT_EQ(closure_events, s.closures.size());
   EXPECT_GT(closure_events, 0U) << "tau = 0: every keyframe past min_database has a candidate";
   EXPECT_GE(stats_events, 1U);
+}
+
+TEST_F(PipelineRun, ALiveRunKeepsCountsNotRecordsAndEmitsTheSameEvents) {
+  const auto options = small_options(models);
+  auto kept = run_on(testing::forest_small_dir(), options, RunMode::kStepped);
+  auto counted = run_on(testing::forest_small_dir(), options, RunMode::kStepped, /*keep_records=*/false);
+  ASSERT_FALSE(kept.summary.closures.empty());
+  EXPECT_TRUE(counted.summary.closures.empty());
+  EXPECT_TRUE(counted.summary.keyframe_refs.empty());
+  EXPECT_EQ(counted.summary.keyframes_emitted, kept.summary.keyframe_refs.size());
+  std::uint64_t accepted = 0;
+  for (const auto& c : kept.summary.closures) accepted += c.accepted ? 1 : 0;
+  EXPECT_EQ(counted.summary.closures_accepted, accepted);
+  EXPECT_EQ(counted.summary.closures_rejected, kept.summary.closures.size() - accepted);
+  EXPECT_EQ(kept.summary.closures_accepted, accepted);
+  EXPECT_EQ(without_latency(counted.lines), without_latency(kept.lines));
+  // The last stats event counts every closure either way. Deadline misses depend on how busy the
+  // machine was (wall-clock latency), so they are left out of the comparison.
+  auto last_stats = [](const std::vector<std::string>& lines) {
+    nlohmann::json last;
+    for (const auto& line : lines) {
+      auto j = nlohmann::json::parse(line);
+      if (j["type"] == "stats") last = j;
+    }
+    last.erase("deadline_misses");
+    return last;
+  };
+  EXPECT_EQ(last_stats(counted.lines)["loop_closures_accepted"], accepted);
+  EXPECT_EQ(last_stats(counted.lines), last_stats(kept.lines));
 }
 
 TEST_F(PipelineRun, ThreadedFastReplayGivesTheSameEventsAsSteppedAndAsItself) {

@@ -80,7 +80,13 @@ void print_run_summary(const pipeline::RunSummary& s, double wall_s, const Truth
     }
     std::printf("\n");
   }
-  if (by_direction.empty()) std::printf("  none\n");
+  if (by_direction.empty() && s.closures_accepted + s.closures_rejected > 0) {
+    // A live run keeps counts only (RunInputs::keep_records); the events have each closure.
+    std::printf("  accepted %llu, rejected %llu (per direction: see the loop_closure events)\n",
+                u(s.closures_accepted), u(s.closures_rejected));
+  } else if (by_direction.empty()) {
+    std::printf("  none\n");
+  }
   std::printf("deadline misses: %llu, dropped: %llu, camera dropped: %llu, sink failures: %llu\n",
               u(s.deadline_misses), u(s.dropped), u(s.camera_dropped),
               u(s.sink_failures));

@@ -240,7 +240,7 @@ nlohmann::json memory_json(const pipeline::RunSummary& summary) {
           {"rss_start_bytes", m.start_bytes},
           {"rss_peak_bytes", m.peak_bytes},
           {"rss_end_bytes", m.end_bytes},
-          {"keyframes", summary.keyframe_refs.size()},
+          {"keyframes", summary.keyframes_emitted},
           {"growth_bytes_per_keyframe", m.growth_bytes_per_count},
           {"database_bytes_per_keyframe", summary.database_bytes_per_keyframe}};
 }
@@ -257,7 +257,7 @@ void print_memory(const pipeline::RunSummary& summary) {
       "(least squares over %zu keyframes), keyframe database %zu B per keyframe\n",
       static_cast<unsigned long long>(m.samples), mib(static_cast<double>(m.start_bytes)),
       mib(static_cast<double>(m.peak_bytes)), mib(static_cast<double>(m.end_bytes)), m.growth_bytes_per_count,
-      summary.keyframe_refs.size(), summary.database_bytes_per_keyframe);
+      summary.keyframes_emitted, summary.database_bytes_per_keyframe);
 }
 
 int run_bench_pipeline(ReplayArgs args, const std::string& out) {

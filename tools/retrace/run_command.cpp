@@ -119,6 +119,7 @@ int run_live(const RunArgs& args) {
   for (auto& bus : (*devices)->buses()) inputs.buses.emplace_back(bus.interface, bus.bus.get());
   inputs.name = options->session_name;
   inputs.trace_file = args.pipeline.trace;
+  inputs.keep_records = false;  // a shift is unbounded: the summary keeps counts, the events keep the rest
   {
     std::lock_guard lock(running_mutex);
     if (stop_early.load()) return 0;
