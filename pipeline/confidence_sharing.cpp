@@ -157,7 +157,6 @@ std::vector<Decision> ConfidenceSharing::judge(const Candidate& candidate) {
     return out;
   }
 
-  // Confirms every tentative candidate that agrees with an accepted one (they are older queries).
   // Confirms the tentative candidates that agree with an accepted one (they are older queries).
   // Only a pair whose matches moved apart says the two are one pass: a follower matched to the same
   // keyframe as a tentative one (a keyframe many queries resemble) confirms nothing. Those confirmed
