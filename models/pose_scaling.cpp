@@ -117,4 +117,15 @@ platform::Result<PoseScaling> pose_scaling_from_json(std::string_view text) {
   return s;
 }
 
+platform::Pose opposite_view_pose(const platform::Pose& regressed_T_query_positive,
+                                  const Eigen::Vector3d& up_cam) {
+  platform::Pose pose = regressed_T_query_positive;
+  pose.q = Eigen::Quaterniond(Eigen::AngleAxisd(M_PI, up_cam.normalized()));
+  return pose;
+}
+
+Eigen::Vector3d up_in_camera(const platform::Pose& T_vehicle_cam) {
+  return T_vehicle_cam.q.conjugate() * Eigen::Vector3d::UnitZ();
+}
+
 }  // namespace retrace::models

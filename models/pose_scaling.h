@@ -45,6 +45,18 @@ PoseVector unscale_pose(const PoseScaling& scaling, const PoseVector& scaled);
 platform::Result<platform::Pose> pose_from_outputs(const PoseScaling& scaling,
                                                    const std::array<float, 7>& outputs);
 
+// The relative pose of an opposite-view pair (T_query_positive, camera frames): the regressor's
+// translation with the rotation of the opposite-view hypothesis, a half turn about the vehicle's
+// vertical axis, `up_cam` in camera coordinates (R_vehicle_cam⁻¹ · z_vehicle: for a camera pitched
+// down by p it is tilted p from -y, and a half turn about -y instead would be 2p wrong). The
+// shipped regressor has not learnt that turn (it predicts about the mean rotation of its training
+// pairs, docs/results.md), while two passes along one road face each other to within the road's
+// bend. The pipeline and `retrace eval pose` both use this.
+platform::Pose opposite_view_pose(const platform::Pose& regressed_T_query_positive,
+                                  const Eigen::Vector3d& up_cam);
+// The vehicle's up axis in the coordinates of a camera mounted at T_vehicle_cam.
+Eigen::Vector3d up_in_camera(const platform::Pose& T_vehicle_cam);
+
 // A pose as the 7 raw (unscaled) targets in kPoseComponents order, for training data.
 //
 // q and -q are the same rotation, but not the same regression target: with signs as they come

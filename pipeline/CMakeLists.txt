@@ -9,6 +9,7 @@ add_library(retrace_pipeline
   pipeline.cpp
   pipeline_config.cpp
   stages.cpp
+  verification.cpp
 )
 target_link_libraries(retrace_pipeline PUBLIC retrace_platform retrace_models retrace_drivers
-  PRIVATE nlohmann_json::nlohmann_json SQLite::SQLite3 opencv_imgproc opencv_imgcodecs)
+  PRIVATE nlohmann_json::nlohmann_json SQLite::SQLite3 opencv_imgproc opencv_imgcodecs opencv_features2d opencv_calib3d)

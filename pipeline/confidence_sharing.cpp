@@ -148,6 +148,21 @@ std::vector<Decision> ConfidenceSharing::finish() {
   return out;
 }
 
+std::vector<Decision> ConfidenceSharing::verified(const Candidate& candidate, std::string reason) {
+  std::vector<Decision> out;
+  expire_before(candidate.query_s, out);
+  out.push_back({candidate, Verdict::kAccepted, Direction::kSame, std::move(reason)});
+  remember(candidate, Direction::kSame);
+  return out;
+}
+
+void ConfidenceSharing::revoke(const Candidate& candidate) {
+  std::erase_if(localised_, [&](const Localised& l) {
+    return l.candidate.query == candidate.query && l.candidate.match == candidate.match &&
+           l.candidate.match_session == candidate.match_session;
+  });
+}
+
 std::vector<Decision> ConfidenceSharing::judge(const Candidate& candidate) {
   std::vector<Decision> out;
   expire_before(candidate.query_s, out);

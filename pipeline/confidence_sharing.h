@@ -89,6 +89,15 @@ class ConfidenceSharing {
   // Settles what is still tentative at the end of a run (all expire).
   std::vector<Decision> finish();
 
+  // A candidate that geometric verification proved (verification.h): accepted as a same-direction
+  // localisation without asking the neighbours, and remembered as a neighbour for later ones.
+  // Returns the tentative candidates that expire by it, then its own decision.
+  std::vector<Decision> verified(const Candidate& candidate, std::string reason);
+
+  // Forgets an acceptance that a later check (verification, the sequence check) overruled, so it
+  // vouches for no later candidate.
+  void revoke(const Candidate& candidate);
+
   const ConfidenceOptions& options() const { return options_; }
 
  private:

@@ -80,6 +80,15 @@ std::string to_json_line(const LoopClosureEvent& e) {
   } else {
     j["relative_pose"] = nullptr;
   }
+  j["pose_source"] = e.pose_source.empty() ? "none" : e.pose_source;
+  // One camera per rig today: the views face the way the passes drove.
+  j["view_direction"] = std::string(to_string(e.direction));
+  const auto& v = e.verification;
+  j["verification"] = {{"method", v.method},
+                       {"matches", v.matches},
+                       {"inliers", v.inliers},
+                       {"sequence_m", v.sequence_m},
+                       {"sequence_matches", v.sequence_matches}};
   j["latency_ms"] = e.latency_ms;
   return j.dump();
 }

@@ -25,6 +25,15 @@ struct KeyframeRef {
   std::uint32_t session = 0;
 };
 
+// How a candidate was checked beyond its score (docs/verification.md).
+struct ClosureVerification {
+  std::string method = "none";  // "pnp" (same-view geometry), "sequence" (opposite views), "none"
+  int matches = 0;              // pnp: descriptor matches to the keyframe's 3-D points
+  int inliers = 0;              // pnp: RANSAC inliers after refinement
+  double sequence_m = 0;        // sequence: query travel of the receding run of matches
+  int sequence_matches = 0;     // sequence: candidates in that run
+};
+
 struct LoopClosureEvent {
   KeyframeRef query;
   KeyframeRef match;
@@ -33,6 +42,8 @@ struct LoopClosureEvent {
   bool accepted = false;
   std::string reason;
   std::optional<platform::Pose> relative_pose;  // T_match_query, present for accepted matches
+  std::string pose_source;                      // "pnp", "regressor", or "" (none)
+  ClosureVerification verification;
   std::map<std::string, double> latency_ms;     // per stage, plus "total"
 };
 

@@ -60,6 +60,12 @@ CREATE TABLE loop_closures (
 );
 CREATE INDEX loop_closures_by_query ON loop_closures (query_session);
 )sql",
+    // 1 -> 2: what geometric verification needs of a keyframe (docs/verification.md), so a later
+    // session can verify against it; where a closure's pose came from. Empty for older rows.
+    R"sql(
+ALTER TABLE keyframes ADD COLUMN geometry BLOB NOT NULL DEFAULT x'';
+ALTER TABLE loop_closures ADD COLUMN pose_source TEXT NOT NULL DEFAULT '';
+)sql",
 };
 constexpr int kMigrationCount = static_cast<int>(std::size(kMigrations));
 static_assert(kMigrationCount == MapStore::kSchemaVersion, "one migration per schema version");
@@ -255,13 +261,15 @@ Result<MapStore> MapStore::open(const std::string& path) {
        "INSERT INTO sessions (started_unix_ns, name, config_hash, notes) VALUES (?1, ?2, ?3, ?4)",
        "preparing the session insert"},
       {&state->insert_keyframe,
-       "INSERT INTO keyframes (session, keyframe, t_ns, s_m, descriptor, scale, branch, thumbnail) "
-       "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+       "INSERT INTO keyframes (session, keyframe, t_ns, s_m, descriptor, scale, branch, thumbnail, geometry) "
+       "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
        "preparing the keyframe insert"},
       {&state->insert_loop_closure,
        "INSERT INTO loop_closures (query_session, query_keyframe, query_t_ns, query_s_m, match_session, "
-       "match_keyframe, match_t_ns, match_s_m, score, direction, accepted, reason, tx, ty, tz, qw, qx, qy, qz) "
-       "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19)",
+       "match_keyframe, match_t_ns, match_s_m, score, direction, accepted, reason, tx, ty, tz, qw, qx, qy, "
+       "qz, "
+       "pose_source) "
+       "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19, ?20)",
        "preparing the loop-closure insert"},
       {&state->begin, "BEGIN IMMEDIATE", "preparing BEGIN"},
       {&state->commit, "COMMIT", "preparing COMMIT"},
@@ -303,11 +311,11 @@ Status MapStore::add_keyframe(const KeyframeRecord& record) {
   const KeyframeInfo& info = record.info;
   // OR of the codes: every bind returns SQLITE_OK (0) or an error code, and which one failed is in
   // sqlite3_errmsg.
-  const int rc = sqlite3_bind_int64(s, 1, info.session) |
-                 sqlite3_bind_int64(s, 2, static_cast<sqlite3_int64>(info.id)) | sqlite3_bind_int64(s, 3, info.t_ns) |
-                 sqlite3_bind_double(s, 4, info.s_m) | bind_blob(s, 5, record.codes) |
-                 sqlite3_bind_double(s, 6, record.scale) | bind_blob(s, 7, record.branch) |
-                 bind_blob(s, 8, record.thumbnail);
+  const int rc =
+      sqlite3_bind_int64(s, 1, info.session) | sqlite3_bind_int64(s, 2, static_cast<sqlite3_int64>(info.id)) |
+      sqlite3_bind_int64(s, 3, info.t_ns) | sqlite3_bind_double(s, 4, info.s_m) |
+      bind_blob(s, 5, record.codes) | sqlite3_bind_double(s, 6, record.scale) |
+      bind_blob(s, 7, record.branch) | bind_blob(s, 8, record.thumbnail) | bind_blob(s, 9, record.geometry);
   if (auto b = bind_ok(*state_, rc, fmt::format("binding keyframe {} of session {}", info.id, info.session)); !b) {
     sqlite3_clear_bindings(s);
     return b;
@@ -320,16 +328,18 @@ Status MapStore::add_keyframe(const KeyframeRecord& record) {
 Status MapStore::add_loop_closure(const LoopClosureEvent& e) {
   sqlite3_stmt* s = state_->insert_loop_closure.get();
   const std::string_view direction = to_string(e.direction);
-  int rc = sqlite3_bind_int64(s, 1, e.query.session) |
-           sqlite3_bind_int64(s, 2, static_cast<sqlite3_int64>(e.query.keyframe)) |
-           sqlite3_bind_int64(s, 3, e.query.t_ns) | sqlite3_bind_double(s, 4, e.query.s_m) |
-           sqlite3_bind_int64(s, 5, e.match.session) |
-           sqlite3_bind_int64(s, 6, static_cast<sqlite3_int64>(e.match.keyframe)) |
-           sqlite3_bind_int64(s, 7, e.match.t_ns) | sqlite3_bind_double(s, 8, e.match.s_m) |
-           sqlite3_bind_double(s, 9, e.score) |
-           sqlite3_bind_text(s, 10, direction.data(), static_cast<int>(direction.size()), SQLITE_STATIC) |
-           sqlite3_bind_int(s, 11, e.accepted ? 1 : 0) |
-           sqlite3_bind_text(s, 12, e.reason.data(), static_cast<int>(e.reason.size()), SQLITE_STATIC);
+  int rc =
+      sqlite3_bind_int64(s, 1, e.query.session) |
+      sqlite3_bind_int64(s, 2, static_cast<sqlite3_int64>(e.query.keyframe)) |
+      sqlite3_bind_int64(s, 3, e.query.t_ns) | sqlite3_bind_double(s, 4, e.query.s_m) |
+      sqlite3_bind_int64(s, 5, e.match.session) |
+      sqlite3_bind_int64(s, 6, static_cast<sqlite3_int64>(e.match.keyframe)) |
+      sqlite3_bind_int64(s, 7, e.match.t_ns) | sqlite3_bind_double(s, 8, e.match.s_m) |
+      sqlite3_bind_double(s, 9, e.score) |
+      sqlite3_bind_text(s, 10, direction.data(), static_cast<int>(direction.size()), SQLITE_STATIC) |
+      sqlite3_bind_int(s, 11, e.accepted ? 1 : 0) |
+      sqlite3_bind_text(s, 12, e.reason.data(), static_cast<int>(e.reason.size()), SQLITE_STATIC) |
+      sqlite3_bind_text(s, 20, e.pose_source.data(), static_cast<int>(e.pose_source.size()), SQLITE_STATIC);
   if (e.relative_pose) {
     const platform::Pose& p = *e.relative_pose;
     const double values[] = {p.t.x(), p.t.y(), p.t.z(), p.q.w(), p.q.x(), p.q.y(), p.q.z()};
@@ -371,9 +381,10 @@ Status MapBatch::commit() {
 }
 
 Result<MapLoadSummary> MapStore::load_keyframes(KeyframeDatabase& database, const MapLoadFilter& filter,
-                                                std::vector<std::vector<float>>* branches) {
+                                                std::vector<std::vector<float>>* branches,
+                                                std::vector<KeyframeGeometry>* geometries) {
   auto statement = state_->prepare(
-      "SELECT session, keyframe, t_ns, s_m, descriptor, scale, branch FROM keyframes "
+      "SELECT session, keyframe, t_ns, s_m, descriptor, scale, branch, geometry FROM keyframes "
       "WHERE ?1 = 0 OR session < ?1 ORDER BY session, keyframe",
       "preparing the keyframe load");
   if (!statement) return statement.error();
@@ -397,6 +408,15 @@ Result<MapLoadSummary> MapStore::load_keyframes(KeyframeDatabase& database, cons
     database.add_quantised(info, std::span<const std::int8_t>(codes, length),
                            static_cast<float>(sqlite3_column_double(s, 5)));
     if (branches != nullptr) branches->push_back(column_blob<float>(s, 6));
+    if (geometries != nullptr) {
+      const auto bytes = column_blob<std::uint8_t>(s, 7);
+      auto geometry = parse_geometry(bytes);
+      if (!geometry) {
+        return make_error("{}: keyframe {} of session {}: {}", state_->path, info.id, info.session,
+                          geometry.message());
+      }
+      geometries->push_back(std::move(*geometry));
+    }
     ++summary.keyframes_per_session[info.session];
     ++summary.total;
   }
@@ -426,7 +446,9 @@ Result<std::vector<SessionInfo>> MapStore::sessions() {
 
 Result<std::optional<StoredKeyframe>> MapStore::read_keyframe(std::uint32_t session, std::uint64_t id) {
   auto statement = state_->prepare(
-      "SELECT t_ns, s_m, descriptor, scale, branch, thumbnail FROM keyframes WHERE session = ?1 AND keyframe = ?2",
+      "SELECT t_ns, s_m, descriptor, scale, branch, thumbnail, geometry FROM keyframes WHERE session = ?1 "
+      "AND "
+      "keyframe = ?2",
       "preparing the keyframe read");
   if (!statement) return statement.error();
   sqlite3_stmt* s = statement->get();
@@ -441,13 +463,16 @@ Result<std::optional<StoredKeyframe>> MapStore::read_keyframe(std::uint32_t sess
   k.scale = static_cast<float>(sqlite3_column_double(s, 3));
   k.branch = column_blob<float>(s, 4);
   k.thumbnail = column_blob<std::uint8_t>(s, 5);
+  k.geometry = column_blob<std::uint8_t>(s, 6);
   return std::optional<StoredKeyframe>(std::move(k));
 }
 
 Result<std::vector<LoopClosureEvent>> MapStore::loop_closures(std::uint32_t session) {
   auto statement = state_->prepare(
-      "SELECT query_session, query_keyframe, query_t_ns, query_s_m, match_session, match_keyframe, match_t_ns, "
-      "match_s_m, score, direction, accepted, reason, tx, ty, tz, qw, qx, qy, qz FROM loop_closures "
+      "SELECT query_session, query_keyframe, query_t_ns, query_s_m, match_session, match_keyframe, "
+      "match_t_ns, "
+      "match_s_m, score, direction, accepted, reason, tx, ty, tz, qw, qx, qy, qz, pose_source FROM "
+      "loop_closures "
       "WHERE query_session = ?1 ORDER BY id",
       "preparing the loop-closure read");
   if (!statement) return statement.error();
@@ -474,6 +499,7 @@ Result<std::vector<LoopClosureEvent>> MapStore::loop_closures(std::uint32_t sess
                                sqlite3_column_double(s, 17), sqlite3_column_double(s, 18));
       e.relative_pose = p;
     }
+    e.pose_source = column_text(s, 19);
     events.push_back(std::move(e));
   }
   if (rc != SQLITE_DONE) return state_->error("reading loop closures");

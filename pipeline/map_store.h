@@ -31,6 +31,7 @@
 
 #include "pipeline/events.h"
 #include "pipeline/keyframe_database.h"
+#include "pipeline/verification.h"
 #include "platform/clock.h"
 #include "platform/result.h"
 
@@ -43,6 +44,7 @@ struct KeyframeRecord {
   float scale = 0;                         // quantisation scale of the codes
   std::span<const float> branch;           // regressor branch vector (may be empty)
   std::span<const std::uint8_t> thumbnail; // JPEG bytes (may be empty)
+  std::span<const std::uint8_t> geometry;  // serialise(KeyframeGeometry) (may be empty)
 };
 
 // One keyframe as read back from the file.
@@ -52,9 +54,10 @@ struct StoredKeyframe {
   float scale = 0;
   std::vector<float> branch;
   std::vector<std::uint8_t> thumbnail;
+  std::vector<std::uint8_t> geometry;  // serialised KeyframeGeometry (may be empty)
 
   // A record borrowing this keyframe's data, e.g. to copy it into another map.
-  KeyframeRecord record() const { return {info, codes, scale, branch, thumbnail}; }
+  KeyframeRecord record() const { return {info, codes, scale, branch, thumbnail, geometry}; }
 };
 
 struct SessionInfo {
@@ -99,7 +102,7 @@ class MapBatch {
 
 class MapStore {
  public:
-  static constexpr int kSchemaVersion = 1;
+  static constexpr int kSchemaVersion = 2;
   // PRAGMA application_id of a Retrace map ("RTRC"): tells our file from any other SQLite file.
   static constexpr std::int32_t kApplicationId = 0x52545243;
 
@@ -133,7 +136,8 @@ class MapStore {
   // branch vectors to `branches` when given (one per keyframe, same order). Fails, naming the
   // keyframe, if a descriptor's length differs from database.dimension().
   platform::Result<MapLoadSummary> load_keyframes(KeyframeDatabase& database, const MapLoadFilter& filter,
-                                                  std::vector<std::vector<float>>* branches = nullptr);
+                                                  std::vector<std::vector<float>>* branches = nullptr,
+                                                  std::vector<KeyframeGeometry>* geometries = nullptr);
 
   platform::Result<std::vector<SessionInfo>> sessions();
   platform::Result<std::optional<StoredKeyframe>> read_keyframe(std::uint32_t session, std::uint64_t id);

@@ -6,10 +6,10 @@
 #include <thread>
 
 #include <fmt/format.h>
-
 #include <opencv2/core.hpp>
 
 #include "models/engine.h"
+#include "models/pose_scaling.h"
 #include "models/preprocess.h"
 #include "pipeline/keyframe_selector.h"
 #include "pipeline/map_store.h"
@@ -89,18 +89,60 @@ namespace {
 
 enum class FrameRead { kFrame, kNone, kEnd };
 
+// The keyframe camera's stereo partner, read alongside it on the capture thread: it keeps the
+// partner's latest frame and copies the one taken at a keyframe's time (the copy frees the pool
+// buffer for the driver; only keyframes pay for it).
+class StereoPartner {
+ public:
+  StereoPartner() = default;
+  StereoPartner(drivers::Camera* camera, TimeNs max_skew_ns, TimeNs wait_ns)
+      : camera_(camera), max_skew_ns_(max_skew_ns), wait_ns_(wait_ns) {}
+
+  // Reads partner frames until one is at least as recent as `t_ns` less the skew. A partner that
+  // times out, fails a read or ends gives no depth to the keyframes meanwhile; it never stalls
+  // the keyframe camera for longer than one wait.
+  void advance_to(TimeNs t_ns) {
+    if (camera_ == nullptr || ended_) return;
+    while (!held_ || held_t_ns_ < t_ns - max_skew_ns_) {
+      drivers::Frame frame;
+      const auto r = camera_->read(frame, wait_ns_);
+      if (r.status == ReadStatus::kEndOfStream) {
+        ended_ = true;
+        return;
+      }
+      if (r.status != ReadStatus::kOk) return;
+      held_t_ns_ = frame.t_sensor_ns;
+      held_ = std::move(frame);
+    }
+  }
+  cv::Mat copy_at(TimeNs t_ns) {
+    if (!held_ || std::abs(held_t_ns_ - t_ns) > max_skew_ns_) return {};
+    return held_->image().clone();
+  }
+
+ private:
+  drivers::Camera* camera_ = nullptr;
+  TimeNs max_skew_ns_ = 0;
+  TimeNs wait_ns_ = 0;
+  bool ended_ = false;
+  std::optional<drivers::Frame> held_;
+  TimeNs held_t_ns_ = 0;
+};
+
 // Everything one run owns: the stages, the counters, and the sink side (events, stats, latency).
 class Run {
  public:
   Run(const PipelineOptions& options, models::InferenceEngine& place, const models::Preprocessing& place_pre,
       models::InferenceEngine* pose, const models::Preprocessing* pose_pre,
       std::optional<models::PoseScaling> scaling, std::vector<std::unique_ptr<EventSink>>& sinks,
-      std::uint32_t session, platform::TraceWriter* trace, ProgressCounters& progress)
+      std::uint32_t session, platform::TraceWriter* trace, ProgressCounters& progress,
+      const std::optional<StereoGeometry>& rig, const Eigen::Vector3d& up_cam)
       : options_(options),
         selector_(options.keyframes),
-        encode_(place, place_pre, pose, pose_pre),
-        match_(options.match, options.confidence, static_cast<int>(place.network().output_size()), session),
-        regress_(pose, std::move(scaling)),
+        encode_(place, place_pre, pose, pose_pre, rig ? &*rig : nullptr, options.verification),
+        match_(options.match, options.confidence, static_cast<int>(place.network().output_size()), session,
+               options.verification, rig ? &rig->left : nullptr),
+        regress_(pose, std::move(scaling), up_cam),
         sinks_(sinks),
         log_(platform::logger("pipeline")),
         profile_(static_cast<TimeNs>(options.latency_budget_ms * static_cast<double>(platform::kNsPerMs))),
@@ -111,7 +153,8 @@ class Run {
 
   // Capture side: a frame becomes a KeyframeJob when odometry says it is due. Owned by the capture
   // thread (threaded) or the caller (stepped).
-  std::optional<KeyframeJob> select(drivers::Frame frame, OdometrySource& odometry, TimeNs wait_ns) {
+  std::optional<KeyframeJob> select(drivers::Frame frame, OdometrySource& odometry, TimeNs wait_ns,
+                                    StereoPartner& partner) {
     frames_.fetch_add(1);
     progress_.frames.fetch_add(1);
     auto s = odometry.distance_at(frame.t_sensor_ns, wait_ns);
@@ -131,6 +174,7 @@ class Run {
     job.stamps.capture = frame.t_capture_ns;
     job.stamps.selected = platform::now_ns();
     span("select", job.stamps.capture, job.stamps.selected, job.ref.keyframe);
+    job.partner = partner.copy_at(frame.t_sensor_ns);
     job.frame = std::move(frame);
     keyframes_.fetch_add(1);
     progress_.keyframes_selected.fetch_add(1);
@@ -265,12 +309,18 @@ class Run {
   // itself is single-threaded, hence the mutex.
   void attach_map(MapStore& map) {
     map_ = &map;
-    match_.on_keyframe_added([this](const EncodedKeyframe& kf, std::span<const std::int8_t> codes, float scale) {
-      KeyframeRecord record{{kf.ref.keyframe, kf.ref.session, kf.ref.s_m, kf.ref.t_ns}, codes, scale, kf.branch,
-                            kf.thumbnail_jpeg};
-      std::lock_guard lock(map_mutex_);
-      if (auto status = map_->add_keyframe(record); !status) map_failure(status.message());
-    });
+    match_.on_keyframe_added(
+        [this](const EncodedKeyframe& kf, std::span<const std::int8_t> codes, float scale) {
+          const std::vector<std::uint8_t> geometry = serialise(kf.geometry);
+          KeyframeRecord record{{kf.ref.keyframe, kf.ref.session, kf.ref.s_m, kf.ref.t_ns},
+                                codes,
+                                scale,
+                                kf.branch,
+                                kf.thumbnail_jpeg,
+                                geometry};
+          std::lock_guard lock(map_mutex_);
+          if (auto status = map_->add_keyframe(record); !status) map_failure(status.message());
+        });
   }
 
   RunSummary& summary() { return summary_; }
@@ -380,6 +430,41 @@ Progress Pipeline::progress() const {
           progress_.keyframes_done.load() + progress_.keyframes_dropped.load(), progress_.device_gaps.load()};
 }
 
+std::string use_recording_rig(const drivers::recording::RecordingInfo& info, int camera, RunInputs& inputs) {
+  if (camera < 0 || camera >= static_cast<int>(info.cameras.size())) return "no such camera";
+  const auto& left = info.cameras[static_cast<std::size_t>(camera)];
+  inputs.camera_model = PinholeCamera{left.fx, left.fy, left.cx, left.cy, left.distortion};
+  inputs.up_cam = models::up_in_camera(left.T_vehicle_cam);
+  inputs.stereo_partner = -1;
+  for (const auto& pair : info.stereo) {
+    if (pair.left != left.name) continue;
+    int right_index = -1;
+    for (std::size_t i = 0; i < info.cameras.size(); ++i) {
+      if (info.cameras[i].name == pair.right) right_index = static_cast<int>(i);
+    }
+    if (right_index < 0) return fmt::format("stereo partner '{}' is not a camera", pair.right);
+    const auto& right = info.cameras[static_cast<std::size_t>(right_index)];
+    const auto T_left_right = left.T_vehicle_cam.inverse() * right.T_vehicle_cam;
+    const bool same_intrinsics = left.width == right.width && left.height == right.height &&
+                                 left.fx == right.fx && left.fy == right.fy && left.cx == right.cx &&
+                                 left.cy == right.cy;
+    const bool undistorted = std::ranges::all_of(left.distortion, [](double k) { return k == 0; }) &&
+                             std::ranges::all_of(right.distortion, [](double k) { return k == 0; });
+    const bool along_x = platform::rotation_angle(T_left_right.q, Eigen::Quaterniond::Identity()) < 1e-3 &&
+                         std::abs(T_left_right.t.y()) < 1e-3 && std::abs(T_left_right.t.z()) < 1e-3 &&
+                         T_left_right.t.x() > 0;
+    if (!same_intrinsics || !undistorted || !along_x) {
+      return fmt::format(
+          "stereo pair {}/{} is not rectified (same intrinsics, no distortion, partner along +x)", pair.left,
+          pair.right);
+    }
+    inputs.stereo_partner = right_index;
+    inputs.stereo_baseline_m = T_left_right.t.x();
+    return "";
+  }
+  return fmt::format("camera '{}' has no stereo partner in the recording", left.name);
+}
+
 Pipeline::Pipeline(PipelineOptions options) : options_(std::move(options)), impl_(std::make_unique<Impl>()) {}
 Pipeline::~Pipeline() = default;
 
@@ -389,6 +474,10 @@ platform::Result<std::unique_ptr<Pipeline>> Pipeline::create(PipelineOptions opt
   }
   std::unique_ptr<Pipeline> pipeline(new Pipeline(std::move(options)));
   const auto& o = pipeline->options_;
+  // The stages are the pipeline's threads. OpenCV's own pool (features, PnP, resizing) would
+  // compete with the inference engine's threads for the same cores: one geometric verification try
+  // took 5.0 ms with it and 2.2 ms without it (2 cores, docs/verification.md).
+  cv::setNumThreads(1);
   auto place = load_model(o.models.place, o.models.engine, "place");
   if (!place) return place.error();
   if (place->file->network().head_kind == models::HeadKind::pose_regressor) {
@@ -451,6 +540,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   std::uint32_t session = 1;
   KeyframeDatabase earlier(static_cast<int>(impl_->place.engine->network().output_size()));
   std::vector<std::vector<float>> earlier_branches;
+  std::vector<KeyframeGeometry> earlier_geometry;
   if (!options_.map.empty()) {
     auto opened = MapStore::open(options_.map);
     if (!opened) return opened.error();
@@ -458,7 +548,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
     auto id = map->begin_session(inputs.name, "", "place model " + impl_->place.file->label());
     if (!id) return platform::make_error("map {}: {}", options_.map, id.message());
     session = *id;
-    auto loaded = map->load_keyframes(earlier, {session}, &earlier_branches);
+    auto loaded = map->load_keyframes(earlier, {session}, &earlier_branches, &earlier_geometry);
     if (!loaded) return platform::make_error("map {}: {}", options_.map, loaded.message());
     platform::logger("pipeline")->info("map {}: session {}, {} keyframes of {} earlier session(s) loaded",
                                        options_.map, session, loaded->total, loaded->keyframes_per_session.size());
@@ -466,14 +556,36 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
 
   const auto& place_file = *impl_->place.file;
   const models::ModelFile* pose_file = impl_->pose ? impl_->pose->file.get() : nullptr;
+  // Verification needs the keyframe camera's calibration; depth needs its stereo partner too.
+  std::optional<StereoGeometry> rig;
+  if (inputs.camera_model) {
+    rig = StereoGeometry{*inputs.camera_model, 0.0};
+    if (inputs.stereo_partner >= 0 && inputs.stereo_partner < static_cast<int>(inputs.cameras.size()) &&
+        inputs.stereo_partner != options_.camera) {
+      rig->baseline_m = inputs.stereo_baseline_m;
+    }
+  }
+  if (options_.verification.enabled && (!rig || rig->baseline_m <= 0)) {
+    platform::logger("pipeline")
+        ->warn("verification: {}; candidates are judged by confidence sharing alone",
+               !rig ? "no calibration for the keyframe camera"
+                    : "no stereo partner, so no 3-D points to verify against");
+  }
+  StereoPartner partner;
+  if (rig && rig->baseline_m > 0) {
+    // Replaying fast, the partner's frame is always there to read; live, it arrives within a few ms.
+    partner = StereoPartner(inputs.cameras[static_cast<std::size_t>(inputs.stereo_partner)],
+                            inputs.stereo_max_skew_ns,
+                            inputs.as_fast_as_possible ? kPollNs : 20 * platform::kNsPerMs);
+  }
   Run run(options_, *impl_->place.engine, place_file.metadata().preprocessing,
           impl_->pose ? impl_->pose->engine.get() : nullptr,
           pose_file != nullptr ? &pose_file->metadata().preprocessing : nullptr,
           pose_file != nullptr ? pose_file->metadata().pose_scaling : std::nullopt, impl_->sinks, session,
-          trace.get(), progress_);
+          trace.get(), progress_, rig, inputs.up_cam);
   run.keep_records(inputs.keep_records);
   run.summary().preloaded_keyframes = earlier.size();
-  run.match_stage().preload(earlier, std::move(earlier_branches));
+  run.match_stage().preload(earlier, std::move(earlier_branches), std::move(earlier_geometry));
   if (map) run.attach_map(*map);
   drivers::Camera& camera = *inputs.cameras[static_cast<std::size_t>(options_.camera)];
   TimeNs last_t_ns = 0;
@@ -506,7 +618,8 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
       last_t_ns = frame.t_sensor_ns;
       // Feed one frame past the camera frame so interpolation has both neighbours.
       feed_until(frame.t_sensor_ns + 1);
-      auto job = run.select(std::move(frame), odometry, 0);
+      partner.advance_to(frame.t_sensor_ns);
+      auto job = run.select(std::move(frame), odometry, 0, partner);
       if (!job) continue;
       auto encoded = run.encode(std::move(*job));
       if (!encoded) continue;
@@ -558,7 +671,10 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
           // Live, odometry lags a frame by at most a CAN period; replaying fast, the CAN thread may
           // be anywhere, and waiting for it is what keeps the run reproducible.
           const TimeNs wait = inputs.as_fast_as_possible ? -1 : options_.odometry.options.stale_timeout_ns;
-          if (auto job = run.select(std::move(frame), odometry, wait)) forward(encode_queue, "encode", std::move(*job));
+          partner.advance_to(frame.t_sensor_ns);
+          if (auto job = run.select(std::move(frame), odometry, wait, partner)) {
+            forward(encode_queue, "encode", std::move(*job));
+          }
         }
         encode_queue.close();
       });

@@ -1,15 +1,17 @@
 // The pipeline: frames and odometry in, keyframe and loop-closure events out (DESIGN.md, data flow).
 //
-//   capture (thread) ─▶ keyframe selection ─▶ [queue] ─▶ encode ─▶ [queue] ─▶ match ─▶ [queue] ─▶ regress + sinks
-//   CAN (one thread per bus) ─▶ OdometrySource ─┘ (distance at each frame's sensor time)
+//   capture (thread) ─▶ keyframe selection ─▶ [queue] ─▶ encode ─▶ [queue] ─▶ match ─▶ [queue] ─▶ regress +
+//   sinks CAN (one thread per bus) ─▶ OdometrySource ─┘ (distance at each frame's sensor time)
 //
 // Two ways to run the same stages (stages.h):
 //   - threaded: one worker per stage, joined by BoundedQueues whose policy comes from the config
 //     (drop-oldest live, backpressure when replaying as fast as possible, so nothing is lost and two
 //     runs give identical events);
 //   - stepped: everything on the calling thread, CAN and frames merged in time order; for tests.
-// Only the configured camera (`pipeline.camera`, the rig's left one) is captured: the place and pose
-// models take one image; the stereo partner serves training-data selection offline.
+// The configured camera (`pipeline.camera`, the rig's left one) makes the keyframes: the place and
+// pose models take one image. Its rectified stereo partner (RunInputs::stereo), when the rig has
+// one, is read beside it; the frame nearest each keyframe's time gives the keyframe the 3-D points
+// that geometric verification needs (verification.h).
 //
 // Thread-safety: run() once at a time; request_stop() from any thread (a signal handler's thread).
 #pragma once
@@ -27,6 +29,7 @@
 #include "models/model_file.h"
 #include "pipeline/events.h"
 #include "pipeline/pipeline_config.h"
+#include "pipeline/verification.h"
 #include "platform/result.h"
 #include "platform/telemetry.h"
 
@@ -43,7 +46,23 @@ struct RunInputs {
   // against ground truth). A live run of unbounded length keeps only the counts: about 1.3 KB a
   // keyframe on the stress run, the only memory besides the database that grew with the run.
   bool keep_records = true;
+  // The keyframe camera's calibration, which verification needs (absent: no verification).
+  std::optional<PinholeCamera> camera_model;
+  // The vehicle's up axis in the keyframe camera's coordinates (models::up_in_camera): the axis of
+  // the half turn between opposite views. Default: a level camera (camera y points down).
+  Eigen::Vector3d up_cam = -Eigen::Vector3d::UnitY();
+  // The keyframe camera's rectified stereo partner: its index in `cameras` and the baseline. -1: none.
+  int stereo_partner = -1;
+  double stereo_baseline_m = 0;
+  // A partner frame pairs with a keyframe when their sensor times differ by at most this.
+  platform::TimeNs stereo_max_skew_ns = 2 * platform::kNsPerMs;
 };
+
+// Fills RunInputs' camera model and stereo partner from a recording's calibration: the keyframe
+// camera `camera` and the partner its stereo pair names, when the pair is rectified (the same
+// intrinsics, no distortion, the partner displaced along x only). Returns why there is no partner,
+// or "" when there is one.
+std::string use_recording_rig(const drivers::recording::RecordingInfo& info, int camera, RunInputs& inputs);
 
 enum class RunMode { kThreaded, kStepped };
 

@@ -102,8 +102,8 @@ Status load_events(const ConfigTable& t, EventOptions& o) {
 
 Status load_all(const ConfigTable& root, PipelineOptions& o) {
   // [cameras] and [can] are the vehicle's devices, read by drivers/device/open_devices.h.
-  if (auto s = root.reject_unknown({"pipeline", "keyframes", "match", "confidence", "models", "events",
-                                    "odometry", "cameras", "can"});
+  if (auto s = root.reject_unknown({"pipeline", "keyframes", "match", "confidence", "verification", "models",
+                                    "events", "odometry", "cameras", "can"});
       !s) {
     return s;
   }
@@ -118,6 +118,10 @@ Status load_all(const ConfigTable& root, PipelineOptions& o) {
   }
   if (auto s = section("match", [&](const ConfigTable& t) { return load_match(t, o.match); }); !s) return s;
   if (auto s = section("confidence", [&](const ConfigTable& t) { return load_options(t, o.confidence); }); !s) {
+    return s;
+  }
+  if (auto s = section("verification", [&](const ConfigTable& t) { return load_options(t, o.verification); });
+      !s) {
     return s;
   }
   if (auto s = section("models", [&](const ConfigTable& t) { return load_models(t, o.models); }); !s) return s;
@@ -169,13 +173,15 @@ std::string describe(const PipelineOptions& o) {
       "keyframes: spacing_m={}\n"
       "match: exclude_recent_m={} min_database={}\n"
       "{}\n"
+      "{}\n"
       "models: place='{}' pose='{}' engine={} threads={}\n"
       "events: file='{}' stdout={} udp='{}' stats_interval_s={}\n"
       "odometry: stale_timeout_ms={} signals={}",
-      o.camera, o.latency_budget_ms, o.queue_capacity, o.map, o.keyframes.spacing_m,
-      o.match.exclude_recent_m, o.match.min_database, pipeline::describe(o.confidence), o.models.place,
-      o.models.pose, o.models.engine.kind, o.models.engine.threads, o.events.file, o.events.to_stdout,
-      o.events.udp, o.events.stats_interval_s, platform::ns_to_ms(o.odometry.options.stale_timeout_ns),
+      o.camera, o.latency_budget_ms, o.queue_capacity, o.map, o.keyframes.spacing_m, o.match.exclude_recent_m,
+      o.match.min_database, pipeline::describe(o.confidence), pipeline::describe(o.verification),
+      o.models.place, o.models.pose, o.models.engine.kind, o.models.engine.threads, o.events.file,
+      o.events.to_stdout, o.events.udp, o.events.stats_interval_s,
+      platform::ns_to_ms(o.odometry.options.stale_timeout_ns),
       o.odometry.signals.empty() ? "from the recording" : std::to_string(o.odometry.signals.size()));
 }
 

@@ -11,6 +11,7 @@
 #include "models/engine.h"
 #include "pipeline/confidence_sharing.h"
 #include "pipeline/keyframe_selector.h"
+#include "pipeline/verification.h"
 #include "platform/bounded_queue.h"
 #include "platform/result.h"
 
@@ -52,6 +53,7 @@ struct PipelineOptions {
   KeyframeOptions keyframes;
   MatchOptions match;
   ConfidenceOptions confidence;
+  VerificationOptions verification;
   ModelOptions models;
   EventOptions events;
   // Stale timeout and, on a vehicle, which CAN signals are odometry (replay takes the recording's

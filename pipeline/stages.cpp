@@ -1,5 +1,6 @@
 #include "pipeline/stages.h"
 
+#include <fmt/format.h>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -38,6 +39,7 @@ std::map<std::string, double> latency_breakdown(const StageStamps& s) {
       {"encode", span_ms(s.encode_start, s.encode_end)},
       {"queue_match", span_ms(s.encode_end, s.match_start)},
       {"match", span_ms(s.match_start, s.match_end)},
+      {"verify", span_ms(s.verify_start, s.verify_end)},
       {"queue_regress", span_ms(s.match_end, s.regress_start)},
       {"regress", span_ms(s.regress_start, s.regress_end)},
       {"total", span_ms(s.capture, s.regress_end)},
@@ -47,9 +49,11 @@ std::map<std::string, double> latency_breakdown(const StageStamps& s) {
 // --- Encode -----------------------------------------------------------------------------------
 
 EncodeStage::EncodeStage(models::InferenceEngine& place, const models::Preprocessing& place_preprocessing,
-                         models::InferenceEngine* pose, const models::Preprocessing* pose_preprocessing)
-    : place_(place), place_preprocessing_(place_preprocessing), pose_(pose) {
+                         models::InferenceEngine* pose, const models::Preprocessing* pose_preprocessing,
+                         const StereoGeometry* rig, const VerificationOptions& verification)
+    : place_(place), place_preprocessing_(place_preprocessing), pose_(pose), verification_(verification) {
   if (pose_preprocessing != nullptr) pose_preprocessing_ = *pose_preprocessing;
+  if (rig != nullptr) rig_ = *rig;
 }
 
 platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
@@ -72,6 +76,8 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
     out.branch = std::move(*branch);
   }
   out.thumbnail_jpeg = thumbnail(image);
+  if (rig_ && verification_.enabled)
+    out.geometry = extract_geometry(image, job.partner, *rig_, verification_);
   job.frame = drivers::Frame{};  // back to the camera's pool before the next stage
   out.stamps = job.stamps;
   out.stamps.encode_end = platform::now_ns();
@@ -81,25 +87,35 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
 // --- Match ------------------------------------------------------------------------------------
 
 MatchStage::MatchStage(const MatchOptions& match, const ConfidenceOptions& confidence, int dimension,
-                       std::uint32_t session)
-    : options_(match), session_(session), database_(dimension), confidence_(confidence) {}
-
-void MatchStage::preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
-                         std::vector<float> branch) {
-  database_.add_quantised({ref.keyframe, ref.session, ref.s_m, ref.t_ns}, codes, scale);
-  row_of_[key(ref.session, ref.keyframe)] = rows_.size();
-  rows_.push_back({ref, to_half(branch)});
+                       std::uint32_t session, const VerificationOptions& verification,
+                       const PinholeCamera* camera)
+    : options_(match),
+      session_(session),
+      database_(dimension),
+      confidence_(confidence),
+      verification_(verification),
+      sequence_(verification) {
+  if (camera != nullptr) camera_ = *camera;
 }
 
-void MatchStage::preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches) {
+void MatchStage::preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
+                         std::vector<float> branch, KeyframeGeometry geometry) {
+  database_.add_quantised({ref.keyframe, ref.session, ref.s_m, ref.t_ns}, codes, scale);
+  row_of_[key(ref.session, ref.keyframe)] = rows_.size();
+  rows_.push_back({ref, to_half(branch), std::move(geometry)});
+}
+
+void MatchStage::preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches,
+                         std::vector<KeyframeGeometry> geometry) {
   for (std::size_t row = 0; row < loaded.size(); ++row) {
     const auto& info = loaded.info(row);
     preload({info.id, info.t_ns, info.s_m, info.session}, loaded.codes(row), loaded.scale(row),
-            row < branches.size() ? std::move(branches[row]) : std::vector<float>{});
+            row < branches.size() ? std::move(branches[row]) : std::vector<float>{},
+            row < geometry.size() ? std::move(geometry[row]) : KeyframeGeometry{});
   }
 }
 
-void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe& out) const {
+void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe& out) {
   for (const auto& decision : decisions) {
     // A tentative candidate has no verdict yet; its one event comes when it is confirmed or expires.
     if (decision.verdict == Verdict::kTentative) continue;
@@ -116,8 +132,50 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
     event.direction = decision.direction;
     event.accepted = decision.verdict == Verdict::kAccepted;
     event.reason = decision.reason;
+    Check check;
+    if (auto found = checks_.find(c.query); found != checks_.end()) {
+      check = std::move(found->second);
+      checks_.erase(found);
+    }
+    event.verification = check.verification;
+    if (check.pose) {
+      event.relative_pose = check.pose;
+      event.pose_source = "pnp";
+    } else if (event.accepted && gating()) {
+      // Confidence sharing accepted a candidate that geometry did not prove; its direction decides
+      // which check it still has to pass.
+      if (decision.direction == Direction::kOpposite) {
+        const auto run = sequence_.run_through(c);
+        event.verification = {"sequence", 0, 0, run.length_m, run.matches};
+        if (!sequence_.sufficient(run)) {
+          event.accepted = false;
+          event.reason = fmt::format(
+              "opposite-direction candidate without a receding sequence: {} matches ({} keyframes) over "
+              "{:.1f} m, "
+              "need {} over {:.1f} m ({})",
+              run.matches, run.distinct, run.length_m, verification_.sequence_min_matches,
+              verification_.sequence_min_m, decision.reason);
+        } else if (!verification_.accept_opposite) {
+          event.accepted = false;
+          event.reason = fmt::format(
+              "opposite-direction closure held back: a receding sequence of {} matches over {:.1f} m backs "
+              "it, but "
+              "its translation would be the regressor's, which is not trustworthy yet (verification.opposite "
+              "= "
+              "\"reject\")",
+              run.matches, run.length_m);
+        }
+      } else {
+        event.accepted = false;
+        event.reason =
+            fmt::format("{} direction but not verified geometrically: {} ({})", to_string(decision.direction),
+                        check.failure.empty() ? "no features to check" : check.failure, decision.reason);
+      }
+      if (!event.accepted) confidence_.revoke(c);
+    }
     out.closures.push_back(std::move(event));
-    if (out.closures.back().accepted && !query.branch.empty() && !match.branch.empty()) {
+    const auto& settled = out.closures.back();
+    if (settled.accepted && !settled.relative_pose && !query.branch.empty() && !match.branch.empty()) {
       out.pose_inputs.emplace_back(std::make_pair(to_float(query.branch), to_float(match.branch)));
     } else {
       out.pose_inputs.emplace_back(std::nullopt);
@@ -129,7 +187,8 @@ std::size_t MatchStage::bytes_per_keyframe() const {
   const std::size_t branch = rows_.empty() ? 0 : rows_.back().branch.size() * sizeof(_Float16);
   // An unordered_map node: the key-value pair and the next pointer, plus its bucket slot.
   const std::size_t index = sizeof(std::pair<const std::uint64_t, std::size_t>) + 2 * sizeof(void*);
-  return database_.bytes_per_row() + sizeof(Row) + branch + index;
+  const std::size_t geometry = rows_.empty() ? 0 : rows_.back().geometry.bytes();
+  return database_.bytes_per_row() + sizeof(Row) + branch + geometry + index;
 }
 
 MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
@@ -142,27 +201,64 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   out.database_ready = database_.size() >= static_cast<std::size_t>(options_.min_database);
   if (out.database_ready) {
     const SearchFilter filter{session_, keyframe.ref.s_m, options_.exclude_recent_m};
-    hits = database_.search(keyframe.descriptor, 1, filter);
+    hits = database_.search(keyframe.descriptor, gating() ? verification_.candidates : 1, filter);
   }
-  database_.add({keyframe.ref.keyframe, keyframe.ref.session, keyframe.ref.s_m, keyframe.ref.t_ns},
-                keyframe.descriptor);
-  row_of_[key(keyframe.ref.session, keyframe.ref.keyframe)] = rows_.size();
-  rows_.push_back({keyframe.ref, to_half(keyframe.branch)});
-  if (on_added_) {
-    const std::size_t row = database_.size() - 1;
-    on_added_(keyframe, database_.codes(row), database_.scale(row));
-  }
+  const double tau = confidence_.options().tau;
+  std::erase_if(hits, [&](const SearchHit& hit) { return hit.score() < tau; });
 
-  std::vector<Decision> decisions;
-  if (!hits.empty() && hits.front().score() >= confidence_.options().tau) {
-    const auto& info = database_.info(hits.front().row);
+  auto candidate_of = [&](const SearchHit& hit) {
+    const auto& info = database_.info(hit.row);
     Candidate candidate;
     candidate.query = keyframe.ref.keyframe;
     candidate.query_s = keyframe.ref.s_m;
     candidate.match = info.id;
     candidate.match_session = info.session;
     candidate.match_s = info.s_m;
-    candidate.score = hits.front().score();
+    candidate.score = hit.score();
+    return candidate;
+  };
+
+  // Geometry first: the nearest keyframes, best score first, until one verifies.
+  Check check;
+  std::optional<Candidate> verified;
+  keyframe.stamps.verify_start = platform::now_ns();
+  if (gating() && !keyframe.geometry.empty()) {
+    for (const auto& hit : hits) {
+      const KeyframeGeometry& geometry = rows_[hit.row].geometry;
+      if (geometry.empty()) continue;
+      auto result = verify_pnp(keyframe.geometry, geometry, *camera_, verification_);
+      if (check.failure.empty() || result.verified) {
+        check.verification = {"pnp", result.matches, result.inliers, 0, 0};
+        check.failure = result.reason;
+      }
+      if (result.verified) {
+        verified = candidate_of(hit);
+        check.pose = result.T_match_query;
+        break;
+      }
+    }
+  }
+  keyframe.stamps.verify_end = platform::now_ns();
+
+  database_.add({keyframe.ref.keyframe, keyframe.ref.session, keyframe.ref.s_m, keyframe.ref.t_ns},
+                keyframe.descriptor);
+  row_of_[key(keyframe.ref.session, keyframe.ref.keyframe)] = rows_.size();
+  rows_.push_back({keyframe.ref, to_half(keyframe.branch), std::move(keyframe.geometry)});
+  if (on_added_) {
+    const std::size_t row = database_.size() - 1;
+    on_added_(keyframe, database_.codes(row), database_.scale(row));
+  }
+
+  std::vector<Decision> decisions;
+  if (verified) {
+    checks_[keyframe.ref.keyframe] = std::move(check);
+    decisions = confidence_.verified(
+        *verified,
+        fmt::format("verified: {} PnP inliers", checks_[keyframe.ref.keyframe].verification.inliers));
+  } else if (!hits.empty()) {
+    const Candidate candidate = candidate_of(hits.front());
+    sequence_.remember(candidate);
+    checks_[keyframe.ref.keyframe] = std::move(check);
     decisions = confidence_.judge(candidate);
   } else {
     decisions = confidence_.advance(keyframe.ref.s_m);
@@ -182,15 +278,20 @@ MatchedKeyframe MatchStage::finish(const StageStamps& stamps) {
 
 // --- Regress ----------------------------------------------------------------------------------
 
-RegressStage::RegressStage(models::InferenceEngine* pose, std::optional<models::PoseScaling> scaling)
-    : pose_(pose), scaling_(std::move(scaling)) {}
+RegressStage::RegressStage(models::InferenceEngine* pose, std::optional<models::PoseScaling> scaling,
+                           const Eigen::Vector3d& up_cam)
+    : pose_(pose), scaling_(std::move(scaling)), up_cam_(up_cam) {}
 
 std::vector<std::string> RegressStage::process(MatchedKeyframe& keyframe) {
   keyframe.stamps.regress_start = platform::now_ns();
   std::vector<std::string> errors;
   for (std::size_t i = 0; i < keyframe.closures.size(); ++i) {
     auto& closure = keyframe.closures[i];
-    if (!closure.accepted || pose_ == nullptr || !scaling_ || !keyframe.pose_inputs[i]) continue;
+    // A verified closure already carries its PnP pose (pose_inputs holds nothing for it).
+    if (!closure.accepted || closure.relative_pose || pose_ == nullptr || !scaling_ ||
+        !keyframe.pose_inputs[i]) {
+      continue;
+    }
     const auto& [query_branch, match_branch] = *keyframe.pose_inputs[i];
     // The regressor is trained on (query, positive) -> T_query_positive (docs/mining.md); the
     // event carries the match's view of the query, T_match_query.
@@ -204,7 +305,10 @@ std::vector<std::string> RegressStage::process(MatchedKeyframe& keyframe) {
       errors.push_back(pose.message());
       continue;
     }
-    closure.relative_pose = pose->inverse();
+    closure.relative_pose =
+        (closure.direction == Direction::kOpposite ? models::opposite_view_pose(*pose, up_cam_) : *pose)
+            .inverse();
+    closure.pose_source = "regressor";
   }
   keyframe.stamps.regress_end = platform::now_ns();
   return errors;

@@ -24,6 +24,7 @@
 #include "pipeline/events.h"
 #include "pipeline/keyframe_database.h"
 #include "pipeline/pipeline_config.h"
+#include "pipeline/verification.h"
 #include "platform/clock.h"
 #include "platform/result.h"
 
@@ -34,17 +35,19 @@ struct StageStamps {
   platform::TimeNs selected = 0;  // odometry known, chosen as keyframe
   platform::TimeNs encode_start = 0, encode_end = 0;
   platform::TimeNs match_start = 0, match_end = 0;
+  platform::TimeNs verify_start = 0, verify_end = 0;  // inside match: geometric verification
   platform::TimeNs regress_start = 0, regress_end = 0;
 };
 
 // Milliseconds per stage: "select" (capture -> keyframe decision, including the odometry wait),
-// "encode", "match", "regress", the waits in between ("queue_encode", "queue_match",
-// "queue_regress"), and "total" (capture -> regress_end, i.e. the event).
+// "encode", "match" (of which "verify": geometric verification), "regress", the waits in between
+// ("queue_encode", "queue_match", "queue_regress"), and "total" (capture -> regress_end, i.e. the event).
 std::map<std::string, double> latency_breakdown(const StageStamps& stamps);
 
 struct KeyframeJob {
   KeyframeRef ref;  // id, sensor time, travelled distance, session
   drivers::Frame frame;
+  cv::Mat partner;  // the stereo partner's image at the same time (a copy), or empty
   StageStamps stamps;
 };
 
@@ -53,6 +56,7 @@ struct EncodedKeyframe {
   std::vector<float> descriptor;              // unit-norm place descriptor
   std::vector<float> branch;                  // pose-regressor branch vector (empty without one)
   std::vector<std::uint8_t> thumbnail_jpeg;   // small JPEG of the keyframe, for the map
+  KeyframeGeometry geometry;                  // features and stereo points (empty: verification off)
   StageStamps stamps;
 };
 
@@ -69,8 +73,10 @@ struct MatchedKeyframe {
 class EncodeStage {
  public:
   // `pose` may be null (no pose regressor). Engines and model files are borrowed.
+  // `rig` (may be null: no geometry) is what verification extracts features with.
   EncodeStage(models::InferenceEngine& place, const models::Preprocessing& place_preprocessing,
-              models::InferenceEngine* pose, const models::Preprocessing* pose_preprocessing);
+              models::InferenceEngine* pose, const models::Preprocessing* pose_preprocessing,
+              const StereoGeometry* rig = nullptr, const VerificationOptions& verification = {});
   // Preprocesses and encodes the keyframe's image; the frame's buffer is released before it returns.
   platform::Result<EncodedKeyframe> process(KeyframeJob job);
 
@@ -79,19 +85,30 @@ class EncodeStage {
   models::Preprocessing place_preprocessing_;
   models::InferenceEngine* pose_;
   std::optional<models::Preprocessing> pose_preprocessing_;
+  std::optional<StereoGeometry> rig_;
+  VerificationOptions verification_;
 };
 
-// Keyframe database + neighbour confidence sharing. The current session's keyframes are added after
-// their own search; keyframes of earlier sessions come from the map before the run (preload()).
+// Keyframe database + neighbour confidence sharing + verification. The current session's keyframes
+// are added after their own search; keyframes of earlier sessions come from the map before the run
+// (preload()). A query is first checked geometrically against its nearest keyframes (PnP on the
+// keyframe's stereo points, verification.h): a verified one is accepted with the PnP pose. Otherwise
+// the best hit goes to confidence sharing, and an acceptance stands only if its direction's check
+// agrees: same-direction views must have verified (they did not), opposite views need a receding
+// sequence (docs/verification.md). Without a camera model (`camera` null) or with verification
+// disabled, confidence sharing decides alone, as before.
 class MatchStage {
  public:
   MatchStage(const MatchOptions& match, const ConfidenceOptions& confidence, int dimension,
-             std::uint32_t session);
+             std::uint32_t session, const VerificationOptions& verification = {},
+             const PinholeCamera* camera = nullptr);
 
   void preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
-               std::vector<float> branch);
-  // Every row of `loaded` (keyframes read from the map), with branches[i] for row i (or none).
-  void preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches);
+               std::vector<float> branch, KeyframeGeometry geometry = {});
+  // Every row of `loaded` (keyframes read from the map), with branches[i] and geometry[i] for row i
+  // (or none).
+  void preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches,
+               std::vector<KeyframeGeometry> geometry = {});
 
   // Called after the keyframe is in the database (with its int8 codes and scale as stored there),
   // before its events go downstream: the map store commits it here, so a keyframe event means the
@@ -117,11 +134,18 @@ class MatchStage {
     // (VGG16 conv5 at 224², 25 088 values: 49 KiB instead of 98), and the regressor head sees it
     // quantised to int8 anyway. docs/benchmarks.md measures what it changes in the poses.
     std::vector<_Float16> branch;
+    KeyframeGeometry geometry;  // empty for keyframes preloaded from the map
+  };
+  struct Check {  // what verification said about a query's best hits
+    ClosureVerification verification;
+    std::string failure;                 // why the best hit did not verify ("" if it did, or was not tried)
+    std::optional<platform::Pose> pose;  // the PnP pose of a verified candidate
   };
   static std::uint64_t key(std::uint32_t session, std::uint64_t keyframe) {
     return (static_cast<std::uint64_t>(session) << 40) | keyframe;
   }
-  void settle(const std::vector<Decision>& decisions, MatchedKeyframe& out) const;
+  void settle(const std::vector<Decision>& decisions, MatchedKeyframe& out);
+  bool gating() const { return verification_.enabled && camera_.has_value(); }
 
   MatchOptions options_;
   std::uint32_t session_;
@@ -130,12 +154,18 @@ class MatchStage {
   std::vector<Row> rows_;                          // parallel to database_ rows
   std::unordered_map<std::uint64_t, std::size_t> row_of_;
   AddedCallback on_added_;
+  VerificationOptions verification_;
+  std::optional<PinholeCamera> camera_;
+  RecedingSequence sequence_;
+  std::unordered_map<std::uint64_t, Check> checks_;  // by query keyframe, until its verdict settles
 };
 
 class RegressStage {
  public:
-  // `pose` may be null: accepted closures then carry no relative pose.
-  RegressStage(models::InferenceEngine* pose, std::optional<models::PoseScaling> scaling);
+  // `pose` may be null: accepted closures then carry no relative pose. `up_cam`: the vehicle's up
+  // axis in camera coordinates, the axis of the half turn between opposite views.
+  RegressStage(models::InferenceEngine* pose, std::optional<models::PoseScaling> scaling,
+               const Eigen::Vector3d& up_cam = -Eigen::Vector3d::UnitY());
   // Fills relative_pose (T_match_query) of every accepted closure. A regression that fails leaves
   // the closure without a pose and says why in the returned error list.
   std::vector<std::string> process(MatchedKeyframe& keyframe);
@@ -143,6 +173,7 @@ class RegressStage {
  private:
   models::InferenceEngine* pose_;
   std::optional<models::PoseScaling> scaling_;
+  Eigen::Vector3d up_cam_;
 };
 
 }  // namespace retrace::pipeline

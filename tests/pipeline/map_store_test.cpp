@@ -34,6 +34,70 @@ void raw_sql(const std::string& path, const char* sql) {
   sqlite3_close(db);
 }
 
+TEST(MapStore, KeyframeGeometryRoundTripsAndAVersionOneMapIsMigrated) {
+  testing::ScratchDir dir("map_geometry");
+  const std::string path = dir.file("map.db");
+  KeyframeGeometry geometry;
+  geometry.pixels = {{10.5F, 20.25F}, {300.0F, 400.0F}};
+  geometry.points = {{0.5F, -0.25F, 6.0F}, {0, 0, 0}};
+  geometry.with_depth = 1;
+  geometry.descriptors = cv::Mat(2, 32, CV_8U, cv::Scalar(0xA5));
+  const auto blob = serialise(geometry);
+  {
+    MapStore store = open_or_die(path);
+    auto session = store.begin_session("s", "", "");
+    ASSERT_TRUE(session) << session.message();
+    auto k = synthetic_keyframe(7, *session, 0);
+    k.geometry = blob;
+    ASSERT_TRUE(store.add_keyframe(k.record()));
+    auto plain = synthetic_keyframe(7, *session, 1);
+    ASSERT_TRUE(store.add_keyframe(plain.record()));
+  }
+  {
+    MapStore store = open_or_die(path);
+    KeyframeDatabase database(static_cast<int>(synthetic_keyframe(7, 1, 0).codes.size()));
+    std::vector<KeyframeGeometry> loaded;
+    auto summary = store.load_keyframes(database, {}, nullptr, &loaded);
+    ASSERT_TRUE(summary) << summary.message();
+    ASSERT_EQ(loaded.size(), 2u);
+    EXPECT_EQ(loaded[0].pixels, geometry.pixels);
+    EXPECT_EQ(loaded[0].points, geometry.points);
+    EXPECT_EQ(loaded[0].with_depth, 1);
+    EXPECT_TRUE(loaded[1].empty()) << "a keyframe stored without geometry has none";
+  }
+  // A damaged blob is an error that names the file and the keyframe, not a silent empty geometry.
+  raw_sql(path, "UPDATE keyframes SET geometry = x'52474530' WHERE keyframe = 0");
+  {
+    MapStore store = open_or_die(path);
+    KeyframeDatabase database(static_cast<int>(synthetic_keyframe(7, 1, 0).codes.size()));
+    std::vector<KeyframeGeometry> loaded;
+    auto summary = store.load_keyframes(database, {}, nullptr, &loaded);
+    ASSERT_FALSE(summary);
+    EXPECT_NE(summary.message().find("keyframe 0"), std::string::npos) << summary.message();
+    EXPECT_NE(summary.message().find(path), std::string::npos) << summary.message();
+  }
+  // A version-1 map (no geometry or pose_source columns) opens, gains them, and keeps its rows.
+  const std::string old_path = dir.file("v1.db");
+  {
+    MapStore store = open_or_die(old_path);
+    auto session = store.begin_session("old", "", "");
+    ASSERT_TRUE(session);
+    ASSERT_TRUE(store.add_keyframe(synthetic_keyframe(7, *session, 0).record()));
+  }
+  raw_sql(old_path,
+          "ALTER TABLE keyframes DROP COLUMN geometry; ALTER TABLE loop_closures DROP COLUMN pose_source; "
+          "UPDATE schema_version SET version = 1");
+  {
+    MapStore store = open_or_die(old_path);
+    KeyframeDatabase database(static_cast<int>(synthetic_keyframe(7, 1, 0).codes.size()));
+    std::vector<KeyframeGeometry> loaded;
+    auto summary = store.load_keyframes(database, {}, nullptr, &loaded);
+    ASSERT_TRUE(summary) << summary.message();
+    ASSERT_EQ(loaded.size(), 1u);
+    EXPECT_TRUE(loaded[0].empty());
+  }
+}
+
 TEST(MapStore, KeyframesSessionsAndLoopClosuresRoundTrip) {
   const std::uint64_t seed = testing::test_seed(51);
   testing::ScratchDir dir("map_roundtrip");
@@ -266,7 +330,7 @@ TEST(MapStore, LoadedDatabaseSearchesExactlyLikeTheInMemoryOne) {
       std::vector<std::int8_t> codes(kDim);
       const float scale = quantise_int8(descriptors.back(), codes);
       branches_written.push_back({static_cast<float>(id), static_cast<float>(session)});
-      ASSERT_TRUE(store.add_keyframe({info, codes, scale, branches_written.back(), {}}));
+      ASSERT_TRUE(store.add_keyframe({info, codes, scale, branches_written.back(), {}, {}}));
     }
     ASSERT_TRUE(batch->commit());
   }

@@ -66,7 +66,8 @@ void add_eval_pose_command(CLI::App& eval_app, int& exit_code) {
       if (!model) return fail(model.message());
       std::vector<eval::PairError> errors;
       for (std::size_t d = 0; d < datasets.size(); ++d) {
-        auto e = eval::evaluate_pairs(*model, args->engine, datasets[d], index->dataset_to_sequence[d], args->every);
+        auto e = eval::evaluate_pairs(*model, args->engine, datasets[d], index->dataset_to_sequence[d], args->every,
+                                      index->sequences);
         if (!e) return fail(e.message());
         errors.insert(errors.end(), e->begin(), e->end());
       }

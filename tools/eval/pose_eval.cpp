@@ -53,7 +53,10 @@ platform::Result<SequenceIndex> index_sequences(const std::vector<train::Dataset
                                       recording.message());
         }
         const auto [x, y] = ground_extent(recording->groundtruth());
-        index.sequences.push_back({path, std::filesystem::path(path).filename().string(), x, y});
+        const auto& info = recording->info();
+        const int camera = std::max(0, recording->camera_index(info.groundtruth_frame));
+        index.sequences.push_back({path, std::filesystem::path(path).filename().string(), x, y,
+                                   models::up_in_camera(info.cameras[static_cast<std::size_t>(camera)].T_vehicle_cam)});
         it = std::prev(index.sequences.end());
       }
       map.push_back(static_cast<int>(it - index.sequences.begin()));
@@ -66,7 +69,8 @@ platform::Result<SequenceIndex> index_sequences(const std::vector<train::Dataset
 platform::Result<std::vector<PairError>> evaluate_pairs(const models::ModelFile& model,
                                                         const models::EngineOptions& engine_options,
                                                         const train::Dataset& dataset,
-                                                        const std::vector<int>& to_sequence, int every) {
+                                                        const std::vector<int>& to_sequence, int every,
+                                                        const std::vector<Sequence>& sequences) {
   if (every < 1) return platform::make_error("--every: expected >= 1, got {}", every);
   const auto& scaling = model.metadata().pose_scaling;
   if (!scaling) {
@@ -102,7 +106,16 @@ platform::Result<std::vector<PairError>> evaluate_pairs(const models::ModelFile&
     if (!outputs) return platform::make_error("{}: pair {}: {}", model.label(), i, outputs.message());
     auto predicted = models::pose_from_outputs(*scaling, *outputs);
     if (!predicted) return platform::make_error("{}: pair {}: {}", model.label(), i, predicted.message());
-    out.push_back({to_sequence.at(static_cast<std::size_t>(pair.query.recording)), pair.backward,
+    // Opposite views are published with the half-turn rotation (models::opposite_view_pose); what
+    // is scored is what the pipeline publishes.
+    const int sequence = to_sequence.at(static_cast<std::size_t>(pair.query.recording));
+    if (pair.backward) {
+      const Eigen::Vector3d up = static_cast<std::size_t>(sequence) < sequences.size()
+                                     ? sequences[static_cast<std::size_t>(sequence)].up_cam
+                                     : -Eigen::Vector3d::UnitY();
+      predicted = models::opposite_view_pose(*predicted, up);
+    }
+    out.push_back({sequence, pair.backward,
                    pose_error(*predicted, pair.T_query_positive)});
   }
   return out;

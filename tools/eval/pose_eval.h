@@ -46,6 +46,9 @@ struct Sequence {
   std::string name;       // its folder name, for tables
   double extent_x_m = 0;
   double extent_y_m = 0;
+  // The vehicle's up axis in the recording camera's coordinates: the axis of the half turn that
+  // opposite-view poses are published with (models::opposite_view_pose).
+  Eigen::Vector3d up_cam = -Eigen::Vector3d::UnitY();
 };
 // Bounding box (x by y, metres) of the camera positions of a trajectory; 0 x 0 if empty.
 std::pair<double, double> ground_extent(const platform::Trajectory& trajectory);
@@ -64,7 +67,8 @@ platform::Result<SequenceIndex> index_sequences(const std::vector<train::Dataset
 platform::Result<std::vector<PairError>> evaluate_pairs(const models::ModelFile& model,
                                                         const models::EngineOptions& engine,
                                                         const train::Dataset& dataset,
-                                                        const std::vector<int>& to_sequence, int every);
+                                                        const std::vector<int>& to_sequence, int every,
+                                                        const std::vector<Sequence>& sequences = {});
 
 // One row of the table: a sequence (or -1: all sequences pooled, "Combined") and a case.
 struct PoseTableRow {

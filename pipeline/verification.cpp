@@ -1,0 +1,444 @@
+#include "pipeline/verification.h"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstring>
+
+#include <fmt/format.h>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core/eigen.hpp>
+#include <opencv2/features2d.hpp>
+#include <opencv2/imgproc.hpp>
+
+namespace retrace::pipeline {
+namespace {
+
+cv::Mat gray(const cv::Mat& image) {
+  if (image.channels() == 1) return image;
+  cv::Mat out;
+  cv::cvtColor(image, out, cv::COLOR_BGR2GRAY);
+  return out;
+}
+
+cv::Mat camera_matrix(const PinholeCamera& c) {
+  return (cv::Mat_<double>(3, 3) << c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1);
+}
+
+void detect(const cv::Mat& image, int features, std::vector<cv::KeyPoint>& keypoints, cv::Mat& descriptors) {
+  auto orb = cv::ORB::create(features);
+  orb->detectAndCompute(gray(image), cv::noArray(), keypoints, descriptors);
+}
+
+// The disparity of a stereo match to a fraction of a pixel, as ORB-SLAM refines it: the sum of
+// absolute differences of a patch around the left feature, slid along the right image's row around
+// the descriptor match, and a parabola through the minimum and its neighbours. A keypoint of a
+// coarse pyramid level is only placed to a few pixels, which at 20 px of disparity is metres of
+// depth; the patch is compared at full resolution.
+double refine_disparity(const cv::Mat& left, const cv::Mat& right, cv::Point2f p, double disparity) {
+  constexpr int kHalf = 5;
+  constexpr int kSearch = 4;
+  const int u = static_cast<int>(std::lround(p.x));
+  const int v = static_cast<int>(std::lround(p.y));
+  const int d0 = static_cast<int>(std::lround(disparity));
+  if (v - kHalf < 0 || v + kHalf >= left.rows || u - kHalf < 0 || u + kHalf >= left.cols) return disparity;
+  const cv::Mat patch = left(cv::Rect(u - kHalf, v - kHalf, 2 * kHalf + 1, 2 * kHalf + 1));
+  std::array<double, 2 * kSearch + 1> sad{};
+  int best = -1;
+  for (int k = -kSearch; k <= kSearch; ++k) {
+    const int x = u - d0 + k;  // the right patch's centre
+    if (x - kHalf < 0 || x + kHalf >= right.cols) return disparity;
+    sad[static_cast<std::size_t>(k + kSearch)] =
+        cv::norm(patch, right(cv::Rect(x - kHalf, v - kHalf, 2 * kHalf + 1, 2 * kHalf + 1)), cv::NORM_L1);
+    if (best < 0 || sad[static_cast<std::size_t>(k + kSearch)] < sad[static_cast<std::size_t>(best)]) {
+      best = k + kSearch;
+    }
+  }
+  // A minimum at the end of the search is no minimum: keep the descriptor's disparity.
+  if (best == 0 || best == 2 * kSearch) return disparity;
+  const double a = sad[static_cast<std::size_t>(best - 1)];
+  const double b = sad[static_cast<std::size_t>(best)];
+  const double c = sad[static_cast<std::size_t>(best + 1)];
+  const double denominator = a - 2 * b + c;
+  const double offset = denominator > 0 ? 0.5 * (a - c) / denominator : 0.0;
+  // The right x is u - d; a shift k of the right patch is a disparity of d0 - k.
+  return d0 - (best - kSearch + std::clamp(offset, -0.5, 0.5));
+}
+
+}  // namespace
+
+platform::Status load_options(const platform::ConfigTable& table, VerificationOptions& options) {
+  if (auto s = table.reject_unknown(
+          {"enabled", "features", "candidates", "min_inliers", "max_reprojection_px", "ratio", "max_hamming",
+           "stereo_max_row_px", "min_depth_m", "max_depth_m", "sequence_min_m", "sequence_max_gap_m",
+           "sequence_min_matches", "sequence_tol_abs_m", "sequence_tol_rel", "opposite"});
+      !s) {
+    return s;
+  }
+  for (auto status :
+       {table.get("enabled", options.enabled), table.get("features", options.features),
+        table.get("candidates", options.candidates), table.get("min_inliers", options.min_inliers),
+        table.get("max_reprojection_px", options.max_reprojection_px), table.get("ratio", options.ratio),
+        table.get("max_hamming", options.max_hamming),
+        table.get("stereo_max_row_px", options.stereo_max_row_px),
+        table.get("min_depth_m", options.min_depth_m), table.get("max_depth_m", options.max_depth_m),
+        table.get("sequence_min_m", options.sequence_min_m),
+        table.get("sequence_max_gap_m", options.sequence_max_gap_m),
+        table.get("sequence_min_matches", options.sequence_min_matches),
+        table.get("sequence_tol_abs_m", options.sequence_tol_abs_m),
+        table.get("sequence_tol_rel", options.sequence_tol_rel)}) {
+    if (!status) return status;
+  }
+  std::string opposite = options.accept_opposite ? "accept" : "reject";
+  if (auto status = table.get("opposite", opposite); !status) return status;
+  if (opposite != "accept" && opposite != "reject") {
+    return platform::make_error("{}: key '{}': expected \"accept\" or \"reject\", got \"{}\"",
+                                table.where("opposite"), table.path("opposite"), opposite);
+  }
+  options.accept_opposite = opposite == "accept";
+  auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
+    if (ok) return {};
+    return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
+  };
+  for (auto s :
+       {check(options.features >= 50 && options.features <= 20000, "features", "an integer 50..20000"),
+        check(options.candidates >= 1 && options.candidates <= 50, "candidates", "an integer 1..50"),
+        // PnP needs 4 points; fewer than 6 inliers says nothing about a place.
+        check(options.min_inliers >= 6, "min_inliers", "an integer >= 6"),
+        check(options.max_reprojection_px > 0, "max_reprojection_px", "a positive pixel distance"),
+        check(options.ratio > 0 && options.ratio <= 1, "ratio", "a ratio in (0, 1]"),
+        check(options.max_hamming >= 1 && options.max_hamming <= 256, "max_hamming", "an integer 1..256"),
+        check(options.stereo_max_row_px >= 0, "stereo_max_row_px", "a pixel distance >= 0"),
+        check(options.min_depth_m > 0, "min_depth_m", "a positive distance"),
+        check(options.max_depth_m > options.min_depth_m, "max_depth_m", "a distance > min_depth_m"),
+        check(options.sequence_min_m >= 0, "sequence_min_m", "a distance >= 0"),
+        check(options.sequence_max_gap_m > 0, "sequence_max_gap_m", "a positive distance"),
+        check(options.sequence_min_matches >= 1, "sequence_min_matches", "an integer >= 1"),
+        check(options.sequence_tol_abs_m >= 0, "sequence_tol_abs_m", "a distance >= 0"),
+        check(options.sequence_tol_rel >= 0, "sequence_tol_rel", "a ratio >= 0")}) {
+    if (!s) return s;
+  }
+  return {};
+}
+
+std::string describe(const VerificationOptions& o) {
+  return fmt::format(
+      "verification: enabled={} features={} candidates={} min_inliers={} max_reprojection_px={} ratio={} "
+      "max_hamming={} stereo_max_row_px={} depth={}..{} m sequence_min_m={} sequence_max_gap_m={} "
+      "sequence_min_matches={} sequence_tol_abs_m={} sequence_tol_rel={} opposite={}",
+      o.enabled, o.features, o.candidates, o.min_inliers, o.max_reprojection_px, o.ratio, o.max_hamming,
+      o.stereo_max_row_px, o.min_depth_m, o.max_depth_m, o.sequence_min_m, o.sequence_max_gap_m,
+      o.sequence_min_matches, o.sequence_tol_abs_m, o.sequence_tol_rel,
+      o.accept_opposite ? "accept" : "reject");
+}
+
+std::size_t KeyframeGeometry::bytes() const {
+  return pixels.capacity() * sizeof(cv::Point2f) + points.capacity() * sizeof(cv::Point3f) +
+         descriptors.total() * descriptors.elemSize();
+}
+
+namespace {
+constexpr char kGeometryMagic[4] = {'R', 'G', 'E', 'O'};
+constexpr std::uint32_t kGeometryMagicWord = 0x4F454752;  // "RGEO" little-endian
+constexpr std::uint32_t kGeometryVersion = 1;
+constexpr std::size_t kGeometryHeader = 12;
+constexpr std::size_t kDescriptorBytes = 32;
+constexpr std::size_t kFeatureBytes = 5 * sizeof(float) + kDescriptorBytes;
+
+void put_u32(std::vector<std::uint8_t>& out, std::uint32_t v) {
+  for (int i = 0; i < 4; ++i) out.push_back(static_cast<std::uint8_t>(v >> (8 * i)));
+}
+std::uint32_t get_u32(const std::uint8_t* p) {
+  return static_cast<std::uint32_t>(p[0]) | static_cast<std::uint32_t>(p[1]) << 8 |
+         static_cast<std::uint32_t>(p[2]) << 16 | static_cast<std::uint32_t>(p[3]) << 24;
+}
+void put_float(std::vector<std::uint8_t>& out, float f) {
+  std::uint32_t v = 0;
+  std::memcpy(&v, &f, sizeof v);
+  put_u32(out, v);
+}
+float get_float(const std::uint8_t* p) {
+  const std::uint32_t v = get_u32(p);
+  float f = 0;
+  std::memcpy(&f, &v, sizeof f);
+  return f;
+}
+}  // namespace
+
+std::vector<std::uint8_t> serialise(const KeyframeGeometry& g) {
+  std::vector<std::uint8_t> out;
+  if (g.empty()) return out;
+  out.reserve(kGeometryHeader + g.pixels.size() * kFeatureBytes);
+  put_u32(out, kGeometryMagicWord);
+  put_u32(out, kGeometryVersion);
+  put_u32(out, static_cast<std::uint32_t>(g.pixels.size()));
+  for (std::size_t i = 0; i < g.pixels.size(); ++i) {
+    for (float f : {g.pixels[i].x, g.pixels[i].y, g.points[i].x, g.points[i].y, g.points[i].z})
+      put_float(out, f);
+    const std::uint8_t* d = g.descriptors.ptr<std::uint8_t>(static_cast<int>(i));
+    for (std::size_t k = 0; k < kDescriptorBytes; ++k) out.push_back(d[k]);
+  }
+  return out;
+}
+
+platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> bytes) {
+  KeyframeGeometry g;
+  if (bytes.empty()) return g;  // a keyframe stored without geometry
+  if (bytes.size() < kGeometryHeader || std::memcmp(bytes.data(), kGeometryMagic, 4) != 0) {
+    return platform::make_error("keyframe geometry: expected the 'RGEO' header, got {} bytes without it",
+                                bytes.size());
+  }
+  const std::uint32_t version = get_u32(bytes.data() + 4);
+  if (version != kGeometryVersion) {
+    return platform::make_error("keyframe geometry: version {} is not supported (expected {})", version,
+                                kGeometryVersion);
+  }
+  const std::uint64_t count = get_u32(bytes.data() + 8);
+  if (bytes.size() != kGeometryHeader + count * kFeatureBytes) {
+    return platform::make_error("keyframe geometry: {} features need {} bytes, the blob has {}", count,
+                                kGeometryHeader + count * kFeatureBytes, bytes.size());
+  }
+  g.pixels.reserve(count);
+  g.points.reserve(count);
+  g.descriptors.create(static_cast<int>(count), static_cast<int>(kDescriptorBytes), CV_8U);
+  const std::uint8_t* p = bytes.data() + kGeometryHeader;
+  for (std::uint64_t i = 0; i < count; ++i, p += kFeatureBytes) {
+    float v[5];
+    for (int k = 0; k < 5; ++k) {
+      v[k] = get_float(p + 4 * k);
+      if (!std::isfinite(v[k]))
+        return platform::make_error("keyframe geometry: feature {}: a value is not finite", i);
+    }
+    if (v[4] < 0) return platform::make_error("keyframe geometry: feature {}: negative depth {}", i, v[4]);
+    g.pixels.emplace_back(v[0], v[1]);
+    g.points.emplace_back(v[2], v[3], v[4]);
+    if (v[4] > 0) ++g.with_depth;
+    std::memcpy(g.descriptors.ptr<std::uint8_t>(static_cast<int>(i)), p + 20, kDescriptorBytes);
+  }
+  return g;
+}
+
+KeyframeGeometry extract_geometry(const cv::Mat& left, const cv::Mat& right, const StereoGeometry& rig,
+                                  const VerificationOptions& options) {
+  KeyframeGeometry out;
+  std::vector<cv::KeyPoint> keypoints;
+  detect(left, options.features, keypoints, out.descriptors);
+  out.pixels.reserve(keypoints.size());
+  for (const auto& k : keypoints) out.pixels.push_back(k.pt);
+  out.points.assign(out.pixels.size(), cv::Point3f(0, 0, 0));
+  if (right.empty() || rig.baseline_m <= 0 || keypoints.empty()) return out;
+
+  // Depth by matching each left feature to the right features on its row (rectified pair), as
+  // ORB-SLAM's stereo initialisation does: the best Hamming match among those with a plausible
+  // disparity, accepted only if clearly better than the second best.
+  std::vector<cv::KeyPoint> right_keypoints;
+  cv::Mat right_descriptors;
+  detect(right, options.features, right_keypoints, right_descriptors);
+  if (right_keypoints.empty()) return out;
+  const double fb = rig.left.fx * rig.baseline_m;
+  const double min_disparity = fb / options.max_depth_m;
+  const double max_disparity = fb / options.min_depth_m;
+  // Right features by row, so each left feature looks at a few rows only.
+  const int rows = std::max(left.rows, right.rows);
+  std::vector<std::vector<int>> by_row(static_cast<std::size_t>(rows) + 1);
+  for (int j = 0; j < static_cast<int>(right_keypoints.size()); ++j) {
+    const int row = std::clamp(static_cast<int>(std::lround(right_keypoints[j].pt.y)), 0, rows);
+    by_row[static_cast<std::size_t>(row)].push_back(j);
+  }
+  const int reach = static_cast<int>(std::ceil(options.stereo_max_row_px));
+  std::vector<int> best_right(keypoints.size(), -1);
+  std::vector<int> best_distance_of(keypoints.size(), 256);
+  for (std::size_t i = 0; i < keypoints.size(); ++i) {
+    const cv::Point2f p = keypoints[i].pt;
+    const int row = static_cast<int>(std::lround(p.y));
+    int best = -1, best_distance = 256, second_distance = 256;
+    for (int r = std::max(0, row - reach); r <= std::min(rows, row + reach); ++r) {
+      for (int j : by_row[static_cast<std::size_t>(r)]) {
+        const cv::Point2f q = right_keypoints[static_cast<std::size_t>(j)].pt;
+        const double disparity = p.x - q.x;
+        if (std::abs(p.y - q.y) > options.stereo_max_row_px || disparity < min_disparity ||
+            disparity > max_disparity) {
+          continue;
+        }
+        const int d = static_cast<int>(
+            cv::norm(out.descriptors.row(static_cast<int>(i)), right_descriptors.row(j), cv::NORM_HAMMING));
+        if (d < best_distance) {
+          second_distance = best_distance;
+          best_distance = d;
+          best = j;
+        } else if (d < second_distance) {
+          second_distance = d;
+        }
+      }
+    }
+    if (best < 0 || best_distance > options.max_hamming || best_distance >= options.ratio * second_distance) {
+      continue;
+    }
+    best_right[i] = best;
+    best_distance_of[i] = best_distance;
+  }
+  // Mutual best: a right feature claimed by several left ones (repeated texture along a row) keeps
+  // only its closest, so a repeated pattern cannot give two depths to one place.
+  std::vector<int> owner(right_keypoints.size(), -1);
+  for (std::size_t i = 0; i < keypoints.size(); ++i) {
+    const int j = best_right[i];
+    if (j < 0) continue;
+    int& o = owner[static_cast<std::size_t>(j)];
+    if (o < 0 || best_distance_of[i] < best_distance_of[static_cast<std::size_t>(o)]) o = static_cast<int>(i);
+  }
+  const cv::Mat left_gray = gray(left);
+  const cv::Mat right_gray = gray(right);
+  for (std::size_t i = 0; i < keypoints.size(); ++i) {
+    const int j = best_right[i];
+    if (j < 0 || owner[static_cast<std::size_t>(j)] != static_cast<int>(i)) continue;
+    const cv::Point2f p = keypoints[i].pt;
+    const double disparity =
+        refine_disparity(left_gray, right_gray, p, p.x - right_keypoints[static_cast<std::size_t>(j)].pt.x);
+    if (disparity < min_disparity || disparity > max_disparity) continue;
+    const double z = fb / disparity;
+    out.points[i] =
+        cv::Point3f(static_cast<float>((p.x - rig.left.cx) * z / rig.left.fx),
+                    static_cast<float>((p.y - rig.left.cy) * z / rig.left.fy), static_cast<float>(z));
+    ++out.with_depth;
+  }
+  return out;
+}
+
+VerificationResult verify_pnp(const KeyframeGeometry& query, const KeyframeGeometry& match,
+                              const PinholeCamera& camera, const VerificationOptions& options) {
+  VerificationResult result;
+  if (match.with_depth < options.min_inliers) {
+    result.reason =
+        fmt::format("the matched keyframe has {} features with stereo depth, fewer than min_inliers {}",
+                    match.with_depth, options.min_inliers);
+    return result;
+  }
+  if (query.empty()) {
+    result.reason = "the query has no features";
+    return result;
+  }
+  // Only the match's features with depth take part: they are what PnP can use.
+  cv::Mat descriptors;
+  std::vector<int> index;
+  index.reserve(static_cast<std::size_t>(match.with_depth));
+  for (int i = 0; i < static_cast<int>(match.points.size()); ++i) {
+    if (match.points[static_cast<std::size_t>(i)].z <= 0) continue;
+    descriptors.push_back(match.descriptors.row(i));
+    index.push_back(i);
+  }
+  cv::BFMatcher matcher(cv::NORM_HAMMING);
+  std::vector<std::vector<cv::DMatch>> knn;
+  matcher.knnMatch(query.descriptors, descriptors, knn, 2);
+  std::vector<cv::Point3f> object;
+  std::vector<cv::Point2f> image;
+  for (const auto& pair : knn) {
+    if (pair.empty() || pair[0].distance > static_cast<float>(options.max_hamming)) continue;
+    if (pair.size() > 1 && pair[0].distance >= static_cast<float>(options.ratio) * pair[1].distance) continue;
+    object.push_back(
+        match.points[static_cast<std::size_t>(index[static_cast<std::size_t>(pair[0].trainIdx)])]);
+    image.push_back(query.pixels[static_cast<std::size_t>(pair[0].queryIdx)]);
+  }
+  result.matches = static_cast<int>(object.size());
+  if (result.matches < options.min_inliers) {
+    result.reason =
+        fmt::format("{} feature matches, fewer than min_inliers {}", result.matches, options.min_inliers);
+    return result;
+  }
+  const cv::Mat K = camera_matrix(camera);
+  const cv::Mat distortion(camera.distortion, true);
+  cv::Mat rvec, tvec;
+  std::vector<int> inliers;
+  const bool solved =
+      cv::solvePnPRansac(object, image, K, distortion, rvec, tvec, false, 100,
+                         static_cast<float>(options.max_reprojection_px), 0.99, inliers, cv::SOLVEPNP_AP3P);
+  result.inliers = static_cast<int>(inliers.size());
+  if (!solved || result.inliers < options.min_inliers) {
+    result.reason = fmt::format("{} PnP inliers of {} matches, fewer than min_inliers {}", result.inliers,
+                                result.matches, options.min_inliers);
+    return result;
+  }
+  // Refine on the inliers (Levenberg-Marquardt on the reprojection error), then count again with
+  // the refined pose: the published pose is the refined one.
+  std::vector<cv::Point3f> object_in;
+  std::vector<cv::Point2f> image_in;
+  for (int i : inliers) {
+    object_in.push_back(object[static_cast<std::size_t>(i)]);
+    image_in.push_back(image[static_cast<std::size_t>(i)]);
+  }
+  cv::solvePnPRefineLM(object_in, image_in, K, distortion, rvec, tvec);
+  std::vector<cv::Point2f> projected;
+  cv::projectPoints(object, rvec, tvec, K, distortion, projected);
+  int refined = 0;
+  for (std::size_t i = 0; i < projected.size(); ++i) {
+    if (cv::norm(projected[i] - image[i]) <= options.max_reprojection_px) ++refined;
+  }
+  result.inliers = refined;
+  if (refined < options.min_inliers) {
+    result.reason =
+        fmt::format("{} inliers after refinement, fewer than min_inliers {}", refined, options.min_inliers);
+    return result;
+  }
+  // solvePnP gives p_query = R p_match + t: T_query_match.
+  cv::Mat R;
+  cv::Rodrigues(rvec, R);
+  Eigen::Matrix3d rotation;
+  Eigen::Vector3d translation;
+  cv::cv2eigen(R, rotation);
+  cv::cv2eigen(tvec, translation);
+  platform::Pose T_query_match;
+  T_query_match.q = Eigen::Quaterniond(rotation).normalized();
+  T_query_match.t = translation;
+  result.T_match_query = T_query_match.inverse();
+  result.verified = true;
+  return result;
+}
+
+RecedingSequence::RecedingSequence(const VerificationOptions& options) : options_(options) {}
+
+void RecedingSequence::remember(const Candidate& candidate) {
+  history_.push_back(candidate);
+  // A run longer than a few times sequence_min_m adds nothing; keep the history bounded.
+  const double keep_m = 4 * std::max(options_.sequence_min_m, options_.sequence_max_gap_m) + 10.0;
+  std::erase_if(history_, [&](const Candidate& c) { return candidate.query_s - c.query_s > keep_m; });
+}
+
+RecedingSequence::Run RecedingSequence::run_through(const Candidate& candidate) const {
+  // Opposite passes: s(match) + s(query) is constant along the run, within the tolerance.
+  std::vector<const Candidate*> members;
+  for (const Candidate& c : history_) {
+    if (c.match_session != candidate.match_session || c.query == candidate.query) continue;
+    const double dq = std::abs(candidate.query_s - c.query_s);
+    const double expected_match_s = candidate.match_s + (candidate.query_s - c.query_s);
+    if (std::abs(c.match_s - expected_match_s) <=
+        options_.sequence_tol_abs_m + options_.sequence_tol_rel * dq) {
+      members.push_back(&c);
+    }
+  }
+  members.push_back(&candidate);
+  std::sort(members.begin(), members.end(),
+            [](const Candidate* a, const Candidate* b) { return a->query_s < b->query_s; });
+  const auto self = std::find(members.begin(), members.end(), &candidate);
+  auto first = self;
+  while (first != members.begin() &&
+         (*first)->query_s - (*(first - 1))->query_s <= options_.sequence_max_gap_m) {
+    --first;
+  }
+  auto last = self;
+  while (last + 1 != members.end() &&
+         (*(last + 1))->query_s - (*last)->query_s <= options_.sequence_max_gap_m) {
+    ++last;
+  }
+  std::vector<std::uint64_t> matched;
+  for (auto it = first; it != last + 1; ++it) matched.push_back((*it)->match);
+  std::sort(matched.begin(), matched.end());
+  const auto distinct = std::unique(matched.begin(), matched.end()) - matched.begin();
+  return {(*last)->query_s - (*first)->query_s, static_cast<int>(last - first) + 1,
+          static_cast<int>(distinct)};
+}
+
+bool RecedingSequence::sufficient(const Run& run) const {
+  return run.length_m >= options_.sequence_min_m && run.matches >= options_.sequence_min_matches &&
+         run.distinct >= options_.sequence_min_matches;
+}
+
+}  // namespace retrace::pipeline

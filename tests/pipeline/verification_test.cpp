@@ -1,0 +1,312 @@
+// Geometric verification on a synthetic scene with a known pose: a textured plane 6 m in front of
+// a rectified stereo rig (the right image is the left one shifted by the plane's disparity), seen
+// again from a query camera at a known T_match_query (the plane warped by its homography). PnP must
+// recover that pose to centimetres; an unrelated image must not verify. Then the match stage: a
+// false candidate with a perfect descriptor score is rejected because geometry disagrees, a true one
+// is accepted with the PnP pose; and the receding-sequence rule for opposite views.
+#include "pipeline/verification.h"
+
+#include <cmath>
+#include <cstring>
+#include <random>
+
+#include <gtest/gtest.h>
+#include <opencv2/core/eigen.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "models/pose_scaling.h"
+#include "pipeline/stages.h"
+
+namespace retrace::pipeline {
+namespace {
+
+constexpr int kWidth = 640;
+constexpr int kHeight = 480;
+constexpr double kPlaneDepth = 6.0;
+constexpr double kBaseline = 0.3;
+
+PinholeCamera camera() { return {400.0, 400.0, 319.5, 239.5, {0, 0, 0, 0, 0}}; }
+
+// Blobs and edges of many sizes: corners for ORB everywhere, different for every seed.
+cv::Mat texture(unsigned seed) {
+  cv::Mat image(kHeight, kWidth, CV_8UC1, cv::Scalar(128));
+  std::mt19937 rng(seed);
+  std::uniform_int_distribution<int> x(0, kWidth), y(0, kHeight), r(3, 25), v(0, 255);
+  for (int i = 0; i < 900; ++i) {
+    if (i % 2 == 0) {
+      cv::circle(image, {x(rng), y(rng)}, r(rng), cv::Scalar(v(rng)), cv::FILLED);
+    } else {
+      const cv::Point p(x(rng), y(rng));
+      cv::rectangle(image, p, p + cv::Point(r(rng), r(rng)), cv::Scalar(v(rng)), cv::FILLED);
+    }
+  }
+  return image;
+}
+
+// The plane z = kPlaneDepth of the match camera, seen from a camera at T_match_query.
+cv::Mat view_from(const cv::Mat& match_image, const platform::Pose& T_match_query) {
+  const platform::Pose T_query_match = T_match_query.inverse();
+  const Eigen::Matrix3d R = T_query_match.rotation();
+  const Eigen::Vector3d t = T_query_match.t;
+  Eigen::Matrix3d K;
+  K << camera().fx, 0, camera().cx, 0, camera().fy, camera().cy, 0, 0, 1;
+  const Eigen::Vector3d n(0, 0, 1);
+  const Eigen::Matrix3d H = K * (R + t * n.transpose() / kPlaneDepth) * K.inverse();
+  cv::Mat Hcv;
+  cv::eigen2cv(H, Hcv);
+  cv::Mat out;
+  cv::warpPerspective(match_image, out, Hcv, match_image.size(), cv::INTER_LINEAR, cv::BORDER_CONSTANT,
+                      cv::Scalar(128));
+  return out;
+}
+
+cv::Mat right_of(const cv::Mat& left) {
+  // A point at depth z appears fx * b / z pixels further left in the right camera.
+  const double disparity = camera().fx * kBaseline / kPlaneDepth;
+  const cv::Mat shift = (cv::Mat_<double>(2, 3) << 1, 0, -disparity, 0, 1, 0);
+  cv::Mat out;
+  cv::warpAffine(left, out, shift, left.size(), cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(128));
+  return out;
+}
+
+platform::Pose known_pose() {
+  platform::Pose T_match_query;
+  T_match_query.t = Eigen::Vector3d(0.4, -0.05, -1.2);  // the query 1.2 m behind, a little right
+  T_match_query.q = Eigen::Quaterniond(Eigen::AngleAxisd(0.08, Eigen::Vector3d::UnitY()) *
+                                       Eigen::AngleAxisd(0.02, Eigen::Vector3d::UnitX()));
+  return T_match_query;
+}
+
+StereoGeometry rig() { return {camera(), kBaseline}; }
+
+TEST(Verification, StereoDepthOfAPlaneIsItsDistance) {
+  const cv::Mat left = texture(1);
+  const KeyframeGeometry g = extract_geometry(left, right_of(left), rig(), VerificationOptions{});
+  ASSERT_GT(g.with_depth, 100) << "of " << g.pixels.size() << " features";
+  int near_plane = 0;
+  for (const auto& p : g.points) {
+    if (p.z > 0 && std::abs(p.z - kPlaneDepth) < 0.3) ++near_plane;
+  }
+  // Nearly every stereo match is right: a wrong row match would put the point metres off.
+  EXPECT_GT(near_plane, 0.95 * g.with_depth);
+  EXPECT_GT(g.bytes(), g.pixels.size() * 32);
+}
+
+TEST(Verification, PnpRecoversAKnownPoseToCentimetres) {
+  const cv::Mat match = texture(2);
+  const VerificationOptions options;
+  const KeyframeGeometry keyframe = extract_geometry(match, right_of(match), rig(), options);
+  const KeyframeGeometry query = extract_geometry(view_from(match, known_pose()), {}, rig(), options);
+  const VerificationResult r = verify_pnp(query, keyframe, camera(), options);
+  ASSERT_TRUE(r.verified) << r.reason;
+  EXPECT_GE(r.inliers, options.min_inliers);
+  EXPECT_LT((r.T_match_query.t - known_pose().t).norm(), 0.05);
+  EXPECT_LT(platform::rotation_angle(r.T_match_query.q, known_pose().q) * 180 / M_PI, 0.5);
+}
+
+TEST(Verification, AnUnrelatedViewDoesNotVerify) {
+  const cv::Mat match = texture(3);
+  const VerificationOptions options;
+  const KeyframeGeometry keyframe = extract_geometry(match, right_of(match), rig(), options);
+  const KeyframeGeometry query = extract_geometry(texture(4), {}, rig(), options);
+  const VerificationResult r = verify_pnp(query, keyframe, camera(), options);
+  EXPECT_FALSE(r.verified);
+  EXPECT_LT(r.inliers, options.min_inliers);
+  EXPECT_FALSE(r.reason.empty());
+}
+
+TEST(Verification, AMonocularKeyframeCannotBeVerified) {
+  const cv::Mat match = texture(5);
+  const VerificationOptions options;
+  const KeyframeGeometry keyframe = extract_geometry(match, {}, rig(), options);
+  EXPECT_EQ(keyframe.with_depth, 0);
+  const VerificationResult r =
+      verify_pnp(extract_geometry(match, {}, rig(), options), keyframe, camera(), options);
+  EXPECT_FALSE(r.verified);
+  EXPECT_NE(r.reason.find("stereo depth"), std::string::npos) << r.reason;
+}
+
+TEST(KeyframeGeometryBlob, RoundTripsAndRefusesEveryTruncationAndBadValue) {
+  const cv::Mat left = texture(6);
+  const KeyframeGeometry g = extract_geometry(left, right_of(left), rig(), VerificationOptions{});
+  ASSERT_GT(g.with_depth, 0);
+  const auto bytes = serialise(g);
+  auto back = parse_geometry(bytes);
+  ASSERT_TRUE(back) << back.message();
+  EXPECT_EQ(back->pixels, g.pixels);
+  EXPECT_EQ(back->points, g.points);
+  EXPECT_EQ(back->with_depth, g.with_depth);
+  EXPECT_EQ(cv::norm(back->descriptors, g.descriptors, cv::NORM_HAMMING), 0.0);
+  EXPECT_TRUE(parse_geometry({})->empty()) << "no geometry stored is no geometry";
+
+  for (std::size_t n = 1; n < bytes.size(); n += 97) {
+    auto cut = parse_geometry(std::span(bytes).first(n));
+    EXPECT_FALSE(cut) << n << " bytes";
+  }
+  auto bad_magic = bytes;
+  bad_magic[0] = 'X';
+  EXPECT_NE(parse_geometry(bad_magic).message().find("RGEO"), std::string::npos);
+  auto bad_depth = bytes;
+  const float minus = -1.0F;
+  std::memcpy(bad_depth.data() + 12 + 16, &minus, sizeof minus);  // feature 0's z
+  EXPECT_NE(parse_geometry(bad_depth).message().find("negative depth"), std::string::npos);
+}
+
+TEST(VerificationOptions, ConfigErrorsNameTheKey) {
+  auto config = platform::Config::parse("[verification]\nmin_inliers = 3\n", "v.toml");
+  ASSERT_TRUE(config) << config.message();
+  auto table = config->root().table("verification");
+  ASSERT_TRUE(table);
+  VerificationOptions options;
+  const auto status = load_options(*table, options);
+  ASSERT_FALSE(status);
+  EXPECT_NE(status.message().find("verification.min_inliers"), std::string::npos) << status.message();
+  EXPECT_NE(status.message().find("v.toml:2"), std::string::npos) << status.message();
+}
+
+// --- The match stage ---------------------------------------------------------------------------
+
+EncodedKeyframe keyframe(std::uint64_t id, double s_m, std::vector<float> descriptor,
+                         KeyframeGeometry geometry) {
+  EncodedKeyframe k;
+  k.ref = {id, static_cast<platform::TimeNs>(id) * 1'000'000'000, s_m, 1};
+  k.descriptor = std::move(descriptor);
+  k.geometry = std::move(geometry);
+  return k;
+}
+
+std::vector<float> one_hot(std::size_t n, std::size_t i) {
+  std::vector<float> v(n, 0.0F);
+  v[i] = 1.0F;
+  return v;
+}
+
+TEST(VerifiedMatchStage, AFalseCandidateWithAPerfectScoreIsRejectedAndATrueOneCarriesThePnpPose) {
+  constexpr std::size_t kDim = 16;
+  MatchOptions match;
+  match.min_database = 1;
+  match.exclude_recent_m = 10;
+  const VerificationOptions options;
+  const PinholeCamera cam = camera();
+  MatchStage stage(match, ConfidenceOptions{}, kDim, 1, options, &cam);
+
+  const cv::Mat place_a = texture(10);
+  const cv::Mat place_b = texture(11);
+  stage.process(
+      keyframe(0, 0.0, one_hot(kDim, 0), extract_geometry(place_a, right_of(place_a), rig(), options)));
+  stage.process(
+      keyframe(1, 20.0, one_hot(kDim, 1), extract_geometry(place_b, right_of(place_b), rig(), options)));
+
+  // Descriptor identical to place A's (score 1, above tau_strong), but the image is another place:
+  // confidence sharing alone would accept it; geometry refuses.
+  MatchedKeyframe wrong =
+      stage.process(keyframe(2, 60.0, one_hot(kDim, 0), extract_geometry(texture(12), {}, rig(), options)));
+  ASSERT_EQ(wrong.closures.size(), 1u);
+  EXPECT_FALSE(wrong.closures[0].accepted);
+  EXPECT_NE(wrong.closures[0].reason.find("not verified"), std::string::npos) << wrong.closures[0].reason;
+  EXPECT_EQ(wrong.closures[0].verification.method, "pnp");
+  EXPECT_FALSE(wrong.closures[0].relative_pose);
+
+  // Place B seen again from a known pose, with a descriptor that ranks place A first: the second
+  // nearest keyframe verifies, and its PnP pose is published.
+  std::vector<float> mostly_a = one_hot(kDim, 0);
+  mostly_a[1] = 0.8F;
+  const float norm = std::sqrt(1.0F + 0.64F);
+  for (auto& x : mostly_a) x /= norm;
+  MatchedKeyframe right = stage.process(
+      keyframe(3, 80.0, mostly_a, extract_geometry(view_from(place_b, known_pose()), {}, rig(), options)));
+  ASSERT_EQ(right.closures.size(), 1u);
+  const auto& closure = right.closures[0];
+  ASSERT_TRUE(closure.accepted) << closure.reason;
+  EXPECT_EQ(closure.match.keyframe, 1u);
+  EXPECT_EQ(closure.direction, Direction::kSame);
+  EXPECT_EQ(closure.pose_source, "pnp");
+  EXPECT_GE(closure.verification.inliers, options.min_inliers);
+  ASSERT_TRUE(closure.relative_pose);
+  EXPECT_LT((closure.relative_pose->t - known_pose().t).norm(), 0.05);
+  EXPECT_FALSE(right.pose_inputs[0]) << "a verified closure needs no regression";
+}
+
+TEST(RecedingSequence, AcceptsAReceedingRunAndRefusesAHubAndASameDirectionRun) {
+  VerificationOptions options;  // 6 m, gaps <= 4.5 m, 3 matches
+  auto candidate = [](std::uint64_t q, double qs, double ms) {
+    Candidate c;
+    c.query = q;
+    c.query_s = qs;
+    c.match = 1000 + q;
+    c.match_session = 1;
+    c.match_s = ms;
+    return c;
+  };
+  {
+    RecedingSequence sequence(options);
+    for (int i = 0; i < 4; ++i) sequence.remember(candidate(i, 200.0 + 2 * i, 100.0 - 2 * i));
+    const auto run = sequence.run_through(candidate(3, 206.0, 94.0));
+    EXPECT_EQ(run.matches, 4);
+    EXPECT_EQ(run.distinct, 4);
+    EXPECT_DOUBLE_EQ(run.length_m, 6.0);
+    EXPECT_TRUE(sequence.sufficient(run));
+  }
+  {
+    // Every query matched to one keyframe that many places resemble.
+    RecedingSequence sequence(options);
+    for (int i = 0; i < 5; ++i) sequence.remember(candidate(i, 200.0 + 2 * i, 100.0));
+    EXPECT_FALSE(sequence.sufficient(sequence.run_through(candidate(4, 208.0, 100.0))));
+  }
+  {
+    // Queries 2 m apart each matched to one of two keyframes: it barely recedes; each keyframe
+    // counts once.
+    RecedingSequence sequence(options);
+    for (int i = 0; i < 4; ++i) {
+      Candidate c = candidate(i, 200.0 + 2 * i, i < 2 ? 100.0 : 98.0);
+      c.match = i < 2 ? 1 : 2;
+      sequence.remember(c);
+    }
+    Candidate last = candidate(3, 206.0, 98.0);
+    last.match = 2;
+    EXPECT_FALSE(sequence.sufficient(sequence.run_through(last)));
+  }
+  {
+    // Matches advancing with the query: a same-direction run, no evidence for opposite views.
+    RecedingSequence sequence(options);
+    for (int i = 0; i < 5; ++i) sequence.remember(candidate(i, 200.0 + 2 * i, 100.0 + 2 * i));
+    EXPECT_FALSE(sequence.sufficient(sequence.run_through(candidate(4, 208.0, 108.0))));
+  }
+  {
+    // A hole longer than sequence_max_gap_m splits the run.
+    RecedingSequence sequence(options);
+    sequence.remember(candidate(0, 200.0, 100.0));
+    sequence.remember(candidate(1, 202.0, 98.0));
+    sequence.remember(candidate(2, 208.0, 92.0));
+    sequence.remember(candidate(3, 210.0, 90.0));
+    const auto run = sequence.run_through(candidate(3, 210.0, 90.0));
+    EXPECT_EQ(run.matches, 2);
+    EXPECT_FALSE(sequence.sufficient(run));
+  }
+}
+
+TEST(OppositeViewPose, KeepsTheTranslationAndTurnsHalfAboutTheVerticalAxis) {
+  platform::Pose regressed;
+  regressed.t = Eigen::Vector3d(0.1, 0.0, 6.0);
+  regressed.q = Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitY()));
+  const platform::Pose level = models::opposite_view_pose(regressed, -Eigen::Vector3d::UnitY());
+  EXPECT_EQ(level.t, regressed.t);
+  // A level camera: the query camera's forward axis is the match camera's backward axis.
+  EXPECT_NEAR((level.q * Eigen::Vector3d::UnitZ()).z(), -1.0, 1e-12);
+  EXPECT_NEAR((level.q * Eigen::Vector3d::UnitY()).y(), 1.0, 1e-12);
+
+  // A camera pitched 6 deg down on two vehicles facing each other: the truth is the half turn of
+  // the vehicle, seen from the camera, which is not the half turn about camera y.
+  platform::Pose T_vehicle_cam;
+  T_vehicle_cam.q =
+      Eigen::Quaterniond(Eigen::AngleAxisd(-M_PI / 2, Eigen::Vector3d::UnitZ()) *
+                         Eigen::AngleAxisd(-M_PI / 2 - 6 * M_PI / 180, Eigen::Vector3d::UnitX()));
+  const Eigen::Quaterniond vehicle_half_turn(Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitZ()));
+  const Eigen::Quaterniond truth = T_vehicle_cam.q.conjugate() * vehicle_half_turn * T_vehicle_cam.q;
+  const platform::Pose pitched = models::opposite_view_pose(regressed, models::up_in_camera(T_vehicle_cam));
+  EXPECT_LT(platform::rotation_angle(pitched.q, truth), 1e-9);
+  EXPECT_NEAR(platform::rotation_angle(level.q, truth) * 180 / M_PI, 12.0, 0.1) << "twice the pitch";
+}
+
+}  // namespace
+}  // namespace retrace::pipeline
