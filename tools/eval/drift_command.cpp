@@ -1,7 +1,9 @@
 // `retrace eval drift EVENTS.jsonl RECORDING`: odometry drift with and without the replay's accepted
 // loop closures (docs/evaluation.md). Dead-reckons the CAN odometry at the keyframes, adds each
-// accepted loop closure's regressed relative pose to a pose graph, optimises it (Ceres), and reports
-// the ATE of both against ground truth; writes DIR/drift_eval.{json,csv} and DIR/drift.png.
+// accepted loop closure's relative pose to a pose graph, optimises it (Ceres) by plain least squares
+// and with the robust back end (Cauchy loss and chi-square gating of loop edges), and reports the ATE
+// of dead reckoning and of both against ground truth; writes DIR/drift_eval.{json,csv} and
+// DIR/drift.png. --robust picks the back end whose result is "odometry+loop_closures".
 #include <map>
 #include <memory>
 
@@ -34,6 +36,7 @@ void add_eval_drift_command(CLI::App& eval_app, int& exit_code) {
     std::string recording;
     std::string out = "drift_eval";
     bool plot = true;
+    std::string robust = "on";
     eval::drift::PoseGraphOptions graph;
   };
   auto args = std::make_shared<Args>();
@@ -55,6 +58,17 @@ void add_eval_drift_command(CLI::App& eval_app, int& exit_code) {
   cmd->add_option("--loop-robust-scale", graph.loop_robust_scale,
                   "Cauchy loss scale on loop edges, in standard deviations")
       ->capture_default_str();
+  cmd->add_option(
+         "--robust", args->robust,
+         "Back end of the reported estimate: on = Cauchy loss plus chi-square gating of loop edges "
+         "(one false closure cannot bend the trajectory), off = plain least squares; both are reported")
+      ->check(CLI::IsMember({"on", "off"}))
+      ->capture_default_str();
+  cmd->add_option(
+         "--chi2-gate", graph.chi2_gate,
+         "Robust: loop edges whose whitened squared residual exceeds this after optimisation are dropped "
+         "(chi-square, 3 dof; 11.345 = 99 %)")
+      ->capture_default_str();
   cmd->add_option("--out", args->out, "Output folder")->capture_default_str();
   cmd->add_flag("!--no-plot", args->plot, "Do not draw drift.png");
   cmd->callback([args, &exit_code] {
@@ -64,11 +78,12 @@ void add_eval_drift_command(CLI::App& eval_app, int& exit_code) {
       exit_code = 1;
     };
     const auto& g = args->graph;
-    for (const auto& [name, value] : {std::pair{"--odometry-sigma-m", g.odometry_sigma_m},
-                                      std::pair{"--odometry-sigma-yaw-rad", g.odometry_sigma_yaw_rad},
-                                      std::pair{"--loop-sigma-m", g.loop_sigma_m},
-                                      std::pair{"--loop-sigma-yaw-rad", g.loop_sigma_yaw_rad},
-                                      std::pair{"--loop-robust-scale", g.loop_robust_scale}}) {
+    for (const auto& [name, value] :
+         {std::pair{"--odometry-sigma-m", g.odometry_sigma_m},
+          std::pair{"--odometry-sigma-yaw-rad", g.odometry_sigma_yaw_rad},
+          std::pair{"--loop-sigma-m", g.loop_sigma_m},
+          std::pair{"--loop-sigma-yaw-rad", g.loop_sigma_yaw_rad},
+          std::pair{"--loop-robust-scale", g.loop_robust_scale}, std::pair{"--chi2-gate", g.chi2_gate}}) {
       if (!(value > 0)) return fail(fmt::format("{}: expected > 0, got {}", name, value));
     }
     if (!(g.odometry_sigma_per_m >= 0) || !(g.odometry_sigma_yaw_per_m >= 0)) {
@@ -132,7 +147,8 @@ void add_eval_drift_command(CLI::App& eval_app, int& exit_code) {
          "--odometry-sigma-yaw-rad", fmt::format("{}", g.odometry_sigma_yaw_rad), "--odometry-sigma-yaw-per-m",
          fmt::format("{}", g.odometry_sigma_yaw_per_m), "--loop-sigma-m", fmt::format("{}", g.loop_sigma_m),
          "--loop-sigma-yaw-rad", fmt::format("{}", g.loop_sigma_yaw_rad), "--loop-robust-scale",
-         fmt::format("{}", g.loop_robust_scale), "--out", args->out});
+         fmt::format("{}", g.loop_robust_scale), "--robust", args->robust, "--chi2-gate",
+         fmt::format("{}", g.chi2_gate), "--out", args->out});
     nlohmann::json j;
     j["command"] = command;
     j["events"] = args->events;
@@ -144,6 +160,8 @@ void add_eval_drift_command(CLI::App& eval_app, int& exit_code) {
                     {"loop_sigma_m", g.loop_sigma_m},
                     {"loop_sigma_yaw_rad", g.loop_sigma_yaw_rad},
                     {"loop_robust_scale", g.loop_robust_scale},
+                    {"robust", args->robust == "on"},
+                    {"chi2_gate", g.chi2_gate},
                     {"alignment", "SE(2), ground plane"}};
     j["counts"] = {{"nodes", times.size()},
                    {"loop_closures", loops.size()},
@@ -163,6 +181,7 @@ void add_eval_drift_command(CLI::App& eval_app, int& exit_code) {
                  ate.rmse_m, ate.mean_m, ate.max_m, times.size(), n_loops);
     };
     add_estimate("odometry", *odometry_ate, 0);
+    j["ate_rmse_m"]["dead_reckoning"] = odometry_ate->rmse_m;
     j["loops"] = nlohmann::json::array();
     for (const auto& l : loops) j["loops"].push_back({l.from, l.to});
     if (!eval::drift::pose_graph_available()) {
@@ -172,14 +191,42 @@ void add_eval_drift_command(CLI::App& eval_app, int& exit_code) {
       log->warn("no accepted loop closure with a relative pose: nothing to optimise");
       j["pose_graph"] = "no loop closures";
     } else {
-      auto optimised = eval::drift::optimise_pose_graph(*odometry, loops, g);
-      if (!optimised) return fail(optimised.message());
-      auto ate = eval::drift::absolute_trajectory_error(camera_path(optimised->nodes), truth, /*planar=*/true);
-      if (!ate) return fail(ate.message());
-      add_estimate("odometry+loop_closures", *ate, loops.size());
-      j["pose_graph"] = optimised->summary;
-      j["ate_reduction"] = odometry_ate->rmse_m > 0 ? 1.0 - ate->rmse_m / odometry_ate->rmse_m : 0.0;
-      fmt::print("ATE reduced by {:.1f}% ({})\n", 100.0 * j["ate_reduction"].get<double>(), optimised->summary);
+      // Both back ends, so the output shows what robustness buys; --robust picks the one reported as
+      // "odometry+loop_closures" (and its ate_reduction), the other follows under its own name.
+      const bool robust_first = args->robust == "on";
+      for (const bool robust : {robust_first, !robust_first}) {
+        eval::drift::PoseGraphOptions options = g;
+        options.robust = robust;
+        auto optimised = eval::drift::optimise_pose_graph(*odometry, loops, options);
+        if (!optimised) return fail(optimised.message());
+        auto ate =
+            eval::drift::absolute_trajectory_error(camera_path(optimised->nodes), truth, /*planar=*/true);
+        if (!ate) return fail(ate.message());
+        const std::string mode = robust ? "robust" : "plain";
+        add_estimate(robust == robust_first ? "odometry+loop_closures" : "odometry+loop_closures:" + mode,
+                     *ate, loops.size() - optimised->rejected.size());
+        j["estimates"].back()["back_end"] = mode;
+        j["ate_rmse_m"][mode] = ate->rmse_m;
+        nlohmann::json back_end = {{"summary", optimised->summary},
+                                   {"solves", optimised->solves},
+                                   {"loop_chi2", optimised->loop_chi2}};
+        if (robust) {
+          back_end["rejected_loops"] = optimised->rejected;
+          fmt::print(
+              "  robust back end: {} of {} loop closures rejected by the chi-square gate ({}), {} solves\n",
+              optimised->rejected.size(), loops.size(), g.chi2_gate, optimised->solves);
+        }
+        j["back_ends"][mode] = back_end;
+        if (robust == robust_first) {
+          j["pose_graph"] = optimised->summary;
+          j["ate_reduction"] = odometry_ate->rmse_m > 0 ? 1.0 - ate->rmse_m / odometry_ate->rmse_m : 0.0;
+          fmt::print("ATE reduced by {:.1f}% with the {} back end ({})\n",
+                     100.0 * j["ate_reduction"].get<double>(), mode, optimised->summary);
+        }
+      }
+      fmt::print("ATE RMSE: dead reckoning {:.3f} m, plain {:.3f} m, robust {:.3f} m\n",
+                 j["ate_rmse_m"]["dead_reckoning"].get<double>(), j["ate_rmse_m"]["plain"].get<double>(),
+                 j["ate_rmse_m"]["robust"].get<double>());
     }
     for (auto status : {eval::make_output_folder(args->out), eval::write_json_file(args->out + "/drift_eval.json", j),
                         eval::write_text_file(args->out + "/drift_eval.csv", csv)}) {

@@ -1,6 +1,7 @@
 // `retrace eval place --db RECORDING --query RECORDING --model FILE...`: place-recognition
 // evaluation (paper IV-A and its PR figure). Prints a table, writes DIR/place_eval.{json,csv} and
 // draws DIR/pr.png with tools/plots/plot_pr.py.
+#include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -16,6 +17,7 @@
 #include "tools/eval/eval_commands.h"
 #include "tools/eval/eval_output.h"
 #include "tools/eval/place_eval.h"
+#include "tools/mine/mining.h"
 #include "tools/retrace/commands.h"
 #include "tools/retrace/script_path.h"
 
@@ -64,7 +66,9 @@ platform::Status write_outputs(const std::string& out, const eval::PlaceEvalOpti
                     {"heading_tol_deg", options.heading_tol_deg},
                     {"every", options.every},
                     {"same_recording", same_recording},
-                    {"same_recording_exclusion_s", same_recording ? options.same_recording_exclusion_s : 0.0}};
+                    {"same_recording_exclusion_s", same_recording ? options.same_recording_exclusion_s : 0.0},
+                    {"query_hfov_deg", options.hfov_rad * 180.0 / M_PI}};
+    j["rule"] = eval::describe_view_overlap_rule(eval::view_overlap_options(options), options.hfov_rad > 0);
   }
   j["models"] = nlohmann::json::array();
   std::string csv =
@@ -224,6 +228,13 @@ void add_eval_command(CLI::App& app, int& exit_code) {
         query_recording = std::move(*q);
       }
       const drivers::recording::Recording& query = same_images ? *db_recording : *query_recording;
+      // The samples are left-camera views (tools/mine's collect_samples()): the backward window of
+      // the view-overlap rule lies in that camera's field of view.
+      const auto& info = query.info();
+      const int left = info.stereo.empty() ? -1 : query.camera_index(info.stereo[0].left);
+      if (left < 0)
+        return fail(fmt::format("{}/recording.yaml: field 'stereo': expected a stereo pair", args->query));
+      args->options.hfov_rad = mine::horizontal_fov(info.cameras[static_cast<std::size_t>(left)]);
       fmt::print("{}\n", eval::describe(options, same_images));
       auto dbs = eval::select_samples(*db_recording, options.every);
       if (!dbs) return fail(dbs.message());

@@ -10,7 +10,6 @@
 #include <nlohmann/json.hpp>
 
 #include "platform/text.h"
-#include "tools/eval/place_eval.h"
 
 namespace retrace::tools::eval {
 
@@ -83,7 +82,17 @@ platform::Result<platform::Pose> relative_pose(const json& value, const std::str
   return pose;
 }
 
-platform::Result<pipeline::LoopClosureEvent> loop_closure(const json& j, const std::string& source, int line) {
+platform::Result<pipeline::Direction> direction_field(const json& j, const char* name,
+                                                      const std::string& source, int line) {
+  const std::string value = j.contains(name) && j[name].is_string() ? j[name].get<std::string>() : "";
+  if (value == "same") return pipeline::Direction::kSame;
+  if (value == "opposite") return pipeline::Direction::kOpposite;
+  if (value == "unknown") return pipeline::Direction::kUnknown;
+  return field_error(source, line, name, "\"same\", \"opposite\" or \"unknown\"");
+}
+
+platform::Result<pipeline::LoopClosureEvent> loop_closure(const json& j, const std::string& source, int line,
+                                                          pipeline::Direction& view_direction) {
   pipeline::LoopClosureEvent e;
   auto query = keyframe_ref(j, "query", source, line);
   if (!query) return query.error();
@@ -94,15 +103,14 @@ platform::Result<pipeline::LoopClosureEvent> loop_closure(const json& j, const s
   auto score = number(j, "score", source, line);
   if (!score) return score.error();
   e.score = *score;
-  const std::string direction = j.contains("direction") && j["direction"].is_string() ? j["direction"].get<std::string>() : "";
-  if (direction == "same") {
-    e.direction = pipeline::Direction::kSame;
-  } else if (direction == "opposite") {
-    e.direction = pipeline::Direction::kOpposite;
-  } else if (direction == "unknown") {
-    e.direction = pipeline::Direction::kUnknown;
-  } else {
-    return field_error(source, line, "direction", "\"same\", \"opposite\" or \"unknown\"");
+  auto direction = direction_field(j, "direction", source, line);
+  if (!direction) return direction.error();
+  e.direction = *direction;
+  view_direction = pipeline::Direction::kUnknown;
+  if (j.contains("view_direction")) {  // optional (docs/events.md); older logs lack it
+    auto view = direction_field(j, "view_direction", source, line);
+    if (!view) return view.error();
+    view_direction = *view;
   }
   if (!j.contains("accepted") || !j["accepted"].is_boolean()) return field_error(source, line, "accepted", "true or false");
   e.accepted = j["accepted"].get<bool>();
@@ -111,6 +119,14 @@ platform::Result<pipeline::LoopClosureEvent> loop_closure(const json& j, const s
     auto pose = relative_pose(j["relative_pose"], source, line);
     if (!pose) return pose.error();
     e.relative_pose = *pose;
+  }
+  if (j.contains("pose_source")) {  // optional (docs/events.md); older logs lack it
+    const json& p = j["pose_source"];
+    const std::string value = p.is_string() ? p.get<std::string>() : "?";
+    if (value != "pnp" && value != "essential" && value != "regressor" && value != "none") {
+      return field_error(source, line, "pose_source", "\"pnp\", \"essential\", \"regressor\" or \"none\"");
+    }
+    e.pose_source = value == "none" ? "" : value;  // "" is "none" in memory (pipeline/events.h)
   }
   return e;
 }
@@ -137,10 +153,12 @@ platform::Result<EventLog> parse_event_log(std::string_view text, const std::str
       if (!ref) return ref.error();
       log.keyframes.push_back(*ref);
     } else if (type == "loop_closure") {
-      auto e = loop_closure(j, source, n);
+      pipeline::Direction view_direction = pipeline::Direction::kUnknown;
+      auto e = loop_closure(j, source, n, view_direction);
       if (!e) return e.error();
       log.loop_closures.push_back(std::move(*e));
       log.loop_closure_lines.push_back(n);
+      log.view_directions.push_back(view_direction);
     }
   }
   return log;
@@ -159,11 +177,9 @@ platform::Result<Replay> open_replay(const std::string& events_path, const std::
 
 std::string describe(const LoopEvalOptions& o) {
   return fmt::format(
-      "eval loop: a match is valid when the ground-truth camera centres are within {} m, and for the "
-      "opposite direction the headings differ by more than 90 deg (by at most 90 deg for the same "
-      "direction); recall counts the query keyframes with a valid match among keyframes at least {} s "
-      "earlier",
-      o.radius_m, o.min_separation_s);
+      "eval loop: a candidate is valid by the {}; accepted closures are also scored by the {}; recall counts "
+      "the query keyframes with a valid match among keyframes at least {} s earlier",
+      describe_view_overlap_rule(o.truth), describe_pose_rule(o.truth), o.min_separation_s);
 }
 
 std::string_view to_string(Outcome outcome) {
@@ -189,7 +205,7 @@ Outcome classify(int valid, int invalid) {
 }
 
 platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platform::Trajectory& truth,
-                                                const LoopEvalOptions& options) {
+                                                double hfov_rad, const LoopEvalOptions& options) {
   if (truth.empty()) return make_error("no ground truth to score against");
   auto pose_at = [&](const pipeline::KeyframeRef& k, std::string_view what) -> platform::Result<platform::Pose> {
     auto pose = truth.at(k.t_ns);
@@ -223,35 +239,37 @@ platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platf
             [](const KeyframeKey& a, const KeyframeKey& b) { return std::tie(a.second, a.first) < std::tie(b.second, b.first); });
   query_keys.erase(std::unique(query_keys.begin(), query_keys.end()), query_keys.end());
 
-  const double radius2 = options.radius_m * options.radius_m;
-  auto geometry = [&](const platform::Pose& a, const platform::Pose& b) {
-    return std::make_pair((a.t - b.t).squaredNorm(), heading_difference(a, b));
-  };
-
   LoopEvaluation out;
   out.before.stage = "before";
   out.after.stage = "after";
-  for (const auto& e : log.loop_closures) {
+  for (std::size_t i = 0; i < log.loop_closures.size(); ++i) {
+    const auto& e = log.loop_closures[i];
     const platform::Pose& q = keyframes.at(key(e.query)).second;
     const platform::Pose& m = keyframes.at(key(e.match)).second;
-    const auto [d2, heading] = geometry(q, m);
+    const pipeline::Direction view =
+        i < log.view_directions.size() ? log.view_directions[i] : pipeline::Direction::kUnknown;
     ScoredCandidate c;
-    c.distance_m = std::sqrt(d2);
-    c.heading_deg = heading * 180.0 / M_PI;
-    const bool truth_opposite = heading > M_PI / 2;
-    c.opposite = e.direction == pipeline::Direction::kUnknown ? truth_opposite
-                                                               : e.direction == pipeline::Direction::kOpposite;
-    c.valid = d2 < radius2 && c.opposite == truth_opposite;
+    c.truth = judge_closure(e, q, m, hfov_rad, options.truth, view);
+    c.distance_m = c.truth.distance_m;
+    c.heading_deg = c.truth.heading_deg;
+    const pipeline::Direction label = direction_label(e, view);
+    c.opposite = label == pipeline::Direction::kUnknown ? c.truth.truth_opposite
+                                                        : label == pipeline::Direction::kOpposite;
+    c.valid = c.truth.view_overlap_ok;
     out.candidates.push_back(c);
   }
 
-  // Per query: counts of valid/invalid candidates per stage and direction.
+  // Per query: counts of valid/invalid candidates per stage and direction, and accepted pose-correct ones.
   struct Counts {
     int valid[2][2] = {{0, 0}, {0, 0}};    // [stage][opposite]
     int invalid[2][2] = {{0, 0}, {0, 0}};
+    int pose_ok[2] = {0, 0};  // accepted, [opposite]
   };
   std::map<KeyframeKey, Counts> counts;
   StageScore* stages[2] = {&out.before, &out.after};
+  AcceptedLevel* levels[2] = {&out.accepted_same, &out.accepted_opposite};
+  std::vector<double> translation_errors[3];  // [same, opposite, all]
+  std::vector<double> rotation_errors[3];
   for (std::size_t i = 0; i < log.loop_closures.size(); ++i) {
     const auto& e = log.loop_closures[i];
     const ScoredCandidate& c = out.candidates[i];
@@ -265,6 +283,22 @@ platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platf
         s->valid += c.valid ? 1 : 0;
       }
     }
+    if (!e.accepted) continue;
+    n.pose_ok[c.opposite ? 1 : 0] += c.truth.pose_ok ? 1 : 0;
+    for (AcceptedLevel* level : {levels[c.opposite ? 1 : 0], &out.accepted_all}) {
+      level->accepted += 1;
+      level->overlap_correct += c.valid ? 1 : 0;
+      level->pose_correct += c.truth.pose_ok ? 1 : 0;
+      level->with_pose += c.truth.has_pose ? 1 : 0;
+      level->labelled += c.truth.direction_labelled ? 1 : 0;
+      level->label_ok += c.truth.direction_label_ok ? 1 : 0;
+    }
+    if (c.valid && c.truth.has_pose) {
+      for (int d : {c.opposite ? 1 : 0, 2}) {
+        translation_errors[d].push_back(c.truth.translation_error_m);
+        rotation_errors[d].push_back(c.truth.rotation_error_deg);
+      }
+    }
   }
 
   const double separation_ns = options.min_separation_s * 1e9;
@@ -275,18 +309,25 @@ platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platf
     r.position = pose.t;
     for (const auto& [other_key, other] : keyframes) {
       if (static_cast<double>(other.first.t_ns) > static_cast<double>(ref.t_ns) - separation_ns) continue;
-      const auto [d2, heading] = geometry(pose, other.second);
-      if (d2 >= radius2) continue;
-      (heading > M_PI / 2 ? r.true_opposite : r.true_same) = true;
+      switch (view_overlap(pose, other.second, hfov_rad, options.truth)) {
+        case ViewOverlap::kSame:
+          r.true_same = true;
+          break;
+        case ViewOverlap::kOpposite:
+          r.true_opposite = true;
+          break;
+        case ViewOverlap::kNone:
+          break;
+      }
     }
     const Counts n = counts.count(k) != 0 ? counts.at(k) : Counts{};
+    const bool truths[2] = {r.true_same, r.true_opposite};
     for (int stage = 0; stage < 2; ++stage) {
       const int valid = n.valid[stage][0] + n.valid[stage][1];
       const int invalid = n.invalid[stage][0] + n.invalid[stage][1];
       const Outcome o = classify(valid, invalid);
       (stage == 0 ? r.before : r.after) = o;
       stages[stage]->outcomes[static_cast<std::size_t>(o)] += 1;
-      const bool truths[2] = {r.true_same, r.true_opposite};
       DirectionScore* scores[2] = {&stages[stage]->same, &stages[stage]->opposite};
       for (int dir = 0; dir < 2; ++dir) {
         if (!truths[dir]) continue;
@@ -298,13 +339,42 @@ platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platf
         stages[stage]->all.queries_found += valid > 0 ? 1 : 0;
       }
     }
+    for (int dir = 0; dir < 2; ++dir) {
+      if (!truths[dir]) continue;
+      levels[dir]->queries_with_truth += 1;
+      levels[dir]->queries_found_overlap += n.valid[1][dir] > 0 ? 1 : 0;
+      levels[dir]->queries_found_pose += n.pose_ok[dir] > 0 ? 1 : 0;
+    }
+    if (r.true_same || r.true_opposite) {
+      out.accepted_all.queries_with_truth += 1;
+      out.accepted_all.queries_found_overlap += n.valid[1][0] + n.valid[1][1] > 0 ? 1 : 0;
+      out.accepted_all.queries_found_pose += n.pose_ok[0] + n.pose_ok[1] > 0 ? 1 : 0;
+    }
     out.queries.push_back(r);
   }
+  auto ratio = [](int a, int b) { return b > 0 ? static_cast<double>(a) / b : 0.0; };
   for (StageScore* stage : stages) {
     for (DirectionScore* s : {&stage->same, &stage->opposite, &stage->all}) {
-      s->precision = s->candidates > 0 ? static_cast<double>(s->valid) / s->candidates : 0.0;
-      s->recall = s->queries_with_truth > 0 ? static_cast<double>(s->queries_found) / s->queries_with_truth : 0.0;
+      s->precision = ratio(s->valid, s->candidates);
+      s->recall = ratio(s->queries_found, s->queries_with_truth);
     }
+  }
+  auto median = [](std::vector<double> v) {
+    if (v.empty()) return 0.0;
+    std::sort(v.begin(), v.end());
+    const std::size_t h = v.size() / 2;
+    return v.size() % 2 == 1 ? v[h] : 0.5 * (v[h - 1] + v[h]);
+  };
+  AcceptedLevel* all_levels[3] = {&out.accepted_same, &out.accepted_opposite, &out.accepted_all};
+  for (int d = 0; d < 3; ++d) {
+    AcceptedLevel& l = *all_levels[d];
+    l.overlap_precision = ratio(l.overlap_correct, l.accepted);
+    l.overlap_recall = ratio(l.queries_found_overlap, l.queries_with_truth);
+    l.pose_precision = ratio(l.pose_correct, l.accepted);
+    l.pose_recall = ratio(l.queries_found_pose, l.queries_with_truth);
+    l.error_samples = static_cast<int>(translation_errors[d].size());
+    l.median_translation_error_m = median(translation_errors[d]);
+    l.median_rotation_error_deg = median(rotation_errors[d]);
   }
   return out;
 }

@@ -2,7 +2,8 @@
 // (docs/events.md) and scores its loop-closure candidates against the recording's ground truth —
 // the paper's outcome categories per query keyframe (its causal loop-closure figures) and precision
 // and recall by direction, before (every candidate) and after (accepted only) neighbour confidence
-// sharing. Definitions in docs/evaluation.md.
+// sharing — and, for accepted closures, both levels of tools/eval/closure_truth.h: the view-overlap
+// rule and the pose rule. Definitions in docs/evaluation.md.
 #pragma once
 
 #include <array>
@@ -15,6 +16,7 @@
 #include "pipeline/events.h"
 #include "platform/geometry.h"
 #include "platform/result.h"
+#include "tools/eval/closure_truth.h"
 
 namespace retrace::tools::eval {
 
@@ -24,9 +26,13 @@ struct EventLog {
   std::vector<pipeline::KeyframeRef> keyframes;
   std::vector<pipeline::LoopClosureEvent> loop_closures;
   std::vector<int> loop_closure_lines;  // 1-based line of each loop closure, for messages
+  // Parallel to loop_closures: the event's `view_direction` (kUnknown when absent, older logs).
+  std::vector<pipeline::Direction> view_directions;
 };
 // Parses JSON Lines; blank lines are skipped. Errors read "<source>:<line>: field '<name>': expected
-// ...". Unknown fields are ignored (the schema may grow, docs/events.md).
+// ...". Unknown fields are ignored (the schema may grow, docs/events.md). The optional
+// `pose_source` ("pnp", "essential", "regressor", "none"; "none" is stored as "") and
+// `view_direction` ("same", "opposite", "unknown") are read when present.
 platform::Result<EventLog> parse_event_log(std::string_view text, const std::string& source);
 
 // What `eval loop` and `eval drift` read: the replayed recording (which must have ground truth)
@@ -38,7 +44,8 @@ struct Replay {
 platform::Result<Replay> open_replay(const std::string& events_path, const std::string& recording_path);
 
 struct LoopEvalOptions {
-  double radius_m = 5.0;  // a match is valid within this ground-truth camera distance of the query
+  // What a correct loop closure is (both rules); truth.radius_m is --radius-m.
+  ClosureTruthOptions truth;
   // Earlier keyframes closer in time than this are not loop closures (the same pass); they do not
   // count as true matches for recall. As `eval place`'s same-recording exclusion.
   double min_separation_s = 30.0;
@@ -56,17 +63,20 @@ Outcome classify(int valid, int invalid);
 // One candidate against ground truth.
 struct ScoredCandidate {
   bool opposite = false;  // the direction it is scored as: the event's, or ground truth's if "unknown"
-  bool valid = false;     // within radius_m, and heading difference > 90 deg iff opposite
+  bool valid = false;     // correct by the view-overlap rule in that direction (truth.view_overlap_ok)
   double distance_m = 0;  // ground-truth distance of the query and match cameras
   double heading_deg = 0; // ground-truth heading difference, [0, 180]
+  ClosureTruth truth;     // the judgement of closure_truth.h: both rules, errors, direction label
 };
 
 // One query keyframe.
 struct QueryResult {
   pipeline::KeyframeRef keyframe;
   Eigen::Vector3d position = Eigen::Vector3d::Zero();  // ground-truth camera centre
-  bool true_same = false;      // an earlier keyframe (>= min_separation_s before) is a valid same-direction match
-  bool true_opposite = false;  // ... a valid opposite-direction match
+  // An earlier keyframe (>= min_separation_s before) overlaps it by the view-overlap rule in the
+  // same direction / the opposite direction: a revisit, recall's denominator.
+  bool true_same = false;
+  bool true_opposite = false;
   Outcome before = Outcome::kNoMatch;  // over every candidate of this query
   Outcome after = Outcome::kNoMatch;   // over its accepted candidates
 };
@@ -86,16 +96,38 @@ struct StageScore {
   std::array<int, 5> outcomes{};  // query keyframes per Outcome, kAllOutcomes order
 };
 
+// Accepted closures of one direction (by label; by ground truth when unknown) at both levels.
+struct AcceptedLevel {
+  int accepted = 0;
+  int overlap_correct = 0;     // correct by the view-overlap rule (as StageScore after's valid)
+  int pose_correct = 0;        // correct by the pose rule
+  int with_pose = 0;           // carrying a relative_pose
+  int labelled = 0;            // labelled same or opposite (not unknown)
+  int label_ok = 0;            // ... and ground truth agrees
+  int queries_with_truth = 0;  // recall's denominator, as DirectionScore's
+  int queries_found_overlap = 0;
+  int queries_found_pose = 0;  // queries with an accepted pose-correct closure of this direction
+  double overlap_precision = 0, overlap_recall = 0, pose_precision = 0, pose_recall = 0;
+  // Pose errors of the accepted closures correct by the view-overlap rule that carry a pose: how
+  // far the published poses are from ground truth where the place itself was right.
+  int error_samples = 0;
+  double median_translation_error_m = 0;  // 0 without samples
+  double median_rotation_error_deg = 0;
+};
+
 struct LoopEvaluation {
   std::vector<ScoredCandidate> candidates;  // parallel to EventLog::loop_closures
   std::vector<QueryResult> queries;         // in time order
   StageScore before, after;
+  AcceptedLevel accepted_same, accepted_opposite, accepted_all;
 };
 
 // Query keyframes: the log's keyframe events if any (every keyframe was searched), else the
 // distinct query keyframes of its loop closures. Keyframes are told apart by (session, t_ns). The
 // ground truth is T_world_cam over time; every keyframe and match time must lie inside its span.
+// `hfov_rad`: the ground-truth camera's horizontal field of view (groundtruth_hfov()), for the
+// view-overlap rule's backward window.
 platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platform::Trajectory& truth,
-                                                const LoopEvalOptions& options);
+                                                double hfov_rad, const LoopEvalOptions& options);
 
 }  // namespace retrace::tools::eval

@@ -20,8 +20,6 @@ namespace retrace::tools::eval {
 
 namespace {
 
-constexpr double kDegToRad = M_PI / 180.0;
-
 double squared_distance(const std::vector<float>& a, const std::vector<float>& b) {
   double sum = 0;
   for (std::size_t i = 0; i < a.size(); ++i) {
@@ -45,11 +43,18 @@ bool matches(EvalCase c, Relation r) {
 
 }  // namespace
 
+ClosureTruthOptions view_overlap_options(const PlaceEvalOptions& o) {
+  ClosureTruthOptions rules;
+  rules.radius_m = o.positive_radius_m;
+  rules.view.heading_tol_deg = o.heading_tol_deg;
+  return rules;
+}
+
 std::string describe(const PlaceEvalOptions& o, bool same_recording) {
   return fmt::format(
-      "eval place: every {}th left frame; positive = database frame within {} m of the query camera "
-      "and facing within {} deg of the same (forward) or opposite (backward) direction; {}",
-      o.every, o.positive_radius_m, o.heading_tol_deg,
+      "eval place: every {}th left frame; positive = database frame that overlaps the query by the {} "
+      "(forward: same direction, backward: opposite); {}",
+      o.every, describe_view_overlap_rule(view_overlap_options(o), o.hfov_rad > 0),
       same_recording ? fmt::format("database = query recording: database frames within {} s of the query "
                                    "are excluded",
                                    o.same_recording_exclusion_s)
@@ -94,8 +99,7 @@ double heading_difference(const platform::Pose& T_world_a, const platform::Pose&
 std::vector<std::vector<Relation>> ground_truth(const std::vector<EvalSample>& queries,
                                                 const std::vector<EvalSample>& database, bool same_recording,
                                                 const PlaceEvalOptions& options) {
-  const double radius2 = options.positive_radius_m * options.positive_radius_m;
-  const double tol = options.heading_tol_deg * kDegToRad;
+  const ClosureTruthOptions rules = view_overlap_options(options);
   const double exclusion_ns = options.same_recording_exclusion_s * 1e9;
   std::vector<std::vector<Relation>> relations(queries.size(),
                                                std::vector<Relation>(database.size(), Relation::kNegative));
@@ -106,12 +110,15 @@ std::vector<std::vector<Relation>> ground_truth(const std::vector<EvalSample>& q
         relations[q][d] = Relation::kExcluded;
         continue;
       }
-      if ((queries[q].T_world_cam.t - database[d].T_world_cam.t).squaredNorm() > radius2) continue;
-      const double heading = heading_difference(queries[q].T_world_cam, database[d].T_world_cam);
-      if (heading < M_PI / 2) {
-        if (heading <= tol) relations[q][d] = Relation::kForward;
-      } else if (M_PI - heading <= tol) {
-        relations[q][d] = Relation::kBackward;
+      switch (view_overlap(queries[q].T_world_cam, database[d].T_world_cam, options.hfov_rad, rules)) {
+        case ViewOverlap::kSame:
+          relations[q][d] = Relation::kForward;
+          break;
+        case ViewOverlap::kOpposite:
+          relations[q][d] = Relation::kBackward;
+          break;
+        case ViewOverlap::kNone:
+          break;
       }
     }
   }

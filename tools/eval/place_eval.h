@@ -15,6 +15,7 @@
 #include "models/model_file.h"
 #include "platform/geometry.h"
 #include "platform/result.h"
+#include "tools/eval/closure_truth.h"
 #include "tools/eval/metrics.h"
 
 namespace retrace::tools::eval {
@@ -26,8 +27,15 @@ struct PlaceEvalOptions {
   // Applied only when database and queries are one recording, so the frames just before and after
   // a query (trivially similar, same pass) do not count as loop closures.
   double same_recording_exclusion_s = 30.0;
+  // The query camera's horizontal field of view, for the view-overlap rule's backward window
+  // (closure_truth.h: an opposite-direction frame 2-11 m ahead in view is a positive too). 0: no
+  // window, backward positives within positive_radius_m only. `eval place` sets it from the recording.
+  double hfov_rad = 0;
 };
 std::string describe(const PlaceEvalOptions& options, bool same_recording);
+
+// The view-overlap rule (closure_truth.h) with these options' radius and heading tolerance.
+ClosureTruthOptions view_overlap_options(const PlaceEvalOptions& options);
 
 enum class EvalCase { kForward, kBackward, kAll };
 std::string_view to_string(EvalCase c);
@@ -51,7 +59,8 @@ enum class Relation : std::uint8_t { kNegative, kForward, kBackward, kExcluded }
 // Ground-truth heading difference on the ground plane (world z up), radians in [0, pi].
 double heading_difference(const platform::Pose& T_world_a, const platform::Pose& T_world_b);
 
-// relations[q][d]: what database sample d is to query q.
+// relations[q][d]: what database sample d is to query q: forward / backward positive by the
+// view-overlap rule of closure_truth.h (view_overlap(): kSame / kOpposite), else negative.
 std::vector<std::vector<Relation>> ground_truth(const std::vector<EvalSample>& queries,
                                                 const std::vector<EvalSample>& database, bool same_recording,
                                                 const PlaceEvalOptions& options);

@@ -17,7 +17,10 @@ const std::vector<ReportSection>& report_sections() {
   static const std::vector<ReportSection> sections = {
       {"place_eval.json", "Place recognition (eval place)", {"place_eval.csv"}, {"pr.png"}},
       {"pose_eval.json", "Relative pose regression (eval pose)", {"pose_eval.csv"}, {"pose_errors.png"}},
-      {"loop_eval.json", "Causal loop closure (eval loop)", {"loop_eval.csv", "loop_outcomes.csv"}, {"loop.png"}},
+      {"loop_eval.json",
+       "Causal loop closure (eval loop)",
+       {"loop_eval.csv", "loop_outcomes.csv", "loop_levels.csv"},
+       {"loop.png"}},
       {"drift_eval.json", "Drift reduction (eval drift)", {"drift_eval.csv"}, {"drift.png"}},
   };
   return sections;

@@ -52,7 +52,8 @@ platform::Result<std::unique_ptr<pipeline::Pipeline>> create_pipeline(const pipe
   return created;
 }
 
-void print_run_summary(const pipeline::RunSummary& s, double wall_s, const TruthFunction& truth) {
+void print_run_summary(const pipeline::RunSummary& s, double wall_s, const TruthFunction& truth,
+                       const std::vector<std::string>& truth_rules) {
   std::printf("frames: %llu (%llu unreadable, %llu without odometry)\n", u(s.frames), u(s.frame_errors),
               u(s.odometry_unavailable));
   if (s.device_gaps > 0) std::printf("camera gaps: %llu (see the \"device\" events)\n", u(s.device_gaps));
@@ -61,6 +62,7 @@ void print_run_summary(const pipeline::RunSummary& s, double wall_s, const Truth
               u(s.preloaded_keyframes), u(s.encode_errors));
   struct Count {
     std::uint64_t accepted = 0, rejected = 0, accepted_true = 0, checked = 0;
+    std::uint64_t with_pose = 0, pose_ok = 0, labelled = 0, label_ok = 0;  // of the checked accepted ones
   };
   std::map<std::string, Count> by_direction;
   for (const auto& c : s.closures) {
@@ -70,13 +72,26 @@ void print_run_summary(const pipeline::RunSummary& s, double wall_s, const Truth
     if (c.accepted && check.known) {
       ++count.checked;
       if (check.agrees) ++count.accepted_true;
+      if (check.has_pose) ++count.with_pose;
+      if (check.pose_ok) ++count.pose_ok;
+      if (check.direction_labelled) ++count.labelled;
+      if (check.direction_label_ok) ++count.label_ok;
     }
   }
-  std::printf("loop closures (candidates above tau, after neighbour confidence sharing):\n");
+  std::printf("loop closures (candidates above tau, after verification and neighbour confidence sharing):\n");
+  if (truth) {
+    for (const auto& rule : truth_rules) std::printf("  %s\n", rule.c_str());
+  }
   for (const auto& [direction, count] : by_direction) {
     std::printf("  %-9s accepted %llu, rejected %llu", direction.c_str(), u(count.accepted), u(count.rejected));
     if (count.checked > 0) {
-      std::printf("; %llu of %llu accepted agree with ground truth", u(count.accepted_true), u(count.checked));
+      // "agree with ground truth" is the view-overlap rule (scripts read it); the pose rule is what
+      // a pose graph would get.
+      std::printf(
+          "; %llu of %llu accepted agree with ground truth (view-overlap rule), %llu by the pose rule "
+          "(%llu with a pose); direction label right for %llu of %llu",
+          u(count.accepted_true), u(count.checked), u(count.pose_ok), u(count.with_pose), u(count.label_ok),
+          u(count.labelled));
     }
     std::printf("\n");
   }

@@ -8,6 +8,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include <CLI/CLI.hpp>
 
@@ -37,15 +38,22 @@ platform::Result<pipeline::PipelineOptions> pipeline_options(const PipelineFlags
 platform::Result<std::unique_ptr<pipeline::Pipeline>> create_pipeline(const pipeline::PipelineOptions& options,
                                                                        const std::string& logger);
 
-// Whether a loop closure agrees with ground truth (replay of a recording that has it).
+// A loop closure against ground truth (replay of a recording that has it), by the rules of
+// tools/eval/closure_truth.h.
 struct TruthCheck {
   bool known = false;
-  bool agrees = false;
+  bool agrees = false;              // the view-overlap rule: the right place, in the labelled direction
+  bool has_pose = false;            // the closure carries a relative_pose
+  bool pose_ok = false;             // the pose rule: that pose is right within its tolerance
+  bool direction_labelled = false;  // labelled same or opposite
+  bool direction_label_ok = false;  // ... as ground truth has it
 };
 using TruthFunction = std::function<TruthCheck(const pipeline::LoopClosureEvent&)>;
 
 // Frames, distance, keyframes, loop closures per direction (checked against ground truth when
-// `truth` is set), misses and drops, queues, the latency table.
-void print_run_summary(const pipeline::RunSummary& summary, double wall_s, const TruthFunction& truth = {});
+// `truth` is set; `truth_rules` are printed above them, one a line, to say what "agree" means),
+// misses and drops, queues, the latency table.
+void print_run_summary(const pipeline::RunSummary& summary, double wall_s, const TruthFunction& truth = {},
+                       const std::vector<std::string>& truth_rules = {});
 
 }  // namespace retrace::tools

@@ -23,7 +23,7 @@
 #include "drivers/replay/replay_devices.h"
 #include "pipeline/pipeline.h"
 #include "platform/log.h"
-#include "tools/mine/mining.h"
+#include "tools/eval/closure_truth.h"
 #include "tools/retrace/commands.h"
 #include "tools/retrace/pipeline_setup.h"
 #include "tools/retrace/script_path.h"
@@ -163,22 +163,20 @@ int run_devices(const drivers::recording::Recording& recording, const std::strin
 // --- The pipeline -----------------------------------------------------------------------------------
 
 // Ground truth covers one pass: times of later passes (--repeat) are mapped back into it. A closure
-// is judged as the training data is (docs/mining.md): opposite-direction ones by the backward rule.
+// is judged by the rules every command shares (tools/eval/closure_truth.h): the view-overlap rule, as
+// the training data is chosen (docs/mining.md), and the pose rule on its relative_pose.
 TruthCheck check_truth(const drivers::recording::Recording& recording,
-                       drivers::replay::ReplayDevices& devices, const pipeline::LoopClosureEvent& closure) {
+                       drivers::replay::ReplayDevices& devices, const pipeline::LoopClosureEvent& closure,
+                       const eval::ClosureTruthOptions& rules) {
   if (!recording.has_groundtruth()) return {};
-  const auto& info = recording.info();
-  const int camera = std::max(0, recording.camera_index(info.groundtruth_frame));
-  if (info.cameras.empty()) return {};
+  auto hfov = eval::groundtruth_hfov(recording.info());
+  if (!hfov) return {};
   const auto origin = devices.clock().origin_ns();
   auto a = recording.groundtruth().at(devices.passes().in_first_pass(closure.query.t_ns, origin));
   auto b = recording.groundtruth().at(devices.passes().in_first_pass(closure.match.t_ns, origin));
   if (!a || !b) return {};
-  const auto direction = closure.direction == pipeline::Direction::kSame       ? mine::ClosureDirection::kSame
-                         : closure.direction == pipeline::Direction::kOpposite ? mine::ClosureDirection::kOpposite
-                                                                               : mine::ClosureDirection::kUnknown;
-  const double hfov = mine::horizontal_fov(info.cameras[static_cast<std::size_t>(camera)]);
-  return {true, mine::closure_rejection(*a, *b, direction, hfov, mine::MineOptions{}).empty()};
+  const eval::ClosureTruth t = eval::judge_closure(closure, *a, *b, *hfov, rules);
+  return {t.has_truth, t.view_overlap_ok, t.has_pose, t.pose_ok, t.direction_labelled, t.direction_label_ok};
 }
 
 // Runs the pipeline over the recording and prints the summary; `options_out` receives the
@@ -197,6 +195,9 @@ platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording:
   for (auto& camera : devices.cameras()) inputs.cameras.push_back(camera.get());
   for (auto& bus : devices.buses()) inputs.buses.emplace_back(bus.interface, bus.bus.get());
   inputs.signals = recording.info().can_signals;
+  if (auto why = pipeline::use_recording_rig(recording.info(), options->camera, inputs); !why.empty()) {
+    platform::logger("replay")->info("no stereo depth for verification: {}", why);
+  }
   inputs.as_fast_as_possible = args.fast;
   inputs.name = options->session_name;
   inputs.trace_file = args.pipeline.trace;
@@ -213,9 +214,11 @@ platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording:
   if (args.repeat > 1)
     std::printf(", %d passes of %.1f s", args.repeat, platform::ns_to_seconds(devices.passes().period_ns));
   std::printf("\n");
+  const eval::ClosureTruthOptions rules;
   print_run_summary(
       *summary, platform::ns_to_seconds(platform::now_ns() - wall_start),
-      [&](const pipeline::LoopClosureEvent& closure) { return check_truth(recording, devices, closure); });
+      [&](const pipeline::LoopClosureEvent& closure) { return check_truth(recording, devices, closure, rules); },
+      {eval::describe_view_overlap_rule(rules), eval::describe_pose_rule(rules)});
   return summary;
 }
 

@@ -1,7 +1,9 @@
 // `retrace eval loop`, `retrace eval drift` and `retrace report` end to end on the synthetic
 // forest-small run (out and back) with events scripted from its ground truth: a keyframe every
 // second, a loop closure with the true relative pose for every earlier keyframe within 3 m (and
-// 20 s), and one wrong accepted loop closure. Checks the outputs and that the numbers follow.
+// 20 s) that faces the same or the opposite way within 30 deg (a true revisit by the view-overlap
+// rule), and one wrong accepted loop closure. Checks the outputs and that the numbers follow.
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -54,7 +56,10 @@ TEST(EvalLoopCommand, ScriptedEventsOnForestSmall) {
       const platform::Pose& Q = keyframes[q].pose;
       const platform::Pose& M = keyframes[m].pose;
       if ((Q.t - M.t).norm() >= 3.0) continue;
-      const bool opposite = (Q.q * Eigen::Vector3d::UnitZ()).head<2>().dot((M.q * Eigen::Vector3d::UnitZ()).head<2>()) < 0;
+      const Eigen::Vector2d hq = (Q.q * Eigen::Vector3d::UnitZ()).head<2>().normalized();
+      const Eigen::Vector2d hm = (M.q * Eigen::Vector3d::UnitZ()).head<2>().normalized();
+      const bool opposite = hq.dot(hm) < 0;
+      if (std::abs(hq.dot(hm)) < std::cos(30.0 * M_PI / 180.0)) continue;  // side-on in the turning loop
       events += fmt::format(
           R"({{"type":"loop_closure","query":{{"keyframe":{},"t_ns":{},"s_m":0}},"match":{{"keyframe":{},"t_ns":{},"s_m":0,"session":0}},"score":0.9,"direction":"{}","accepted":true,"reason":"scripted","relative_pose":{}}})",
           q, keyframes[q].t_ns, m, keyframes[m].t_ns, opposite ? "opposite" : "same", pose_json(M.inverse() * Q)) + "\n";
@@ -78,6 +83,21 @@ TEST(EvalLoopCommand, ScriptedEventsOnForestSmall) {
   std::cout << output;
   const auto loop = read_json(loop_out + "/loop_eval.json");
   EXPECT_NE(loop["command"].get<std::string>().find("retrace eval loop"), std::string::npos);
+  // Both rules are printed and recorded.
+  EXPECT_NE(output.find("pose rule: 1.5 m / 10 deg (opposite regressed: 3 m / 10 deg)"), std::string::npos)
+      << output;
+  EXPECT_NE(output.find("view-overlap rule: same direction within 5 m"), std::string::npos) << output;
+  EXPECT_EQ(loop["rules"]["pose"], "pose rule: 1.5 m / 10 deg (opposite regressed: 3 m / 10 deg)");
+  // The scripted closures carry the true pose: correct by the pose rule too, the wrong one is not;
+  // their labels follow ground truth.
+  const auto& levels = loop["accepted"]["all"];
+  EXPECT_EQ(levels["accepted"].get<int>(), true_closures + 1);
+  EXPECT_EQ(levels["view_overlap"]["correct"].get<int>(), true_closures);
+  EXPECT_EQ(levels["pose"]["correct"].get<int>(), true_closures);
+  EXPECT_GE(levels["direction_label"]["agrees"].get<int>(), true_closures);
+  EXPECT_NEAR(levels["errors_of_overlap_correct"]["median_translation_m"].get<double>(), 0.0, 1e-3);
+  EXPECT_GT(loop["accepted"]["opposite"]["pose"]["correct"].get<int>(), 0);
+  EXPECT_TRUE(std::filesystem::exists(loop_out + "/loop_levels.csv"));
   const auto& after = loop["stages"][1];
   EXPECT_EQ(after["stage"], "after");
   // Every scripted closure is within 3 m of a 5 m radius, with the true direction: valid. The wrong
@@ -106,9 +126,20 @@ TEST(EvalLoopCommand, ScriptedEventsOnForestSmall) {
   const double odometry_ate = drift["estimates"][0]["ate_rmse_m"].get<double>();
   EXPECT_TRUE(std::isfinite(odometry_ate));
   EXPECT_GT(odometry_ate, 0.0);  // the synthetic odometry has noise, slip and a yaw-rate bias
-  if (drift["estimates"].size() == 2) {  // built with Ceres
+  if (drift["estimates"].size() > 1) {  // built with Ceres: dead reckoning, the robust back end, plain
+    ASSERT_EQ(drift["estimates"].size(), 3U);
     const double with_loops = drift["estimates"][1]["ate_rmse_m"].get<double>();
-    EXPECT_LT(with_loops, odometry_ate) << "true loop closures (and one robustly down-weighted wrong one) must help";
+    EXPECT_EQ(drift["estimates"][1]["back_end"], "robust");  // --robust on is the default
+    EXPECT_LT(with_loops, odometry_ate) << "true loop closures (and one rejected wrong one) must help";
+    const double plain = drift["ate_rmse_m"]["plain"].get<double>();
+    const double robust = drift["ate_rmse_m"]["robust"].get<double>();
+    EXPECT_DOUBLE_EQ(robust, with_loops);
+    EXPECT_LE(robust, plain) << "the wrong closure must not bend the robust estimate more than least squares";
+    // The wrong closure is the last loop edge; the chi-square gate drops it.
+    const auto rejected = drift["back_ends"]["robust"]["rejected_loops"].get<std::vector<int>>();
+    EXPECT_NE(std::find(rejected.begin(), rejected.end(), true_closures), rejected.end())
+        << drift["back_ends"].dump();
+    EXPECT_NE(output.find("ATE RMSE: dead reckoning"), std::string::npos) << output;
   }
   EXPECT_TRUE(std::filesystem::exists(drift_out + "/drift.png")) << output;
 

@@ -22,6 +22,7 @@ namespace retrace::tools::eval {
 namespace {
 
 constexpr double kDeg = M_PI / 180.0;
+constexpr double kHfov = 90 * kDeg;  // the synthetic camera's horizontal field of view
 
 platform::Pose pose_t(double x, double y, double z) {
   platform::Pose p;
@@ -148,7 +149,7 @@ TEST(LoopEval, ScriptedEventsOnAnOutBackOutRun) {
   ASSERT_EQ(log->loop_closures.size(), 8U);
   EXPECT_EQ(log->loop_closure_lines[0], 34);  // stats, blank, 31 keyframes, then the first
 
-  auto result = evaluate_loops(*log, out_back_out(), LoopEvalOptions{});
+  auto result = evaluate_loops(*log, out_back_out(), kHfov, LoopEvalOptions{});
   ASSERT_TRUE(result) << result.message();
   const std::vector<bool> valid = {true, false, true, true, false, false, true, true};
   for (std::size_t i = 0; i < valid.size(); ++i) EXPECT_EQ(result->candidates[i].valid, valid[i]) << "event " << i;
@@ -163,32 +164,71 @@ TEST(LoopEval, ScriptedEventsOnAnOutBackOutRun) {
   EXPECT_EQ(result->queries[15].before, Outcome::kValidWithFalsePositives);  // t = 150 s
   EXPECT_EQ(result->queries[15].after, Outcome::kSingleValid);
 
-  // Recall's denominators, by hand: opposite truth at 120..200 s (back over the first pass) and
-  // 220..290 s (out again over the way back, >= 30 s earlier); same truth at 210..300 s.
+  // Recall's denominators, by hand (the view-overlap rule, keyframes 10 m apart): opposite truth at
+  // 110..200 s (back over the first pass: at the same x, or 110 s seeing the 80 s keyframe 10 m
+  // ahead in view) and 210..290 s (out again over the way back >= 30 s earlier: at the same x from
+  // 220 s, the keyframe 10 m ahead from 210 s); same truth at 210..300 s.
   const auto& b = result->before;
   EXPECT_EQ(b.same.queries_with_truth, 10);
-  EXPECT_EQ(b.opposite.queries_with_truth, 17);
-  EXPECT_EQ(b.all.queries_with_truth, 19);
+  EXPECT_EQ(b.opposite.queries_with_truth, 19);
+  EXPECT_EQ(b.all.queries_with_truth, 20);
   EXPECT_EQ(b.same.candidates, 2);
   EXPECT_DOUBLE_EQ(b.same.precision, 1.0);
   EXPECT_DOUBLE_EQ(b.opposite.precision, 3.0 / 6.0);
   EXPECT_DOUBLE_EQ(b.all.precision, 5.0 / 8.0);
   EXPECT_DOUBLE_EQ(b.same.recall, 2.0 / 10.0);
-  EXPECT_DOUBLE_EQ(b.opposite.recall, 3.0 / 17.0);
-  EXPECT_DOUBLE_EQ(b.all.recall, 4.0 / 19.0);
+  EXPECT_DOUBLE_EQ(b.opposite.recall, 3.0 / 19.0);
+  EXPECT_DOUBLE_EQ(b.all.recall, 4.0 / 20.0);
   const auto& a = result->after;
   EXPECT_DOUBLE_EQ(a.same.precision, 1.0);
   EXPECT_DOUBLE_EQ(a.opposite.precision, 2.0 / 3.0);
   EXPECT_DOUBLE_EQ(a.all.precision, 4.0 / 5.0);
-  EXPECT_DOUBLE_EQ(a.opposite.recall, 2.0 / 17.0);
-  EXPECT_DOUBLE_EQ(a.all.recall, 3.0 / 19.0);
+  EXPECT_DOUBLE_EQ(a.opposite.recall, 2.0 / 19.0);
+  EXPECT_DOUBLE_EQ(a.all.recall, 3.0 / 20.0);
+
+  // Accepted closures at both levels. Every accepted event carries the identity pose: right for the
+  // same-direction ones (same place, same way), 180 deg off for the opposite ones.
+  const AcceptedLevel& same = result->accepted_same;  // events 2 and 6 (unknown, scored same)
+  EXPECT_EQ(same.accepted, 2);
+  EXPECT_EQ(same.overlap_correct, 2);
+  EXPECT_EQ(same.pose_correct, 2);
+  EXPECT_EQ(same.labelled, 1);  // event 6 has no label to check
+  EXPECT_EQ(same.label_ok, 1);
+  EXPECT_DOUBLE_EQ(same.pose_recall, 2.0 / 10.0);
+  EXPECT_EQ(same.error_samples, 2);
+  EXPECT_NEAR(same.median_rotation_error_deg, 0.0, 1e-6);
+  const AcceptedLevel& opposite = result->accepted_opposite;  // events 0, 3 and 4
+  EXPECT_EQ(opposite.accepted, 3);
+  EXPECT_EQ(opposite.overlap_correct, 2);
+  EXPECT_DOUBLE_EQ(opposite.overlap_precision, 2.0 / 3.0);
+  EXPECT_DOUBLE_EQ(opposite.overlap_recall, a.opposite.recall);
+  EXPECT_EQ(opposite.pose_correct, 0);
+  EXPECT_DOUBLE_EQ(opposite.pose_precision, 0.0);
+  EXPECT_DOUBLE_EQ(opposite.pose_recall, 0.0);
+  EXPECT_EQ(opposite.labelled, 3);
+  EXPECT_EQ(opposite.label_ok, 3);       // event 4 is the wrong place but truly faces the other way
+  EXPECT_EQ(opposite.error_samples, 2);  // the overlap-correct ones, 0 and 3
+  EXPECT_NEAR(opposite.median_rotation_error_deg, 180.0, 1e-6);
+  EXPECT_NEAR(opposite.median_translation_error_m, 0.0, 1e-9);
+  EXPECT_TRUE(result->candidates[0].truth.regressor_tolerance);  // an old log's opposite pose: regressed
+  EXPECT_FALSE(result->candidates[2].truth.regressor_tolerance);
+  const AcceptedLevel& all = result->accepted_all;
+  EXPECT_EQ(all.accepted, 5);
+  EXPECT_EQ(all.pose_correct, 2);
+  EXPECT_EQ(all.queries_with_truth, 20);
+  EXPECT_DOUBLE_EQ(all.pose_recall, 2.0 / 20.0);
+  EXPECT_EQ(all.label_ok, 4);
 
   // A larger radius makes the 10 m candidate valid.
   LoopEvalOptions wide;
-  wide.radius_m = 11;
-  auto wider = evaluate_loops(*log, out_back_out(), wide);
+  wide.truth.radius_m = 11;
+  auto wider = evaluate_loops(*log, out_back_out(), kHfov, wide);
   ASSERT_TRUE(wider) << wider.message();
   EXPECT_TRUE(wider->candidates[1].valid);
+  // Without a field of view the backward window is closed: 110 s and 210 s have no revisit.
+  auto no_window = evaluate_loops(*log, out_back_out(), 0.0, LoopEvalOptions{});
+  ASSERT_TRUE(no_window) << no_window.message();
+  EXPECT_EQ(no_window->before.opposite.queries_with_truth, 17);
 }
 
 TEST(LoopEval, WithoutKeyframeEventsTheQueriesAreTheCandidatesQueries) {
@@ -196,7 +236,7 @@ TEST(LoopEval, WithoutKeyframeEventsTheQueriesAreTheCandidatesQueries) {
                                  "\n" + loop_line(250, 50, "same", false),
                              "x.jsonl");
   ASSERT_TRUE(log) << log.message();
-  auto result = evaluate_loops(*log, out_back_out(), LoopEvalOptions{});
+  auto result = evaluate_loops(*log, out_back_out(), kHfov, LoopEvalOptions{});
   ASSERT_TRUE(result) << result.message();
   ASSERT_EQ(result->queries.size(), 2U);  // 150 s and 250 s
   EXPECT_EQ(result->before.outcomes, (std::array<int, 5>{0, 1, 0, 1, 0}));
@@ -218,7 +258,7 @@ TEST(LoopEval, ErrorsNameTheLineAndField) {
   // A keyframe outside the ground truth is named.
   auto late = parse_event_log(keyframe_line(400), "e.jsonl");
   ASSERT_TRUE(late);
-  auto result = evaluate_loops(*late, out_back_out(), LoopEvalOptions{});
+  auto result = evaluate_loops(*late, out_back_out(), kHfov, LoopEvalOptions{});
   ASSERT_FALSE(result);
   EXPECT_NE(result.message().find("keyframe 40"), std::string::npos) << result.message();
 }
@@ -359,6 +399,82 @@ TEST(Drift, OneCorrectLoopClosureUndoesTheDriftOfALoop) {
   EXPECT_LT(robust_ate->rmse_m, before->rmse_m);
 
   EXPECT_FALSE(drift::optimise_pose_graph(odometry, {{0, 99, {}}}, drift::PoseGraphOptions{}));
+}
+
+TEST(Drift, RobustBackEndIgnoresOneFalseClosureThatBendsPlainLeastSquares) {
+  if (!drift::pose_graph_available()) GTEST_SKIP() << "built without Ceres";
+  // Out and back: 50 steps of 2 m along x, a U-turn of radius 3 m, 50 steps back along y = 6. The
+  // odometry reads 2% long and turns 0.004 rad too far every step (a yaw-rate bias).
+  std::vector<drift::Pose2> truth;
+  for (int i = 0; i <= 50; ++i) truth.push_back({2.0 * i, 0, 0});
+  for (int i = 1; i < 8; ++i) {
+    const double a = -M_PI / 2 + M_PI * i / 8;
+    truth.push_back({100 + 3 * std::cos(a), 3 + 3 * std::sin(a), drift::wrap_angle(a + M_PI / 2)});
+  }
+  const std::size_t back_start = truth.size();
+  for (int i = 0; i <= 50; ++i) truth.push_back({100 - 2.0 * i, 6, M_PI});
+  std::vector<drift::Pose2> odometry = {truth[0]};
+  for (std::size_t i = 0; i + 1 < truth.size(); ++i) {
+    drift::Pose2 step = drift::between(truth[i], truth[i + 1]);
+    step.x *= 1.02;
+    step.y *= 1.02;
+    step.yaw += 0.004;
+    odometry.push_back(drift::compose(odometry.back(), step));
+  }
+  auto positions = [](const std::vector<drift::Pose2>& p) {
+    std::vector<Eigen::Vector3d> out;
+    for (const auto& q : p) out.emplace_back(q.x, q.y, 0);
+    return out;
+  };
+  auto ate = [&](const std::vector<drift::Pose2>& nodes) {
+    auto a = drift::absolute_trajectory_error(positions(nodes), positions(truth), true);
+    EXPECT_TRUE(a) << a.message();
+    return a ? a->rmse_m : 1e9;
+  };
+  // Correct opposite-direction closures every 10 m of the way back, to the outbound node across the
+  // road (6 m), with their true relative pose.
+  std::vector<drift::LoopConstraint> correct;
+  for (int i = 5; i <= 45; i += 5) {
+    const std::size_t query = back_start + static_cast<std::size_t>(i);
+    const std::size_t match = static_cast<std::size_t>(50 - i);
+    correct.push_back({match, query, drift::between(truth[match], truth[query])});
+  }
+  // One false closure: near the end of the way back (x = 10) "recognised" as the outbound place at
+  // x = 80, across the road as the true ones are. Perceptual aliasing, 70 m off.
+  std::vector<drift::LoopConstraint> with_false = correct;
+  with_false.push_back({40, back_start + 45, drift::between(truth[5], truth[back_start + 45])});
+
+  drift::PoseGraphOptions options;
+  options.odometry_sigma_per_m = 0.05;
+  options.odometry_sigma_yaw_per_m = 0.01;
+  options.loop_sigma_m = 0.3;
+  options.loop_sigma_yaw_rad = 0.03;
+  const double dead_reckoning = ate(odometry);
+  auto good = drift::optimise_pose_graph(odometry, correct, options);
+  ASSERT_TRUE(good) << good.message();
+  EXPECT_TRUE(good->rejected.empty()) << "a correct closure was gated out";
+  options.robust = false;
+  auto plain = drift::optimise_pose_graph(odometry, with_false, options);
+  ASSERT_TRUE(plain) << plain.message();
+  EXPECT_TRUE(plain->rejected.empty());
+  options.robust = true;
+  auto robust = drift::optimise_pose_graph(odometry, with_false, options);
+  ASSERT_TRUE(robust) << robust.message();
+  const double good_ate = ate(good->nodes);
+  const double plain_ate = ate(plain->nodes);
+  const double robust_ate = ate(robust->nodes);
+  std::cout << "ATE dead reckoning " << dead_reckoning << " m, correct closures " << good_ate
+            << " m, with one false: plain " << plain_ate << " m, robust " << robust_ate << " m ("
+            << robust->rejected.size() << " rejected, " << robust->solves << " solves)\n";
+  EXPECT_GT(dead_reckoning, 2.0);             // the drift is real
+  EXPECT_LT(good_ate, 0.3 * dead_reckoning);  // correct closures remove most of it
+  EXPECT_GT(plain_ate, good_ate + 2.0);       // the false closure bends least squares
+  EXPECT_NEAR(robust_ate, good_ate, 0.05 + 0.1 * good_ate);
+  EXPECT_LT(robust_ate, 0.5 * plain_ate);
+  ASSERT_EQ(robust->rejected.size(), 1U);
+  EXPECT_EQ(robust->rejected[0], with_false.size() - 1);  // the false one, and only it
+  ASSERT_EQ(robust->loop_chi2.size(), with_false.size());
+  EXPECT_GT(robust->loop_chi2.back(), options.chi2_gate);
 }
 
 // --- report pieces -------------------------------------------------------------------------------

@@ -109,6 +109,23 @@ TEST(EvalPlace, GroundTruthClassifiesByDistanceHeadingAndTime) {
   EXPECT_EQ(rel[0][2], Relation::kForward);
 }
 
+TEST(EvalPlace, GroundTruthBackwardWindowNeedsTheFieldOfView) {
+  // The view-overlap rule (closure_truth.h): a frame 8 m ahead facing back is a backward positive
+  // when the query's field of view is known (mining's 2-11 m window), not by the 5 m radius alone.
+  const std::vector<EvalSample> queries = {{0, 0, pose(0, 0, 0)}};
+  const std::vector<EvalSample> db = {
+      {1, 0, pose(8, 1, 180)},   // 8 m ahead, in view, facing back
+      {2, 0, pose(-8, 0, 180)},  // 8 m behind
+      {3, 0, pose(8, 1, 0)},     // 8 m ahead, same way: too far for a forward positive
+  };
+  PlaceEvalOptions options;
+  EXPECT_EQ(ground_truth(queries, db, false, options)[0],
+            (std::vector<Relation>{Relation::kNegative, Relation::kNegative, Relation::kNegative}));
+  options.hfov_rad = M_PI / 2;
+  EXPECT_EQ(ground_truth(queries, db, false, options)[0],
+            (std::vector<Relation>{Relation::kBackward, Relation::kNegative, Relation::kNegative}));
+}
+
 TEST(EvalPlace, EvaluateRanksByDescriptorDistancePerCase) {
   using R = Relation;
   // 1-D descriptors. Query 0: forward positive db1 ranked 2nd, backward db2 ranked 1st.

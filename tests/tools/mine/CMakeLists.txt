@@ -1,3 +1,3 @@
 retrace_test(mine_test SOURCES mining_test.cpp LIBS retrace_mine opencv_imgproc)
 retrace_test(mine_recording_test SOURCES mine_recording_test.cpp LIBS retrace_mine FOREST_SMALL)
-retrace_test(replay_truth_test SOURCES replay_truth_test.cpp LIBS retrace_mine nlohmann_json::nlohmann_json FOREST_SMALL)
+retrace_test(replay_truth_test SOURCES replay_truth_test.cpp LIBS retrace_eval retrace_closure_truth)

@@ -1,73 +1,87 @@
-// The method end to end, as a user replays a run: `retrace replay --stepped` on the forest-small
-// recording with the bundled models (config/replay.toml) must find opposite-direction loop closures
-// that ground truth confirms: the two cameras face each other's way back at the same place, or at one
-// in view ahead within the backward window (mine::closure_rejection, the rule training pairs follow).
-// The test judges the events itself from groundtruth.tum and checks that the replay's own summary
-// reports the same count.
+// The method end to end, as a user replays a run: `retrace replay --stepped` with the bundled models
+// and config/replay.toml on a forest run with same-direction revisits (config/worlds/
+// forest-small-twice.toml, a seed no model or threshold was made from). Every accepted loop closure
+// must be right by the pose rule (tools/eval/closure_truth.h: its published relative pose within
+// 1.5 m / 10 deg of ground truth), its direction label must agree with ground truth, and the
+// replay's own summary must count the same.
 #include <filesystem>
 #include <fstream>
 #include <regex>
+#include <sstream>
 #include <string>
 
 #include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
 
 #include "drivers/recording/recording.h"
 #include "tests/support/test_support.h"
-#include "tools/mine/mining.h"
+#include "tools/eval/closure_truth.h"
+#include "tools/eval/loop_eval.h"
 
-namespace retrace::tools::mine {
+namespace retrace::tools::eval {
 namespace {
 
 namespace fs = std::filesystem;
 
-TEST(ShippedModels, SteppedReplayFindsOppositeDirectionClosuresThatGroundTruthConfirms) {
+TEST(ShippedModels, SteppedReplayAcceptsOnlyClosuresWhosePoseGroundTruthConfirms) {
   const std::string binary = testing::retrace_binary();
   ASSERT_FALSE(binary.empty()) << "RETRACE_BIN is not set";
-  const std::string config = (fs::path(testing::test_data_dir()) / ".." / ".." / "config" / "replay.toml").string();
+  const fs::path source = fs::path(testing::test_data_dir()) / ".." / "..";
   testing::ScratchDir dir("replay_truth");
-  const std::string events_file = dir.file("events.jsonl");
+  const std::string run = dir.file("run");
   std::string output;
-  const int rc = testing::run_command(binary + " --log-level warn replay '" + testing::forest_small_dir() +
-                                          "' --config '" + config + "' --stepped --events '" + events_file + "'",
-                                      &output);
-  ASSERT_EQ(rc, 0) << output;
+  ASSERT_EQ(testing::run_command(binary + " --log-level warn synth --world '" +
+                                     (source / "config" / "worlds" / "forest-small-twice.toml").string() +
+                                     "' --seed 3 --out '" + run + "'",
+                                 &output),
+            0)
+      << output;
+  const std::string events_file = dir.file("events.jsonl");
+  output.clear();
+  ASSERT_EQ(testing::run_command(binary + " --log-level warn replay '" + run + "' --config '" +
+                                     (source / "config" / "replay.toml").string() + "' --stepped --events '" +
+                                     events_file + "'",
+                                 &output),
+            0)
+      << output;
 
-  auto recording = drivers::recording::Recording::open(testing::forest_small_dir());
+  auto recording = drivers::recording::Recording::open(run);
   ASSERT_TRUE(recording) << recording.message();
-  ASSERT_TRUE(recording->has_groundtruth());
-  const auto& info = recording->info();
-  const double hfov = horizontal_fov(info.cameras[static_cast<std::size_t>(
-      std::max(0, recording->camera_index(info.groundtruth_frame)))]);
+  auto hfov = groundtruth_hfov(recording->info());
+  ASSERT_TRUE(hfov) << hfov.message();
+  std::ifstream in(events_file);
+  std::stringstream text;
+  text << in.rdbuf();
+  auto log = parse_event_log(text.str(), events_file);
+  ASSERT_TRUE(log) << log.message();
 
-  int opposite_accepted = 0;
-  int opposite_true = 0;
-  std::ifstream events(events_file);
-  ASSERT_TRUE(events) << events_file;
-  for (std::string line; std::getline(events, line);) {
-    const auto event = nlohmann::json::parse(line);
-    if (event["type"] != "loop_closure" || !event["accepted"].get<bool>() || event["direction"] != "opposite") {
-      continue;
-    }
-    ++opposite_accepted;
-    auto query = recording->groundtruth().at(event["query"]["t_ns"].get<std::int64_t>());
-    auto match = recording->groundtruth().at(event["match"]["t_ns"].get<std::int64_t>());
-    ASSERT_TRUE(query && match) << line;
-    const std::string why = closure_rejection(*query, *match, ClosureDirection::kOpposite, hfov, MineOptions{});
-    if (why.empty()) {
-      ++opposite_true;
-    } else {
-      std::cout << "not confirmed (" << why << "): " << line << "\n";
-    }
+  const ClosureTruthOptions options;
+  int accepted = 0;
+  int same_accepted = 0;
+  int pose_right = 0;
+  for (const auto& closure : log->loop_closures) {
+    if (!closure.accepted) continue;
+    ++accepted;
+    same_accepted += closure.direction == pipeline::Direction::kSame;
+    const ClosureTruth truth = judge_closure(closure, recording->groundtruth(), *hfov, options);
+    ASSERT_TRUE(truth.has_truth);
+    EXPECT_TRUE(truth.pose_ok) << "query " << closure.query.keyframe << " match " << closure.match.keyframe
+                               << ": pose " << truth.translation_error_m << " m, " << truth.rotation_error_deg
+                               << " deg off (" << closure.pose_source << ", " << closure.reason << ")";
+    EXPECT_TRUE(truth.direction_label_ok) << "query " << closure.query.keyframe;
+    pose_right += truth.pose_ok;
   }
-  EXPECT_GE(opposite_true, 1) << opposite_accepted << " opposite-direction closures accepted\n" << output;
+  // The second pass in the first pass's direction revisits most of the road: geometry must find it.
+  EXPECT_GE(same_accepted, 8) << output;
+  EXPECT_EQ(pose_right, accepted);
 
-  // The replay's summary counts the same closures the same way.
+  // The replay's summary counts the same closures by the same rule.
   std::smatch m;
-  ASSERT_TRUE(std::regex_search(output, m, std::regex(R"(opposite +accepted (\d+), rejected \d+; (\d+) of)"))) << output;
-  EXPECT_EQ(std::stoi(m[1]), opposite_accepted);
-  EXPECT_EQ(std::stoi(m[2]), opposite_true);
+  ASSERT_TRUE(std::regex_search(
+      output, m, std::regex(R"(same +accepted (\d+), rejected \d+;.*?(\d+) by the pose rule)")))
+      << output;
+  EXPECT_EQ(std::stoi(m[1]), same_accepted);
+  EXPECT_EQ(std::stoi(m[2]), same_accepted);
 }
 
 }  // namespace
-}  // namespace retrace::tools::mine
+}  // namespace retrace::tools::eval

@@ -85,18 +85,29 @@ struct PoseGraphOptions {
   // final stage; optimise_pose_graph() starts with least squares and tightens through 10x and 3x.
   double loop_robust_scale = 1.0;
   int max_iterations = 200;
+  // The robust back end: the graduated Cauchy loss on loop edges, then chi-square gating — the loop
+  // edge with the largest whitened squared residual above `chi2_gate` is dropped and the graph
+  // re-solved from the odometry without it, until none is above. A loss alone only down-weights a
+  // false closure; on a long drifted chain it still pulls, and one false closure joining two
+  // distant places bends everything between them. Off: plain least squares over every loop edge.
+  bool robust = true;
+  double chi2_gate = 11.345;  // chi-square with 3 degrees of freedom (x, y, yaw) at 99 %
 };
 
 struct PoseGraphResult {
   std::vector<Pose2> nodes;
-  std::string summary;  // Ceres' brief report
+  std::string summary;                // Ceres' brief report (of the last solve)
+  std::vector<std::size_t> rejected;  // robust: loop edges (indices into `loops`) the gate dropped, in order
+  std::vector<double> loop_chi2;      // each loop edge's whitened squared residual at the solution
+  int solves = 0;                     // Ceres solves it took
 };
 
 // Whether this build has the pose-graph optimiser (Ceres was found).
 bool pose_graph_available();
 
 // Optimises `odometry` (one node per keyframe; consecutive nodes joined by their odometry relative
-// pose) plus `loops`, with the first node fixed. Fails without Ceres or on bad node indices.
+// pose) plus `loops`, with the first node fixed; robustly (options.robust) or by plain least
+// squares. Fails without Ceres or on bad node indices.
 platform::Result<PoseGraphResult> optimise_pose_graph(const std::vector<Pose2>& odometry,
                                                       const std::vector<LoopConstraint>& loops,
                                                       const PoseGraphOptions& options);

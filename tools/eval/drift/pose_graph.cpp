@@ -2,6 +2,7 @@
 // drift.h. Without Ceres the functions say so and the command reports odometry alone.
 #include <array>
 #include <cmath>
+#include <vector>
 
 #include "tools/eval/drift/drift.h"
 
@@ -56,9 +57,6 @@ platform::Result<PoseGraphResult> optimise_pose_graph(const std::vector<Pose2>& 
                                   k, l.from, l.to, odometry.size());
     }
   }
-  std::vector<std::array<double, 3>> nodes;
-  for (const Pose2& p : odometry) nodes.push_back({p.x, p.y, p.yaw});
-
   ceres::Solver::Options solver;
   solver.max_num_iterations = options.max_iterations;
   if (ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::SUITE_SPARSE)) {
@@ -72,38 +70,85 @@ platform::Result<PoseGraphResult> optimise_pose_graph(const std::vector<Pose2>& 
   }
   solver.logging_type = ceres::SILENT;
 
-  // Graduated robustness: least squares first, then the Cauchy loss at 10x, 3x and 1x its scale,
-  // each stage starting from the last. A true loop closure after long drift has a residual of many
-  // standard deviations at the odometry estimate, so a robust loss applied from the start would
-  // throw it away with the outliers; after the least-squares stage the true closures agree with
-  // each other and the wrong ones stand out.
-  std::string report;
-  for (double factor : {0.0, 10.0, 3.0, 1.0}) {
-    ceres::Problem problem;  // owns the cost and loss functions
-    for (std::size_t i = 0; i + 1 < odometry.size(); ++i) {
-      const Pose2 step = between(odometry[i], odometry[i + 1]);
-      const double length = std::hypot(step.x, step.y);
-      problem.AddResidualBlock(
-          RelativePoseCost::create(step, options.odometry_sigma_m + options.odometry_sigma_per_m * length,
-                                   options.odometry_sigma_yaw_rad + options.odometry_sigma_yaw_per_m * length),
-          nullptr, nodes[i].data(), nodes[i + 1].data());
-    }
-    for (const LoopConstraint& l : loops) {
-      ceres::LossFunction* loss = factor > 0 ? new ceres::CauchyLoss(factor * options.loop_robust_scale) : nullptr;
-      problem.AddResidualBlock(RelativePoseCost::create(l.relative, options.loop_sigma_m, options.loop_sigma_yaw_rad),
-                               loss, nodes[l.from].data(), nodes[l.to].data());
-    }
-    problem.SetParameterBlockConstant(nodes[0].data());  // the gauge: odometry's start stays put
-    ceres::Solver::Summary summary;
-    ceres::Solve(solver, &problem, &summary);
-    if (!summary.IsSolutionUsable()) {
-      return platform::make_error("pose graph: Ceres found no usable solution: {}", summary.BriefReport());
-    }
-    report = summary.BriefReport();
-  }
   PoseGraphResult out;
+  // Solves the graph from the odometry with the loop edges marked active. Robust: graduated
+  // robustness, least squares first, then the Cauchy loss at 10x, 3x and 1x its scale, each stage
+  // starting from the last. A true loop closure after long drift has a residual of many standard
+  // deviations at the odometry estimate, so a robust loss applied from the start would throw it
+  // away with the outliers; after the least-squares stage the true closures agree with each other
+  // and the wrong ones stand out.
+  auto solve = [&](const std::vector<bool>& active,
+                   std::vector<std::array<double, 3>>& nodes) -> platform::Result<std::string> {
+    nodes.clear();
+    for (const Pose2& p : odometry) nodes.push_back({p.x, p.y, p.yaw});
+    std::string report;
+    const std::vector<double> plain = {0.0};
+    const std::vector<double> graduated = {0.0, 10.0, 3.0, 1.0};
+    for (double factor : options.robust ? graduated : plain) {
+      ceres::Problem problem;  // owns the cost and loss functions
+      for (std::size_t i = 0; i + 1 < odometry.size(); ++i) {
+        const Pose2 step = between(odometry[i], odometry[i + 1]);
+        const double length = std::hypot(step.x, step.y);
+        problem.AddResidualBlock(
+            RelativePoseCost::create(
+                step, options.odometry_sigma_m + options.odometry_sigma_per_m * length,
+                options.odometry_sigma_yaw_rad + options.odometry_sigma_yaw_per_m * length),
+            nullptr, nodes[i].data(), nodes[i + 1].data());
+      }
+      for (std::size_t k = 0; k < loops.size(); ++k) {
+        if (!active[k]) continue;
+        const LoopConstraint& l = loops[k];
+        ceres::LossFunction* loss =
+            factor > 0 ? new ceres::CauchyLoss(factor * options.loop_robust_scale) : nullptr;
+        problem.AddResidualBlock(
+            RelativePoseCost::create(l.relative, options.loop_sigma_m, options.loop_sigma_yaw_rad), loss,
+            nodes[l.from].data(), nodes[l.to].data());
+      }
+      problem.SetParameterBlockConstant(nodes[0].data());  // the gauge: odometry's start stays put
+      ceres::Solver::Summary summary;
+      ceres::Solve(solver, &problem, &summary);
+      ++out.solves;
+      if (!summary.IsSolutionUsable()) {
+        return platform::make_error("pose graph: Ceres found no usable solution: {}", summary.BriefReport());
+      }
+      report = summary.BriefReport();
+    }
+    return report;
+  };
+  // Whitened squared residual of loop edge k at `nodes` (no loss applied): chi-square with 3 dof.
+  auto chi2 = [&](std::size_t k, const std::vector<std::array<double, 3>>& nodes) {
+    const LoopConstraint& l = loops[k];
+    const RelativePoseCost cost{l.relative, options.loop_sigma_m, options.loop_sigma_yaw_rad};
+    double r[3];
+    cost(nodes[l.from].data(), nodes[l.to].data(), r);
+    return r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+  };
+
+  std::vector<bool> active(loops.size(), true);
+  std::vector<std::array<double, 3>> nodes;
+  while (true) {
+    auto report = solve(active, nodes);
+    if (!report) return report.error();
+    out.summary = *report;
+    if (!options.robust) break;
+    // Drop the worst edge only: a false closure bends the graph near it, so true edges there can
+    // sit above the gate until it is gone.
+    std::size_t worst = loops.size();
+    double worst_chi2 = options.chi2_gate;
+    for (std::size_t k = 0; k < loops.size(); ++k) {
+      if (!active[k]) continue;
+      const double c = chi2(k, nodes);
+      if (c > worst_chi2) {
+        worst = k;
+        worst_chi2 = c;
+      }
+    }
+    if (worst == loops.size()) break;
+    active[worst] = false;
+    out.rejected.push_back(worst);
+  }
+  for (std::size_t k = 0; k < loops.size(); ++k) out.loop_chi2.push_back(chi2(k, nodes));
   for (const auto& n : nodes) out.nodes.push_back({n[0], n[1], wrap_angle(n[2])});
-  out.summary = report;
   return out;
 }
 
