@@ -26,7 +26,9 @@ cv::Mat camera_matrix(const PinholeCamera& c) {
 }
 
 void detect(const cv::Mat& image, int features, std::vector<cv::KeyPoint>& keypoints, cv::Mat& descriptors) {
-  auto orb = cv::ORB::create(features);
+  // Four levels (scale 1.2 each, up to 1.7x) cover the scale change of a same-direction revisit;
+  // the coarser ones place a keypoint only to a few pixels, which PnP and stereo depth pay for.
+  auto orb = cv::ORB::create(features, 1.2F, 4);
   orb->detectAndCompute(gray(image), cv::noArray(), keypoints, descriptors);
 }
 

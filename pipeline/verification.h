@@ -41,7 +41,7 @@ struct VerificationOptions {
   bool enabled = true;               // false: candidates go through confidence sharing only (as before)
   int features = 1000;               // ORB features per image
   int candidates = 5;                // nearest keyframes (score >= tau) tried, best first
-  int min_inliers = 40;              // PnP inliers a verified closure needs
+  int min_inliers = 20;              // PnP inliers a verified closure needs
   double max_reprojection_px = 2.0;  // RANSAC inlier threshold
   double ratio = 0.8;                // Lowe's ratio test on Hamming distances
   int max_hamming = 64;              // a descriptor match farther than this is no match
