@@ -17,6 +17,7 @@
 #include "pipeline/stages.h"
 #include "platform/bounded_queue.h"
 #include "platform/log.h"
+#include "platform/text.h"
 
 namespace retrace::pipeline {
 namespace {
@@ -463,6 +464,28 @@ std::string use_recording_rig(const drivers::recording::RecordingInfo& info, int
     return "";
   }
   return fmt::format("camera '{}' has no stereo partner in the recording", left.name);
+}
+
+platform::Result<std::string> use_rig_file(const std::string& path, const std::vector<std::string>& names,
+                                           int camera, RunInputs& inputs) {
+  const auto text = platform::read_file(path);
+  if (!text) return platform::make_error("{}: cannot read the rig calibration", path);
+  auto info = drivers::recording::parse_recording_yaml(*text, path);
+  if (!info) return info.error();
+  // The file's cameras in the live order, so indices agree with RunInputs::cameras.
+  drivers::recording::RecordingInfo live = *info;
+  live.cameras.clear();
+  for (const auto& name : names) {
+    const auto found = std::ranges::find_if(info->cameras, [&](const auto& c) { return c.name == name; });
+    if (found == info->cameras.end()) {
+      return platform::make_error(
+          "{}: no calibration for camera '{}' (cameras: expected one entry named as each "
+          "[cameras.<name>] section)",
+          path, name);
+    }
+    live.cameras.push_back(*found);
+  }
+  return use_recording_rig(live, camera, inputs);
 }
 
 Pipeline::Pipeline(PipelineOptions options) : options_(std::move(options)), impl_(std::make_unique<Impl>()) {}

@@ -64,6 +64,13 @@ struct RunInputs {
 // or "" when there is one.
 std::string use_recording_rig(const drivers::recording::RecordingInfo& info, int camera, RunInputs& inputs);
 
+// The same for a live run from a rig calibration file in recording.yaml's format
+// (PipelineOptions::rig): `names` are the live cameras' names, in RunInputs::cameras order, and
+// each must have an entry in the file (matched by name). Errors name the file and what is wrong.
+// Returns why there is no stereo partner, or "".
+platform::Result<std::string> use_rig_file(const std::string& path, const std::vector<std::string>& names,
+                                           int camera, RunInputs& inputs);
+
 enum class RunMode { kThreaded, kStepped };
 
 // How often the sink stage samples resident memory: reading /proc costs a few microseconds, so

@@ -24,15 +24,15 @@ std::string resolve(const std::string& base_dir, const std::string& path) {
 }
 
 Status load_pipeline_section(const ConfigTable& t, PipelineOptions& o) {
-  if (auto s = t.reject_unknown({"camera", "latency_budget_ms", "queue_capacity", "queue_policy", "map",
-                                 "session_name"});
+  if (auto s = t.reject_unknown(
+          {"camera", "latency_budget_ms", "queue_capacity", "queue_policy", "map", "session_name", "rig"});
       !s) {
     return s;
   }
   std::string policy = "auto";
   for (auto s : {t.get("camera", o.camera), t.get("latency_budget_ms", o.latency_budget_ms),
-                 t.get("queue_capacity", o.queue_capacity), t.get("queue_policy", policy), t.get("map", o.map),
-                 t.get("session_name", o.session_name)}) {
+                 t.get("queue_capacity", o.queue_capacity), t.get("queue_policy", policy),
+                 t.get("map", o.map), t.get("session_name", o.session_name), t.get("rig", o.rig)}) {
     if (!s) return s;
   }
   if (auto s = expect(t, o.camera >= 0, "camera", "a camera index >= 0"); !s) return s;
@@ -142,6 +142,7 @@ platform::Result<PipelineOptions> options_from(platform::Result<platform::Config
   options.models.place = resolve(base_dir, options.models.place);
   options.models.pose = resolve(base_dir, options.models.pose);
   options.map = resolve(base_dir, options.map);
+  options.rig = resolve(base_dir, options.rig);
   options.events.file = resolve(base_dir, options.events.file);
   return options;
 }

@@ -49,6 +49,11 @@ struct PipelineOptions {
   QueueMode queue_mode = QueueMode::kAuto;
   std::string map;                 // SQLite map file ("" = no map)
   std::string session_name;        // stored with the session in the map ("" = the input's name)
+  // The rig's calibration for a live run: a file in recording.yaml's format (cameras with
+  // intrinsics and T_vehicle_cam, stereo pairs; docs/recording-format.md) whose cameras are named
+  // as the [cameras.<name>] sections. Verification needs it (docs/verification.md); "" = none.
+  // A replay takes the recording's own calibration.
+  std::string rig;
 
   KeyframeOptions keyframes;
   MatchOptions match;

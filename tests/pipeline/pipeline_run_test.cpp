@@ -67,6 +67,58 @@ TEST(PipelineConfig, ErrorsNameFileLineAndKey) {
   EXPECT_NE(engine.message().find("models.engine"), std::string::npos) << engine.message();
 }
 
+TEST(PipelineConfig, ALiveRigFileGivesVerificationItsCalibrationByCameraName) {
+  ScratchDir dir("rig-file");
+  drivers::recording::RecordingInfo info;
+  info.name = "rig";
+  for (const char* name : {"left", "right", "rear"}) {
+    drivers::recording::CameraCalibration c;
+    c.name = name;
+    c.width = 640;
+    c.height = 480;
+    c.fx = c.fy = 400;
+    c.cx = 319.5;
+    c.cy = 239.5;
+    info.cameras.push_back(c);
+  }
+  info.cameras[1].T_vehicle_cam.t = Eigen::Vector3d(0, -0.3, 0);  // 0.3 m to the right of "left"
+  for (auto& c : info.cameras) {
+    // Cameras looking forward along vehicle x: camera z = vehicle x, camera x = -vehicle y.
+    c.T_vehicle_cam.q = Eigen::Quaterniond(Eigen::AngleAxisd(-M_PI / 2, Eigen::Vector3d::UnitZ()) *
+                                           Eigen::AngleAxisd(-M_PI / 2, Eigen::Vector3d::UnitX()));
+  }
+  info.stereo.push_back({"left", "right", 0.3});
+  const std::string path = dir.file("rig.yaml");
+  testing::write_text(path, drivers::recording::format_recording_yaml(info));
+
+  // The live cameras come in another order than the file's.
+  RunInputs inputs;
+  auto why = use_rig_file(path, {"rear", "right", "left"}, 2, inputs);
+  ASSERT_TRUE(why) << why.message();
+  EXPECT_EQ(*why, "");
+  ASSERT_TRUE(inputs.camera_model);
+  EXPECT_EQ(inputs.camera_model->fx, 400);
+  EXPECT_EQ(inputs.stereo_partner, 1) << "the partner is found by name, at its live index";
+  EXPECT_NEAR(inputs.stereo_baseline_m, 0.3, 1e-9);
+
+  RunInputs rear;
+  auto mono = use_rig_file(path, {"rear", "right", "left"}, 0, rear);
+  ASSERT_TRUE(mono) << mono.message();
+  EXPECT_NE(mono->find("no stereo partner"), std::string::npos) << *mono;
+  EXPECT_EQ(rear.stereo_partner, -1);
+
+  RunInputs missing;
+  auto unknown = use_rig_file(path, {"left", "roof"}, 0, missing);
+  ASSERT_FALSE(unknown);
+  EXPECT_NE(unknown.message().find("roof"), std::string::npos) << unknown.message();
+  EXPECT_NE(unknown.message().find(path), std::string::npos) << unknown.message();
+
+  auto options = parse_pipeline_config("[pipeline]\nrig = \"rig.yaml\"\n[models]\nplace = \"m\"\n", "v.toml",
+                                       "/etc/retrace");
+  ASSERT_TRUE(options) << options.message();
+  EXPECT_EQ(options->rig, "/etc/retrace/rig.yaml");
+}
+
 TEST(PipelineConfig, QueuePolicyFollowsTheMode) {
   EXPECT_EQ(queue_policy(QueueMode::kAuto, true), platform::QueuePolicy::kBlock);
   EXPECT_EQ(queue_policy(QueueMode::kAuto, false), platform::QueuePolicy::kDropOldest);

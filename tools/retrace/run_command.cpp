@@ -120,6 +120,13 @@ int run_live(const RunArgs& args) {
   inputs.name = options->session_name;
   inputs.trace_file = args.pipeline.trace;
   inputs.keep_records = false;  // a shift is unbounded: the summary keeps counts, the events keep the rest
+  if (!options->rig.empty()) {
+    std::vector<std::string> names;
+    for (auto& camera : (*devices)->cameras()) names.push_back(camera.name);
+    auto why = pipeline::use_rig_file(options->rig, names, options->camera, inputs);
+    if (!why) return fail(why.message());
+    if (!why->empty()) platform::logger("run")->warn("no stereo depth for verification: {}", *why);
+  }
   {
     std::lock_guard lock(running_mutex);
     if (stop_early.load()) return 0;
