@@ -150,19 +150,16 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
         if (!sequence_.sufficient(run)) {
           event.accepted = false;
           event.reason = fmt::format(
-              "opposite-direction candidate without a receding sequence: {} matches ({} keyframes) over "
-              "{:.1f} m, "
-              "need {} over {:.1f} m ({})",
+              "opposite-direction candidate without a receding sequence: {} matches ({} keyframes) "
+              "over {:.1f} m, need {} over {:.1f} m ({})",
               run.matches, run.distinct, run.length_m, verification_.sequence_min_matches,
               verification_.sequence_min_m, decision.reason);
         } else if (!verification_.accept_opposite) {
           event.accepted = false;
           event.reason = fmt::format(
-              "opposite-direction closure held back: a receding sequence of {} matches over {:.1f} m backs "
-              "it, but "
-              "its translation would be the regressor's, which is not trustworthy yet (verification.opposite "
-              "= "
-              "\"reject\")",
+              "opposite-direction closure held back: a receding sequence of {} matches over {:.1f} m "
+              "backs it, but its translation would be the regressor's, which is not trustworthy yet "
+              "(verification.opposite = \"reject\")",
               run.matches, run.length_m);
         }
       } else {
