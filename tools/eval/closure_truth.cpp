@@ -17,15 +17,6 @@ Eigen::Vector3d optical_axis(const platform::Pose& T_world_cam) {
   return T_world_cam.q * Eigen::Vector3d::UnitZ();
 }
 
-// Ground-plane heading difference (world z up), radians in [0, pi]; as mining and `eval place`.
-double ground_heading_difference(const platform::Pose& a, const platform::Pose& b) {
-  const Eigen::Vector3d fa = optical_axis(a);
-  const Eigen::Vector3d fb = optical_axis(b);
-  const Eigen::Vector2d ha = Eigen::Vector2d(fa.x(), fa.y()).normalized();
-  const Eigen::Vector2d hb = Eigen::Vector2d(fb.x(), fb.y()).normalized();
-  return std::acos(std::clamp(ha.dot(hb), -1.0, 1.0));
-}
-
 mine::ClosureDirection to_mine(pipeline::Direction d) {
   switch (d) {
     case pipeline::Direction::kSame:
@@ -75,7 +66,7 @@ std::string view_overlap_rejection(const platform::Pose& T_world_query, const pl
 
 ViewOverlap view_overlap(const platform::Pose& T_world_query, const platform::Pose& T_world_match,
                          double hfov_rad, const ClosureTruthOptions& options) {
-  if (ground_heading_difference(T_world_query, T_world_match) < M_PI / 2) {
+  if (mine::heading_difference(T_world_query, T_world_match) < M_PI / 2) {
     return view_overlap_rejection(T_world_query, T_world_match, pipeline::Direction::kSame, hfov_rad, options)
                    .empty()
                ? ViewOverlap::kSame
@@ -104,7 +95,7 @@ ClosureTruth judge_closure(const pipeline::LoopClosureEvent& e, const platform::
   ClosureTruth out;
   out.has_truth = true;
   out.distance_m = (T_world_query.t - T_world_match.t).norm();
-  out.heading_deg = ground_heading_difference(T_world_query, T_world_match) * kRadToDeg;
+  out.heading_deg = mine::heading_difference(T_world_query, T_world_match) * kRadToDeg;
   out.truth_opposite = truth_opposite(T_world_query, T_world_match);
   const pipeline::Direction label = direction_label(e, view_direction);
   out.direction_labelled = label != pipeline::Direction::kUnknown;

@@ -88,14 +88,6 @@ platform::Result<std::vector<EvalSample>> select_samples(const drivers::recordin
   return out;
 }
 
-double heading_difference(const platform::Pose& T_world_a, const platform::Pose& T_world_b) {
-  auto heading = [](const platform::Pose& T_world_cam) {
-    const Eigen::Vector3d forward = T_world_cam.q * Eigen::Vector3d::UnitZ();  // optical axis
-    return Eigen::Vector2d(forward.x(), forward.y()).normalized();
-  };
-  return std::acos(std::clamp(heading(T_world_a).dot(heading(T_world_b)), -1.0, 1.0));
-}
-
 std::vector<std::vector<Relation>> ground_truth(const std::vector<EvalSample>& queries,
                                                 const std::vector<EvalSample>& database, bool same_recording,
                                                 const PlaceEvalOptions& options) {

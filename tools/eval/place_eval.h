@@ -56,9 +56,6 @@ platform::Result<std::vector<EvalSample>> select_samples(const drivers::recordin
 // What a database sample is to a query.
 enum class Relation : std::uint8_t { kNegative, kForward, kBackward, kExcluded };
 
-// Ground-truth heading difference on the ground plane (world z up), radians in [0, pi].
-double heading_difference(const platform::Pose& T_world_a, const platform::Pose& T_world_b);
-
 // relations[q][d]: what database sample d is to query q: forward / backward positive by the
 // view-overlap rule of closure_truth.h (view_overlap(): kSame / kOpposite), else negative.
 std::vector<std::vector<Relation>> ground_truth(const std::vector<EvalSample>& queries,

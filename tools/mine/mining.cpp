@@ -29,11 +29,6 @@ Eigen::Vector2d ground_heading(const Pose& T_world_cam) {
   return Eigen::Vector2d(forward.x(), forward.y()).normalized();
 }
 
-double heading_difference(const Pose& a, const Pose& b) {
-  const double dot = std::clamp(ground_heading(a).dot(ground_heading(b)), -1.0, 1.0);
-  return std::acos(dot);
-}
-
 cv::Mat to_gray(const cv::Mat& image) {
   if (image.channels() == 1) return image;
   cv::Mat gray;
@@ -42,6 +37,11 @@ cv::Mat to_gray(const cv::Mat& image) {
 }
 
 }  // namespace
+
+double heading_difference(const Pose& a, const Pose& b) {
+  const double dot = std::clamp(ground_heading(a).dot(ground_heading(b)), -1.0, 1.0);
+  return std::acos(dot);
+}
 
 double horizontal_fov(const CameraCalibration& c) { return 2.0 * std::atan(c.width / (2.0 * c.fx)); }
 

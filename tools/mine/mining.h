@@ -93,6 +93,10 @@ platform::Result<std::vector<PoseSample>> collect_samples(const drivers::recordi
 std::string backward_rejection(const platform::Pose& T_world_query, const platform::Pose& T_world_candidate,
                                double hfov_rad, const MineOptions& options);
 
+// The angle between two cameras' viewing directions projected on the ground plane (world z up),
+// radians in [0, pi]: what "heading" means in every rule here.
+double heading_difference(const platform::Pose& T_world_a, const platform::Pose& T_world_b);
+
 // Whether a loop closure found on a run with ground truth is a true one. Same direction: within
 // `radius_m` (the positive radius of `retrace eval`) and heading within heading_tol_deg. Opposite:
 // heading 180° ± heading_tol_deg and either within `radius_m` (eval's backward positive) or in the
