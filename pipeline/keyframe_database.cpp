@@ -5,7 +5,14 @@
 #include <cmath>
 #include <queue>
 
+#if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
+#elif defined(__aarch64__)
+#include <arm_neon.h>
+#if defined(__linux__)
+#include <sys/auxv.h>
+#endif
+#endif
 
 namespace retrace::pipeline {
 namespace {
@@ -16,15 +23,44 @@ std::size_t padded(int dimension) {
   return (static_cast<std::size_t>(dimension) + kRowAlignment - 1) / kRowAlignment * kRowAlignment;
 }
 
-using DotKernel = std::int32_t (*)(const std::int8_t*, const std::int8_t*, std::size_t);
-
-// Chosen once: the CPU does not change under a running process.
-DotKernel select_kernel() { return cpu_has_avx2() ? dot_int8_avx2 : dot_int8_scalar; }
-const DotKernel kDot = select_kernel();
+// Chosen once, the best this CPU runs: the CPU does not change under a running process.
+const NamedDotInt8Kernel kDot = available_dot_int8_kernels().back();
 
 }  // namespace
 
-bool cpu_has_avx2() { return __builtin_cpu_supports("avx2"); }
+bool cpu_has_avx2() {
+#if defined(__x86_64__) || defined(__i386__)
+  return __builtin_cpu_supports("avx2");
+#else
+  return false;
+#endif
+}
+
+bool cpu_has_dotprod() {
+#if defined(__aarch64__) && defined(__ARM_FEATURE_DOTPROD)
+  return true;  // the whole build assumes it (-march=armv8.2-a+dotprod or later)
+#elif defined(__aarch64__) && defined(__linux__)
+#ifndef HWCAP_ASIMDDP
+  constexpr unsigned long HWCAP_ASIMDDP = 1UL << 20;  // <asm/hwcap.h>, Linux 4.15
+#endif
+  return (getauxval(AT_HWCAP) & HWCAP_ASIMDDP) != 0;
+#else
+  return false;
+#endif
+}
+
+std::vector<NamedDotInt8Kernel> available_dot_int8_kernels() {
+  std::vector<NamedDotInt8Kernel> kernels{{"scalar", dot_int8_scalar}};
+#if defined(__x86_64__) || defined(__i386__)
+  if (cpu_has_avx2()) kernels.push_back({"avx2", dot_int8_avx2});
+#elif defined(__aarch64__)
+  kernels.push_back({"neon", dot_int8_neon});
+#if defined(RETRACE_HAVE_DOT_INT8_NEON_DOTPROD)
+  if (cpu_has_dotprod()) kernels.push_back({"neon-dotprod", dot_int8_neon_dotprod});
+#endif
+#endif
+  return kernels;
+}
 
 std::int32_t dot_int8_scalar(const std::int8_t* a, const std::int8_t* b, std::size_t n) {
   std::int32_t sum = 0;
@@ -32,6 +68,7 @@ std::int32_t dot_int8_scalar(const std::int8_t* a, const std::int8_t* b, std::si
   return sum;
 }
 
+#if defined(__x86_64__) || defined(__i386__)
 __attribute__((target("avx2"))) std::int32_t dot_int8_avx2(const std::int8_t* a, const std::int8_t* b,
                                                             std::size_t n) {
   __m256i acc0 = _mm256_setzero_si256();
@@ -53,8 +90,47 @@ __attribute__((target("avx2"))) std::int32_t dot_int8_avx2(const std::int8_t* a,
   sum = _mm_hadd_epi32(sum, sum);
   return _mm_cvtsi128_si32(sum);
 }
+#endif
 
-std::string_view KeyframeDatabase::kernel_name() { return kDot == dot_int8_avx2 ? "avx2" : "scalar"; }
+#if defined(__aarch64__)
+std::int32_t dot_int8_neon(const std::int8_t* a, const std::int8_t* b, std::size_t n) {
+  int32x4_t acc0 = vdupq_n_s32(0);
+  int32x4_t acc1 = vdupq_n_s32(0);
+  for (std::size_t i = 0; i < n; i += 16) {
+    const int8x16_t va = vld1q_s8(a + i);
+    const int8x16_t vb = vld1q_s8(b + i);
+    // int8 x int8 products fit int16 exactly (|.| <= 128²); pairwise add-accumulate into int32.
+    acc0 = vpadalq_s16(acc0, vmull_s8(vget_low_s8(va), vget_low_s8(vb)));
+    acc1 = vpadalq_s16(acc1, vmull_high_s8(va, vb));
+  }
+  return vaddvq_s32(vaddq_s32(acc0, acc1));
+}
+
+#if defined(RETRACE_HAVE_DOT_INT8_NEON_DOTPROD)
+// Built for SDOT whatever -march says; called only where cpu_has_dotprod() (HWCAP_ASIMDDP).
+#if defined(__ARM_FEATURE_DOTPROD)
+#define RETRACE_TARGET_DOTPROD
+#elif defined(__clang__)
+#define RETRACE_TARGET_DOTPROD __attribute__((target("dotprod")))
+#else
+#define RETRACE_TARGET_DOTPROD __attribute__((target("arch=armv8.2-a+dotprod")))
+#endif
+RETRACE_TARGET_DOTPROD std::int32_t dot_int8_neon_dotprod(const std::int8_t* a, const std::int8_t* b,
+                                                          std::size_t n) {
+  int32x4_t acc0 = vdupq_n_s32(0);
+  int32x4_t acc1 = vdupq_n_s32(0);
+  for (std::size_t i = 0; i < n; i += 32) {
+    // Each int32 lane sums four int8 products: exact, like the scalar loop.
+    acc0 = vdotq_s32(acc0, vld1q_s8(a + i), vld1q_s8(b + i));
+    acc1 = vdotq_s32(acc1, vld1q_s8(a + i + 16), vld1q_s8(b + i + 16));
+  }
+  return vaddvq_s32(vaddq_s32(acc0, acc1));
+}
+#undef RETRACE_TARGET_DOTPROD
+#endif  // RETRACE_HAVE_DOT_INT8_NEON_DOTPROD
+#endif  // __aarch64__
+
+std::string_view KeyframeDatabase::kernel_name() { return kDot.name; }
 
 float quantise_int8(std::span<const float> values, std::span<std::int8_t> codes) {
   assert(codes.size() >= values.size());
@@ -121,7 +197,7 @@ std::vector<SearchHit> KeyframeDatabase::search(std::span<const float> query, in
   for (std::size_t row = 0; row < infos_.size(); ++row) {
     const KeyframeInfo& info = infos_[row];
     if (info.session == filter.current_session && info.s_m > recent_from) continue;
-    const std::int32_t dot = kDot(q.data(), codes_.data() + row * stride_, stride_);
+    const std::int32_t dot = kDot.kernel(q.data(), codes_.data() + row * stride_, stride_);
     const float d = std::max(0.0f, q_norm_sq + norms_sq_[row] - 2.0f * q_scale * scales_[row] * static_cast<float>(dot));
     const SearchHit hit{row, d};
     if (static_cast<int>(best.size()) < top_n) {

@@ -3,8 +3,8 @@
 //
 // Storage: int8 codes with one scale per descriptor (symmetric, scale = max|x| / 127), rows padded
 // to 64 bytes in one contiguous array: 4096-d costs 4 KiB a keyframe instead of 16 KiB in fp32, and
-// the distance is an integer dot product (AVX2 when the CPU has it, a scalar reference otherwise;
-// both give the same integers). The query is quantised the same way, so
+// the distance is an integer dot product (AVX2 on x86 and NEON on aarch64 when the CPU has them, a
+// scalar reference otherwise; all give the same integers). The query is quantised the same way, so
 //   d²(q, x) = |q̂|² + |x̂|² - 2 s_q s_x <c_q, c_x>
 // is the exact distance between the dequantised vectors q̂, x̂. What the quantisation costs in
 // recall is measured by `retrace eval` (docs/results.md).
@@ -65,7 +65,7 @@ class KeyframeDatabase {
   std::span<const std::int8_t> codes(std::size_t row) const;
   float scale(std::size_t row) const { return scales_[row]; }
 
-  // Which kernel search() uses: "avx2" or "scalar".
+  // Which kernel search() uses: "avx2", "neon-dotprod", "neon" or "scalar".
   static std::string_view kernel_name();
 
  private:
@@ -80,9 +80,32 @@ class KeyframeDatabase {
 // Symmetric int8 quantisation of one vector; returns the scale (0 for an all-zero vector).
 float quantise_int8(std::span<const float> values, std::span<std::int8_t> codes);
 
-// Integer dot product of two int8 vectors of equal length (a multiple of 64), both kernels.
+// Integer dot product of two int8 vectors of equal length (a multiple of 64). The scalar reference
+// builds everywhere; each SIMD kernel only on its architecture, and may be called only when its
+// cpu_has_*() is true.
+using DotInt8Kernel = std::int32_t (*)(const std::int8_t* a, const std::int8_t* b, std::size_t n);
 std::int32_t dot_int8_scalar(const std::int8_t* a, const std::int8_t* b, std::size_t n);
+#if defined(__x86_64__) || defined(__i386__)
 std::int32_t dot_int8_avx2(const std::int8_t* a, const std::int8_t* b, std::size_t n);
-bool cpu_has_avx2();
+#endif
+#if defined(__aarch64__)
+// Advanced SIMD is mandatory on AArch64: vmull_s8 + vpadalq_s16 (exact int16 products).
+std::int32_t dot_int8_neon(const std::int8_t* a, const std::int8_t* b, std::size_t n);
+// SDOT (Armv8.2 dot product extension, optional before Armv8.4): vdotq_s32. GCC builds it for any
+// -march (a target attribute); clang before 16 only when -march has +dotprod.
+#if defined(__ARM_FEATURE_DOTPROD) || !defined(__clang__) || __clang_major__ >= 16
+#define RETRACE_HAVE_DOT_INT8_NEON_DOTPROD 1
+std::int32_t dot_int8_neon_dotprod(const std::int8_t* a, const std::int8_t* b, std::size_t n);
+#endif
+#endif
+bool cpu_has_avx2();     // false off x86
+bool cpu_has_dotprod();  // false off aarch64
+
+struct NamedDotInt8Kernel {
+  std::string_view name;
+  DotInt8Kernel kernel;
+};
+// Every kernel this build has that this CPU can run, best last; the first is always "scalar".
+std::vector<NamedDotInt8Kernel> available_dot_int8_kernels();
 
 }  // namespace retrace::pipeline

@@ -27,8 +27,8 @@ std::vector<std::uint8_t> thumbnail(const cv::Mat& image) {
   return jpeg;
 }
 
-std::vector<_Float16> to_half(std::span<const float> values) { return {values.begin(), values.end()}; }
-std::vector<float> to_float(const std::vector<_Float16>& values) { return {values.begin(), values.end()}; }
+std::vector<Half> to_half(std::span<const float> values) { return {values.begin(), values.end()}; }
+std::vector<float> to_float(const std::vector<Half>& values) { return {values.begin(), values.end()}; }
 
 }  // namespace
 
@@ -181,7 +181,7 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
 }
 
 std::size_t MatchStage::bytes_per_keyframe() const {
-  const std::size_t branch = rows_.empty() ? 0 : rows_.back().branch.size() * sizeof(_Float16);
+  const std::size_t branch = rows_.empty() ? 0 : rows_.back().branch.size() * sizeof(Half);
   // An unordered_map node: the key-value pair and the next pointer, plus its bucket slot.
   const std::size_t index = sizeof(std::pair<const std::uint64_t, std::size_t>) + 2 * sizeof(void*);
   const std::size_t geometry = rows_.empty() ? 0 : rows_.back().geometry.bytes();

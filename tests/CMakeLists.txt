@@ -1,8 +1,17 @@
 # A synthetic forest-small run (seed 7) generated once per test run, for the tests that need a real
 # recording: they name it with `FOREST_SMALL` and find it at testing::forest_small_dir().
 set(RETRACE_FOREST_SMALL ${CMAKE_BINARY_DIR}/testdata/forest-small-7)
+# How the tests start `retrace` themselves; a cross build (cmake/toolchains/) goes through the emulator.
+set(RETRACE_TEST_BIN "$<TARGET_FILE:retrace>")
+if(CMAKE_CROSSCOMPILING_EMULATOR)
+  list(JOIN CMAKE_CROSSCOMPILING_EMULATOR "' '" emulator)
+  file(GENERATE OUTPUT ${CMAKE_BINARY_DIR}/retrace-emulated
+    CONTENT "#!/bin/sh\nexec '${emulator}' '$<TARGET_FILE:retrace>' \"$@\"\n"
+    FILE_PERMISSIONS OWNER_READ OWNER_WRITE OWNER_EXECUTE GROUP_READ GROUP_EXECUTE WORLD_READ WORLD_EXECUTE)
+  set(RETRACE_TEST_BIN ${CMAKE_BINARY_DIR}/retrace-emulated)
+endif()
 add_test(NAME fixture.forest_small
-  COMMAND sh -c "rm -rf '${RETRACE_FOREST_SMALL}' && '$<TARGET_FILE:retrace>' synth --preset forest-small --seed 7 --out '${RETRACE_FOREST_SMALL}'")
+  COMMAND sh -c "rm -rf '${RETRACE_FOREST_SMALL}' && '${RETRACE_TEST_BIN}' synth --preset forest-small --seed 7 --out '${RETRACE_FOREST_SMALL}'")
 set_tests_properties(fixture.forest_small PROPERTIES FIXTURES_SETUP forest_small)
 
 # retrace_test(NAME SOURCES... LIBS libs... [FOREST_SMALL]) — one GoogleTest binary registered with CTest.
@@ -14,10 +23,10 @@ function(retrace_test name)
   # knows the rest (tests/support/test_support.h).
   if(ARG_FOREST_SMALL)
     gtest_discover_tests(${name} TEST_PREFIX "${name}." DISCOVERY_TIMEOUT 60
-      PROPERTIES ENVIRONMENT "RETRACE_BIN=$<TARGET_FILE:retrace>" FIXTURES_REQUIRED forest_small)
+      PROPERTIES ENVIRONMENT "RETRACE_BIN=${RETRACE_TEST_BIN}" FIXTURES_REQUIRED forest_small)
   else()
     gtest_discover_tests(${name} TEST_PREFIX "${name}." DISCOVERY_TIMEOUT 60
-      PROPERTIES ENVIRONMENT "RETRACE_BIN=$<TARGET_FILE:retrace>")
+      PROPERTIES ENVIRONMENT "RETRACE_BIN=${RETRACE_TEST_BIN}")
   endif()
 endfunction()
 
@@ -28,7 +37,8 @@ add_subdirectory(models)
 add_subdirectory(pipeline)
 add_subdirectory(tools)
 
-# Every subcommand answers --help (CI smoke-runs each binary's help, as the conventions ask).
+# Every subcommand answers --help (CI smoke-runs each binary's help: docs/architecture.md, "A
+# subcommand").
 add_test(NAME cli_help COMMAND retrace --help)
 set(subcommands synth replay record run mine eval quantize bench model)
 if(RETRACE_TORCH_ENABLED)

@@ -25,22 +25,67 @@ float distance_sq(const std::vector<float>& a, const std::vector<float>& b) {
   return d;
 }
 
+std::vector<std::int8_t> random_codes(std::mt19937_64& rng, std::size_t n) {
+  std::uniform_int_distribution<int> code(-128, 127);
+  std::vector<std::int8_t> v(n);
+  for (auto& c : v) c = static_cast<std::int8_t>(code(rng));
+  return v;
+}
+
+// Every SIMD kernel this build and CPU have (AVX2 on x86; NEON and, with SDOT, NEON dot product on
+// aarch64) gives exactly the scalar integers, on random codes and on the extremes.
+TEST(KeyframeDatabase, EverySimdDotEqualsScalarExactly) {
+  const auto kernels = available_dot_int8_kernels();
+  ASSERT_FALSE(kernels.empty());
+  EXPECT_EQ(kernels.front().name, "scalar");
+  EXPECT_EQ(KeyframeDatabase::kernel_name(), kernels.back().name);
+  if (kernels.size() == 1) GTEST_SKIP() << "no SIMD kernel on this build or CPU";
+  auto rng = testing::seeded_rng(21);
+  // Rows are padded to 64 bytes: odd multiples of 64 too, so no kernel may assume 128 or more.
+  for (std::size_t n : {64u, 128u, 192u, 704u, 4096u, 4160u}) {
+    const auto a = random_codes(rng, n);
+    const auto b = random_codes(rng, n);
+    const std::vector<std::int8_t> lo(n, -128);
+    const std::vector<std::int8_t> hi(n, 127);
+    std::vector<std::int8_t> alternating(n);
+    for (std::size_t i = 0; i < n; ++i) alternating[i] = (i % 2 == 0) ? -128 : 127;
+    const std::int32_t big = static_cast<std::int32_t>(n) * 128 * 128;
+    for (const auto& k : kernels) {
+      SCOPED_TRACE(::testing::Message() << k.name << " n=" << n);
+      EXPECT_EQ(k.kernel(a.data(), b.data(), n), dot_int8_scalar(a.data(), b.data(), n));
+      EXPECT_EQ(k.kernel(lo.data(), lo.data(), n), big);
+      EXPECT_EQ(k.kernel(lo.data(), hi.data(), n), -static_cast<std::int32_t>(n) * 128 * 127);
+      EXPECT_EQ(k.kernel(hi.data(), hi.data(), n), static_cast<std::int32_t>(n) * 127 * 127);
+      EXPECT_EQ(k.kernel(alternating.data(), lo.data(), n),
+                dot_int8_scalar(alternating.data(), lo.data(), n));
+      EXPECT_EQ(k.kernel(a.data(), lo.data(), n), dot_int8_scalar(a.data(), lo.data(), n));
+    }
+  }
+}
+
+#if defined(__x86_64__) || defined(__i386__)
 TEST(KeyframeDatabase, Avx2DotEqualsScalarExactly) {
   if (!cpu_has_avx2()) GTEST_SKIP() << "CPU has no AVX2";
   auto rng = testing::seeded_rng(21);
-  std::uniform_int_distribution<int> code(-128, 127);
   for (std::size_t n : {64u, 128u, 4096u, 4160u}) {
-    std::vector<std::int8_t> a(n);
-    std::vector<std::int8_t> b(n);
-    for (std::size_t i = 0; i < n; ++i) {
-      a[i] = static_cast<std::int8_t>(code(rng));
-      b[i] = static_cast<std::int8_t>(code(rng));
-    }
+    const auto a = random_codes(rng, n);
+    const auto b = random_codes(rng, n);
     EXPECT_EQ(dot_int8_avx2(a.data(), b.data(), n), dot_int8_scalar(a.data(), b.data(), n)) << "n=" << n;
   }
   std::vector<std::int8_t> extreme(4096, -128);
   EXPECT_EQ(dot_int8_avx2(extreme.data(), extreme.data(), 4096), 4096 * 128 * 128);
+  EXPECT_EQ(KeyframeDatabase::kernel_name(), "avx2");
 }
+#endif
+
+#if defined(__aarch64__)
+TEST(KeyframeDatabase, NeonIsAlwaysAvailableOnAarch64) {
+  const auto kernels = available_dot_int8_kernels();
+  ASSERT_GE(kernels.size(), 2u);
+  EXPECT_EQ(kernels[1].name, "neon");
+  EXPECT_EQ(KeyframeDatabase::kernel_name(), cpu_has_dotprod() ? "neon-dotprod" : "neon");
+}
+#endif
 
 TEST(KeyframeDatabase, FindsTheNoisyCopyOfEachQueryAsNearest) {
   auto rng = testing::seeded_rng(22);
