@@ -4,6 +4,7 @@
 
 #include "models/int8/int8_engine.h"
 #include "models/reference/reference_engine.h"
+#include "platform/log.h"
 #if RETRACE_DNNL_ENABLED
 #include "models/onednn/onednn_fp32_engine.h"
 #include "models/onednn/onednn_int8_engine.h"
@@ -90,12 +91,23 @@ std::vector<std::string> engine_kinds() {
 
 platform::Result<std::unique_ptr<InferenceEngine>> make_engine(const ModelFile& model,
                                                                const EngineOptions& options) {
-  // An int8 model file runs on an int8 engine; "auto" picks it from the file: oneDNN's when the CPU
-  // lets it match the reference (VNNI), else the reference.
+  // An int8 model file runs on an int8 engine; "auto" picks it from the file: oneDNN's when its
+  // kernels on this CPU match the reference for the file's weight bits, else the reference, which
+  // is tens of times slower, so auto says why.
   const bool auto_int8 = options.kind == "auto" && model.metadata().is_int8();
 #if RETRACE_DNNL_ENABLED
-  if (options.kind == onednn::kInt8Kind || (auto_int8 && onednn::int8_unsupported_reason().empty()))
-    return onednn::make_int8_engine(model, options.threads);
+  if (options.kind == onednn::kInt8Kind) return onednn::make_int8_engine(model, options.threads);
+  if (auto_int8) {
+    const std::string why = onednn::int8_unsupported_reason(model);
+    if (why.empty()) return onednn::make_int8_engine(model, options.threads);
+    platform::logger("engine")->warn("{}: engine auto runs int8-reference, far slower than int8-onednn: {}",
+                                     model.label(), why);
+  }
+#else
+  if (auto_int8) {
+    platform::logger("engine")->warn("{}: engine auto runs int8-reference: this build has no oneDNN",
+                                     model.label());
+  }
 #endif
   if (options.kind == "int8-reference" || auto_int8) return make_int8_reference(model);
 #if RETRACE_DNNL_ENABLED

@@ -1,6 +1,7 @@
 #include "models/quantisation.h"
 
 #include <cmath>
+#include <cstdlib>
 #include <set>
 
 #include <fmt/format.h>
@@ -91,6 +92,8 @@ DType int8_dtype(std::string_view tensor_name) {
 }
 
 platform::Status validate(const QuantisationParams& params, const NetworkDescription& network) {
+  if (params.weight_bits != 7 && params.weight_bits != 8)
+    return make_error("quantisation.weight_bits: expected 7 or 8, found {}", params.weight_bits);
   std::set<std::string> expected_activations;
   for (const ActivationSpec& spec : required_activations(network)) {
     expected_activations.insert(spec.name);
@@ -147,6 +150,18 @@ platform::Status validate(const QuantisationParams& params, const NetworkDescrip
   return {};
 }
 
+platform::Status check_weight_range(std::string_view tensor, std::span<const std::int8_t> values,
+                                    int weight_bits) {
+  const int limit = weight_max(weight_bits);
+  for (std::size_t i = 0; i < values.size(); ++i) {
+    if (std::abs(static_cast<int>(values[i])) > limit) {
+      return make_error("tensor \"{}\"[{}]: {} is outside [-{}, {}], the range of the file's {} weight bits",
+                        tensor, i, static_cast<int>(values[i]), limit, limit, weight_bits);
+    }
+  }
+  return {};
+}
+
 std::string to_json(const QuantisationParams& params) {
   json activations = json::object();
   for (const auto& [name, q] : params.activations) {
@@ -164,6 +179,7 @@ std::string to_json(const QuantisationParams& params) {
   const json calibration = {
       {"method", c.method}, {"percentile", c.percentile}, {"frames", c.frames}, {"sources", c.sources}};
   return detail::dump_json({{"scheme", std::string(kQuantisationScheme)},
+                            {"weight_bits", params.weight_bits},
                             {"calibration", calibration},
                             {"activations", std::move(activations)},
                             {"weights", std::move(weights)}});
@@ -175,11 +191,12 @@ platform::Result<QuantisationParams> quantisation_from_json(std::string_view tex
   if (!parsed) return parsed.error();
   if (!parsed->is_object()) return make_error("quantisation: expected a JSON object");
   detail::FieldReader r(*parsed, "quantisation");
-  r.allow_only({"scheme", "calibration", "activations", "weights"});
+  r.allow_only({"scheme", "weight_bits", "calibration", "activations", "weights"});
   if (const std::string scheme = r.string("scheme"); r.ok() && scheme != kQuantisationScheme) {
     r.fail_field("scheme", fmt::format("expected \"{}\", found \"{}\"", kQuantisationScheme, scheme));
   }
   QuantisationParams params;
+  if (parsed->contains("weight_bits")) params.weight_bits = static_cast<int>(r.integer("weight_bits", 7, 8));
   if (const json* c = r.object("calibration")) {
     detail::FieldReader cr(*c, "quantisation.calibration");
     cr.allow_only({"method", "percentile", "frames", "sources"});

@@ -3,7 +3,8 @@
 // the TFLite integer spec); this file is only its data structure, JSON form and checks, so the
 // model file loader can refuse a broken int8 file without knowing the engines.
 //
-//   weights      I8, symmetric (zero point 0, values in [-127, 127]), one scale per output channel
+//   weights      I8, symmetric (zero point 0), one scale per output channel; values in
+//                [-127, 127] with 8 weight bits, [-63, 63] with 7 (see weight_bits below)
 //   biases       I32 with scale s_in * s_w[o] (implied, not stored)
 //   centroids    F32 (NetVLAD aggregation runs in fp32)
 //   activations  per tensor: U8 with zero point 0 after a ReLU, otherwise I8 asymmetric
@@ -13,6 +14,7 @@
 
 #include <cstdint>
 #include <map>
+#include <span>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -48,7 +50,14 @@ struct CalibrationInfo {
   bool operator==(const CalibrationInfo&) const = default;
 };
 
+// Weight bits: 8 uses the whole I8 range. 7 keeps every u8 x s8 pair sum inside int16
+// (2 * 255 * 63 < 32767), which is what lets int8 kernels without VNNI (AVX2, AVX-512 before VNNI:
+// vpmaddubsw saturates to int16) compute exactly what the reference computes; a VNNI CPU runs either.
+inline constexpr int kPortableWeightBits = 7;
+inline constexpr int weight_max(int weight_bits) { return (1 << (weight_bits - 1)) - 1; }
+
 struct QuantisationParams {
+  int weight_bits = 8;  // 7 or 8; files written before the field existed have 8
   std::map<std::string, ActivationQuant> activations;    // by activation name (below)
   std::map<std::string, std::vector<float>> weights;     // weight tensor name -> per-channel scales
   CalibrationInfo calibration;
@@ -84,6 +93,11 @@ DType int8_dtype(std::string_view tensor_name);
 // scales, the right number of channel scales, zero points in range, post-ReLU tensors U8 with
 // zero point 0) and nothing else; the error names the tensor and what was expected.
 platform::Status validate(const QuantisationParams& params, const NetworkDescription& network);
+
+// Every stored weight of `tensor` lies in [-weight_max, weight_max]: a file whose values exceed its
+// declared weight bits would saturate on the kernels that rely on them, so both int8 engines check.
+platform::Status check_weight_range(std::string_view tensor, std::span<const std::int8_t> values,
+                                    int weight_bits);
 
 std::string to_json(const QuantisationParams& params);
 // Strict (unknown fields refused), then validate() against `network`.

@@ -222,6 +222,8 @@ platform::Result<Int8ReferenceEngine> Int8ReferenceEngine::create(const ModelFil
   for (auto& [name, layer] : plan->layers) {
     auto w = model.read_i8(name + ".weight");
     if (!w) return w.error();
+    if (auto s = check_weight_range(name + ".weight", *w, plan->params.weight_bits); !s)
+      return make_error("{}: {}", model.label(), s.message());
     auto b = model.read_i32(name + ".bias");
     if (!b) return b.error();
     layer.in = static_cast<int>(w->size() / static_cast<std::size_t>(layer.out));

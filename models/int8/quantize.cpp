@@ -118,7 +118,8 @@ ActivationQuant activation_params(TensorRange range, bool post_relu) {
   return q;
 }
 
-QuantisedWeights quantize_weights(std::span<const float> weights, int out_channels) {
+QuantisedWeights quantize_weights(std::span<const float> weights, int out_channels, int weight_bits) {
+  const int limit = weight_max(weight_bits);
   QuantisedWeights q;
   const std::size_t row = weights.size() / static_cast<std::size_t>(out_channels);
   q.values.resize(weights.size());
@@ -127,10 +128,10 @@ QuantisedWeights quantize_weights(std::span<const float> weights, int out_channe
     const std::span<const float> w = weights.subspan(static_cast<std::size_t>(o) * row, row);
     float max_abs = 0.0F;
     for (const float v : w) max_abs = std::max(max_abs, std::fabs(v));
-    const float scale = max_abs > 0.0F ? max_abs / 127.0F : 1.0F;
+    const float scale = max_abs > 0.0F ? max_abs / static_cast<float>(limit) : 1.0F;
     q.scales[o] = scale;
     for (std::size_t i = 0; i < row; ++i)
-      q.values[o * row + i] = static_cast<std::int8_t>(quantize_value(w[i], scale, 0, -127, 127));
+      q.values[o * row + i] = static_cast<std::int8_t>(quantize_value(w[i], scale, 0, -limit, limit));
   }
   return q;
 }
@@ -159,10 +160,13 @@ TensorData tensor_of(std::string name, DType dtype, std::vector<std::int64_t> sh
 platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
                                                 const std::map<std::string, std::vector<float>>& weights,
                                                 const std::map<std::string, TensorRange>& ranges,
-                                                const CalibrationInfo& calibration) {
+                                                const CalibrationInfo& calibration, int weight_bits) {
   const NetworkDescription& network = metadata.network;
   if (metadata.is_int8()) return make_error("quantize: the model is already int8");
+  if (weight_bits != 7 && weight_bits != 8)
+    return make_error("quantize: weight bits must be 7 or 8, not {}", weight_bits);
   QuantisationParams params;
+  params.weight_bits = weight_bits;
   params.calibration = calibration;
   for (const ActivationSpec& spec : required_activations(network)) {
     const auto it = ranges.find(spec.name);
@@ -176,7 +180,7 @@ platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
     if (w == weights.end() || b == weights.end()) {
       return make_error("quantize: tensor \"{}\" missing", w == weights.end() ? layer.weight : layer.bias);
     }
-    QuantisedWeights q = quantize_weights(w->second, layer.out_channels);
+    QuantisedWeights q = quantize_weights(w->second, layer.out_channels, weight_bits);
     const float input_scale = params.activations.at(layer.input).scale;
     by_name.emplace(layer.bias, tensor_of(layer.bias, DType::i32, {layer.out_channels},
                                           quantize_bias(b->second, input_scale, q.scales)));
@@ -202,14 +206,14 @@ platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
 
 platform::Result<QuantisedModel> quantize_model(const ModelFile& model,
                                                 const std::map<std::string, TensorRange>& ranges,
-                                                const CalibrationInfo& calibration) {
+                                                const CalibrationInfo& calibration, int weight_bits) {
   std::map<std::string, std::vector<float>> weights;
   for (const TensorSpec& spec : expected_tensors(model.network())) {
     auto values = model.read_f32(spec.name);
     if (!values) return values.error();
     weights.emplace(spec.name, std::move(*values));
   }
-  return quantize_model(model.metadata(), weights, ranges, calibration);
+  return quantize_model(model.metadata(), weights, ranges, calibration, weight_bits);
 }
 
 }  // namespace retrace::models::int8

@@ -74,13 +74,14 @@ class Calibrator {
 // others I8 with scale (max - min)/255 and the zero point that maps min to -128.
 ActivationQuant activation_params(TensorRange range, bool post_relu);
 
-// Per-output-channel symmetric weights: scale[o] = max|w_o| / 127 (1 for an all-zero channel),
-// q = round(w / scale) in [-127, 127]. `weights` is [out, rest] row-major.
+// Per-output-channel symmetric weights: scale[o] = max|w_o| / M (1 for an all-zero channel),
+// q = round(w / scale) in [-M, M], M = weight_max(weight_bits): 127 for 8 bits, 63 for 7.
+// `weights` is [out, rest] row-major.
 struct QuantisedWeights {
   std::vector<std::int8_t> values;
   std::vector<float> scales;
 };
-QuantisedWeights quantize_weights(std::span<const float> weights, int out_channels);
+QuantisedWeights quantize_weights(std::span<const float> weights, int out_channels, int weight_bits);
 // bias[o] / (input_scale * weight_scale[o]), rounded, saturated to int32.
 std::vector<std::int32_t> quantize_bias(std::span<const float> bias, float input_scale,
                                         std::span<const float> weight_scales);
@@ -90,14 +91,17 @@ struct QuantisedModel {
   std::vector<TensorData> tensors;  // in expected_tensors() order
 };
 // The int8 model of fp32 `weights` (by tensor name) with `metadata` (of the fp32 model: network,
-// preprocessing, pose scaling and provenance are kept) and calibrated `ranges`.
+// preprocessing, pose scaling and provenance are kept) and calibrated `ranges`. 7 weight bits (the
+// default) run exactly on every x86 int8 kernel; 8 only on VNNI CPUs (models/quantisation.h).
 platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
                                                 const std::map<std::string, std::vector<float>>& weights,
                                                 const std::map<std::string, TensorRange>& ranges,
-                                                const CalibrationInfo& calibration);
+                                                const CalibrationInfo& calibration,
+                                                int weight_bits = kPortableWeightBits);
 // The same from a loaded fp32 model file.
 platform::Result<QuantisedModel> quantize_model(const ModelFile& model,
                                                 const std::map<std::string, TensorRange>& ranges,
-                                                const CalibrationInfo& calibration);
+                                                const CalibrationInfo& calibration,
+                                                int weight_bits = kPortableWeightBits);
 
 }  // namespace retrace::models::int8

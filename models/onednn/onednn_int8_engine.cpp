@@ -46,9 +46,16 @@ auto with_values(const memory& m, F&& f) {
   return f(static_cast<const std::int8_t*>(p));
 }
 
-bool has_vnni(dnnl::cpu_isa isa) {
+[[maybe_unused]] bool has_vnni(dnnl::cpu_isa isa) {
   return isa == dnnl::cpu_isa::avx512_core_vnni || isa == dnnl::cpu_isa::avx512_core_bf16 ||
          isa == dnnl::cpu_isa::avx512_core_amx || isa == dnnl::cpu_isa::avx2_vnni;
+}
+
+// x86 ISAs whose int8 kernels multiply with vpmaddubsw: each u8 x s8 pair sum saturates to int16,
+// exact only while 2 * 255 * max|w| stays below 32768, i.e. for 7-bit weights.
+[[maybe_unused]] bool has_int16_pair_sums(dnnl::cpu_isa isa) {
+  return isa == dnnl::cpu_isa::sse41 || isa == dnnl::cpu_isa::avx || isa == dnnl::cpu_isa::avx2 ||
+         isa == dnnl::cpu_isa::avx512_core;
 }
 
 const char* isa_name(dnnl::cpu_isa isa) {
@@ -197,6 +204,8 @@ platform::Result<std::pair<memory, memory>> Int8Engine::load_layer(const Layer& 
     return make_error("int8-onednn: layer \"{}\": expected {} weights and {} biases, found {} and {}", layer.name,
                       element_count(dims), layer.out, w->size(), b->size());
   }
+  if (auto s = check_weight_range(layer.name + ".weight", *w, plan_.params.weight_bits); !s)
+    return make_error("int8-onednn: {}", s.message());
   memory user({dims, DataType::s8, user_tag}, engine_, w->data());
   memory weights(wanted, engine_);
   dnnl::reorder(user, weights).execute(stream_, user, weights);
@@ -628,19 +637,41 @@ platform::Result<std::array<float, 7>> Int8Engine::regress_impl(const std::vecto
 
 }  // namespace
 
-std::string int8_unsupported_reason() {
+std::string int8_unsupported_reason(int weight_bits) {
+#if defined(__aarch64__)
+  // oneDNN's AArch64 int8 convolutions and inner products accumulate in int32 (no int16 pair
+  // sums), so any weight bits are exact there; the parity tests check it under qemu
+  // (docs/cross-build.md).
+  (void)weight_bits;
+  return {};
+#else
   const dnnl::cpu_isa isa = dnnl::get_effective_cpu_isa();
   if (has_vnni(isa)) return {};
-  return fmt::format("oneDNN runs this CPU as {}, without VNNI: its int8 kernels would halve the weights (and "
-                     "round them), breaking parity with int8-reference",
-                     isa_name(isa));
+  if (has_int16_pair_sums(isa)) {
+    if (weight_bits <= kPortableWeightBits) return {};
+    return fmt::format(
+        "oneDNN runs this CPU as {}, without VNNI: its int8 kernels sum u8 x s8 pairs in int16, "
+        "which {}-bit weights can saturate (breaking parity with int8-reference); quantise with "
+        "`retrace quantize --weight-bits {}` for this CPU",
+        isa_name(isa), weight_bits, kPortableWeightBits);
+  }
+  return fmt::format(
+      "oneDNN has no int8 kernels for this CPU (isa: {}) that compute what int8-reference computes",
+      isa_name(isa));
+#endif
+}
+
+std::string int8_unsupported_reason(const ModelFile& model) {
+  auto params = quantisation_from_json(model.metadata().quantisation, model.network());
+  // A broken file is refused by make_int8_engine with the parser's message.
+  return int8_unsupported_reason(params ? params->weight_bits : kPortableWeightBits);
 }
 
 platform::Result<std::unique_ptr<InferenceEngine>> make_int8_engine(const ModelFile& model, int threads) {
-  if (const std::string why = int8_unsupported_reason(); !why.empty())
-    return make_error("{}: int8-onednn: {}", model.label(), why);
   auto plan = int8::plan_int8_layers(model);
   if (!plan) return plan.error();
+  if (const std::string why = int8_unsupported_reason(plan->params.weight_bits); !why.empty())
+    return make_error("{}: int8-onednn: {}", model.label(), why);
   try {
     auto engine = std::make_unique<Int8Engine>(model, std::move(*plan), threads);
     if (auto s = engine->build(); !s) return make_error("{}: {}", model.label(), s.message());

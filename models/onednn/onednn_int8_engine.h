@@ -19,9 +19,11 @@
 //   reference's own fixed-point code; the NetVLAD assignment and the projection are dequantised to
 //   fp32 by oneDNN's output scales; NetVLAD's normalisation, softmax, aggregation and L2 in fp32
 //   as the reference.
-// - It needs VNNI (avx512_core_vnni or avx2_vnni): without it oneDNN halves the int8 weights to
-//   avoid vpmaddubsw saturation, which rounds them and breaks parity. make_int8_engine() refuses
-//   such a CPU with the reason; "auto" then falls back to int8-reference.
+// - Without VNNI (AVX2, AVX-512 core, SSE4.1) oneDNN multiplies with vpmaddubsw, whose u8 x s8
+//   pair sums saturate to int16: exact for 7-bit weights (2 * 255 * 63 < 32767), not for 8-bit
+//   ones. make_int8_engine() refuses an 8-bit file on such a CPU with the reason (and "auto" says
+//   it falls back to int8-reference); `retrace quantize` writes 7-bit weights by default, so its
+//   files run here on every x86 CPU with the same result as the reference.
 //
 // Threads: OpenMP, the count set on every call from EngineOptions::threads. A call allocates only
 // the std::vector it returns (the traced variants allocate freely). Thread safety: one thread at a
@@ -41,8 +43,13 @@ namespace retrace::models::onednn {
 // The kind make_engine() knows this engine by.
 inline constexpr std::string_view kInt8Kind = "int8-onednn";
 
-// Empty when this CPU has the instructions the engine needs, else why not (names the ISA found).
-std::string int8_unsupported_reason();
+// Empty when oneDNN's int8 kernels on this CPU compute exactly what int8-reference computes for
+// weights of `weight_bits` bits, else why not (names the ISA found): VNNI CPUs run 7 and 8 bits,
+// AVX2 / AVX-512 without VNNI (and SSE4.1, AVX) 7 bits only, other CPUs none. ONEDNN_MAX_CPU_ISA
+// caps the ISA oneDNN uses, so a VNNI machine can test the others.
+std::string int8_unsupported_reason(int weight_bits);
+// The same for an int8 model file's declared weight bits.
+std::string int8_unsupported_reason(const ModelFile& model);
 
 // `threads` <= 0 means the machine's core count. The model must be an int8 file; one with a
 // missing or bad scale is refused by the same check as the reference (int8::plan_int8_layers).

@@ -7,6 +7,17 @@ if(RETRACE_DNNL_ENABLED)
   # The int8 engine against the int8 reference, also on frames of the forest-small recording.
   retrace_test(onednn_int8_engine_test SOURCES onednn_int8_engine_test.cpp
     LIBS retrace_models opencv_core opencv_imgcodecs FOREST_SMALL)
+  # The same parity tests with oneDNN capped below VNNI (its int16 pair-sum kernels), so every
+  # machine tests the int8 path of CPUs without VNNI; a cap above the machine's ISA runs its own.
+  if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|i.86")
+    foreach(isa AVX512_CORE AVX2 SSE41)
+      add_test(NAME onednn_int8_engine_test.isa_${isa}
+        COMMAND onednn_int8_engine_test --gtest_filter=OnednnInt8EngineTest.*)
+      set_tests_properties(onednn_int8_engine_test.isa_${isa} PROPERTIES
+        ENVIRONMENT "ONEDNN_MAX_CPU_ISA=${isa};RETRACE_ONEDNN_CAPPED=${isa};RETRACE_BIN=${RETRACE_TEST_BIN}"
+        FIXTURES_REQUIRED forest_small)
+    endforeach()
+  endif()
 endif()
 # The int8 path (docs/quantization.md): fixed point, quantisation, the int8 reference, broken files.
 retrace_test(int8_test SOURCES int8_test.cpp LIBS retrace_models opencv_core nlohmann_json::nlohmann_json)

@@ -33,7 +33,8 @@ struct Quantised {
 
 // An int8 model file image of `network` with random weights, calibrated on `calibration` inputs.
 inline Quantised make_quantised(const NetworkDescription& network, const std::vector<FeatureMap>& calibration,
-                                int8::RangeMethod method = int8::RangeMethod::minmax) {
+                                int8::RangeMethod method = int8::RangeMethod::minmax,
+                                int weight_bits = kPortableWeightBits) {
   auto weights = random_weights(network, {.seed = 3, .random_biases = true});
   auto fp32 = reference::ReferenceEngine::create(network, weights);
   EXPECT_TRUE(fp32) << fp32.message();
@@ -42,7 +43,7 @@ inline Quantised make_quantised(const NetworkDescription& network, const std::ve
   EXPECT_TRUE(calibrator.add_pairs(*fp32));
   auto ranges = calibrator.ranges();
   EXPECT_TRUE(ranges) << ranges.message();
-  auto q = int8::quantize_model(default_metadata(network), weights, *ranges, {});
+  auto q = int8::quantize_model(default_metadata(network), weights, *ranges, {}, weight_bits);
   EXPECT_TRUE(q) << q.message();
   auto bytes = serialise_safetensors(q->tensors, metadata_to_strings(q->metadata));
   EXPECT_TRUE(bytes) << bytes.message();

@@ -143,7 +143,7 @@ TEST(QuantiseRoundTrip, WeightsPerOutputChannelSymmetric) {
   std::vector<float> w = naive::random_values(rng, 4 * 10);
   for (int i = 10; i < 20; ++i) w[i] *= 100.0F;  // channel 1 much larger: its own scale
   for (int i = 20; i < 30; ++i) w[i] = 0.0F;     // an all-zero channel
-  const QuantisedWeights q = quantize_weights(w, 4);
+  const QuantisedWeights q = quantize_weights(w, 4, 8);
   ASSERT_EQ(q.scales.size(), 4U);
   EXPECT_GT(q.scales[1], 50.0F * q.scales[0]);
   EXPECT_EQ(q.scales[2], 1.0F);
@@ -155,6 +155,15 @@ TEST(QuantiseRoundTrip, WeightsPerOutputChannelSymmetric) {
       EXPECT_LE(std::fabs(static_cast<float>(v) * q.scales[o] - w[o * 10 + i]), q.scales[o] * 0.5001F);
     }
     EXPECT_EQ(max_abs, o == 2 ? 0 : 127) << "channel " << o;
+  }
+  // 7 bits: the same channels on [-63, 63], each with twice the step.
+  const QuantisedWeights q7 = quantize_weights(w, 4, 7);
+  for (int o = 0; o < 4; ++o) {
+    int max_abs = 0;
+    for (int i = 0; i < 10; ++i)
+      max_abs = std::max(max_abs, std::abs(static_cast<int>(q7.values[o * 10 + i])));
+    EXPECT_EQ(max_abs, o == 2 ? 0 : 63) << "channel " << o;
+    if (o != 2) EXPECT_FLOAT_EQ(q7.scales[o], q.scales[o] * 127.0F / 63.0F);
   }
   const std::vector<float> bias = {1.0F, -2.0F, 0.0F, 1e30F};
   const std::vector<std::int32_t> b = quantize_bias(bias, 0.5F, q.scales);
@@ -311,6 +320,16 @@ class BrokenInt8File : public ::testing::Test {
     auto parsed = parse_model(*bytes, "q.safetensors");
     return parsed ? std::string() : parsed.message();
   }
+  // The int8 reference engine's message for that file ("" when it loads).
+  std::string engine_error() {
+    metadata_.quantisation = quantisation_.dump();
+    auto bytes = serialise_safetensors(tensors_, metadata_to_strings(metadata_));
+    EXPECT_TRUE(bytes) << bytes.message();
+    auto file = ModelFile::from_bytes(std::move(*bytes), "q.safetensors");
+    if (!file) return file.message();
+    auto engine = Int8ReferenceEngine::create(*file);
+    return engine ? std::string() : engine.message();
+  }
 
   NetworkDescription network_;
   ModelMetadata metadata_;
@@ -362,6 +381,32 @@ TEST_F(BrokenInt8File, UnknownSchemeAndUnknownActivationAreRefused) {
   quantisation_["scheme"] = "int4";
   EXPECT_NE(load_error().find("quantisation.scheme: expected \"int8-per-channel-v1\""), std::string::npos)
       << load_error();
+}
+
+TEST_F(BrokenInt8File, WeightBitsAreSevenByDefaultAndOnlySevenOrEight) {
+  EXPECT_EQ(quantisation_["weight_bits"], 7);
+  quantisation_["weight_bits"] = 6;
+  EXPECT_NE(load_error().find("weight_bits"), std::string::npos) << load_error();
+  // Files written before the field existed hold 8-bit weights.
+  quantisation_.erase("weight_bits");
+  EXPECT_EQ(load_error(), "");
+  auto params = quantisation_from_json(quantisation_.dump(), network_);
+  ASSERT_TRUE(params) << params.message();
+  EXPECT_EQ(params->weight_bits, 8);
+}
+
+// A weight beyond the declared bits would saturate int16 pair sums on CPUs without VNNI: refused,
+// naming the tensor and the element.
+TEST_F(BrokenInt8File, WeightsBeyondTheDeclaredBitsNameTheTensor) {
+  EXPECT_EQ(engine_error(), "");
+  for (TensorData& t : tensors_) {
+    if (t.name == "backbone.conv2_1.weight") t.bytes[5] = std::byte{100};
+  }
+  const std::string e = engine_error();
+  EXPECT_NE(e.find("tensor \"backbone.conv2_1.weight\"[5]: 100 is outside [-63, 63]"), std::string::npos)
+      << e;
+  quantisation_["weight_bits"] = 8;  // the same value is fine in an 8-bit file
+  EXPECT_EQ(engine_error(), "");
 }
 
 TEST_F(BrokenInt8File, Fp32WeightInAnInt8FileNamesTheTensor) {

@@ -2,7 +2,7 @@
 // on real frames of the forest-small recording, for tiny networks of every head kind (odd sizes,
 // both vectorisations, NetVLAD with and without input normalisation or projection) and for narrow
 // VGG16 presets, with 1 and 2 threads, every int8 intermediate must be within 1 LSB of the
-// reference's, and the final descriptors within cosine 0.9999. The seed is printed (replay with
+// reference's, and the final descriptors within cosine 0.9998. The seed is printed (replay with
 // RETRACE_TEST_SEED=N).
 #include "models/onednn/onednn_int8_engine.h"
 
@@ -30,11 +30,15 @@ using ::testing::HasSubstr;
 using int8::QIntermediates;
 using testing::preset;
 
-constexpr double kCosine = 0.9999;
+// End to end, each layer's 1-LSB tie differences feed the next; with 7-bit weights the narrow
+// pose branch at 64x64 ends at cosine 0.99988 (8-bit weights: above 0.9999). The per-layer bound
+// is the contract; this one catches a layer that drifts systematically.
+constexpr double kCosine = 0.9998;
 
-#define SKIP_WITHOUT_VNNI()                                                      \
-  do {                                                                           \
-    if (const std::string why = int8_unsupported_reason(); !why.empty()) GTEST_SKIP() << why; \
+#define SKIP_WITHOUT_VNNI()                                                                 \
+  do {                                                                                      \
+    if (const std::string why = int8_unsupported_reason(kPortableWeightBits); !why.empty()) \
+      GTEST_SKIP() << why;                                                                  \
   } while (false)
 
 using Case = testing::NamedNetwork;
@@ -103,7 +107,7 @@ int max_difference(const QIntermediates& a, const QIntermediates& b) {
 // Runs both engines on each input. Per layer: the reference, fed the fast engine's intermediates
 // (Int8ReferenceEngine's `feed`), computes each layer from the fast engine's input of that layer,
 // and the fast engine's output must be within 1 LSB of it everywhere. End to end: independent runs
-// give descriptors (and branch vectors) within cosine 0.9999.
+// give descriptors (and branch vectors) within cosine kCosine.
 void compare(const Case& c, const ModelFile& model, const std::vector<FeatureMap>& inputs) {
   auto reference = int8::Int8ReferenceEngine::create(model);
   ASSERT_TRUE(reference) << reference.message();
@@ -232,9 +236,48 @@ TEST(OnednnInt8EngineTest, RefusesAnFp32File) {
   ASSERT_TRUE(fp32) << fp32.message();
   auto engine = make_engine(*fp32, {.kind = std::string(kInt8Kind)});
   ASSERT_FALSE(engine);
-  // Without VNNI the CPU is the reason; with it, the same refusal as the reference's.
-  EXPECT_THAT(engine.message(), int8_unsupported_reason().empty() ? HasSubstr("this is an fp32 model")
-                                                                   : HasSubstr("without VNNI"));
+  EXPECT_THAT(engine.message(), HasSubstr("this is an fp32 model"));
+}
+
+// 8-bit weights reach 127, where a u8 x s8 pair sum (2 * 255 * 127) overflows the int16 that
+// kernels without VNNI sum into: the engine runs them only where VNNI makes that exact, and then
+// within 1 LSB of the reference; elsewhere it refuses, naming the remedy, and auto takes the
+// reference.
+TEST(OnednnInt8EngineTest, EightBitWeightsRunOnlyWhereTheyAreExact) {
+  auto rng = retrace::testing::seeded_rng(413);
+  const Case c{"netvlad:vgg16-w1/16@64", preset("netvlad:vgg16-w1/16@64")};
+  testing::Quantised q = testing::make_quantised(c.network, testing::random_inputs(rng, c.network, 3),
+                                                 int8::RangeMethod::minmax, 8);
+  const std::string why = int8_unsupported_reason(8);
+  EXPECT_EQ(why, int8_unsupported_reason(q.int8));
+  if (why.empty()) {
+    compare(c, q.int8, testing::random_inputs(rng, c.network, 2));
+    return;
+  }
+  auto engine = make_int8_engine(q.int8, 1);
+  ASSERT_FALSE(engine);
+  EXPECT_THAT(engine.message(), HasSubstr("--weight-bits 7"));
+  auto fallback = make_engine(q.int8, {.kind = "auto", .threads = 1});
+  ASSERT_TRUE(fallback) << fallback.message();
+  EXPECT_THAT((*fallback)->describe(), HasSubstr("int8-reference"));
+}
+
+// The CTest entries that rerun this file under ONEDNN_MAX_CPU_ISA caps without VNNI set
+// RETRACE_ONEDNN_CAPPED: there the cap must have taken effect (8-bit files refused) and the
+// 7-bit parity tests above must have run, not skipped.
+TEST(OnednnInt8EngineTest, AnIsaCapWithoutVnniTakesEffect) {
+  const char* capped = std::getenv("RETRACE_ONEDNN_CAPPED");
+  if (capped == nullptr)
+    GTEST_SKIP() << "not under an ONEDNN_MAX_CPU_ISA cap (set by the isa_* CTest entries)";
+  EXPECT_THAT(int8_unsupported_reason(8), HasSubstr("without VNNI")) << "ONEDNN_MAX_CPU_ISA=" << capped;
+  EXPECT_EQ(int8_unsupported_reason(kPortableWeightBits), "");
+  auto rng = retrace::testing::seeded_rng(414);
+  const NetworkDescription network = testing::tiny_netvlad();
+  testing::Quantised q = testing::make_quantised(network, testing::random_inputs(rng, network, 2));
+  auto engine = make_engine(q.int8, {.kind = "auto", .threads = 1});
+  ASSERT_TRUE(engine) << engine.message();
+  EXPECT_THAT((*engine)->describe(), HasSubstr("int8-onednn"));
+  EXPECT_THAT((*engine)->describe(), ::testing::Not(HasSubstr("vnni")));
 }
 
 }  // namespace

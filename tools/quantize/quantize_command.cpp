@@ -32,6 +32,7 @@ struct QuantizeArgs {
   int frames = 64;
   std::string method = "percentile";
   double percentile = 99.99;
+  int weight_bits = models::kPortableWeightBits;
   std::string eval_recording;
   std::string report;
   quantize::QuantReportOptions report_options;
@@ -91,7 +92,7 @@ platform::Status run(const QuantizeArgs& args, const std::string& command) {
   info.percentile = options.method == models::int8::RangeMethod::minmax ? 100.0 : args.percentile;
   info.frames = calibrator.frames();
   info.sources = args.calib;
-  auto quantised = models::int8::quantize_model(*model, *ranges, info);
+  auto quantised = models::int8::quantize_model(*model, *ranges, info, args.weight_bits);
   if (!quantised) return quantised.error();
   quantised->metadata.provenance.command_line = command;
   quantised->metadata.provenance.extra["quantised_from"] = args.model;
@@ -99,8 +100,10 @@ platform::Status run(const QuantizeArgs& args, const std::string& command) {
 
   auto params = models::quantisation_from_json(quantised->metadata.quantisation, model->network());
   if (!params) return params.error();
-  fmt::print("calibrated on {} frames ({}{}):\n", calibrator.frames(), args.method,
-             options.method == models::int8::RangeMethod::percentile ? fmt::format(" {}", args.percentile) : "");
+  fmt::print(
+      "calibrated on {} frames ({}{}); weights: {} bits\n", calibrator.frames(), args.method,
+      options.method == models::int8::RangeMethod::percentile ? fmt::format(" {}", args.percentile) : "",
+      args.weight_bits);
   fmt::print("  {:<22} {:>12} {:>12} {:>4} {:>12} {:>5}\n", "activation", "min", "max", "type", "scale", "zp");
   for (const models::ActivationSpec& spec : models::required_activations(model->network())) {
     const models::int8::TensorRange& r = ranges->at(spec.name);
@@ -146,6 +149,11 @@ void add_quantize_command(CLI::App& app, int& exit_code) {
   cmd->add_option("--percentile", args->percentile, "percentile: the range is [P(100-p), P(p)] of each tensor")
       ->capture_default_str()
       ->check(CLI::Range(50.0, 100.0));
+  cmd->add_option("--weight-bits", args->weight_bits,
+                  "Weight precision: 7 runs exactly on every x86 int8 kernel (int16 pair sums without VNNI), "
+                  "8 only on VNNI CPUs")
+      ->capture_default_str()
+      ->check(CLI::IsMember({7, 8}));
   cmd->add_option("--eval", args->eval_recording,
                   "Held-out recording with ground truth: compare int8 with fp32 (descriptor cosine, recall@1, "
                   "or pose error)");
@@ -157,7 +165,8 @@ void add_quantize_command(CLI::App& app, int& exit_code) {
     std::vector<std::string> words = {"retrace", "quantize", args->model};
     for (const std::string& c : args->calib) words.insert(words.end(), {"--calib", c});
     words.insert(words.end(), {"--out", args->out, "--frames", std::to_string(args->frames), "--method",
-                               args->method, "--percentile", fmt::format("{}", args->percentile)});
+                               args->method, "--percentile", fmt::format("{}", args->percentile),
+                               "--weight-bits", std::to_string(args->weight_bits)});
     if (!args->eval_recording.empty()) words.insert(words.end(), {"--eval", args->eval_recording});
     if (auto s = run(*args, eval::command_line(words)); !s) {
       platform::logger("quantize")->error("{}", s.message());
