@@ -10,10 +10,15 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
 endif()
 
 option(RETRACE_WERROR "Treat compiler warnings as errors" OFF)
+# ON: every subcommand (synth, mine, eval, quantize, bench, train). OFF: the vehicle build, `retrace`
+# with the on-vehicle subcommands only (run, record, replay, model), no EGL/GLES, no tool libraries.
+option(RETRACE_TOOLS "Build the development tools (synth, eval, bench, ...) into retrace" ON)
 set(RETRACE_FUZZ AUTO CACHE STRING "Build libFuzzer targets: AUTO (when the compiler is clang), ON or OFF")
 set(RETRACE_SANITIZE "" CACHE STRING "Sanitizers to build with: '', 'address,undefined' or 'thread'")
 
 include(cmake/RetraceOptions.cmake)
+# The install layout (bin/, share/retrace/, share/doc/retrace/); tools/retrace reads it to find its data.
+include(GNUInstallDirs)
 
 find_package(Threads REQUIRED)
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
@@ -27,17 +32,24 @@ find_package(nlohmann_json 3.10 REQUIRED)
 find_package(SQLite3 REQUIRED)
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d)
 find_package(PkgConfig REQUIRED)
-pkg_check_modules(EGL REQUIRED IMPORTED_TARGET egl)
-pkg_check_modules(GLES REQUIRED IMPORTED_TARGET glesv2)
+if(RETRACE_TOOLS)
+  # The synthetic renderer (tools/synth) only.
+  pkg_check_modules(EGL REQUIRED IMPORTED_TARGET egl)
+  pkg_check_modules(GLES REQUIRED IMPORTED_TARGET glesv2)
+endif()
 
 # Optional libraries: RETRACE_WITH_<LIB> = AUTO (use if found), ON (fail if missing) or OFF.
 list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
 include(RetraceOptional)
-retrace_optional_begin(TORCH "libtorch for the training tool retrace-train")
-if(RETRACE_LOOK_FOR)
-  find_package(Torch QUIET)
+if(RETRACE_TOOLS)
+  retrace_optional_begin(TORCH "libtorch for the training tool retrace-train")
+  if(RETRACE_LOOK_FOR)
+    find_package(Torch QUIET)
+  endif()
+  retrace_optional_end(TORCH Torch_FOUND "libtorch" "libtorch-dev" "retrace-train is left out")
+else()
+  set(RETRACE_TORCH_ENABLED OFF)  # retrace-train is a tool
 endif()
-retrace_optional_end(TORCH Torch_FOUND "libtorch" "libtorch-dev" "retrace-train is left out")
 
 # oneDNN (libdnnl-dev) for the fast inference engines in models/onednn/ and the bench floor.
 retrace_optional_begin(DNNL "oneDNN for the fast inference engines")
@@ -79,10 +91,18 @@ add_subdirectory(tools)
 add_subdirectory(tests/fuzz)
 
 include(CTest)
+if(BUILD_TESTING AND NOT RETRACE_TOOLS)
+  message(FATAL_ERROR "The tests need the tools build (they make their recordings with `retrace synth`): "
+    "configure with -DRETRACE_TOOLS=ON, or -DBUILD_TESTING=OFF for the vehicle build (the `vehicle` preset)")
+endif()
 if(BUILD_TESTING)
   find_package(GTest REQUIRED)
   include(GoogleTest)
   add_subdirectory(tests)
 endif()
 
-message(STATUS "retrace: build type ${CMAKE_BUILD_TYPE}, werror=${RETRACE_WERROR}, sanitize='${RETRACE_SANITIZE}', fuzz=${RETRACE_FUZZ_ENABLED}, torch=${RETRACE_TORCH_ENABLED}, dnnl=${RETRACE_DNNL_ENABLED}, onnx=${RETRACE_ONNX_ENABLED}")
+# install() rules (bin/, share/retrace, the systemd unit, docs) and the Debian package (cpack -G DEB).
+include(RetraceInstall)
+include(RetracePackaging)
+
+message(STATUS "retrace: build type ${CMAKE_BUILD_TYPE}, tools=${RETRACE_TOOLS}, werror=${RETRACE_WERROR}, sanitize='${RETRACE_SANITIZE}', fuzz=${RETRACE_FUZZ_ENABLED}, torch=${RETRACE_TORCH_ENABLED}, dnnl=${RETRACE_DNNL_ENABLED}, onnx=${RETRACE_ONNX_ENABLED}")

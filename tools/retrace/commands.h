@@ -6,7 +6,8 @@
 namespace retrace::tools {
 
 // Each returns the process exit status through the callback it installs: 0 success, 1 failure
-// (the message is printed), 2 usage error (CLI11 prints it).
+// (the message is printed), 2 usage error (CLI11 prints it). The vehicle build (RETRACE_TOOLS=OFF)
+// has replay, record, run and model only; the others are the tools build's (main.cpp).
 void add_synth_command(CLI::App& app, int& exit_code);
 void add_replay_command(CLI::App& app, int& exit_code);
 // `retrace bench pipeline`, registered on the `bench` command (replay_command.cpp: it is a replay).

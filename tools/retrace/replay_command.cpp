@@ -328,7 +328,7 @@ void add_bench_pipeline_command(CLI::App& bench, int& exit_code) {
       "table, deadline misses, drops, and a plot of the latency distribution");
   auto args = std::make_shared<ReplayArgs>();
   auto out = std::make_shared<std::string>("bench_pipeline");
-  args->pipeline.config = std::string(RETRACE_SOURCE_DIR) + "/config/replay.toml";
+  args->pipeline.config = config_path("replay.toml");
   cmd->add_option("RECORDING", args->recording, "Recording folder (with recording.yaml)")->required();
   add_pipeline_flags(*cmd, args->pipeline, true);
   cmd->add_flag("--fast", args->fast, "As fast as possible with backpressure, instead of the recorded pace");

@@ -1,7 +1,7 @@
 // `retrace run --config FILE [--events FILE] [--map FILE] [--trace FILE]`: the loop-closure pipeline
 // on the vehicle's devices ([cameras.*], [can.*] of the config), until SIGINT or SIGTERM, then the
 // latency table. The same pipeline and setup as `retrace replay` (pipeline_setup.h); only the
-// devices differ. Under systemd (Type=notify, tools/deploy/retrace.service) it reports READY=1 once
+// devices differ. Under systemd (Type=notify, tools/deploy/retrace.service.in) it reports READY=1 once
 // the devices are open and the pipeline runs, WATCHDOG=1 while frames are being processed, a
 // STATUS= line with the counts, and STOPPING=1 (docs/deployment.md).
 #include <condition_variable>
