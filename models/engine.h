@@ -2,8 +2,12 @@
 // `retrace bench` use to run a model, whatever computes it (fp32 reference, int8 reference, oneDNN
 // fp32 / int8). Engines are made by make_engine() from a loaded ModelFile and EngineOptions.
 //
-// Thread safety: an engine instance is used by one thread at a time (fast engines own scratch
-// buffers, so nothing is allocated per frame); make one per worker thread.
+// Thread safety: an engine instance is used by one thread at a time (the oneDNN engines own their
+// primitives and scratch buffers for that reason); make one per worker thread.
+//
+// Allocation: the oneDNN engines reuse their intermediate tensors from call to call, the reference
+// engines allocate them per call, and every call of every engine returns its result in a new
+// std::vector (a descriptor, a branch vector), so each keyframe costs at least one allocation.
 #pragma once
 
 #include <array>

@@ -86,7 +86,9 @@ std::string to_json_line(const DeviceEvent& event);
 // Receives event lines. A sink never blocks the pipeline for long: failures are counted, and the
 // first one is logged.
 //
-// Thread-safety: write() may be called from one thread at a time (the sink stage owns its sinks).
+// Thread-safety: write() may be called from one thread at a time. The pipeline writes its sinks from
+// two threads under one mutex (pipeline.cpp, Run::write): the capture thread writes the "device"
+// events, the regress+sinks thread everything else.
 class EventSink {
  public:
   virtual ~EventSink() = default;

@@ -17,8 +17,10 @@
 //               fp16 would halve it; at the 1/4-width regressor it is small next to the thumbnail.
 //   thumbnail   the caller's JPEG bytes, stored as they are (never decoded here).
 //
-// Thread-safety: none. One writer thread owns a MapStore (the sink stage); other processes may read
-// the file concurrently (WAL readers never block the writer).
+// Thread-safety: none; callers serialise every call. In a pipeline run two threads write one
+// MapStore under one mutex (pipeline.cpp, Run::attach_map): the match thread commits each keyframe
+// (MatchStage::on_keyframe_added) and the regress+sinks thread stores the loop closures. Other
+// processes may read the file concurrently (WAL readers never block the writer).
 #pragma once
 
 #include <cstdint>

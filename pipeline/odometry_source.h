@@ -1,5 +1,5 @@
 // OdometrySource: the odometry decoder shared between the CAN threads that feed it and the capture
-// threads that ask it for the travelled distance at a frame's timestamp.
+// thread (or, stepped, the caller) that asks it for the travelled distance at a frame's timestamp.
 //
 // A frame's distance is interpolated between the speed samples around it, so it is only final once
 // a speed sample at or after the frame's time has arrived. distance_at() therefore waits (bounded)

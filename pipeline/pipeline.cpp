@@ -68,14 +68,7 @@ platform::Result<LoadedModel> load_model(const std::string& path, const models::
 }  // namespace
 
 std::uint64_t RunSummary::accepted(Direction direction) const {
-  return static_cast<std::uint64_t>(std::count_if(closures.begin(), closures.end(), [&](const auto& c) {
-    return c.accepted && c.direction == direction;
-  }));
-}
-
-std::uint64_t RunSummary::rejected() const {
-  return static_cast<std::uint64_t>(
-      std::count_if(closures.begin(), closures.end(), [](const auto& c) { return !c.accepted; }));
+  return closures_accepted_by_direction.at(static_cast<std::size_t>(direction));
 }
 
 // --- Run state shared by both modes --------------------------------------------------------------
@@ -160,8 +153,8 @@ class Run {
     progress_.frames.fetch_add(1);
     auto s = odometry.distance_at(frame.t_sensor_ns, wait_ns);
     if (!s) {
-      // Without odometry there is no travelled distance, so no keyframe (DESIGN: keyframes by
-      // distance). Logged once per outage, counted always.
+      // Without odometry there is no travelled distance, so no keyframe (keyframes are chosen by
+      // distance, docs/pipeline.md). Logged once per outage, counted always.
       ++summary_.odometry_unavailable;
       if (odometry_ok_) log_->warn("frame {}: no odometry, not a keyframe candidate: {}", frame.sequence, s.message());
       odometry_ok_ = false;
@@ -275,6 +268,8 @@ class Run {
       }
       write(to_json_line(closure));
       ++(closure.accepted ? summary_.closures_accepted : summary_.closures_rejected);
+      if (closure.accepted)
+        ++summary_.closures_accepted_by_direction.at(static_cast<std::size_t>(closure.direction));
       if (keep_records_) summary_.closures.push_back(closure);
     }
     if (is_keyframe) {

@@ -1,4 +1,5 @@
-// The pipeline: frames and odometry in, keyframe and loop-closure events out (DESIGN.md, data flow).
+// The pipeline: frames and odometry in, keyframe and loop-closure events out (docs/architecture.md,
+// data flow and threads).
 //
 //   capture (thread) ─▶ keyframe selection ─▶ [queue] ─▶ encode ─▶ [queue] ─▶ match ─▶ [queue] ─▶ regress +
 //   sinks CAN (one thread per bus) ─▶ OdometrySource ─┘ (distance at each frame's sensor time)
@@ -16,6 +17,7 @@
 // Thread-safety: run() once at a time; request_stop() from any thread (a signal handler's thread).
 #pragma once
 
+#include <array>
 #include <atomic>
 #include <cstdint>
 #include <memory>
@@ -97,6 +99,8 @@ struct RunSummary {
   std::uint64_t keyframes_emitted = 0;          // counted whether or not records are kept
   std::uint64_t closures_accepted = 0;
   std::uint64_t closures_rejected = 0;
+  // Accepted closures by Direction (kUnknown, kSame, kOpposite), counted whether or not records are kept.
+  std::array<std::uint64_t, 3> closures_accepted_by_direction{};
   platform::LatencyReport latency;              // per stage and capture_to_event, queues
   // Resident memory sampled at the start, every kMemorySampleKeyframes keyframes and at the end
   // (count: keyframes emitted), and what the keyframe database needs per keyframe, so a run's
@@ -105,8 +109,9 @@ struct RunSummary {
   std::size_t database_bytes_per_keyframe = 0;
   std::vector<std::string> queue_report;        // "encode: capacity 4, high water 2, dropped 0"
 
+  // From the counters above, so a run that keeps no records (a live one) reports them too.
   std::uint64_t accepted(Direction direction) const;
-  std::uint64_t rejected() const;
+  std::uint64_t rejected() const { return closures_rejected; }
 };
 
 // How far a run has got, readable from any thread while it runs (a service watchdog, a status line).

@@ -32,8 +32,10 @@ class BoundedQueue {
   // Returns false only if the queue is closed (the item is not taken).
   bool push(T item) {
     std::unique_lock lock(mutex_);
-    if (policy_ == QueuePolicy::kBlock) {
+    if (policy_ == QueuePolicy::kBlock && !closed_ && items_.size() >= capacity_) {
+      ++blocked_producers_;
       not_full_.wait(lock, [&] { return closed_ || items_.size() < capacity_; });
+      --blocked_producers_;
     }
     if (closed_) return false;
     if (items_.size() >= capacity_) {
@@ -89,6 +91,11 @@ class BoundedQueue {
     std::lock_guard lock(mutex_);
     return high_water_;
   }
+  // Producers waiting in push() for a free place (kBlock) right now.
+  std::size_t blocked_producers() const {
+    std::lock_guard lock(mutex_);
+    return blocked_producers_;
+  }
   std::size_t capacity() const { return capacity_; }
   QueuePolicy policy() const { return policy_; }
 
@@ -110,6 +117,7 @@ class BoundedQueue {
   bool closed_ = false;        // guarded by mutex_
   std::uint64_t dropped_ = 0;  // guarded by mutex_
   std::size_t high_water_ = 0; // guarded by mutex_
+  std::size_t blocked_producers_ = 0;  // guarded by mutex_
 };
 
 }  // namespace retrace::platform

@@ -3,6 +3,9 @@
 // metadata) imports to a network inferred from its shapes.
 #include "models/onnx/onnx_model.h"
 
+#include <cmath>
+#include <iostream>
+
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <onnx/onnx_pb.h>
@@ -78,18 +81,35 @@ TEST(OnnxModelTest, OpenCvRunsTheExportWithTheReferenceResults) {
 // (relative max error 0.3..0.9 on the tiny and w1/4 networks), while the fc / fcnorm / regressor
 // graphs, which share the conv, pool, ReduceL2 + Div and Gemm nodes, agree within 1e-4. Not yet
 // narrowed down to one node (suspects: ReduceL2 over axis 1 of a 4-d tensor, the 3-d MatMul of
-// two computed operands); skipped with the measurement so it cannot pass silently.
+// two computed operands). This pins that behaviour down: OpenCV takes the graph and answers with a
+// descriptor of the right length, and that descriptor is wrong. If any of it changes (OpenCV
+// refuses the graph, or agrees with the reference after an upgrade or an exporter change), the
+// test fails and says what to do.
 TEST(OnnxModelTest, OpenCvNetVladOpenProblem) {
   auto rng = retrace::testing::seeded_rng(504);
   const NetworkDescription n = testing::tiny_netvlad(5);
   const Weights w = random_weights(n, {rng(), true});
   auto reference = reference::ReferenceEngine::create(n, w);
+  ASSERT_TRUE(reference) << reference.message();
   auto bytes = export_onnx(default_metadata(n), w);
-  ASSERT_TRUE(reference && bytes);
+  ASSERT_TRUE(bytes) << bytes.message();
   const FeatureMap a = random_input(rng, n);
-  const double error = testing::relative_max_error(run_opencv(*bytes, {{"input", blob(a)}}), *reference->encode(a));
-  if (error > kTolerance) GTEST_SKIP() << "OpenCV DNN's NetVLAD result is off by " << error << " (open problem)";
-  SUCCEED() << "OpenCV now agrees: remove the skip in OpenCvRunsTheExportWithTheReferenceResults";
+  auto want = reference->encode(a);
+  ASSERT_TRUE(want) << want.message();
+  std::vector<float> got;
+  try {
+    got = run_opencv(*bytes, {{"input", blob(a)}});
+  } catch (const cv::Exception& e) {
+    FAIL() << "OpenCV DNN no longer runs the NetVLAD export: " << e.what();
+  }
+  ASSERT_EQ(got.size(), want->size()) << "OpenCV DNN's NetVLAD output has another length";
+  for (float x : got) ASSERT_TRUE(std::isfinite(x));
+  const double error = testing::relative_max_error(got, *want);
+  // Far above rounding: a wrong result, not a tolerance question.
+  EXPECT_GT(error, 100 * kTolerance)
+      << "OpenCV DNN's NetVLAD result now agrees with the reference (relative max error " << error
+      << "): run NetVLAD in OpenCvRunsTheExportWithTheReferenceResults and delete this test";
+  std::cout << "OpenCV DNN's NetVLAD descriptor is off by " << error << " (open problem)\n";
 }
 
 TEST(OnnxModelTest, ExportThenImportGivesTheSameModel) {

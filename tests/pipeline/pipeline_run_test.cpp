@@ -1,5 +1,6 @@
 // The pipeline end to end: config loading, and whole runs on the synthetic forest-small recording
 // (stepped and threaded), with a seeded random place model so the test does not depend on training.
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 #include <memory>
@@ -274,6 +275,20 @@ TEST_F(PipelineRun, ALiveRunKeepsCountsNotRecordsAndEmitsTheSameEvents) {
   EXPECT_EQ(counted.summary.closures_accepted, accepted);
   EXPECT_EQ(counted.summary.closures_rejected, kept.summary.closures.size() - accepted);
   EXPECT_EQ(kept.summary.closures_accepted, accepted);
+  // accepted(direction) and rejected() come from the counters, so they are the same either way.
+  std::uint64_t by_direction = 0;
+  for (const Direction d : {Direction::kUnknown, Direction::kSame, Direction::kOpposite}) {
+    SCOPED_TRACE(std::string(to_string(d)));
+    const auto in_records = static_cast<std::uint64_t>(std::ranges::count_if(
+        kept.summary.closures, [&](const auto& c) { return c.accepted && c.direction == d; }));
+    EXPECT_EQ(kept.summary.accepted(d), in_records);
+    EXPECT_EQ(counted.summary.accepted(d), in_records);
+    by_direction += in_records;
+  }
+  EXPECT_EQ(by_direction, accepted);
+  EXPECT_GT(counted.summary.rejected(), 0U) << "tau = 0: many candidates are rejected";
+  EXPECT_EQ(counted.summary.rejected(), kept.summary.closures.size() - accepted);
+  EXPECT_EQ(kept.summary.rejected(), counted.summary.rejected());
   EXPECT_EQ(without_latency(counted.lines), without_latency(kept.lines));
   // The last stats event counts every closure either way. Deadline misses depend on how busy the
   // machine was (wall-clock latency), so they are left out of the comparison.

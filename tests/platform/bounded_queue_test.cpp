@@ -1,6 +1,7 @@
 #include "platform/bounded_queue.h"
 
 #include <atomic>
+#include <chrono>
 #include <thread>
 #include <vector>
 
@@ -50,17 +51,28 @@ TEST(BoundedQueue, CloseDrainsRemainingItemsThenEnds) {
 
 TEST(BoundedQueue, CloseWakesABlockedProducer) {
   BoundedQueue<int> queue(1, QueuePolicy::kBlock);
-  queue.push(1);
+  ASSERT_TRUE(queue.push(1));
   std::atomic<bool> returned{false};
-  bool accepted = true;
+  std::atomic<bool> accepted{true};
   std::thread producer([&] {
     accepted = queue.push(2);  // blocks: the queue is full
     returned = true;
   });
+  // close() must come while the producer waits in push(), not before it got there: wait until the
+  // queue counts it as blocked (bounded, so a push that never blocks fails here instead of hanging).
+  for (int i = 0; i < 10'000 && queue.blocked_producers() == 0; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  EXPECT_EQ(queue.blocked_producers(), 1U) << "the producer never blocked on the full queue";
+  EXPECT_FALSE(returned) << "push() into a full kBlock queue returned before close()";
   queue.close();
   producer.join();
   EXPECT_TRUE(returned);
-  EXPECT_FALSE(accepted);
+  EXPECT_FALSE(accepted);  // a closed queue takes nothing
+  EXPECT_EQ(queue.blocked_producers(), 0U);
+  EXPECT_EQ(queue.size(), 1U);
+  EXPECT_EQ(queue.pop(), 1);  // what was queued before close() still drains
+  EXPECT_EQ(queue.pop(), std::nullopt);
 }
 
 TEST(BoundedQueue, PopForTimesOutOnAnEmptyOpenQueue) {

@@ -130,7 +130,7 @@ struct MinedRecording {
   Dataset dataset;
 };
 
-// Writes dataset format v1 (docs/dataset-format.md): DIR/manifest.json, DIR/pairs.csv,
+// Writes dataset format v1 (docs/mining.md, "Dataset format v1"): DIR/manifest.json, DIR/pairs.csv,
 // DIR/triplets.csv, and DIR/selection.json (what the sample-selection figure is drawn from: the
 // first recording's query with the most backward positives).
 platform::Status write_dataset(const std::string& directory, const std::vector<MinedRecording>& mined,

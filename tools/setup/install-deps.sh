@@ -6,6 +6,8 @@ set -euo pipefail
 packages=(
   # toolchain
   build-essential cmake ninja-build pkg-config git clang libclang-rt-14-dev
+  # compiler cache: tools/setup/build.sh uses it when installed, so a second clone rebuilds in minutes
+  ccache
   # platform
   libeigen3-dev libspdlog-dev libfmt-dev libtomlplusplus-dev libcli11-dev libyaml-cpp-dev
   nlohmann-json3-dev

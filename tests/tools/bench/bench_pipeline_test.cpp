@@ -39,6 +39,18 @@ std::vector<double> keyframe_distances(const std::string& out) {
   return s;
 }
 
+// Keyframe events in out/events.jsonl whose capture-to-event latency exceeds `budget_ms`.
+int keyframes_over(const std::string& out, double budget_ms) {
+  int over = 0;
+  std::ifstream events(out + "/events.jsonl");
+  EXPECT_TRUE(events) << out;
+  for (std::string line; std::getline(events, line);) {
+    const auto event = nlohmann::json::parse(line);
+    if (event["type"] == "keyframe" && event["latency_ms"]["total"].get<double>() > budget_ms) ++over;
+  }
+  return over;
+}
+
 nlohmann::json latency_report(const std::string& out) {
   std::ifstream f(out + "/latency.json");
   EXPECT_TRUE(f) << out;
@@ -69,7 +81,11 @@ TEST(BenchPipeline, ReportsTheLatencyOfEveryKeyframe) {
   // Capture to event includes encoding.
   EXPECT_GE(report["stages"]["capture_to_event"]["p50_ms"].get<double>(),
             report["stages"]["encode"]["p50_ms"].get<double>());
-  EXPECT_LE(report["deadline_misses"].get<int>(), keyframe_events);
+  // A deadline miss is a keyframe whose capture-to-event time exceeds the budget: the report's
+  // count is the number of keyframe events whose latency_ms.total says so, whatever the machine's
+  // load made those times. Both come from the same measurement, so they agree exactly.
+  EXPECT_EQ(report["events"].get<int>(), keyframe_events);
+  EXPECT_EQ(report["deadline_misses"].get<int>(), keyframes_over(out, report["budget_ms"].get<double>()));
   EXPECT_TRUE(std::filesystem::exists(out + "/latency.png")) << output;
   EXPECT_GT(std::filesystem::file_size(out + "/trace.json"), 100U);
 }
