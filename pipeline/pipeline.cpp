@@ -31,6 +31,10 @@ constexpr TimeNs kPollNs = 200 * platform::kNsPerMs;
 struct LoadedModel {
   std::unique_ptr<models::ModelFile> file;
   std::unique_ptr<models::InferenceEngine> engine;
+  // A pose regressor runs on two threads: branch_vector() on the encode thread, regress() on the
+  // regress thread. An engine serves one thread at a time (models/engine.h), so regress() has its
+  // own engine over the same file.
+  std::unique_ptr<models::InferenceEngine> regress_engine;
 };
 
 // The first inference creates oneDNN's primitives, JIT-compiles its kernels and faults the weights
@@ -47,8 +51,11 @@ platform::Status warm_up(const LoadedModel& model) {
   }
   auto branch = model.engine->branch_vector(*input);
   if (!branch) return branch.error();
-  auto outputs = model.engine->regress(*branch, *branch);
-  if (!outputs) return outputs.error();
+  for (models::InferenceEngine* engine : {model.engine.get(), model.regress_engine.get()}) {
+    if (engine == nullptr) continue;
+    auto outputs = engine->regress(*branch, *branch);
+    if (!outputs) return outputs.error();
+  }
   return {};
 }
 
@@ -61,6 +68,11 @@ platform::Result<LoadedModel> load_model(const std::string& path, const models::
   auto engine = models::make_engine(*loaded.file, engine_options);
   if (!engine) return platform::make_error("{} model {}: {}", role, path, engine.message());
   loaded.engine = std::move(*engine);
+  if (loaded.file->network().head_kind == models::HeadKind::pose_regressor) {
+    auto regress_engine = models::make_engine(*loaded.file, engine_options);
+    if (!regress_engine) return platform::make_error("{} model {}: {}", role, path, regress_engine.message());
+    loaded.regress_engine = std::move(*regress_engine);
+  }
   if (auto warm = warm_up(loaded); !warm) return platform::make_error("{} model {}: {}", role, path, warm.message());
   return loaded;
 }
@@ -127,16 +139,16 @@ class StereoPartner {
 class Run {
  public:
   Run(const PipelineOptions& options, models::InferenceEngine& place, const models::Preprocessing& place_pre,
-      models::InferenceEngine* pose, const models::Preprocessing* pose_pre,
-      std::optional<models::PoseScaling> scaling, std::vector<std::unique_ptr<EventSink>>& sinks,
-      std::uint32_t session, platform::TraceWriter* trace, ProgressCounters& progress,
-      const std::optional<StereoGeometry>& rig, const Eigen::Vector3d& up_cam)
+      models::InferenceEngine* pose, models::InferenceEngine* pose_regress,
+      const models::Preprocessing* pose_pre, std::optional<models::PoseScaling> scaling,
+      std::vector<std::unique_ptr<EventSink>>& sinks, std::uint32_t session, platform::TraceWriter* trace,
+      ProgressCounters& progress, const std::optional<StereoGeometry>& rig, const Eigen::Vector3d& up_cam)
       : options_(options),
         selector_(options.keyframes),
         encode_(place, place_pre, pose, pose_pre, rig ? &*rig : nullptr, options.verification),
         match_(options.match, options.confidence, static_cast<int>(place.network().output_size()), session,
                options.verification, rig ? &rig->left : nullptr),
-        regress_(pose, std::move(scaling), up_cam),
+        regress_(pose_regress, std::move(scaling), up_cam),
         sinks_(sinks),
         log_(platform::logger("pipeline")),
         profile_(static_cast<TimeNs>(options.latency_budget_ms * static_cast<double>(platform::kNsPerMs))),
@@ -598,6 +610,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   }
   Run run(options_, *impl_->place.engine, place_file.metadata().preprocessing,
           impl_->pose ? impl_->pose->engine.get() : nullptr,
+          impl_->pose ? impl_->pose->regress_engine.get() : nullptr,
           pose_file != nullptr ? &pose_file->metadata().preprocessing : nullptr,
           pose_file != nullptr ? pose_file->metadata().pose_scaling : std::nullopt, impl_->sinks, session,
           trace.get(), progress_, rig, inputs.up_cam);
