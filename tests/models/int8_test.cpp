@@ -163,7 +163,9 @@ TEST(QuantiseRoundTrip, WeightsPerOutputChannelSymmetric) {
     for (int i = 0; i < 10; ++i)
       max_abs = std::max(max_abs, std::abs(static_cast<int>(q7.values[o * 10 + i])));
     EXPECT_EQ(max_abs, o == 2 ? 0 : 63) << "channel " << o;
-    if (o != 2) EXPECT_FLOAT_EQ(q7.scales[o], q.scales[o] * 127.0F / 63.0F);
+    if (o != 2) {
+      EXPECT_FLOAT_EQ(q7.scales[o], q.scales[o] * 127.0F / 63.0F);
+    }
   }
   const std::vector<float> bias = {1.0F, -2.0F, 0.0F, 1e30F};
   const std::vector<std::int32_t> b = quantize_bias(bias, 0.5F, q.scales);

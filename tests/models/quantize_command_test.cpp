@@ -1,13 +1,14 @@
 // `retrace quantize` end to end on the forest-small fixture: calibrate a small random place network
 // and a pose regressor on the recording, write int8 model files that load, and measure them with
 // --eval / --report (the numbers docs/benchmarks.md reports, here only checked for sanity).
-#include <gtest/gtest.h>
+#include <algorithm>
+#include <cstdlib>
+#include <fstream>
+#include <string>
 
 #include <fmt/format.h>
-
-#include <fstream>
+#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
-#include <string>
 
 #include "models/engine.h"
 #include "models/model_file.h"
@@ -37,10 +38,14 @@ TEST(QuantizeCommand, PlaceNetworkOnForestSmall) {
   for (const std::string method : {"minmax", "percentile"}) {
     const std::string out = dir.file(method + ".safetensors");
     const std::string report = dir.file(method + ".json");
+    // minmax also asks for 8-bit weights; percentile takes the default, 7.
+    const int weight_bits = method == "minmax" ? 8 : kPortableWeightBits;
     std::string output;
-    const int status = retrace::testing::run_command(
-        quantize_command(dir.file("fp32.safetensors"), out, "--method " + method + " --report '" + report + "'"),
-        &output);
+    const int status =
+        retrace::testing::run_command(quantize_command(dir.file("fp32.safetensors"), out,
+                                                       "--method " + method + " --report '" + report + "'" +
+                                                           (method == "minmax" ? " --weight-bits 8" : "")),
+                                      &output);
     ASSERT_EQ(status, 0) << output;
     EXPECT_NE(output.find("descriptor cosine"), std::string::npos) << output;
     auto model = ModelFile::open(out);
@@ -50,6 +55,14 @@ TEST(QuantizeCommand, PlaceNetworkOnForestSmall) {
     ASSERT_TRUE(params) << params.message();
     EXPECT_EQ(params->calibration.frames, 12);
     EXPECT_EQ(params->calibration.method, method);
+    EXPECT_EQ(params->weight_bits, weight_bits);
+    EXPECT_NE(output.find(fmt::format("weights: {} bits", weight_bits)), std::string::npos) << output;
+    // Every stored weight lies within the declared bits, and the largest channel reaches them.
+    auto w = model->read_i8("backbone.conv1_1.weight");
+    ASSERT_TRUE(w) << w.message();
+    int max_abs = 0;
+    for (const std::int8_t v : *w) max_abs = std::max(max_abs, std::abs(static_cast<int>(v)));
+    EXPECT_EQ(max_abs, weight_max(weight_bits));
     auto engine = make_engine(*model, {.kind = "auto"});
     ASSERT_TRUE(engine) << engine.message();
 
