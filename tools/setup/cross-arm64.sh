@@ -89,6 +89,16 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   done
   echo "$want" > "$stamp"
 fi
+# Alternatives: Debian links libblas.so.3 / liblapack.so.3 to an implementation with
+# update-alternatives in maintainer scripts, which the extract variant never runs; link the
+# reference BLAS/LAPACK that OpenCV's dependencies pulled in (idempotent).
+multiarch_lib="$sysroot/usr/lib/aarch64-linux-gnu"
+for impl in blas lapack; do
+  for so in "$multiarch_lib/$impl"/lib*.so.3; do
+    [ -e "$so" ] || continue
+    [ -e "$multiarch_lib/$(basename "$so")" ] || ln -s "$impl/$(basename "$so")" "$multiarch_lib/$(basename "$so")"
+  done
+done
 [ "$sysroot_only" -eq 0 ] || { echo "cross-arm64: sysroot ready after $(elapsed)"; exit 0; }
 
 # --- 3. configure and build ----------------------------------------------------------------------
