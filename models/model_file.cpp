@@ -18,6 +18,7 @@
 
 #include "models/json_util.h"
 #include "models/quantisation.h"
+#include "platform/file_io.h"
 
 // Tensors are stored little-endian and copied without byte swapping.
 static_assert(std::endian::native == std::endian::little, "model files are read on little-endian hosts only");
@@ -676,21 +677,7 @@ platform::Result<std::vector<std::byte>> read_file_bytes(const std::string& path
 }
 
 platform::Status write_file_atomically(const std::string& path, std::span<const std::byte> bytes) {
-  const std::string temp = path + ".tmp";
-  std::FILE* f = std::fopen(temp.c_str(), "wb");
-  if (f == nullptr) return make_error("{}: cannot create: {}", temp, std::strerror(errno));
-  const bool written = std::fwrite(bytes.data(), 1, bytes.size(), f) == bytes.size();
-  const bool closed = std::fclose(f) == 0;
-  if (!written || !closed) {
-    std::remove(temp.c_str());
-    return make_error("{}: write failed ({} bytes)", temp, bytes.size());
-  }
-  if (std::rename(temp.c_str(), path.c_str()) != 0) {
-    const int err = errno;
-    std::remove(temp.c_str());
-    return make_error("{}: cannot rename from {}: {}", path, temp, std::strerror(err));
-  }
-  return {};
+  return platform::write_file_atomically(path, bytes);
 }
 
 }  // namespace retrace::models

@@ -205,7 +205,7 @@ platform::Status write_model_file(const std::string& path, const ModelMetadata& 
 // The whole file, for containers small enough to read rather than map.
 platform::Result<std::vector<std::byte>> read_file_bytes(const std::string& path);
 
-// Writes `bytes` to `path` through a temporary file and a rename.
+// platform::write_file_atomically (platform/file_io.h), for the models' writers.
 platform::Status write_file_atomically(const std::string& path, std::span<const std::byte> bytes);
 
 }  // namespace retrace::models

@@ -2,6 +2,7 @@ add_library(retrace_platform
   buffer_pool.cpp
   clock.cpp
   config.cpp
+  file_io.cpp
   geometry.cpp
   log.cpp
   service_notify.cpp

@@ -9,6 +9,7 @@
 
 #include "drivers/can/candump/candump.h"
 #include "drivers/recording/recording.h"
+#include "platform/file_io.h"
 
 #ifdef RETRACE_TURBOJPEG_ENABLED
 #include <turbojpeg.h>
@@ -331,18 +332,7 @@ Status RecordingWriter::finish() {
   if (auto s = close(state_->can, state_->path("can.log")); !s) return s;
   if (auto s = close(state_->groundtruth, state_->path("groundtruth.tum")); !s) return s;
   // Written to a temporary name and renamed, so recording.yaml appears complete or not at all.
-  const std::string yaml_path = state_->path("recording.yaml");
-  const std::string temporary = yaml_path + ".partial";
-  {
-    std::ofstream yaml(temporary, std::ios::binary | std::ios::trunc);
-    yaml << format_recording_yaml(state_->info);
-    yaml.flush();
-    if (!yaml) return make_error("{}: write failed", temporary);
-  }
-  std::error_code ec;
-  std::filesystem::rename(temporary, yaml_path, ec);
-  if (ec) return make_error("{}: cannot rename to recording.yaml: {}", temporary, ec.message());
-  return {};
+  return platform::write_file_atomically(state_->path("recording.yaml"), format_recording_yaml(state_->info));
 }
 
 }  // namespace retrace::drivers::recording

@@ -13,6 +13,8 @@ namespace retrace::models::int8 {
 namespace {
 
 using platform::make_error;
+// The name the engine checks (models/engine.h) give this engine in their messages.
+constexpr std::string_view kName = "int8 engine";
 using IntMatrix = Eigen::Matrix<std::int32_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using ConstIntMap = Eigen::Map<const IntMatrix>;
 using IntMap = Eigen::Map<IntMatrix>;
@@ -248,12 +250,8 @@ void Int8ReferenceEngine::Trace::take(const std::string& name, QTensor& t) const
 }
 
 platform::Result<QTensor> Int8ReferenceEngine::run_backbone(const FeatureMap& input, const Trace& trace) const {
+  if (auto s = check_input(kName, network_, input); !s) return s.error();
   const BackboneSpec& bb = network_.backbone;
-  if (input.channels != bb.input_channels || input.height != bb.input_height || input.width != bb.input_width ||
-      input.data.size() != static_cast<std::size_t>(input.channels) * input.plane()) {
-    return make_error("int8 engine: input is {}x{}x{} (CxHxW), the network expects {}x{}x{}", input.channels,
-                      input.height, input.width, bb.input_channels, bb.input_height, bb.input_width);
-  }
   QTensor x = quantize(input, params_.activations.at("input"));
   trace.take("input", x);
   const std::vector<std::string> names = conv_layer_names(bb);
@@ -290,9 +288,7 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
                                                                  Intermediates* intermediates,
                                                                  QIntermediates* quantised,
                                                                  const QIntermediates* feed) const {
-  if (network_.head_kind == HeadKind::pose_regressor) {
-    return make_error("int8 engine: encode() needs a place-recognition network, this is a pose regressor");
-  }
+  if (auto s = check_call(kName, network_, EngineCall::encode); !s) return s.error();
   const Trace trace{intermediates, quantised, feed};
   auto x = run_backbone(input, trace);
   if (!x) return x.error();
@@ -365,11 +361,8 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::branch_vector(const Fe
                                                                         Intermediates* intermediates,
                                                                         QIntermediates* quantised,
                                                                         const QIntermediates* feed) const {
+  if (auto s = check_call(kName, network_, EngineCall::branch_vector); !s) return s.error();
   const PoseRegressorHead* p = network_.pose_regressor();
-  if (p == nullptr) {
-    return make_error("int8 engine: branch_vector() needs a pose regressor, this is a {} network",
-                      to_string(network_.head_kind));
-  }
   auto x = run_backbone(input, {intermediates, quantised, feed});
   if (!x) return x.error();
   return dequantize(p->vectorisation == Vectorisation::flatten ? *x : global_average(*x)).data;
@@ -380,16 +373,8 @@ platform::Result<std::array<float, 7>> Int8ReferenceEngine::regress(const std::v
                                                                     Intermediates* intermediates,
                                                                     QIntermediates* quantised,
                                                                     const QIntermediates* feed) const {
+  if (auto s = check_branches(kName, network_, branch_a, branch_b); !s) return s.error();
   const PoseRegressorHead* p = network_.pose_regressor();
-  if (p == nullptr) {
-    return make_error("int8 engine: regress() needs a pose regressor, this is a {} network",
-                      to_string(network_.head_kind));
-  }
-  const auto expected = static_cast<std::size_t>(network_.branch_vector_size());
-  if (branch_a.size() != expected || branch_b.size() != expected) {
-    return make_error("int8 engine: branch vectors have {} and {} values, expected {}", branch_a.size(),
-                      branch_b.size(), expected);
-  }
   std::vector<float> joined = branch_a;
   joined.insert(joined.end(), branch_b.begin(), branch_b.end());
   // Both branches carry the backbone output's scale, so this re-quantisation is exact (and the

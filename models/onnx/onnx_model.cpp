@@ -10,6 +10,7 @@
 #include <onnx/onnx_pb.h>
 
 #include "models/random_model.h"
+#include "platform/file_io.h"
 
 namespace retrace::models::onnx {
 
@@ -290,14 +291,7 @@ platform::Status export_onnx_file(const ModelFile& model, const std::string& pat
   }
   auto bytes = export_onnx(model.metadata(), weights, options);
   if (!bytes) return bytes.error();
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    out.write(bytes->data(), static_cast<std::streamsize>(bytes->size()));
-    if (!out) return make_error("{}: cannot write", tmp);
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) return make_error("{}: cannot rename from {}", path, tmp);
-  return {};
+  return platform::write_file_atomically(path, std::string_view(*bytes));
 }
 
 namespace {

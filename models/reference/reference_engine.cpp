@@ -2,11 +2,17 @@
 
 #include <fmt/format.h>
 
+#include "models/engine.h"
 #include "models/reference/ops.h"
 
 namespace retrace::models::reference {
 
 using platform::make_error;
+
+namespace {
+// The name the engine checks (models/engine.h) give this engine in their messages.
+constexpr std::string_view kName = "reference engine";
+}  // namespace
 
 ReferenceEngine::ReferenceEngine(NetworkDescription network,
                                  std::map<std::string, std::vector<float>> weights)
@@ -48,14 +54,8 @@ platform::Result<ReferenceEngine> ReferenceEngine::create(const NetworkDescripti
 
 platform::Result<FeatureMap> ReferenceEngine::backbone(const FeatureMap& input,
                                                        Intermediates* intermediates) const {
+  if (auto s = check_input(kName, network_, input); !s) return s.error();
   const BackboneSpec& bb = network_.backbone;
-  if (input.channels != bb.input_channels || input.height != bb.input_height ||
-      input.width != bb.input_width || input.data.size() != input.size() ||
-      input.size() != static_cast<std::size_t>(input.channels) * input.plane()) {
-    return make_error("reference engine: input is {}x{}x{} (CxHxW), the network expects {}x{}x{}",
-                      input.channels, input.height, input.width, bb.input_channels, bb.input_height,
-                      bb.input_width);
-  }
   if (intermediates != nullptr) (*intermediates)["input"] = input;
   const std::vector<std::string> names = conv_layer_names(bb);
   FeatureMap x = input;
@@ -91,10 +91,7 @@ std::vector<float> ReferenceEngine::run_dense(std::vector<float> x, const std::v
 
 platform::Result<std::vector<float>> ReferenceEngine::encode(const FeatureMap& input,
                                                              Intermediates* intermediates) const {
-  if (network_.head_kind == HeadKind::pose_regressor) {
-    return make_error(
-        "reference engine: encode() needs a place-recognition network, this is a pose regressor");
-  }
+  if (auto s = check_call(kName, network_, EngineCall::encode); !s) return s.error();
   auto features = backbone(input, intermediates);
   if (!features) return features.error();
   std::vector<float> out;
@@ -123,11 +120,8 @@ platform::Result<std::vector<float>> ReferenceEngine::encode(const FeatureMap& i
 
 platform::Result<std::vector<float>> ReferenceEngine::branch_vector(const FeatureMap& input,
                                                                     Intermediates* intermediates) const {
+  if (auto s = check_call(kName, network_, EngineCall::branch_vector); !s) return s.error();
   const PoseRegressorHead* p = network_.pose_regressor();
-  if (p == nullptr) {
-    return make_error("reference engine: branch_vector() needs a pose regressor, this is a {} network",
-                      to_string(network_.head_kind));
-  }
   auto features = backbone(input, intermediates);
   if (!features) return features.error();
   return vectorise(*features, p->vectorisation);
@@ -136,16 +130,8 @@ platform::Result<std::vector<float>> ReferenceEngine::branch_vector(const Featur
 platform::Result<std::array<float, 7>> ReferenceEngine::regress(const std::vector<float>& branch_a,
                                                                 const std::vector<float>& branch_b,
                                                                 Intermediates* intermediates) const {
+  if (auto s = check_branches(kName, network_, branch_a, branch_b); !s) return s.error();
   const PoseRegressorHead* p = network_.pose_regressor();
-  if (p == nullptr) {
-    return make_error("reference engine: regress() needs a pose regressor, this is a {} network",
-                      to_string(network_.head_kind));
-  }
-  const auto expected = static_cast<std::size_t>(network_.branch_vector_size());
-  if (branch_a.size() != expected || branch_b.size() != expected) {
-    return make_error("reference engine: branch vectors have {} and {} values, expected {}", branch_a.size(),
-                      branch_b.size(), expected);
-  }
   std::vector<float> x = branch_a;
   x.insert(x.end(), branch_b.begin(), branch_b.end());
   if (intermediates != nullptr) (*intermediates)["regressor.input"] = FeatureMap::vector(x);
