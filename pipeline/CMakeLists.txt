@@ -8,6 +8,7 @@ add_library(retrace_pipeline
   odometry_source.cpp
   pipeline.cpp
   pipeline_config.cpp
+  run_state.cpp
   stages.cpp
   verification.cpp
 )

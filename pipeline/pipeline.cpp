@@ -4,6 +4,7 @@
 #include <mutex>
 #include <optional>
 #include <thread>
+#include <variant>
 
 #include <fmt/format.h>
 #include <opencv2/core.hpp>
@@ -14,6 +15,7 @@
 #include "pipeline/keyframe_selector.h"
 #include "pipeline/map_store.h"
 #include "pipeline/odometry_source.h"
+#include "pipeline/run_state.h"
 #include "pipeline/stages.h"
 #include "platform/bounded_queue.h"
 #include "platform/log.h"
@@ -135,7 +137,17 @@ class StereoPartner {
   TimeNs held_t_ns_ = 0;
 };
 
-// Everything one run owns: the stages, the counters, and the sink side (events, stats, latency).
+// The last stage's input after the final keyframe: the verdicts MatchStage::finish settled at the end
+// of the input. It is not a keyframe (no keyframe event, latency record or stats of its own), and
+// nothing follows it.
+struct EndOfStream {
+  MatchedKeyframe settled;
+};
+using RegressItem = std::variant<MatchedKeyframe, EndOfStream>;
+
+// One run over the stages, in two parts with their own threads: the capture side (frames, gaps,
+// keyframe selection) and the sink side (regress, events, counters, stats, memory samples). The
+// stages in between are called through encode() and match(); the runners below drive them.
 class Run {
  public:
   Run(const PipelineOptions& options, models::InferenceEngine& place, const models::Preprocessing& place_pre,
@@ -149,7 +161,8 @@ class Run {
         match_(options.match, options.confidence, static_cast<int>(place.network().output_size()), session,
                options.verification, rig ? &rig->left : nullptr),
         regress_(pose_regress, std::move(scaling), up_cam),
-        sinks_(sinks),
+        events_(sinks),
+        stats_timer_(options.events.stats_interval_s),
         log_(platform::logger("pipeline")),
         profile_(static_cast<TimeNs>(options.latency_budget_ms * static_cast<double>(platform::kNsPerMs))),
         trace_(trace),
@@ -157,8 +170,9 @@ class Run {
     summary_.session = session;
   }
 
-  // Capture side: a frame becomes a KeyframeJob when odometry says it is due. Owned by the capture
-  // thread (threaded) or the caller (stepped).
+  // --- Capture side: owned by the capture thread (threaded) or the caller (stepped) ---
+
+  // A frame becomes a KeyframeJob when odometry says it is due.
   std::optional<KeyframeJob> select(drivers::Frame frame, OdometrySource& odometry, TimeNs wait_ns,
                                     StereoPartner& partner) {
     frames_.fetch_add(1);
@@ -188,52 +202,39 @@ class Run {
   }
 
   // One read of the capture camera: a frame, nothing yet (timeout, or an unreadable frame that is
-  // counted and skipped), or the end of a finite source. A failed read after a good frame opens a
-  // gap, the next good frame closes it; both are "device" events, so a consumer sees where the
-  // camera was missing (the driver itself reconnects with backoff meanwhile).
+  // counted and skipped), or the end of a finite source. The gaps between good frames are "device"
+  // events (CameraGapTracker), so a consumer sees where the camera was missing (the driver itself
+  // reconnects with backoff meanwhile).
   FrameRead read_frame(drivers::Camera& camera, drivers::Frame& frame) {
     const auto r = camera.read(frame, kPollNs);
     if (r.status == ReadStatus::kEndOfStream) return FrameRead::kEnd;
     if (r.status == ReadStatus::kOk) {
-      // A driver that had no free buffer when a frame came (the consumer held them all) loses it and
-      // says so by a gap in the sequence; frames skipped as unreadable are counted already.
-      if (last_sequence_ && frame.sequence > *last_sequence_ + 1) {
-        const std::uint64_t gap = frame.sequence - *last_sequence_ - 1;
-        camera_dropped_.fetch_add(gap > errors_since_frame_ ? gap - errors_since_frame_ : 0);
-      }
-      last_sequence_ = frame.sequence;
-      errors_since_frame_ = 0;
-      if (in_gap_) {
-        // Between the good frames either side of the gap, both stamped by the capture clock.
-        DeviceEvent event{frame.t_capture_ns, camera.name(), options_.camera, "back", {}, 0, gap_errors_};
-        event.gap_ms = platform::ns_to_ms(frame.t_capture_ns - last_good_ns_);
+      if (const auto closed = gaps_.on_frame(frame.sequence, frame.t_capture_ns)) {
+        DeviceEvent event{frame.t_capture_ns, camera.name(), options_.camera, "back", {}, 0, closed->errors};
+        event.gap_ms = closed->gap_ms;
         log_->info("camera {}: frames again after {:.0f} ms ({} failed reads)", camera.name(), event.gap_ms,
-                   gap_errors_);
-        write(to_json_line(event));
-        in_gap_ = false;
+                   closed->errors);
+        events_.write(to_json_line(event));
       }
-      last_good_ns_ = frame.t_capture_ns;
       return FrameRead::kFrame;
     }
     if (r.status == ReadStatus::kError) {
-      ++summary_.frame_errors;
-      ++errors_since_frame_;
       log_->warn("camera {}: {} (skipped)", camera.name(), r.message);
-      if (!in_gap_) {
-        in_gap_ = true;
-        gap_errors_ = 0;
+      if (gaps_.on_error()) {
         progress_.device_gaps.fetch_add(1);
-        write(to_json_line(DeviceEvent{platform::now_ns(), camera.name(), options_.camera, "lost", r.message, 0, 0}));
+        events_.write(to_json_line(
+            DeviceEvent{platform::now_ns(), camera.name(), options_.camera, "lost", r.message, 0, 0}));
       }
-      ++gap_errors_;
     }
     return FrameRead::kNone;
   }
 
+  // --- The stages in between ---
+
   std::optional<EncodedKeyframe> encode(KeyframeJob job) {
     auto encoded = encode_.process(std::move(job));
     if (!encoded) {
-      ++summary_.encode_errors;
+      ++encode_errors_;
       progress_.keyframes_done.fetch_add(1);
       log_->warn("{} (skipped)", encoded.message());
       return std::nullopt;
@@ -247,63 +248,36 @@ class Run {
     span("match", matched.stamps.match_start, matched.stamps.match_end, matched.ref.keyframe);
     return matched;
   }
-  MatchedKeyframe finish_match() {
+  // After the last keyframe has been matched.
+  EndOfStream finish_match() {
     StageStamps stamps;
     stamps.capture = stamps.match_start = stamps.match_end = platform::now_ns();
-    return match_.finish(stamps);
+    return {match_.finish(stamps)};
   }
   MatchStage& match_stage() { return match_; }
 
-  // Regress + sinks: the last stage, one thread.
-  void regress_and_emit(MatchedKeyframe keyframe, bool is_keyframe) {
-    for (const auto& error : regress_.process(keyframe)) log_->warn("pose regression: {}", error);
-    if (is_keyframe) span("regress", keyframe.stamps.regress_start, keyframe.stamps.regress_end, keyframe.ref.keyframe);
-    const auto latency = latency_breakdown(keyframe.stamps);
-    if (is_keyframe) {
-      record_latency(latency);
-      if (latency.at("total") > options_.latency_budget_ms) ++summary_.deadline_misses;
-      ++summary_.keyframes_emitted;
-      if (keep_records_) summary_.keyframe_refs.push_back(keyframe.ref);
-      if (options_.events.keyframes) {
-        KeyframeEvent event;
-        event.keyframe = keyframe.ref;
-        event.camera = options_.camera;
-        event.latency_ms = latency;
-        write(to_json_line(event));
-      }
-    }
-    for (auto& closure : keyframe.closures) {
-      closure.latency_ms = latency;
-      if (map_ != nullptr) {
-        std::lock_guard lock(map_mutex_);
-        if (auto status = map_->add_loop_closure(closure); !status) map_failure(status.message());
-      }
-      write(to_json_line(closure));
-      ++(closure.accepted ? summary_.closures_accepted : summary_.closures_rejected);
-      if (closure.accepted)
-        ++summary_.closures_accepted_by_direction.at(static_cast<std::size_t>(closure.direction));
-      if (keep_records_) summary_.closures.push_back(closure);
-    }
-    if (is_keyframe) {
-      maybe_stats(keyframe.ref.t_ns);
-      progress_.keyframes_done.fetch_add(1);
-      const std::uint64_t emitted = summary_.keyframes_emitted;
-      if (emitted % kMemorySampleKeyframes == 0) memory_.sample(emitted);
+  // --- Sink side: regress + sinks, the last stage, one thread ---
+
+  void regress_and_emit(RegressItem item) {
+    if (auto* keyframe = std::get_if<MatchedKeyframe>(&item)) {
+      emit(*keyframe, true);
+    } else {
+      emit(std::get<EndOfStream>(item).settled, false);
     }
   }
 
-  void finish(std::uint64_t dropped, TimeNs last_t_ns) {
+  // After the last item: the final stats event, the sinks flushed, the summary completed.
+  void finish(TimeNs last_t_ns) {
     summary_.frames = frames_.load();
     summary_.keyframes = keyframes_.load();
-    summary_.dropped = dropped;
-    summary_.camera_dropped = camera_dropped_.load();
+    summary_.frame_errors = gaps_.frame_errors();
+    summary_.encode_errors = encode_errors_;
+    summary_.dropped = dropped();
+    summary_.camera_dropped = gaps_.camera_dropped();
     summary_.device_gaps = progress_.device_gaps.load();
-    StatsEvent stats = stats_event(last_t_ns);
-    write(to_json_line(stats));
-    for (auto& sink : sinks_) {
-      sink->flush();
-      summary_.sink_failures += sink->failures();
-    }
+    events_.write(to_json_line(stats_event(last_t_ns)));
+    summary_.sink_failures += events_.flush();
+    summary_.map_failures = map_.failures();
     summary_.latency = profile_.report();
     memory_.sample(summary_.keyframes_emitted);
     summary_.memory = memory_.report();
@@ -313,10 +287,10 @@ class Run {
   // Before the first frame (models loaded, map preloaded): the baseline of the memory report.
   void sample_memory_at_start() { memory_.sample(0); }
 
-  // Keyframes are committed from the match thread, loop closures from the sink thread; the store
-  // itself is single-threaded, hence the mutex.
+  // Keyframes are committed from the match stage (MatchStage::on_keyframe_added), loop closures
+  // from the sink side.
   void attach_map(MapStore& map) {
-    map_ = &map;
+    map_.attach(map);
     match_.on_keyframe_added(
         [this](const EncodedKeyframe& kf, std::span<const std::int8_t> codes, float scale) {
           const std::vector<std::uint8_t> geometry = serialise(kf.geometry);
@@ -326,8 +300,7 @@ class Run {
                                 kf.branch,
                                 kf.thumbnail_jpeg,
                                 geometry};
-          std::lock_guard lock(map_mutex_);
-          if (auto status = map_->add_keyframe(record); !status) map_failure(status.message());
+          map_.add_keyframe(record);
         });
   }
 
@@ -336,24 +309,57 @@ class Run {
   void name_thread(std::string_view name) {
     if (trace_ != nullptr) trace_->name_thread(name);
   }
-  void set_dropped_source(std::function<std::uint64_t()> dropped) { dropped_now_ = std::move(dropped); }
+  // Items the queues between the stages dropped so far (none stepped), from any thread.
+  void set_dropped_source(std::function<std::uint64_t()> dropped) { dropped_source_ = std::move(dropped); }
   void keep_records(bool keep) { keep_records_ = keep; }
 
  private:
+  std::uint64_t dropped() const { return dropped_source_ ? dropped_source_() : 0; }
+
   void span(std::string_view name, TimeNs start, TimeNs end, std::uint64_t keyframe) {
     if (trace_ != nullptr && start > 0 && end >= start) trace_->complete(name, start, end - start, keyframe);
   }
 
-  // A map that stops taking writes (disk full, I/O error) must not stop loop closure: the failure is
-  // logged the first time and counted in the summary. mutex held.
-  void map_failure(const std::string& message) {
-    if (summary_.map_failures++ == 0) log_->error("map {}: {} (the run goes on without storing)", map_->path(), message);
+  void emit(MatchedKeyframe& keyframe, bool is_keyframe) {
+    for (const auto& error : regress_.process(keyframe)) log_->warn("pose regression: {}", error);
+    if (is_keyframe)
+      span("regress", keyframe.stamps.regress_start, keyframe.stamps.regress_end, keyframe.ref.keyframe);
+    const auto latency = latency_breakdown(keyframe.stamps);
+    if (is_keyframe) emit_keyframe(keyframe.ref, latency);
+    for (auto& closure : keyframe.closures) emit_closure(closure, latency);
+    if (is_keyframe) after_keyframe(keyframe.ref.t_ns);
   }
 
-  // Device events come from the capture thread, the rest from the sink stage.
-  void write(const std::string& line) {
-    std::lock_guard lock(sinks_mutex_);
-    for (auto& sink : sinks_) sink->write(line);
+  void emit_keyframe(const KeyframeRef& ref, const std::map<std::string, double>& latency) {
+    record_latency(latency);
+    if (latency.at("total") > options_.latency_budget_ms) ++summary_.deadline_misses;
+    ++summary_.keyframes_emitted;
+    if (keep_records_) summary_.keyframe_refs.push_back(ref);
+    if (options_.events.keyframes) {
+      KeyframeEvent event;
+      event.keyframe = ref;
+      event.camera = options_.camera;
+      event.latency_ms = latency;
+      events_.write(to_json_line(event));
+    }
+  }
+
+  void emit_closure(LoopClosureEvent& closure, const std::map<std::string, double>& latency) {
+    closure.latency_ms = latency;
+    map_.add_loop_closure(closure);
+    events_.write(to_json_line(closure));
+    ++(closure.accepted ? summary_.closures_accepted : summary_.closures_rejected);
+    if (closure.accepted)
+      ++summary_.closures_accepted_by_direction.at(static_cast<std::size_t>(closure.direction));
+    if (keep_records_) summary_.closures.push_back(closure);
+  }
+
+  // Periodic stats, the keyframe's progress, a memory sample every kMemorySampleKeyframes.
+  void after_keyframe(TimeNs t_ns) {
+    if (stats_timer_.due(t_ns)) events_.write(to_json_line(stats_event(t_ns)));
+    progress_.keyframes_done.fetch_add(1);
+    const std::uint64_t emitted = summary_.keyframes_emitted;
+    if (emitted % kMemorySampleKeyframes == 0) memory_.sample(emitted);
   }
 
   void record_latency(const std::map<std::string, double>& latency) {
@@ -372,54 +378,208 @@ class Run {
     stats.t_ns = t_ns;
     stats.frames = frames_.load();
     stats.keyframes = keyframes_.load();
-    stats.dropped = dropped_now_ ? dropped_now_() : summary_.dropped;
-    stats.camera_dropped = camera_dropped_.load();
+    stats.dropped = dropped();
+    stats.camera_dropped = gaps_.camera_dropped();
     stats.deadline_misses = summary_.deadline_misses;
     stats.loop_closures_accepted = summary_.closures_accepted;
     stats.loop_closures_rejected = summary_.closures_rejected;
     return stats;
   }
 
-  void maybe_stats(TimeNs t_ns) {
-    if (options_.events.stats_interval_s <= 0) return;
-    const auto interval = static_cast<TimeNs>(options_.events.stats_interval_s * 1e9);
-    if (last_stats_ns_ == 0) last_stats_ns_ = t_ns;
-    if (t_ns - last_stats_ns_ < interval) return;
-    last_stats_ns_ = t_ns;
-    write(to_json_line(stats_event(t_ns)));
-  }
-
   const PipelineOptions& options_;
+  // The stages.
   KeyframeSelector selector_;
   EncodeStage encode_;
   MatchStage match_;
   RegressStage regress_;
-  std::vector<std::unique_ptr<EventSink>>& sinks_;
-  std::mutex sinks_mutex_;
-  std::shared_ptr<spdlog::logger> log_;
-  RunSummary summary_;
+  // Shared by the threads, each with its own mutex.
+  EventEmitter events_;
+  MapWriter map_;
+  // Capture side.
+  CameraGapTracker gaps_;
+  bool odometry_ok_ = true;
   std::uint64_t next_keyframe_ = 0;
-  // Written by the capture thread, read by the sink thread's stats events.
+  // Written by the capture thread, read by the sink side's stats events.
   std::atomic<std::uint64_t> frames_{0};
   std::atomic<std::uint64_t> keyframes_{0};
-  bool odometry_ok_ = true;
-  TimeNs last_stats_ns_ = 0;
-  platform::LatencyProfile profile_;
-  platform::MemorySampler memory_;  // the sink stage's (and, before and after, the caller's)
-  platform::TraceWriter* trace_;
-  std::function<std::uint64_t()> dropped_now_;
-  ProgressCounters& progress_;
-  // Capture thread only: the current camera gap.
+  // Encode stage.
+  std::uint64_t encode_errors_ = 0;
+  // Sink side (and the caller, before and after).
+  RunSummary summary_;
+  StatsTimer stats_timer_;
+  platform::MemorySampler memory_;
   bool keep_records_ = true;
-  bool in_gap_ = false;
-  std::uint64_t gap_errors_ = 0;
-  std::optional<std::uint64_t> last_sequence_;
-  std::uint64_t errors_since_frame_ = 0;
-  std::atomic<std::uint64_t> camera_dropped_{0};  // written by capture, read by the sinks' stats
-  TimeNs last_good_ns_ = 0;
-  MapStore* map_ = nullptr;
-  std::mutex map_mutex_;
+  std::shared_ptr<spdlog::logger> log_;
+  platform::LatencyProfile profile_;
+  platform::TraceWriter* trace_;
+  std::function<std::uint64_t()> dropped_source_;
+  ProgressCounters& progress_;
 };
+
+// What both runners drive: the run, its inputs and the shared odometry and stereo partner.
+struct RunLoop {
+  Run& run;
+  const RunInputs& inputs;
+  const PipelineOptions& options;
+  drivers::Camera& camera;
+  OdometrySource& odometry;
+  StereoPartner& partner;
+  const std::atomic<bool>& stop;
+  ProgressCounters& progress;
+};
+
+// Stepped: one thread, in time order. Before each frame, CAN is fed until the speed signal covers it.
+void run_stepped(const RunLoop& loop) {
+  Run& run = loop.run;
+  const RunInputs& inputs = loop.inputs;
+  drivers::Camera& camera = loop.camera;
+  OdometrySource& odometry = loop.odometry;
+  StereoPartner& partner = loop.partner;
+  const std::atomic<bool>& stop = loop.stop;
+  std::vector<bool> bus_open(inputs.buses.size(), true);
+  std::vector<TimeNs> bus_time(inputs.buses.size(), INT64_MIN);
+  auto feed_until = [&](TimeNs t_ns) {
+    for (std::size_t i = 0; i < inputs.buses.size(); ++i) {
+      while (bus_open[i] && bus_time[i] < t_ns && !stop.load()) {
+        drivers::CanFrame can;
+        const auto r = inputs.buses[i].second->read(can, kPollNs);
+        if (r.status == ReadStatus::kEndOfStream) {
+          bus_open[i] = false;
+          odometry.finish_input();
+        } else if (r.status == ReadStatus::kOk) {
+          bus_time[i] = can.t_ns;
+          odometry.add(can, inputs.buses[i].first);
+        }
+      }
+    }
+  };
+  TimeNs last_t_ns = 0;
+  while (!stop.load()) {
+    drivers::Frame frame;
+    const auto got = run.read_frame(camera, frame);
+    if (got == FrameRead::kEnd) break;
+    if (got == FrameRead::kNone) continue;
+    last_t_ns = frame.t_sensor_ns;
+    // Feed one frame past the camera frame so interpolation has both neighbours.
+    feed_until(frame.t_sensor_ns + 1);
+    partner.advance_to(frame.t_sensor_ns);
+    auto job = run.select(std::move(frame), odometry, 0, partner);
+    if (!job) continue;
+    auto encoded = run.encode(std::move(*job));
+    if (!encoded) continue;
+    run.regress_and_emit(run.match(std::move(*encoded)));
+  }
+  run.regress_and_emit(run.finish_match());
+  feed_until(INT64_MAX);
+  run.finish(last_t_ns);
+}
+
+// The queues between the threaded stages.
+class StageQueues {
+ public:
+  StageQueues(std::size_t capacity, platform::QueuePolicy policy)
+      : encode(capacity, policy), match(capacity, policy), regress(capacity, policy) {}
+
+  // Items the drop-oldest queues let go, all three together (the one place they are summed).
+  std::uint64_t dropped() const { return encode.dropped() + match.dropped() + regress.dropped(); }
+
+  platform::BoundedQueue<KeyframeJob> encode;
+  platform::BoundedQueue<EncodedKeyframe> match;
+  platform::BoundedQueue<RegressItem> regress;
+};
+
+// Threaded: a thread per CAN bus, then capture, encode, match and regress+sinks joined by the
+// queues, each closing the next queue when its input ends (the match stage after its EndOfStream).
+void run_threaded(const RunLoop& loop) {
+  Run& run = loop.run;
+  const RunInputs& inputs = loop.inputs;
+  const PipelineOptions& options = loop.options;
+  drivers::Camera& camera = loop.camera;
+  OdometrySource& odometry = loop.odometry;
+  StereoPartner& partner = loop.partner;
+  const std::atomic<bool>& stop = loop.stop;
+  ProgressCounters& progress = loop.progress;
+  const auto policy = queue_policy(options.queue_mode, inputs.as_fast_as_possible);
+  const auto capacity = static_cast<std::size_t>(options.queue_capacity);
+  StageQueues queues(capacity, policy);
+  run.set_dropped_source([&] { return queues.dropped(); });
+  std::atomic<TimeNs> last_frame_t{0};
+  // Hands an item to the next stage and samples that queue's depth for the latency report.
+  auto forward = [&](auto& queue, std::string_view name, auto item) {
+    queue.push(std::move(item));
+    run.profile().record_queue_depth(name, queue.size());
+    // Keyframes a drop-oldest queue let go have left the pipeline too (Progress); the sum only grows.
+    const std::uint64_t dropped = queues.dropped();
+    std::uint64_t seen = progress.keyframes_dropped.load();
+    while (dropped > seen && !progress.keyframes_dropped.compare_exchange_weak(seen, dropped)) {
+    }
+  };
+  {
+    std::vector<std::jthread> threads;
+    for (const auto& [interface, bus] : inputs.buses) {
+      threads.emplace_back([&, interface = interface, bus = bus] {
+        drivers::CanFrame can;
+        while (!stop.load()) {
+          const auto r = bus->read(can, kPollNs);
+          if (r.status == ReadStatus::kEndOfStream) break;
+          if (r.status == ReadStatus::kOk) odometry.add(can, interface);
+        }
+        odometry.finish_input();
+      });
+    }
+    threads.emplace_back([&] {  // capture + keyframe selection
+      run.name_thread("capture");
+      while (!stop.load()) {
+        drivers::Frame frame;
+        const auto got = run.read_frame(camera, frame);
+        if (got == FrameRead::kEnd) break;
+        if (got == FrameRead::kNone) continue;
+        last_frame_t.store(frame.t_sensor_ns);
+        // Live, odometry lags a frame by at most a CAN period; replaying fast, the CAN thread may
+        // be anywhere, and waiting for it is what keeps the run reproducible.
+        const TimeNs wait = inputs.as_fast_as_possible ? -1 : options.odometry.options.stale_timeout_ns;
+        partner.advance_to(frame.t_sensor_ns);
+        if (auto job = run.select(std::move(frame), odometry, wait, partner)) {
+          forward(queues.encode, "encode", std::move(*job));
+        }
+      }
+      queues.encode.close();
+    });
+    threads.emplace_back([&] {
+      run.name_thread("encode");
+      while (auto job = queues.encode.pop()) {
+        if (auto encoded = run.encode(std::move(*job))) forward(queues.match, "match", std::move(*encoded));
+      }
+      queues.match.close();
+    });
+    threads.emplace_back([&] {
+      run.name_thread("match");
+      while (auto encoded = queues.match.pop()) {
+        forward(queues.regress, "regress", RegressItem{run.match(std::move(*encoded))});
+      }
+      queues.regress.push(run.finish_match());
+      queues.regress.close();
+    });
+    threads.emplace_back([&] {
+      run.name_thread("regress+sinks");
+      while (auto item = queues.regress.pop()) run.regress_and_emit(std::move(*item));
+    });
+  }  // all threads joined
+  run.profile().count_drop("encode", queues.encode.dropped());
+  run.profile().count_drop("match", queues.match.dropped());
+  run.profile().count_drop("regress", queues.regress.dropped());
+  run.finish(last_frame_t.load());
+  auto& report = run.summary().queue_report;
+  for (const auto& [name, high, dropped] :
+       {std::tuple{"encode", queues.encode.high_water(), queues.encode.dropped()},
+        std::tuple{"match", queues.match.high_water(), queues.match.dropped()},
+        std::tuple{"regress", queues.regress.high_water(), queues.regress.dropped()}}) {
+    report.push_back(fmt::format("{}: capacity {}, policy {}, high water {}, dropped {}", name, capacity,
+                                 platform::to_string(policy), high, dropped));
+  }
+  // After the join the dropped-items source must not outlive the queues.
+  run.set_dropped_source([dropped = queues.dropped()] { return dropped; });
+}
 
 }  // namespace
 
@@ -619,130 +779,12 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   run.match_stage().preload(earlier, std::move(earlier_branches), std::move(earlier_geometry));
   if (map) run.attach_map(*map);
   drivers::Camera& camera = *inputs.cameras[static_cast<std::size_t>(options_.camera)];
-  TimeNs last_t_ns = 0;
   run.sample_memory_at_start();
-
+  const RunLoop loop{run, inputs, options_, camera, odometry, partner, stop_, progress_};
   if (mode == RunMode::kStepped) {
-    // One thread, in time order: before each frame, feed CAN until the speed signal covers it.
-    std::vector<bool> bus_open(inputs.buses.size(), true);
-    std::vector<TimeNs> bus_time(inputs.buses.size(), INT64_MIN);
-    auto feed_until = [&](TimeNs t_ns) {
-      for (std::size_t i = 0; i < inputs.buses.size(); ++i) {
-        while (bus_open[i] && bus_time[i] < t_ns && !stop_.load()) {
-          drivers::CanFrame can;
-          const auto r = inputs.buses[i].second->read(can, kPollNs);
-          if (r.status == ReadStatus::kEndOfStream) {
-            bus_open[i] = false;
-            odometry.finish_input();
-          } else if (r.status == ReadStatus::kOk) {
-            bus_time[i] = can.t_ns;
-            odometry.add(can, inputs.buses[i].first);
-          }
-        }
-      }
-    };
-    while (!stop_.load()) {
-      drivers::Frame frame;
-      const auto got = run.read_frame(camera, frame);
-      if (got == FrameRead::kEnd) break;
-      if (got == FrameRead::kNone) continue;
-      last_t_ns = frame.t_sensor_ns;
-      // Feed one frame past the camera frame so interpolation has both neighbours.
-      feed_until(frame.t_sensor_ns + 1);
-      partner.advance_to(frame.t_sensor_ns);
-      auto job = run.select(std::move(frame), odometry, 0, partner);
-      if (!job) continue;
-      auto encoded = run.encode(std::move(*job));
-      if (!encoded) continue;
-      run.regress_and_emit(run.match(std::move(*encoded)), true);
-    }
-    run.regress_and_emit(run.finish_match(), false);
-    feed_until(INT64_MAX);
-    run.finish(0, last_t_ns);
+    run_stepped(loop);
   } else {
-    const auto policy = queue_policy(options_.queue_mode, inputs.as_fast_as_possible);
-    const auto capacity = static_cast<std::size_t>(options_.queue_capacity);
-    platform::BoundedQueue<KeyframeJob> encode_queue(capacity, policy);
-    platform::BoundedQueue<EncodedKeyframe> match_queue(capacity, policy);
-    platform::BoundedQueue<MatchedKeyframe> regress_queue(capacity, policy);
-    run.set_dropped_source(
-        [&] { return encode_queue.dropped() + match_queue.dropped() + regress_queue.dropped(); });
-    std::atomic<TimeNs> last_frame_t{0};
-    // Hands an item to the next stage and samples that queue's depth for the latency report.
-    auto forward = [&](auto& queue, std::string_view name, auto item) {
-      queue.push(std::move(item));
-      run.profile().record_queue_depth(name, queue.size());
-      // Keyframes a drop-oldest queue let go have left the pipeline too (Progress); the sum only grows.
-      const std::uint64_t dropped = encode_queue.dropped() + match_queue.dropped() + regress_queue.dropped();
-      std::uint64_t seen = progress_.keyframes_dropped.load();
-      while (dropped > seen && !progress_.keyframes_dropped.compare_exchange_weak(seen, dropped)) {
-      }
-    };
-    {
-      std::vector<std::jthread> threads;
-      for (const auto& [interface, bus] : inputs.buses) {
-        threads.emplace_back([&, interface = interface, bus = bus] {
-          drivers::CanFrame can;
-          while (!stop_.load()) {
-            const auto r = bus->read(can, kPollNs);
-            if (r.status == ReadStatus::kEndOfStream) break;
-            if (r.status == ReadStatus::kOk) odometry.add(can, interface);
-          }
-          odometry.finish_input();
-        });
-      }
-      threads.emplace_back([&] {  // capture + keyframe selection
-        run.name_thread("capture");
-        while (!stop_.load()) {
-          drivers::Frame frame;
-          const auto got = run.read_frame(camera, frame);
-          if (got == FrameRead::kEnd) break;
-          if (got == FrameRead::kNone) continue;
-          last_frame_t.store(frame.t_sensor_ns);
-          // Live, odometry lags a frame by at most a CAN period; replaying fast, the CAN thread may
-          // be anywhere, and waiting for it is what keeps the run reproducible.
-          const TimeNs wait = inputs.as_fast_as_possible ? -1 : options_.odometry.options.stale_timeout_ns;
-          partner.advance_to(frame.t_sensor_ns);
-          if (auto job = run.select(std::move(frame), odometry, wait, partner)) {
-            forward(encode_queue, "encode", std::move(*job));
-          }
-        }
-        encode_queue.close();
-      });
-      threads.emplace_back([&] {
-        run.name_thread("encode");
-        while (auto job = encode_queue.pop()) {
-          if (auto encoded = run.encode(std::move(*job))) forward(match_queue, "match", std::move(*encoded));
-        }
-        match_queue.close();
-      });
-      threads.emplace_back([&] {
-        run.name_thread("match");
-        while (auto encoded = match_queue.pop()) forward(regress_queue, "regress", run.match(std::move(*encoded)));
-        regress_queue.push(run.finish_match());
-        regress_queue.close();
-      });
-      threads.emplace_back([&] {
-        run.name_thread("regress+sinks");
-        while (auto matched = regress_queue.pop()) {
-          const bool is_keyframe = matched->stamps.encode_start != 0;
-          run.regress_and_emit(std::move(*matched), is_keyframe);
-        }
-      });
-    }  // all threads joined
-    last_t_ns = last_frame_t.load();
-    run.profile().count_drop("encode", encode_queue.dropped());
-    run.profile().count_drop("match", match_queue.dropped());
-    run.profile().count_drop("regress", regress_queue.dropped());
-    run.finish(encode_queue.dropped() + match_queue.dropped() + regress_queue.dropped(), last_t_ns);
-    auto& report = run.summary().queue_report;
-    for (const auto& [name, high, dropped] :
-         {std::tuple{"encode", encode_queue.high_water(), encode_queue.dropped()},
-          std::tuple{"match", match_queue.high_water(), match_queue.dropped()},
-          std::tuple{"regress", regress_queue.high_water(), regress_queue.dropped()}}) {
-      report.push_back(fmt::format("{}: capacity {}, policy {}, high water {}, dropped {}", name, capacity,
-                                   platform::to_string(policy), high, dropped));
-    }
+    run_threaded(loop);
   }
   run.summary().distance_m = odometry.total_distance_m();
   if (trace) {
