@@ -5,6 +5,7 @@ add_library(retrace_drivers
   camera/replay/replay_camera.cpp
   replay/replay_clock.cpp
   replay/replay_devices.cpp
+  replay/live_replay.cpp
   can/candump/candump.cpp
   can/candump/candump_bus.cpp
   can/odometry/j1939.cpp
@@ -17,6 +18,7 @@ add_library(retrace_drivers
   can/slcan/slcan_bus.cpp
   device/reconnect.cpp
   device/open_devices.cpp
+  device/device_kinds.cpp
   camera/convert.cpp
   camera/live_options.cpp
   camera/v4l2/v4l2_camera.cpp

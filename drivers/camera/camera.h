@@ -8,7 +8,7 @@
 
 #include <opencv2/core/mat.hpp>
 
-#include "drivers/can/can_bus.h"  // ReadStatus, ReadResult
+#include "drivers/read_result.h"
 #include "platform/buffer_pool.h"
 #include "platform/clock.h"
 

@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <string>
 
+#include "drivers/read_result.h"
 #include "platform/clock.h"
 #include "platform/result.h"
 
@@ -21,18 +22,6 @@ struct CanFrame {
   std::array<std::uint8_t, 8> data{};
 
   bool operator==(const CanFrame&) const = default;
-};
-
-enum class ReadStatus {
-  kOk,           // an item was read
-  kTimeout,      // nothing arrived within the timeout; try again
-  kEndOfStream,  // the source is finished (a replay reached its end); nothing more will come
-  kError,        // the device failed; the message says how
-};
-
-struct ReadResult {
-  ReadStatus status = ReadStatus::kOk;
-  std::string message;  // set for kError
 };
 
 class CanBus {

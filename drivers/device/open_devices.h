@@ -6,67 +6,52 @@
 //   [cameras.left]           kind = "v4l2" | "aravis" | "libcamera" | "replay"
 //   [can.can0]               kind = "socketcan" | "slcan" | "candump"
 //
+// The kinds are the entries of drivers/device/device_kinds.h's tables; nothing here names a driver.
 // Sections keep the order of the file: the first camera is index 0 (`pipeline.camera`). A CAN
 // section's name is the interface name odometry signals and can.log refer to ("can0").
 //
 // Replay kinds ("replay" cameras, "candump" buses) play files on the live clock: every one of them in
 // a config shares one ReplayClock at recorded pace, and their timestamps are moved onto
 // platform::now_ns()'s clock, so a logged CAN stream lines up with a live camera (the Aravis fake
-// camera demo) and frames and CAN of one recording interleave as they were recorded.
+// camera demo) and frames and CAN of one recording interleave as they were recorded
+// (drivers/replay/live_replay.h).
 //
 // Ownership: Devices owns the devices, the recordings and logs they play, and the clock.
 // Thread-safety: as each device documents (one reader thread per device).
 #pragma once
 
-#include <functional>
+#include <any>
 #include <memory>
 #include <string>
-#include <variant>
 #include <vector>
 
-#include "drivers/camera/aravis/aravis_camera.h"
 #include "drivers/camera/camera.h"
-#include "drivers/camera/libcamera/libcamera_camera.h"
-#include "drivers/camera/v4l2/v4l2_camera.h"
 #include "drivers/can/can_bus.h"
-#include "drivers/can/slcan/slcan_bus.h"
-#include "drivers/can/socketcan/socketcan_bus.h"
 #include "platform/config.h"
 #include "platform/result.h"
 
 namespace retrace::drivers::device {
 
-// A camera of a recording played as a device: `recording` (folder, relative to the config file),
-// `camera` (its name in recording.yaml; default the first), output, pool_buffers.
-struct ReplayCameraConfig {
-  std::string recording;
-  std::string camera;
-  PixelFormat output = PixelFormat::kBgr8;
-  int pool_buffers = 4;
-};
-
-// A can-utils `candump -l` log played as a bus: `file` (relative to the config file), `interface`
-// (the log's interface to take; default the section's name; "" takes every line), `loop` (start
-// again after the last frame, times continuing, for demos that run for as long as one likes).
-struct CandumpBusConfig {
-  std::string file;
-  std::string interface;
-  bool loop = false;
-};
-
-struct CameraConfig {
-  std::string name;   // the section name: [cameras.<name>]
+// A section's kind and its options: the kind's own options type (v4l2::V4l2Options,
+// aravis::AravisOptions, replay::ReplayCameraConfig, socketcan::SocketCanOptions, ...), which a
+// caller that includes that driver's header may read or change with options_as<T>() before opening.
+struct DeviceSection {
+  std::string name;  // the section name: [cameras.<name>], [can.<name>] (the interface name)
   std::string kind;
   std::string where;  // "file:line" of the section, for messages
-  std::variant<v4l2::V4l2Options, aravis::AravisOptions, libcam::LibcameraOptions, ReplayCameraConfig> options;
-};
+  std::any options;
 
-struct BusConfig {
-  std::string name;  // the section name: [can.<name>], the interface name of odometry signals
-  std::string kind;
-  std::string where;
-  std::variant<socketcan::SocketCanOptions, slcan::SlcanOptions, CandumpBusConfig> options;
+  template <typename T>
+  T* options_as() {
+    return std::any_cast<T>(&options);
+  }
+  template <typename T>
+  const T* options_as() const {
+    return std::any_cast<T>(&options);
+  }
 };
+using CameraConfig = DeviceSection;
+using BusConfig = DeviceSection;
 
 struct DeviceConfig {
   std::vector<CameraConfig> cameras;
@@ -81,12 +66,6 @@ std::vector<std::string> can_kinds();
 // name file, line and key; an unknown or not compiled-in kind lists the kinds compiled in. Relative
 // paths are resolved against base_dir.
 platform::Result<DeviceConfig> load_device_config(const platform::ConfigTable& root, const std::string& base_dir);
-
-struct OpenHooks {
-  // Called with every Aravis camera after each (re)open, before it streams (tests fill Aravis' fake
-  // camera with recorded frames).
-  std::function<void(ArvCamera*)> aravis_on_open;
-};
 
 struct OpenCamera {
   std::string name;
@@ -113,7 +92,7 @@ class Devices {
   void start();
 
  private:
-  friend platform::Result<std::unique_ptr<Devices>> open_devices(const DeviceConfig&, const OpenHooks&);
+  friend platform::Result<std::unique_ptr<Devices>> open_devices(const DeviceConfig&);
   struct Replay;
   std::unique_ptr<Replay> replay_;  // recordings, logs and the clock of the replay kinds
   std::vector<OpenCamera> cameras_;
@@ -121,6 +100,6 @@ class Devices {
 };
 
 // Opens every configured device, in order; the first that fails ends it with its message.
-platform::Result<std::unique_ptr<Devices>> open_devices(const DeviceConfig& config, const OpenHooks& hooks = {});
+platform::Result<std::unique_ptr<Devices>> open_devices(const DeviceConfig& config);
 
 }  // namespace retrace::drivers::device

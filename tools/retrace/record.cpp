@@ -100,7 +100,8 @@ platform::Result<RecordSummary> record(const RecordOptions& options, std::atomic
     decoder.emplace(std::move(*created));
   }
 
-  auto devices = drivers::device::open_devices(*device_config, hooks.devices);
+  if (hooks.devices) hooks.devices(*device_config);
+  auto devices = drivers::device::open_devices(*device_config);
   if (!devices) return devices.error();
   auto& cameras = (*devices)->cameras();
   auto& buses = (*devices)->buses();

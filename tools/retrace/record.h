@@ -32,7 +32,10 @@ struct RecordOptions {
 };
 
 struct RecordHooks {
-  drivers::device::OpenHooks devices;
+  // Called with the devices the config names, after it is read and before they open: a caller may
+  // change a driver's options through its own header (tests set aravis::AravisOptions::on_open to
+  // fill Aravis' fake camera with recorded frames).
+  std::function<void(drivers::device::DeviceConfig& devices)> devices;
   // Free bytes of the file system holding `directory` (statvfs); tests put a fake here to exercise
   // the disk guard without filling a disk.
   std::function<std::uint64_t(const std::string& directory)> free_bytes;

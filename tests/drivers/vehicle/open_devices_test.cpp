@@ -1,11 +1,17 @@
 // The [cameras.*] and [can.*] sections of a vehicle config (drivers/device/open_devices.h): every
 // kind read into its driver's options, errors naming file, line and key, and the replay kinds
 // opened and played on the live clock.
+#include "drivers/device/open_devices.h"
+
 #include <gtest/gtest.h>
 
-#include "drivers/can/odometry/j1939.h"
+#include "drivers/camera/aravis/aravis_camera.h"
+#include "drivers/camera/v4l2/v4l2_camera.h"
 #include "drivers/can/candump/candump.h"
-#include "drivers/device/open_devices.h"
+#include "drivers/can/odometry/j1939.h"
+#include "drivers/can/slcan/slcan_bus.h"
+#include "drivers/can/socketcan/socketcan_bus.h"
+#include "drivers/replay/live_replay.h"
 #include "platform/clock.h"
 #include "tests/support/test_support.h"
 
@@ -16,6 +22,15 @@ platform::Result<DeviceConfig> parse(const std::string& text, const std::string&
   auto config = platform::Config::parse(text, "vehicle.toml");
   if (!config) return config.error();
   return load_device_config(config->root(), base);
+}
+
+// A section's options as its kind's type (a test failure, not a crash, when they are another).
+template <typename T>
+const T& options_of(const DeviceSection& section) {
+  const T* options = section.options_as<T>();
+  EXPECT_NE(options, nullptr) << section.name << " (kind " << section.kind << ")";
+  static const T kNone{};
+  return options != nullptr ? *options : kNone;
 }
 
 void expect_error(const std::string& text, const std::string& where, const std::string& what) {
@@ -54,23 +69,23 @@ loop = true
   ASSERT_EQ(config->cameras.size(), 2U);
   // The file's order, not the alphabet: the first camera is pipeline.camera = 0.
   EXPECT_EQ(config->cameras[0].name, "right");
-  const auto& v4l2 = std::get<v4l2::V4l2Options>(config->cameras[0].options);
+  const auto& v4l2 = options_of<v4l2::V4l2Options>(config->cameras[0]);
   EXPECT_EQ(v4l2.device, "/dev/video2");
   EXPECT_EQ(v4l2.width, 1280);
   EXPECT_EQ(v4l2.live.camera_index, 0);
   EXPECT_EQ(config->cameras[1].kind, "replay");
-  const auto& replay = std::get<ReplayCameraConfig>(config->cameras[1].options);
-  EXPECT_EQ(replay.recording, "/etc/retrace/runs/r1");  // relative to the config's folder
-  EXPECT_EQ(replay.output, PixelFormat::kGray8);
+  const auto& replayed = options_of<replay::ReplayCameraConfig>(config->cameras[1]);
+  EXPECT_EQ(replayed.recording, "/etc/retrace/runs/r1");  // relative to the config's folder
+  EXPECT_EQ(replayed.output, PixelFormat::kGray8);
   EXPECT_NE(config->cameras[1].where.find("vehicle.toml:8"), std::string::npos) << config->cameras[1].where;
 
   ASSERT_EQ(config->buses.size(), 3U);
   EXPECT_EQ(config->buses[0].name, "can1");
-  const auto& socketcan = std::get<socketcan::SocketCanOptions>(config->buses[0].options);
+  const auto& socketcan = options_of<socketcan::SocketCanOptions>(config->buses[0]);
   EXPECT_EQ(socketcan.interface, "can1");  // the section's name unless `interface` says otherwise
   EXPECT_FALSE(socketcan.error_frames);
-  EXPECT_EQ(std::get<slcan::SlcanOptions>(config->buses[1].options).bitrate, 500000);
-  const auto& candump = std::get<CandumpBusConfig>(config->buses[2].options);
+  EXPECT_EQ(options_of<slcan::SlcanOptions>(config->buses[1]).bitrate, 500000);
+  const auto& candump = options_of<replay::CandumpBusConfig>(config->buses[2]);
   EXPECT_EQ(candump.file, "/etc/retrace/logs/drive.log");
   EXPECT_EQ(candump.interface, "can0");
   EXPECT_TRUE(candump.loop);
@@ -86,7 +101,7 @@ TEST(DeviceConfig, AravisAndLibcameraKindsWhenCompiledIn) {
     GTEST_SKIP() << "built without Aravis";
   }
   ASSERT_TRUE(config) << config.message();
-  const auto& options = std::get<aravis::AravisOptions>(config->cameras[0].options);
+  const auto& options = options_of<aravis::AravisOptions>(config->cameras[0]);
   EXPECT_EQ(options.camera, "Fake_1");
   ASSERT_TRUE(options.fps);
   EXPECT_EQ(*options.fps, 10.0);

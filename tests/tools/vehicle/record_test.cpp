@@ -3,16 +3,18 @@
 // `retrace replay` of the recording gives the same frames, timestamps, images (within JPEG
 // tolerance) and travelled distance. Also the stops: the free-disk guard (through its seam) and
 // SIGINT to the real binary, each leaving a valid recording.
+#include "tools/retrace/record.h"
+
 #include <regex>
 
 #include <arv.h>
 #include <gtest/gtest.h>
 #include <opencv2/imgproc.hpp>
 
+#include "drivers/camera/aravis/aravis_camera.h"
 #include "drivers/recording/recording.h"
 #include "tests/drivers/vehicle/aravis_feed.h"
 #include "tests/tools/vehicle/vehicle_fixture.h"
-#include "tools/retrace/record.h"
 
 namespace retrace::tools {
 namespace {
@@ -57,7 +59,13 @@ class Record : public ::testing::Test {
     testing::write_log(dir_.path() / "drive.log", log_);
     config_ = dir_.file("vehicle.toml");
     testing::write_text(config_, testing::fake_camera_config(kWidth, kHeight, 20, "drive.log"));
-    hooks_.devices.aravis_on_open = [this](ArvCamera* camera) { testing::feed_fake_camera(camera, &feed_); };
+    hooks_.devices = [this](drivers::device::DeviceConfig& devices) {
+      for (auto& camera : devices.cameras) {
+        if (auto* options = camera.options_as<drivers::aravis::AravisOptions>()) {
+          options->on_open = [this](ArvCamera* arv) { testing::feed_fake_camera(arv, &feed_); };
+        }
+      }
+    };
   }
 
   ScratchDir dir_{"record"};
