@@ -118,7 +118,10 @@ if [ "$run_tests" -eq 1 ]; then
   # libgomp spin-waits by default; with tests side by side (and emulated) that starves the others.
   export OMP_WAIT_POLICY=passive
   # The oneDNN ISA caps (AVX512_CORE, AVX2, SSE41) are x86 ISAs: nothing to cap on aarch64.
-  exclude='\.isa_(AVX512_CORE|AVX2|SSE41)$'
+  # Two driver tests need what qemu-user does not emulate: pseudo-terminals (posix_openpt fails,
+  # the slcan fake adapter is a pty) and SO_TIMESTAMP control messages (the SocketCan test's kernel
+  # timestamps). They run natively on an arm64 board.
+  exclude='\.isa_(AVX512_CORE|AVX2|SSE41)$|^vehicle_can_test\.SlcanBus\.|^vehicle_can_test\.SocketCan\.DeliversFramesWithKernelTimestampsOnThePipelineClock$'
   # qemu runs every instruction in software, 5-30x slower than the host: scale the time-outs.
   ctest --test-dir "$build" -j "$(nproc)" --output-on-failure --timeout 1500 -E "$exclude" "$@"
 fi
