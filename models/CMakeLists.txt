@@ -4,6 +4,7 @@
 add_library(retrace_models
   json_util.cpp
   network.cpp
+  backbone_graph.cpp
   pose_scaling.cpp
   model_file.cpp
   random_model.cpp

@@ -6,6 +6,7 @@
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
+#include "models/backbone_graph.h"
 #include "models/json_util.h"
 #include "platform/text.h"
 
@@ -26,11 +27,6 @@ constexpr int kMaxClusters = 4096;
 constexpr int kMaxFeatures = 1 << 20;
 constexpr int kMaxDenseLayers = 16;
 constexpr std::int64_t kMaxTensorElements = std::int64_t{1} << 34;
-
-int pooled(int size, int pools) {
-  for (int i = 0; i < pools; ++i) size /= 2;  // 2x2 stride-2 max-pool, floor (PyTorch default)
-  return size;
-}
 
 std::int64_t dense_input(const NetworkDescription& network) {
   if (network.pose_regressor() != nullptr) return 2 * network.branch_vector_size();
@@ -97,14 +93,17 @@ std::vector<DenseLayer> dense_from_json(detail::FieldReader& parent, std::string
     DenseLayer layer;
     layer.out_features = static_cast<int>(r.integer("out_features", 1, kMaxFeatures));
     const std::string activation = r.string_or("activation", "none");
-    if (activation == "none") {
+    if (activation == "relu6") {
+      layer.activation = Activation::relu6;
+    } else if (activation == "none") {
       layer.activation = Activation::none;
     } else if (activation == "relu") {
       layer.activation = Activation::relu;
     } else if (activation == "leaky_relu") {
       layer.activation = Activation::leaky_relu;
     } else if (r.ok()) {
-      r.fail_field("activation", fmt::format("expected none, relu or leaky_relu, found \"{}\"", activation));
+      r.fail_field("activation",
+                   fmt::format("expected none, relu, relu6 or leaky_relu, found \"{}\"", activation));
     }
     layer.dropout = static_cast<float>(r.number_or("dropout", 0.0));
     layer.negative_slope = static_cast<float>(r.number_or("negative_slope", 0.01));
@@ -127,13 +126,9 @@ Vectorisation vectorisation_from(detail::FieldReader& r) {
 
 // --- BackboneSpec ---------------------------------------------------------------------------
 
-int BackboneSpec::pool_count() const {
-  const int n = static_cast<int>(blocks.size());
-  return pool_after_last_block ? n : std::max(0, n - 1);
-}
-int BackboneSpec::output_channels() const { return blocks.empty() ? input_channels : blocks.back().channels; }
-int BackboneSpec::output_height() const { return pooled(input_height, pool_count()); }
-int BackboneSpec::output_width() const { return pooled(input_width, pool_count()); }
+int BackboneSpec::output_channels() const { return lower(*this).output().channels; }
+int BackboneSpec::output_height() const { return lower(*this).output().height; }
+int BackboneSpec::output_width() const { return lower(*this).output().width; }
 
 std::int64_t NetworkDescription::branch_vector_size() const {
   Vectorisation v = Vectorisation::flatten;
@@ -176,6 +171,8 @@ std::string_view to_string(Activation activation) {
       return "relu";
     case Activation::leaky_relu:
       return "leaky_relu";
+    case Activation::relu6:
+      return "relu6";
   }
   return "?";
 }
@@ -186,28 +183,20 @@ std::string_view to_string(Vectorisation vectorisation) {
 
 std::vector<std::string> conv_layer_names(const BackboneSpec& backbone) {
   std::vector<std::string> names;
-  for (std::size_t b = 0; b < backbone.blocks.size(); ++b) {
-    for (int i = 0; i < backbone.blocks[b].convs; ++i)
-      names.push_back(fmt::format("conv{}_{}", b + 1, i + 1));
-  }
+  for (const BackboneLayer& l : lower(backbone).layers)
+    if (l.op == LayerOp::conv) names.push_back(l.name.substr(std::string_view("backbone.").size()));
   return names;
+}
+
+std::string_view to_string(StridedPadding padding) {
+  return padding == StridedPadding::tf_same ? "tf_same" : "symmetric";
 }
 
 // --- Validation -----------------------------------------------------------------------------
 
-platform::Status validate(const NetworkDescription& network) {
-  const BackboneSpec& bb = network.backbone;
-  if (bb.family != "vgg")
-    return make_error("network.backbone.family: expected \"vgg\", found \"{}\"", bb.family);
-  if (bb.input_channels < 1 || bb.input_channels > kMaxChannels) {
-    return make_error("network.backbone.input_channels: expected 1..{}, found {}", kMaxChannels,
-                      bb.input_channels);
-  }
-  if (bb.input_height < 1 || bb.input_height > kMaxInputSize || bb.input_width < 1 ||
-      bb.input_width > kMaxInputSize) {
-    return make_error("network.backbone.input_height/input_width: expected 1..{}, found {}x{}", kMaxInputSize,
-                      bb.input_width, bb.input_height);
-  }
+namespace {
+
+platform::Status validate_vgg(const BackboneSpec& bb) {
   if (bb.blocks.empty() || bb.blocks.size() > kMaxBlocks) {
     return make_error("network.backbone.blocks: expected 1..{} blocks, found {}", kMaxBlocks,
                       bb.blocks.size());
@@ -222,11 +211,27 @@ platform::Status validate(const NetworkDescription& network) {
                         bb.blocks[b].channels);
     }
   }
-  if (bb.output_height() < 1 || bb.output_width() < 1) {
-    return make_error("network.backbone: input {}x{} is too small for {} 2x2 max-pools", bb.input_width,
-                      bb.input_height, bb.pool_count());
-  }
+  return {};
+}
 
+platform::Status validate_mobilenetv2(const BackboneSpec& bb) {
+  if (!bb.blocks.empty())
+    return make_error("network.backbone.blocks: not expected for family \"mobilenetv2\"");
+  if (!(bb.width_multiplier >= 0.1 && bb.width_multiplier <= 4.0)) {
+    return make_error("network.backbone.width_multiplier: expected 0.1..4, found {}", bb.width_multiplier);
+  }
+  if (bb.depth < 1 || bb.depth > kMobileNetV2Blocks) {
+    return make_error("network.backbone.depth: expected 1..{}, found {}", kMobileNetV2Blocks, bb.depth);
+  }
+  if (bb.final_conv && bb.depth != kMobileNetV2Blocks) {
+    return make_error("network.backbone.final_conv: needs depth {} (all blocks), found depth {}",
+                      kMobileNetV2Blocks, bb.depth);
+  }
+  return {};
+}
+
+platform::Status validate_head(const NetworkDescription& network) {
+  const BackboneSpec& bb = network.backbone;
   const auto kind_mismatch = [&](std::string_view expected) {
     return make_error("network.head: head kind \"{}\" needs the \"{}\" parameters",
                       to_string(network.head_kind), expected);
@@ -273,21 +278,44 @@ platform::Status validate(const NetworkDescription& network) {
   return make_error("network.head: unknown head kind");
 }
 
+}  // namespace
+
+platform::Status validate(const NetworkDescription& network) {
+  const BackboneSpec& bb = network.backbone;
+  if (!bb.is_vgg() && !bb.is_mobilenetv2()) {
+    return make_error("network.backbone.family: expected \"vgg\" or \"mobilenetv2\", found \"{}\"",
+                      bb.family);
+  }
+  if (bb.input_channels < 1 || bb.input_channels > kMaxChannels) {
+    return make_error("network.backbone.input_channels: expected 1..{}, found {}", kMaxChannels,
+                      bb.input_channels);
+  }
+  if (bb.input_height < 1 || bb.input_height > kMaxInputSize || bb.input_width < 1 ||
+      bb.input_width > kMaxInputSize) {
+    return make_error("network.backbone.input_height/input_width: expected 1..{}, found {}x{}", kMaxInputSize,
+                      bb.input_width, bb.input_height);
+  }
+  if (auto s = bb.is_vgg() ? validate_vgg(bb) : validate_mobilenetv2(bb); !s) return s;
+  for (const BackboneLayer& layer : lower(bb).layers) {
+    if (layer.out.height < 1 || layer.out.width < 1) {
+      return make_error("network.backbone: input {}x{} is too small: {} would be {}x{}", bb.input_width,
+                        bb.input_height, layer.name, layer.out.width, layer.out.height);
+    }
+    if (layer.op == LayerOp::conv && std::int64_t{layer.out.channels} * layer.patch() > kMaxTensorElements) {
+      return make_error("network.backbone: {} is too large", layer.name);
+    }
+  }
+  return validate_head(network);
+}
+
 // --- Tensors --------------------------------------------------------------------------------
 
 std::vector<TensorSpec> expected_tensors(const NetworkDescription& network) {
   std::vector<TensorSpec> tensors;
-  const BackboneSpec& bb = network.backbone;
-  std::int64_t in_channels = bb.input_channels;
-  std::size_t conv = 0;
-  const std::vector<std::string> names = conv_layer_names(bb);
-  for (const VggBlock& block : bb.blocks) {
-    for (int i = 0; i < block.convs; ++i, ++conv) {
-      tensors.push_back(
-          {fmt::format("backbone.{}.weight", names[conv]), {block.channels, in_channels, 3, 3}});
-      tensors.push_back({fmt::format("backbone.{}.bias", names[conv]), {block.channels}});
-      in_channels = block.channels;
-    }
+  for (const BackboneLayer& l : lower(network.backbone).layers) {
+    if (l.op != LayerOp::conv) continue;
+    tensors.push_back({l.name + ".weight", {l.out.channels, l.in.channels / l.groups, l.kernel, l.kernel}});
+    tensors.push_back({l.name + ".bias", {l.out.channels}});
   }
   if (const NetVladHead* n = network.netvlad()) {
     tensors.push_back({"netvlad.assign.weight", {n->clusters, n->dim}});
@@ -323,6 +351,7 @@ std::vector<TorchName> torch_names(const NetworkDescription& network, TorchLayou
   const std::string_view backbone_prefix = layout == TorchLayout::torchvision ? "features" : "encoder";
   std::vector<int> conv_index;
   int index = 0;
+  const bool vgg = network.backbone.is_vgg();
   for (const VggBlock& block : network.backbone.blocks) {
     for (int i = 0; i < block.convs; ++i) {
       conv_index.push_back(index);
@@ -336,7 +365,10 @@ std::vector<TorchName> torch_names(const NetworkDescription& network, TorchLayou
     TorchName n{t.name, {}, t.shape};
     const bool is_weight = t.name.ends_with(".weight");
     const std::string_view suffix = is_weight ? "weight" : "bias";
-    if (t.name.starts_with("backbone.")) {
+    if (t.name.starts_with("backbone.") && !vgg) {
+      n.torch_name = t.name;  // no public PyTorch checkpoint with folded batch norm: ours (tools/train)
+      if (!is_weight) ++conv;
+    } else if (t.name.starts_with("backbone.")) {
       n.torch_name = fmt::format("{}.{}.{}", backbone_prefix, conv_index[conv], suffix);
       if (!is_weight) ++conv;
     } else if (t.name == "netvlad.assign.weight") {
@@ -365,6 +397,43 @@ std::vector<TorchName> torch_names(const NetworkDescription& network, TorchLayou
 
 // --- Presets --------------------------------------------------------------------------------
 
+namespace {
+
+// "mobilenetv2[-w<width>][-b<blocks>]" (the part before any "@<size>").
+platform::Result<BackboneSpec> mobilenetv2_preset(std::string_view name, std::string_view base, int size) {
+  BackboneSpec spec;
+  spec.family = "mobilenetv2";
+  spec.input_height = spec.input_width = size > 0 ? size : 224;
+  const auto bad = [&] {
+    return make_error(
+        "backbone preset \"{}\": expected mobilenetv2, optionally with -w<width multiplier> (0.1..4) and "
+        "-b<blocks kept> (1..{}), then @<input size>, e.g. mobilenetv2-w0.5-b14@160",
+        name, kMobileNetV2Blocks);
+  };
+  std::string_view rest = base.substr(std::string_view("mobilenetv2").size());
+  while (!rest.empty()) {
+    if (rest.size() < 3 || rest[0] != '-') return bad();
+    const char key = rest[1];
+    const auto end = rest.find('-', 1);
+    const std::string_view value = rest.substr(2, end == std::string_view::npos ? end : end - 2);
+    rest = end == std::string_view::npos ? std::string_view{} : rest.substr(end);
+    if (key == 'w') {
+      const auto w = platform::parse_double(value);
+      if (!w || !(*w >= 0.1 && *w <= 4.0)) return bad();
+      spec.width_multiplier = *w;
+    } else if (key == 'b') {
+      const auto b = platform::parse_int64(value);
+      if (!b || *b < 1 || *b > kMobileNetV2Blocks) return bad();
+      spec.depth = static_cast<int>(*b);
+    } else {
+      return bad();
+    }
+  }
+  return spec;
+}
+
+}  // namespace
+
 platform::Result<BackboneSpec> backbone_preset(std::string_view name) {
   std::string_view base = name;
   int size = 0;
@@ -376,6 +445,7 @@ platform::Result<BackboneSpec> backbone_preset(std::string_view name) {
     }
     size = static_cast<int>(*parsed);
   }
+  if (base.starts_with("mobilenetv2")) return mobilenetv2_preset(name, base, size);
   int divisor = 1;
   if (base != "vgg16") {
     constexpr std::string_view kNarrow = "vgg16-w1/";
@@ -410,15 +480,17 @@ platform::Result<NetworkDescription> network_preset(std::string_view spec) {
   NetworkDescription n;
   n.name = std::string(spec);
   n.backbone = std::move(*backbone);
-  // Scale head widths with the backbone's width divisor so a narrow net is not dominated by FCs.
-  const int divisor = 512 / n.backbone.output_channels();
+  // Scale head widths with the backbone's width divisor so a narrow net is not dominated by FCs;
+  // MobileNetV2's heads are sized as VGG16-w1/4's, its cost being of that order.
+  const int divisor = n.backbone.is_vgg() ? 512 / n.backbone.output_channels() : 4;
   if (head == "netvlad") {
     n.head_kind = HeadKind::netvlad;
     n.backbone.relu_after_last_conv = false;  // pytorch-NetVlad: features[:-2]
-    n.backbone.pool_after_last_block = false;
+    n.backbone.pool_after_last_block = false;  // (MobileNetV2's project convs are linear already)
     NetVladHead h;
     h.dim = n.backbone.output_channels();
-    h.output_dim = 4096 / divisor;
+    // MobileNetV2: the paper's 4096-d descriptor (or K*D if smaller), its projection being small.
+    h.output_dim = n.backbone.is_vgg() ? 4096 / divisor : std::min(4096, h.clusters * h.dim);
     n.head = h;
   } else if (head == "fc" || head == "fcnorm") {
     n.head_kind = head == "fc" ? HeadKind::fc : HeadKind::fcnorm;
@@ -445,18 +517,24 @@ platform::Result<NetworkDescription> network_preset(std::string_view spec) {
 
 std::string to_json(const NetworkDescription& network) {
   const BackboneSpec& bb = network.backbone;
-  json blocks = json::array();
-  for (const VggBlock& b : bb.blocks) blocks.push_back({{"convs", b.convs}, {"channels", b.channels}});
-  json j = {{"name", network.name},
-            {"head", std::string(to_string(network.head_kind))},
-            {"backbone",
-             {{"family", bb.family},
-              {"input_channels", bb.input_channels},
-              {"input_height", bb.input_height},
-              {"input_width", bb.input_width},
-              {"blocks", std::move(blocks)},
-              {"relu_after_last_conv", bb.relu_after_last_conv},
-              {"pool_after_last_block", bb.pool_after_last_block}}}};
+  json backbone = {{"family", bb.family},
+                   {"input_channels", bb.input_channels},
+                   {"input_height", bb.input_height},
+                   {"input_width", bb.input_width}};
+  if (bb.is_vgg()) {
+    json blocks = json::array();
+    for (const VggBlock& b : bb.blocks) blocks.push_back({{"convs", b.convs}, {"channels", b.channels}});
+    backbone["blocks"] = std::move(blocks);
+    backbone["relu_after_last_conv"] = bb.relu_after_last_conv;
+    backbone["pool_after_last_block"] = bb.pool_after_last_block;
+  } else {
+    backbone["width_multiplier"] = bb.width_multiplier;
+    backbone["depth"] = bb.depth;
+    backbone["final_conv"] = bb.final_conv;
+    backbone["padding"] = std::string(to_string(bb.padding));
+  }
+  json j = {
+      {"name", network.name}, {"head", std::string(to_string(network.head_kind))}, {"backbone", backbone}};
   if (const NetVladHead* n = network.netvlad()) {
     j["netvlad"] = {{"clusters", n->clusters},
                     {"dim", n->dim},
@@ -496,16 +574,30 @@ platform::Result<NetworkDescription> network_from_json(std::string_view text) {
 
   if (const json* bj = r.object("backbone")) {
     detail::FieldReader b(*bj, r.field_path("backbone"));
-    b.allow_only({"family", "input_channels", "input_height", "input_width", "blocks", "relu_after_last_conv",
-                  "pool_after_last_block"});
     BackboneSpec& bb = n.backbone;
     bb.family = b.string_or("family", "vgg");
+    if (bb.family == "mobilenetv2") {
+      b.allow_only({"family", "input_channels", "input_height", "input_width", "width_multiplier", "depth",
+                    "final_conv", "padding"});
+      bb.width_multiplier = b.number_or("width_multiplier", 1.0);
+      bb.depth = static_cast<int>(b.integer("depth", 1, kMobileNetV2Blocks));
+      bb.final_conv = b.boolean_or("final_conv", false);
+      const std::string padding = b.string_or("padding", "tf_same");
+      if (padding == "symmetric") {
+        bb.padding = StridedPadding::symmetric;
+      } else if (padding != "tf_same" && b.ok()) {
+        b.fail_field("padding", fmt::format("expected tf_same or symmetric, found \"{}\"", padding));
+      }
+    } else {
+      b.allow_only({"family", "input_channels", "input_height", "input_width", "blocks",
+                    "relu_after_last_conv", "pool_after_last_block"});
+    }
     bb.input_channels = static_cast<int>(b.integer_or("input_channels", 3, 1, kMaxChannels));
     bb.input_height = static_cast<int>(b.integer("input_height", 1, kMaxInputSize));
     bb.input_width = static_cast<int>(b.integer("input_width", 1, kMaxInputSize));
     bb.relu_after_last_conv = b.boolean_or("relu_after_last_conv", true);
     bb.pool_after_last_block = b.boolean_or("pool_after_last_block", true);
-    if (const json* blocks = b.array("blocks")) {
+    if (const json* blocks = bb.is_vgg() ? b.array("blocks") : nullptr) {
       for (std::size_t i = 0; i < blocks->size() && b.ok(); ++i) {
         detail::FieldReader k((*blocks)[i], fmt::format("{}[{}]", b.field_path("blocks"), i));
         k.allow_only({"convs", "channels"});

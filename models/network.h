@@ -1,9 +1,15 @@
 // Network descriptions: the small data structure that says which network a model file holds (a
-// VGG-style backbone and one head), from which the names and shapes of every weight tensor follow.
+// backbone and one head), from which the names and shapes of every weight tensor follow. Engines
+// do not walk the backbone description itself: lower() (models/backbone_graph.h) turns it into
+// the typed graph they all consume.
 // It is stored as JSON in the model file's metadata, so the same description drives training
 // (tools/train), the reference and int8 engines, and the loader's shape checks.
 //
-// Families (paper sec. III-A / III-B):
+// Backbone families: "vgg" (blocks of 3x3 convs and 2x2 max-pools, the paper's VGG16) and
+// "mobilenetv2" (Keras' MobileNetV2: inverted residual blocks of 1x1 expand, 3x3 depthwise and
+// 1x1 linear project convs with ReLU6 and shortcut adds, batch norm folded into the convs).
+//
+// Head families (paper sec. III-A / III-B):
 //   netvlad        backbone -> NetVLAD(K, D) -> projection to D_out -> L2     (the proposed encoder)
 //   fc             backbone -> pool5 -> vectorise -> FC+ReLU+dropout x2       (VGG-FC baseline)
 //   fcnorm         same as fc, then L2                                        (VGG-FCnorm baseline)
@@ -33,25 +39,42 @@ struct VggBlock {
   int channels = 0;
 };
 
+// How a stride-2 convolution pads: TensorFlow's "same" (Keras; on an even size one row and column
+// at the bottom and right only) or symmetric (torchvision; one on every side).
+enum class StridedPadding { tf_same, symmetric };
+
+// Keras' MobileNetV2 has 17 inverted residual blocks (block_0, its "expanded_conv", to block_16).
+inline constexpr int kMobileNetV2Blocks = 17;
+
 struct BackboneSpec {
-  std::string family = "vgg";
+  std::string family = "vgg";  // "vgg" or "mobilenetv2"
   int input_channels = 3;
   int input_height = 224;
   int input_width = 224;
+
+  // vgg only.
   std::vector<VggBlock> blocks;  // VGG16: {2,64} {2,128} {3,256} {3,512} {3,512}
   // pytorch-NetVlad cuts torchvision's features[:-2], i.e. NetVLAD sees conv5_3 *before* its ReLU
   // and before pool5; the FC baselines and the regressor use the full features (ReLU + pool5).
   bool relu_after_last_conv = true;
   bool pool_after_last_block = true;
 
-  // Shape of the feature map the backbone produces, derived from the fields above.
+  // mobilenetv2 only. Channels follow Keras (_make_divisible(c * width, 8)).
+  double width_multiplier = 1.0;
+  int depth = 11;           // blocks kept: block_0 .. block_{depth-1}, 1..17 (11: 96 channels, stride 16)
+  bool final_conv = false;  // Keras' Conv_1 (1x1 to 1280, ReLU6) after block_16; needs depth 17
+  StridedPadding padding = StridedPadding::tf_same;
+
+  bool is_vgg() const { return family == "vgg"; }
+  bool is_mobilenetv2() const { return family == "mobilenetv2"; }
+
+  // Shape of the feature map the backbone produces (from its graph, models/backbone_graph.h).
   int output_channels() const;
   int output_height() const;
   int output_width() const;
-  int pool_count() const;
 };
 
-enum class Activation { none, relu, leaky_relu };
+enum class Activation { none, relu, leaky_relu, relu6 };
 
 // One fully connected layer of a head: y = act(W x + b), W is [out_features, in_features].
 // Dropout is recorded for training; inference treats it as identity.
@@ -125,14 +148,17 @@ platform::Status validate(const NetworkDescription& network);
 // The tensors a valid description requires, in forward order.
 std::vector<TensorSpec> expected_tensors(const NetworkDescription& network);
 
-// Layer names of the backbone's convolutions in order: "conv1_1", "conv1_2", "conv2_1", ...
+// TEMPORARY (removed once every engine walks lower()): conv layer names without "backbone.".
 std::vector<std::string> conv_layer_names(const BackboneSpec& backbone);
 
 // --- Presets -------------------------------------------------------------------------------
 // Backbones: "vgg16" (64-128-256-512-512 at 224x224, the paper's) and narrow variants
 // "vgg16-w1/<n>" (channels divided by n, at 112x112; "vgg16-w1/4" = 16-32-64-128-128 is the
-// one meant to train on a 2-core CPU, see docs/model-format.md). An optional "@<size>" suffix sets
-// a square input size, e.g. "vgg16-w1/4@160".
+// one meant to train on a 2-core CPU, see docs/model-format.md); "mobilenetv2" (width 1.0,
+// blocks 0-10 at 224x224: 96 channels at stride 16, the general-purpose part of the pretrained
+// weights, see docs/model-format.md) with optional "-w<width>" (e.g. "mobilenetv2-w0.5") and
+// "-b<blocks kept>" ("mobilenetv2-b17"). An optional "@<size>" suffix sets a square input size,
+// e.g. "vgg16-w1/4@160".
 platform::Result<BackboneSpec> backbone_preset(std::string_view name);
 
 // A whole network from a head kind and backbone preset, with the head sized to the backbone
@@ -144,6 +170,7 @@ platform::Result<NetworkDescription> network_preset(std::string_view spec);
 std::string_view to_string(HeadKind kind);
 std::string_view to_string(Activation activation);
 std::string_view to_string(Vectorisation vectorisation);
+std::string_view to_string(StridedPadding padding);
 
 // --- JSON (the "network" metadata value) ---------------------------------------------------
 std::string to_json(const NetworkDescription& network);

@@ -7,6 +7,7 @@
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
+#include "models/backbone_graph.h"
 #include "models/json_util.h"
 #include "models/model_file.h"
 
@@ -17,14 +18,16 @@ namespace {
 using nlohmann::json;
 using platform::make_error;
 
-std::string last_conv(const BackboneSpec& backbone) {
-  return "backbone." + conv_layer_names(backbone).back();
+// The activation a head reads: the backbone's output (a trailing max-pool keeps its input's scale).
+std::string backbone_output(const BackboneSpec& backbone) {
+  const BackboneGraph graph = lower(backbone);
+  return graph.quantised_source(static_cast<int>(graph.layers.size()) - 1);
 }
 
 // The dense layers of an fc / fcnorm / pose head, reading the backbone's (vectorised) output.
 void add_dense_layers(const NetworkDescription& network, std::string_view prefix,
                       const std::vector<DenseLayer>& layers, std::vector<QuantisedLayer>& out) {
-  std::string input = last_conv(network.backbone);
+  std::string input = backbone_output(network.backbone);
   for (std::size_t i = 0; i < layers.size(); ++i) {
     const std::string name = fmt::format("{}.fc{}", prefix, i + 1);
     const bool last = i + 1 == layers.size();
@@ -37,17 +40,14 @@ void add_dense_layers(const NetworkDescription& network, std::string_view prefix
 
 std::vector<QuantisedLayer> quantised_layers(const NetworkDescription& network) {
   std::vector<QuantisedLayer> layers;
-  const BackboneSpec& bb = network.backbone;
-  std::string input = "input";
-  std::size_t conv = 0;
-  const std::vector<std::string> names = conv_layer_names(bb);
-  for (const VggBlock& block : bb.blocks) {
-    for (int i = 0; i < block.convs; ++i, ++conv) {
-      const std::string name = "backbone." + names[conv];
-      layers.push_back({name + ".weight", name + ".bias", input, name, block.channels});
-      input = name;  // a max-pool keeps the scale, so the next conv reads this tensor's parameters
-    }
+  const BackboneGraph graph = lower(network.backbone);
+  for (const BackboneLayer& l : graph.layers) {
+    // A max-pool keeps the scale, so a conv after one reads the parameters of the pool's input.
+    if (l.op == LayerOp::conv)
+      layers.push_back(
+          {l.name + ".weight", l.name + ".bias", graph.quantised_source(l.input), l.name, l.out.channels});
   }
+  const std::string input = graph.quantised_source(static_cast<int>(graph.layers.size()) - 1);
   if (const NetVladHead* n = network.netvlad()) {
     // The soft-assignment logits are dequantised from int32 for the fp32 softmax: no output tensor.
     layers.push_back({"netvlad.assign.weight", "netvlad.assign.bias",
@@ -64,11 +64,9 @@ std::vector<QuantisedLayer> quantised_layers(const NetworkDescription& network) 
 
 std::vector<ActivationSpec> required_activations(const NetworkDescription& network) {
   std::vector<ActivationSpec> specs{{"input", false}};
-  const BackboneSpec& bb = network.backbone;
-  const std::vector<std::string> names = conv_layer_names(bb);
-  for (std::size_t i = 0; i < names.size(); ++i) {
-    const bool relu = i + 1 < names.size() || bb.relu_after_last_conv;
-    specs.push_back({"backbone." + names[i], relu});
+  for (const BackboneLayer& l : lower(network.backbone).layers) {
+    if (l.op == LayerOp::max_pool) continue;  // keeps its input's scale
+    specs.push_back({l.name, l.activation == Activation::relu || l.activation == Activation::relu6});
   }
   const auto dense_outputs = [&](std::string_view prefix, const std::vector<DenseLayer>& layers) {
     for (std::size_t i = 0; i + 1 < layers.size(); ++i)

@@ -50,7 +50,8 @@ std::map<std::string, std::vector<float>> random_weights(const NetworkDescriptio
     std::vector<float> v(element_count(spec), 0.0F);
     const bool is_bias = spec.shape.size() == 1;
     if (spec.name.starts_with("backbone.") && !is_bias) {
-      fill_normal(v, std::sqrt(2.0 / static_cast<double>(spec.shape[0] * 9)));
+      // He (fan-out) initialisation, as torchvision's VGG and MobileNetV2: fan-out = O * kH * kW.
+      fill_normal(v, std::sqrt(2.0 / static_cast<double>(spec.shape[0] * spec.shape[2] * spec.shape[3])));
     } else if (spec.name == "netvlad.assign.weight" || spec.name == "netvlad.assign.bias") {
       // Filled from the centroids below, once they exist.
     } else if (spec.name == "netvlad.centroids") {

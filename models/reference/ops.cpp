@@ -20,65 +20,98 @@ constexpr std::size_t kIm2colBudget = std::size_t{1} << 22;
 
 }  // namespace
 
-FeatureMap conv3x3(const FeatureMap& in, std::span<const float> weight, std::span<const float> bias,
-                   int out_channels, bool relu) {
-  const int c_in = in.channels;
+float activate(float v, Activation activation, float negative_slope) {
+  switch (activation) {
+    case Activation::none:
+      return v;
+    case Activation::relu:
+      return std::max(v, 0.0F);
+    case Activation::relu6:
+      return std::min(std::max(v, 0.0F), 6.0F);
+    case Activation::leaky_relu:
+      return v < 0.0F ? v * negative_slope : v;
+  }
+  return v;
+}
+
+FeatureMap conv2d(const FeatureMap& in, std::span<const float> weight, std::span<const float> bias,
+                  const BackboneLayer& layer) {
   const int h = in.height;
   const int w = in.width;
-  assert(weight.size() == static_cast<std::size_t>(out_channels) * c_in * 9);
-  assert(bias.size() == static_cast<std::size_t>(out_channels));
-  FeatureMap out(out_channels, h, w);
-  const int patch = c_in * 9;
-  const int band_rows =
-      std::clamp(static_cast<int>(kIm2colBudget / (static_cast<std::size_t>(patch) * std::max(w, 1))), 1, h);
+  const int k = layer.kernel;
+  const int groups = layer.groups;
+  const int group_in = in.channels / groups;
+  const int group_out = layer.out.channels / groups;
+  const int oh = layer.out.height;
+  const int ow = layer.out.width;
+  const int patch = group_in * k * k;
+  assert(in.channels == layer.in.channels && h == layer.in.height && w == layer.in.width);
+  assert(weight.size() == static_cast<std::size_t>(layer.out.channels) * patch);
+  assert(bias.size() == static_cast<std::size_t>(layer.out.channels));
+  FeatureMap out(layer.out.channels, oh, ow);
+  const int band_rows = std::clamp(
+      static_cast<int>(kIm2colBudget / (static_cast<std::size_t>(patch) * std::max(ow, 1))), 1, oh);
 
-  // Weight [O, C*9]: row o is OIHW flattened, so column index is c*9 + ky*3 + kx, which is the
-  // row order of the column matrix below.
-  const ConstMatrixMap w_mat(weight.data(), out_channels, patch);
-  MatrixMap out_mat(out.data.data(), out_channels, static_cast<Eigen::Index>(h) * w);
-  RowMatrix cols(patch, static_cast<Eigen::Index>(band_rows) * w);
+  // Weight [O, C/g * k * k]: row o is OIHW flattened, so column index is c*k*k + ky*k + kx, which
+  // is the row order of the column matrix below (per group).
+  MatrixMap out_mat(out.data.data(), layer.out.channels, static_cast<Eigen::Index>(oh) * ow);
+  RowMatrix cols(patch, static_cast<Eigen::Index>(band_rows) * ow);
 
-  for (int y0 = 0; y0 < h; y0 += band_rows) {
-    const int rows = std::min(band_rows, h - y0);
-    const Eigen::Index n = static_cast<Eigen::Index>(rows) * w;
-    for (int c = 0; c < c_in; ++c) {
-      for (int ky = 0; ky < 3; ++ky) {
-        for (int kx = 0; kx < 3; ++kx) {
-          float* dst = cols.row(c * 9 + ky * 3 + kx).data();
-          for (int y = 0; y < rows; ++y) {
-            const int sy = y0 + y + ky - 1;
-            for (int x = 0; x < w; ++x) {
-              const int sx = x + kx - 1;
-              const bool inside = sy >= 0 && sy < h && sx >= 0 && sx < w;
-              dst[y * w + x] = inside ? in.at(c, sy, sx) : 0.0F;
+  for (int g = 0; g < groups; ++g) {
+    const ConstMatrixMap w_mat(weight.data() + static_cast<std::size_t>(g) * group_out * patch, group_out,
+                               patch);
+    for (int y0 = 0; y0 < oh; y0 += band_rows) {
+      const int rows = std::min(band_rows, oh - y0);
+      const Eigen::Index n = static_cast<Eigen::Index>(rows) * ow;
+      for (int c = 0; c < group_in; ++c) {
+        for (int ky = 0; ky < k; ++ky) {
+          for (int kx = 0; kx < k; ++kx) {
+            float* dst = cols.row((c * k + ky) * k + kx).data();
+            for (int y = 0; y < rows; ++y) {
+              const int sy = (y0 + y) * layer.stride + ky - layer.pad.top;
+              for (int x = 0; x < ow; ++x) {
+                const int sx = x * layer.stride + kx - layer.pad.left;
+                const bool inside = sy >= 0 && sy < h && sx >= 0 && sx < w;
+                dst[y * ow + x] = inside ? in.at(g * group_in + c, sy, sx) : 0.0F;
+              }
             }
           }
         }
       }
+      auto block = out_mat.block(static_cast<Eigen::Index>(g) * group_out, static_cast<Eigen::Index>(y0) * ow,
+                                 group_out, n);
+      block.noalias() = w_mat * cols.leftCols(n);
     }
-    auto block = out_mat.middleCols(static_cast<Eigen::Index>(y0) * w, n);
-    block.noalias() = w_mat * cols.leftCols(n);
   }
-  for (int o = 0; o < out_channels; ++o) {
+  for (int o = 0; o < layer.out.channels; ++o) {
     float* plane = out.data.data() + static_cast<std::size_t>(o) * out.plane();
-    for (std::size_t i = 0; i < out.plane(); ++i) {
-      const float v = plane[i] + bias[o];
-      plane[i] = relu ? std::max(v, 0.0F) : v;
+    for (std::size_t i = 0; i < out.plane(); ++i)
+      plane[i] = activate(plane[i] + bias[o], layer.activation, 0.0F);
+  }
+  return out;
+}
+
+FeatureMap max_pool(const FeatureMap& in, const BackboneLayer& layer) {
+  const int k = layer.kernel;
+  const int s = layer.stride;
+  FeatureMap out(in.channels, layer.out.height, layer.out.width);
+  for (int c = 0; c < in.channels; ++c) {
+    for (int y = 0; y < out.height; ++y) {
+      for (int x = 0; x < out.width; ++x) {
+        float m = in.at(c, y * s, x * s);
+        for (int ky = 0; ky < k; ++ky)
+          for (int kx = 0; kx < k; ++kx) m = std::max(m, in.at(c, y * s + ky, x * s + kx));
+        out.at(c, y, x) = m;
+      }
     }
   }
   return out;
 }
 
-FeatureMap max_pool_2x2(const FeatureMap& in) {
-  FeatureMap out(in.channels, in.height / 2, in.width / 2);
-  for (int c = 0; c < in.channels; ++c) {
-    for (int y = 0; y < out.height; ++y) {
-      for (int x = 0; x < out.width; ++x) {
-        out.at(c, y, x) = std::max(std::max(in.at(c, 2 * y, 2 * x), in.at(c, 2 * y, 2 * x + 1)),
-                                   std::max(in.at(c, 2 * y + 1, 2 * x), in.at(c, 2 * y + 1, 2 * x + 1)));
-      }
-    }
-  }
+FeatureMap add(const FeatureMap& a, const FeatureMap& b) {
+  assert(a.data.size() == b.data.size());
+  FeatureMap out = a;
+  for (std::size_t i = 0; i < out.data.size(); ++i) out.data[i] += b.data[i];
   return out;
 }
 
@@ -151,12 +184,7 @@ std::vector<float> dense(std::span<const float> x, std::span<const float> weight
   Eigen::Map<Eigen::VectorXf> y_map(y.data(), out_features);
   y_map.noalias() =
       ConstMatrixMap(weight.data(), out_features, in) * Eigen::Map<const Eigen::VectorXf>(x.data(), in);
-  for (int o = 0; o < out_features; ++o) {
-    float v = y[o] + bias[o];
-    if (activation == Activation::relu) v = std::max(v, 0.0F);
-    if (activation == Activation::leaky_relu && v < 0.0F) v *= negative_slope;
-    y[o] = v;
-  }
+  for (int o = 0; o < out_features; ++o) y[o] = activate(y[o] + bias[o], activation, negative_slope);
   return y;
 }
 

@@ -7,6 +7,7 @@
 #include <span>
 #include <vector>
 
+#include "models/backbone_graph.h"
 #include "models/feature_map.h"
 #include "models/network.h"
 
@@ -15,13 +16,19 @@ namespace retrace::models::reference {
 // PyTorch's F.normalize epsilon: a zero vector stays zero instead of becoming NaN.
 inline constexpr float kNormEpsilon = 1e-12F;
 
-// 3x3 convolution, stride 1, zero padding 1 (same size out), optional ReLU.
-// weight: [out_channels, in.channels, 3, 3], bias: [out_channels].
-FeatureMap conv3x3(const FeatureMap& in, std::span<const float> weight, std::span<const float> bias,
-                   int out_channels, bool relu);
+// act(v) for one value (negative_slope: leaky ReLU only).
+float activate(float v, Activation activation, float negative_slope);
 
-// 2x2 max-pool, stride 2, floor (an odd last row/column is dropped, as in PyTorch).
-FeatureMap max_pool_2x2(const FeatureMap& in);
+// A conv layer of a backbone graph (kernel, stride, zero padding, groups, activation from
+// `layer`). weight: [out, in.channels / groups, k, k], bias: [out].
+FeatureMap conv2d(const FeatureMap& in, std::span<const float> weight, std::span<const float> bias,
+                  const BackboneLayer& layer);
+
+// A max-pool layer, floor (an odd last row/column is dropped, as in PyTorch).
+FeatureMap max_pool(const FeatureMap& in, const BackboneLayer& layer);
+
+// Elementwise a + b (a residual add).
+FeatureMap add(const FeatureMap& a, const FeatureMap& b);
 
 // v / max(||v||_2, kNormEpsilon), in place.
 void l2_normalize(std::span<float> v);

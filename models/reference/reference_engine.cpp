@@ -55,25 +55,32 @@ platform::Result<ReferenceEngine> ReferenceEngine::create(const NetworkDescripti
 platform::Result<FeatureMap> ReferenceEngine::backbone(const FeatureMap& input,
                                                        Intermediates* intermediates) const {
   if (auto s = check_input(kName, network_, input); !s) return s.error();
-  const BackboneSpec& bb = network_.backbone;
   if (intermediates != nullptr) (*intermediates)["input"] = input;
-  const std::vector<std::string> names = conv_layer_names(bb);
-  FeatureMap x = input;
-  std::size_t conv = 0;
-  for (std::size_t b = 0; b < bb.blocks.size(); ++b) {
-    const bool last_block = b + 1 == bb.blocks.size();
-    for (int i = 0; i < bb.blocks[b].convs; ++i, ++conv) {
-      const bool last_conv = last_block && i + 1 == bb.blocks[b].convs;
-      const bool relu = !last_conv || bb.relu_after_last_conv;
-      const std::string prefix = "backbone." + names[conv];
-      x = conv3x3(x, w(prefix + ".weight"), w(prefix + ".bias"), bb.blocks[b].channels, relu);
-      if (intermediates != nullptr) (*intermediates)[prefix] = x;
+  const BackboneGraph graph = lower(network_.backbone);
+  // An output lives until the last layer that reads it (an add reads one from a block earlier).
+  const std::vector<int> last_reader = graph.last_readers();
+  std::vector<FeatureMap> outputs(graph.layers.size());
+  const auto output_of = [&](int index) -> const FeatureMap& { return index < 0 ? input : outputs[index]; };
+  for (std::size_t i = 0; i < graph.layers.size(); ++i) {
+    const BackboneLayer& layer = graph.layers[i];
+    const FeatureMap& x = output_of(layer.input);
+    switch (layer.op) {
+      case LayerOp::conv:
+        outputs[i] = conv2d(x, w(layer.name + ".weight"), w(layer.name + ".bias"), layer);
+        break;
+      case LayerOp::max_pool:
+        outputs[i] = max_pool(x, layer);
+        break;
+      case LayerOp::add:
+        outputs[i] = add(x, output_of(layer.residual));
+        break;
     }
-    if (!last_block || bb.pool_after_last_block) {
-      x = max_pool_2x2(x);
-      if (intermediates != nullptr) (*intermediates)[fmt::format("backbone.pool{}", b + 1)] = x;
+    if (intermediates != nullptr) (*intermediates)[layer.name] = outputs[i];
+    for (std::size_t j = 0; j < i; ++j) {
+      if (last_reader[j] == static_cast<int>(i)) outputs[j] = FeatureMap();
     }
   }
+  FeatureMap x = outputs.empty() ? input : std::move(outputs.back());
   return x;
 }
 

@@ -1,7 +1,10 @@
 retrace_test(models_test
   SOURCES network_test.cpp model_file_test.cpp pose_scaling_test.cpp reference_ops_test.cpp
-          reference_engine_test.cpp
+          reference_engine_test.cpp backbone_graph_test.cpp
   LIBS retrace_models opencv_core)
+# The shipped models' outputs before and after the backbone graph, bit for bit (x86-64 only).
+retrace_test(shipped_outputs_test SOURCES shipped_outputs_test.cpp LIBS retrace_models)
+target_compile_definitions(shipped_outputs_test PRIVATE RETRACE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 if(RETRACE_DNNL_ENABLED)
   retrace_test(onednn_fp32_engine_test SOURCES onednn_fp32_engine_test.cpp LIBS retrace_models)
   # The int8 engine against the int8 reference, also on frames of the forest-small recording.

@@ -7,6 +7,7 @@
 #include <random>
 #include <vector>
 
+#include "models/backbone_graph.h"
 #include "models/feature_map.h"
 #include "models/network.h"
 
@@ -25,29 +26,59 @@ inline FeatureMap random_map(std::mt19937_64& rng, int c, int h, int w) {
   return m;
 }
 
-inline FeatureMap conv3x3(const FeatureMap& in, const std::vector<float>& weight,
-                          const std::vector<float>& bias, int out_channels, bool relu) {
-  FeatureMap out(out_channels, in.height, in.width);
-  for (int o = 0; o < out_channels; ++o) {
-    for (int y = 0; y < in.height; ++y) {
-      for (int x = 0; x < in.width; ++x) {
+// A conv layer of a backbone graph written as loops: any kernel, stride, padding and groups.
+inline FeatureMap conv2d(const FeatureMap& in, const std::vector<float>& weight,
+                         const std::vector<float>& bias, const BackboneLayer& layer) {
+  const int k = layer.kernel;
+  const int group_in = in.channels / layer.groups;
+  const int group_out = layer.out.channels / layer.groups;
+  FeatureMap out(layer.out.channels, layer.out.height, layer.out.width);
+  for (int o = 0; o < out.channels; ++o) {
+    const int g = o / group_out;
+    for (int y = 0; y < out.height; ++y) {
+      for (int x = 0; x < out.width; ++x) {
         double sum = bias[o];
-        for (int c = 0; c < in.channels; ++c) {
-          for (int ky = 0; ky < 3; ++ky) {
-            for (int kx = 0; kx < 3; ++kx) {
-              const int sy = y + ky - 1;
-              const int sx = x + kx - 1;
+        for (int c = 0; c < group_in; ++c) {
+          for (int ky = 0; ky < k; ++ky) {
+            for (int kx = 0; kx < k; ++kx) {
+              const int sy = y * layer.stride + ky - layer.pad.top;
+              const int sx = x * layer.stride + kx - layer.pad.left;
               if (sy < 0 || sy >= in.height || sx < 0 || sx >= in.width) continue;
-              sum +=
-                  static_cast<double>(weight[((o * in.channels + c) * 3 + ky) * 3 + kx]) * in.at(c, sy, sx);
+              sum += static_cast<double>(weight[((o * group_in + c) * k + ky) * k + kx]) *
+                     in.at(g * group_in + c, sy, sx);
             }
           }
         }
-        out.at(o, y, x) = static_cast<float>(relu ? std::max(sum, 0.0) : sum);
+        if (layer.activation == Activation::relu || layer.activation == Activation::relu6)
+          sum = std::max(sum, 0.0);
+        if (layer.activation == Activation::relu6) sum = std::min(sum, 6.0);
+        out.at(o, y, x) = static_cast<float>(sum);
       }
     }
   }
   return out;
+}
+
+// A conv layer description for conv2d(): `in` is the input's shape.
+inline BackboneLayer conv_layer(TensorShape in, int out_channels, int kernel, int stride, Padding pad,
+                                int groups, Activation activation) {
+  BackboneLayer l;
+  l.name = "test.conv";
+  l.in = in;
+  l.kernel = kernel;
+  l.stride = stride;
+  l.pad = pad;
+  l.groups = groups;
+  l.activation = activation;
+  l.out = {out_channels, (in.height + pad.top + pad.bottom - kernel) / stride + 1,
+           (in.width + pad.left + pad.right - kernel) / stride + 1};
+  return l;
+}
+
+// 3x3, stride 1, padding 1 (VGG's conv).
+inline BackboneLayer conv3x3_layer(const FeatureMap& in, int out_channels, bool relu) {
+  return conv_layer({in.channels, in.height, in.width}, out_channels, 3, 1, {1, 1, 1, 1}, 1,
+                    relu ? Activation::relu : Activation::none);
 }
 
 inline FeatureMap max_pool(const FeatureMap& in) {

@@ -21,21 +21,23 @@ Weights weights_for(const NetworkDescription& n, std::uint64_t seed) {
   return random_weights(n, {seed, /*random_biases=*/true});
 }
 
-// The backbone as naive loops, following the description directly.
-FeatureMap naive_backbone(const NetworkDescription& n, const Weights& w, FeatureMap x) {
-  const auto names = conv_layer_names(n.backbone);
-  std::size_t conv = 0;
-  for (std::size_t b = 0; b < n.backbone.blocks.size(); ++b) {
-    const bool last_block = b + 1 == n.backbone.blocks.size();
-    for (int i = 0; i < n.backbone.blocks[b].convs; ++i, ++conv) {
-      const bool relu =
-          !(last_block && i + 1 == n.backbone.blocks[b].convs) || n.backbone.relu_after_last_conv;
-      const std::string p = "backbone." + names[conv];
-      x = naive::conv3x3(x, w.at(p + ".weight"), w.at(p + ".bias"), n.backbone.blocks[b].channels, relu);
+// The backbone as naive loops over its graph.
+FeatureMap naive_backbone(const NetworkDescription& n, const Weights& w, const FeatureMap& input) {
+  const BackboneGraph g = lower(n.backbone);
+  std::vector<FeatureMap> out;
+  const auto of = [&](int i) -> const FeatureMap& { return i < 0 ? input : out[i]; };
+  for (const BackboneLayer& l : g.layers) {
+    if (l.op == LayerOp::conv) {
+      out.push_back(naive::conv2d(of(l.input), w.at(l.name + ".weight"), w.at(l.name + ".bias"), l));
+    } else if (l.op == LayerOp::max_pool) {
+      out.push_back(naive::max_pool(of(l.input)));
+    } else {
+      FeatureMap sum = of(l.input);
+      for (std::size_t i = 0; i < sum.data.size(); ++i) sum.data[i] += of(l.residual).data[i];
+      out.push_back(std::move(sum));
     }
-    if (!last_block || n.backbone.pool_after_last_block) x = naive::max_pool(x);
   }
-  return x;
+  return out.empty() ? input : out.back();
 }
 
 double norm(const std::vector<float>& v) {
@@ -80,6 +82,38 @@ TEST(ReferenceEngineTest, NetVladDescriptorMatchesNaiveComposition) {
   EXPECT_LT(naive::max_relative_error(inter.at("backbone.conv2_2").data, features.data), 1e-5);
   // conv5_3 without ReLU (pytorch-NetVlad's features[:-2]) keeps negative values.
   EXPECT_LT(*std::min_element(features.data.begin(), features.data.end()), 0.0F);
+}
+
+TEST(ReferenceEngineTest, MobileNetV2NetVladMatchesNaiveComposition) {
+  auto rng = retrace::testing::seeded_rng(208);
+  const NetworkDescription n = testing::tiny_mobilenet_netvlad();
+  const Weights w = weights_for(n, 8);
+  auto engine = ReferenceEngine::create(n, w);
+  ASSERT_TRUE(engine) << engine.message();
+  const FeatureMap input = random_input(rng, n);
+  Intermediates inter;
+  auto got = engine->encode(input, &inter);
+  ASSERT_TRUE(got) << got.message();
+
+  const FeatureMap features = naive_backbone(n, w, input);
+  EXPECT_EQ(features.channels, 8);
+  EXPECT_EQ(features.height, 5);
+  EXPECT_EQ(features.width, 5);
+  const auto vlad = naive::netvlad(features, w.at("netvlad.assign.weight"), w.at("netvlad.assign.bias"),
+                                   w.at("netvlad.centroids"), 3, true);
+  auto want =
+      naive::dense(vlad, w.at("projection.weight"), w.at("projection.bias"), 5, Activation::none, 0.0F);
+  std::vector<double> want_d(want.begin(), want.end());
+  naive::l2(want_d, 0, want_d.size());
+  EXPECT_LT(naive::max_relative_error(*got, want_d), 1e-5);
+  // The shortcut is there, and its operands are the block's input and its project conv.
+  const FeatureMap& sum = inter.at("backbone.block_2_add");
+  const FeatureMap& project = inter.at("backbone.block_2_project");
+  const FeatureMap& shortcut = inter.at("backbone.block_1_project");
+  for (std::size_t i = 0; i < sum.data.size(); ++i)
+    ASSERT_FLOAT_EQ(sum.data[i], project.data[i] + shortcut.data[i]);
+  const FeatureMap& dw = inter.at("backbone.block_1_depthwise");  // ReLU6
+  EXPECT_LE(*std::max_element(dw.data.begin(), dw.data.end()), 6.0F);
 }
 
 TEST(ReferenceEngineTest, NetVladWithoutProjectionReturnsTheVladVector) {

@@ -19,8 +19,9 @@ TEST(ReferenceOpsTest, Conv3x3MatchesNaiveLoops) {
     const FeatureMap in = naive::random_map(rng, 5, 9, 11);
     const auto w = naive::random_values(rng, 7 * 5 * 9);
     const auto b = naive::random_values(rng, 7);
-    const FeatureMap got = conv3x3(in, w, b, 7, relu);
-    const FeatureMap want = naive::conv3x3(in, w, b, 7, relu);
+    const BackboneLayer layer = naive::conv3x3_layer(in, 7, relu);
+    const FeatureMap got = conv2d(in, w, b, layer);
+    const FeatureMap want = naive::conv2d(in, w, b, layer);
     ASSERT_EQ(got.channels, 7);
     ASSERT_EQ(got.height, 9);
     ASSERT_EQ(got.width, 11);
@@ -37,15 +38,53 @@ TEST(ReferenceOpsTest, Conv3x3InBandsMatchesNaiveLoops) {
   const FeatureMap in = naive::random_map(rng, 64, 40, 300);
   const auto w = naive::random_values(rng, 3 * 64 * 9, 0.1F);
   const auto b = naive::random_values(rng, 3);
-  EXPECT_LT(
-      naive::max_relative_error(conv3x3(in, w, b, 3, true).data, naive::conv3x3(in, w, b, 3, true).data),
-      kTolerance);
+  const BackboneLayer layer = naive::conv3x3_layer(in, 3, true);
+  EXPECT_LT(naive::max_relative_error(conv2d(in, w, b, layer).data, naive::conv2d(in, w, b, layer).data),
+            kTolerance);
+}
+
+TEST(ReferenceOpsTest, StridedGroupedAndAsymmetricConvsMatchNaiveLoops) {
+  auto rng = retrace::testing::seeded_rng(105);
+  struct Case {
+    int channels, out, kernel, stride;
+    Padding pad;
+    int groups;
+    Activation activation;
+  };
+  const Case cases[] = {
+      {6, 6, 3, 2, {0, 0, 1, 1}, 6, Activation::relu6},  // MobileNetV2's depthwise, TF "same" on stride 2
+      {6, 6, 3, 1, {1, 1, 1, 1}, 6, Activation::relu6},  // stride-1 depthwise
+      {6, 4, 3, 2, {1, 1, 1, 1}, 2, Activation::none},   // two groups, symmetric padding
+      {5, 9, 1, 1, {}, 1, Activation::none},             // 1x1 project
+      {3, 8, 3, 2, {1, 0, 1, 1}, 1, Activation::relu},   // odd height, even width
+  };
+  for (const Case& c : cases) {
+    const FeatureMap in = naive::random_map(rng, c.channels, 9, 12);
+    const BackboneLayer layer =
+        naive::conv_layer({c.channels, 9, 12}, c.out, c.kernel, c.stride, c.pad, c.groups, c.activation);
+    const auto w = naive::random_values(rng, static_cast<std::size_t>(c.out) * layer.patch(), 2.0F);
+    const auto b = naive::random_values(rng, c.out);
+    const FeatureMap got = conv2d(in, w, b, layer);
+    const FeatureMap want = naive::conv2d(in, w, b, layer);
+    ASSERT_EQ(got.height, layer.out.height);
+    ASSERT_EQ(got.width, layer.out.width);
+    EXPECT_LT(naive::max_relative_error(got.data, want.data), kTolerance) << "groups " << c.groups;
+    if (c.activation == Activation::relu6) {
+      EXPECT_LE(*std::max_element(got.data.begin(), got.data.end()), 6.0F);
+      EXPECT_GE(*std::min_element(got.data.begin(), got.data.end()), 0.0F);
+    }
+  }
 }
 
 TEST(ReferenceOpsTest, MaxPoolMatchesNaiveLoopsAndFloorsOddSizes) {
   auto rng = retrace::testing::seeded_rng(103);
   const FeatureMap in = naive::random_map(rng, 3, 7, 10);
-  const FeatureMap got = max_pool_2x2(in);
+  BackboneLayer pool;
+  pool.op = LayerOp::max_pool;
+  pool.kernel = pool.stride = 2;
+  pool.in = {3, 7, 10};
+  pool.out = {3, 3, 5};
+  const FeatureMap got = max_pool(in, pool);
   EXPECT_EQ(got.height, 3);
   EXPECT_EQ(got.width, 5);
   EXPECT_EQ(got.data, naive::max_pool(in).data);  // exact: max is a selection

@@ -19,6 +19,19 @@ inline BackboneSpec tiny_backbone(bool last_relu, bool last_pool) {
   return b;
 }
 
+// MobileNetV2 at width 0.35, blocks 0-2 (block_2 has a shortcut add) on a 20x18 input: the odd
+// 9-wide map before block_1's stride-2 depthwise conv pads on both sides, the even ones only after.
+inline BackboneSpec tiny_mobilenet_backbone() {
+  BackboneSpec b;
+  b.family = "mobilenetv2";
+  b.input_channels = 3;
+  b.input_height = 20;
+  b.input_width = 18;
+  b.width_multiplier = 0.35;
+  b.depth = 3;
+  return b;
+}
+
 inline NetworkDescription tiny_netvlad(int output_dim = 5) {
   NetworkDescription n;
   n.name = "tiny-netvlad";
@@ -43,6 +56,15 @@ inline NetworkDescription tiny_fc(bool norm) {
   return n;
 }
 
+// NetVLAD on the tiny MobileNetV2 (8 channels at 5x5).
+inline NetworkDescription tiny_mobilenet_netvlad() {
+  NetworkDescription n = tiny_netvlad(5);
+  n.name = "tiny-mobilenet-netvlad";
+  n.backbone = tiny_mobilenet_backbone();
+  std::get<NetVladHead>(n.head).dim = 8;
+  return n;
+}
+
 inline NetworkDescription tiny_pose(Vectorisation v = Vectorisation::flatten) {
   NetworkDescription n;
   n.name = "tiny-pose";
@@ -64,11 +86,17 @@ struct NamedNetwork {
 };
 
 // One tiny network of each head kind and variant an engine must handle: NetVLAD with and without
-// projection or input normalisation, fc, fcnorm, the pose regressor with both vectorisations.
+// projection or input normalisation, fc, fcnorm, the pose regressor with both vectorisations, and
+// NetVLAD and the regressor on a MobileNetV2 backbone (strides, depthwise convs, ReLU6, adds).
 inline std::vector<NamedNetwork> tiny_networks_of_every_kind() {
   NetworkDescription unnormalised = tiny_netvlad(5);
   std::get<NetVladHead>(unnormalised.head).normalize_input = false;
+  NetworkDescription mobilenet_pose = tiny_pose(Vectorisation::flatten);
+  mobilenet_pose.name = "tiny-mobilenet-pose";
+  mobilenet_pose.backbone = tiny_mobilenet_backbone();
   return {{"tiny-netvlad", tiny_netvlad(5)},
+          {"tiny-mobilenet-netvlad", tiny_mobilenet_netvlad()},
+          {"tiny-mobilenet-pose", mobilenet_pose},
           {"tiny-netvlad-raw", tiny_netvlad(0)},
           {"tiny-netvlad-unnormalised", unnormalised},
           {"tiny-fc", tiny_fc(false)},
