@@ -73,4 +73,45 @@ inline int quantize_value(float x, float scale, int zero_point, int qmin, int qm
   return static_cast<int>(q < qmin ? qmin : (q > qmax ? qmax : q));
 }
 
+// The quantised residual add (TFLite's ADD): both inputs are brought to a common scale of
+// 2 * max(s_a, s_b) / 2^20 by multipliers below one, summed in int32 and requantised to the
+// output's scale. 20 bits of headroom keep the rounding of each rescale below 2^-12 LSB of the
+// output, so the sum is within 1 LSB of round((s_a (q_a - z_a) + s_b (q_b - z_b)) / s_out) + z_out.
+inline constexpr int kAddLeftShift = 20;
+
+struct AddRequantisation {
+  QuantizedMultiplier a;
+  QuantizedMultiplier b;
+  QuantizedMultiplier out;
+  int zero_a = 0;
+  int zero_b = 0;
+  int zero_out = 0;
+  int qmin = -128;
+  int qmax = 127;
+};
+
+// The multipliers of an add with input scales s_a, s_b and output scale s_out (all > 0).
+inline AddRequantisation add_requantisation(float s_a, int zero_a, float s_b, int zero_b, float s_out,
+                                            int zero_out, int qmin, int qmax) {
+  const double twice_max = 2.0 * std::fmax(static_cast<double>(s_a), static_cast<double>(s_b));
+  AddRequantisation r;
+  r.a = quantize_multiplier(static_cast<double>(s_a) / twice_max);
+  r.b = quantize_multiplier(static_cast<double>(s_b) / twice_max);
+  r.out = quantize_multiplier(twice_max / (static_cast<double>(std::int64_t{1} << kAddLeftShift) * s_out));
+  r.zero_a = zero_a;
+  r.zero_b = zero_b;
+  r.zero_out = zero_out;
+  r.qmin = qmin;
+  r.qmax = qmax;
+  return r;
+}
+
+// One element of the add: exact integer arithmetic, the int8 reference's definition.
+inline int add_quantised(int q_a, int q_b, const AddRequantisation& r) {
+  const std::int32_t a = multiply_by_quantized_multiplier((q_a - r.zero_a) * (1 << kAddLeftShift), r.a);
+  const std::int32_t b = multiply_by_quantized_multiplier((q_b - r.zero_b) * (1 << kAddLeftShift), r.b);
+  const int v = r.zero_out + multiply_by_quantized_multiplier(a + b, r.out);
+  return v < r.qmin ? r.qmin : (v > r.qmax ? r.qmax : v);
+}
+
 }  // namespace retrace::models::int8
