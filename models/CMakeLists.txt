@@ -16,6 +16,7 @@ add_library(retrace_models
   int8/int8_engine.cpp
   int8/quantize.cpp
   orb_vlad/orb_vlad.cpp
+  tfjs/tfjs_model.cpp
 )
 target_link_libraries(retrace_models
   PUBLIC retrace_platform Eigen3::Eigen nlohmann_json::nlohmann_json opencv_core

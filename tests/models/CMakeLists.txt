@@ -2,6 +2,8 @@ retrace_test(models_test
   SOURCES network_test.cpp model_file_test.cpp pose_scaling_test.cpp reference_ops_test.cpp
           reference_engine_test.cpp backbone_graph_test.cpp
   LIBS retrace_models opencv_core)
+# Pretrained Keras MobileNetV2 weights from the TF.js layers format (models/tfjs/).
+retrace_test(tfjs_model_test SOURCES tfjs_model_test.cpp LIBS retrace_models nlohmann_json::nlohmann_json)
 # The shipped models' outputs before and after the backbone graph, bit for bit (x86-64 only).
 retrace_test(shipped_outputs_test SOURCES shipped_outputs_test.cpp LIBS retrace_models)
 target_compile_definitions(shipped_outputs_test PRIVATE RETRACE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
