@@ -34,59 +34,85 @@ IntMatrix accumulate(const Layer& layer, const IntMatrix& centred) {
   return acc;
 }
 
-QTensor conv3x3(const QTensor& in, const Layer& layer) {
+// A conv of any kernel, stride, zero padding and groups (models/backbone_graph.h): per group, an
+// im2col of its input channels times its rows of the weight matrix, exact in int32 as accumulate().
+// Integer sums do not depend on their order, so VGG's 3x3 convs give what they always gave.
+QTensor conv(const QTensor& in, const Layer& layer) {
   const int h = in.height;
   const int w = in.width;
-  QTensor out{layer.out, h, w, layer.output, std::vector<std::int32_t>(static_cast<std::size_t>(layer.out) * h * w)};
-  const int band_rows =
-      std::clamp(static_cast<int>(kIm2colBudget / (static_cast<std::size_t>(layer.in) * std::max(w, 1))), 1, h);
-  IntMatrix cols(layer.in, static_cast<Eigen::Index>(band_rows) * w);
+  const int k = layer.kernel;
+  const int group_in = in.channels / layer.groups;
+  const int group_out = layer.out / layer.groups;
+  const int oh = (h + layer.pad.top + layer.pad.bottom - k) / layer.stride + 1;
+  const int ow = (w + layer.pad.left + layer.pad.right - k) / layer.stride + 1;
+  QTensor out{layer.out, oh, ow, layer.output,
+              std::vector<std::int32_t>(static_cast<std::size_t>(layer.out) * oh * ow)};
+  const int band_rows = std::clamp(
+      static_cast<int>(kIm2colBudget / (static_cast<std::size_t>(layer.in) * std::max(ow, 1))), 1, oh);
+  IntMatrix cols(layer.in, static_cast<Eigen::Index>(band_rows) * ow);
   const int zp = in.q.zero_point;
-  for (int y0 = 0; y0 < h; y0 += band_rows) {
-    const int rows = std::min(band_rows, h - y0);
-    const Eigen::Index n = static_cast<Eigen::Index>(rows) * w;
-    cols.setZero();  // zero padding is a real 0, i.e. q = zero point: 0 once centred
-    for (int c = 0; c < in.channels; ++c) {
-      const std::int32_t* plane = in.data.data() + static_cast<std::size_t>(c) * h * w;
-      for (int ky = 0; ky < 3; ++ky) {
-        for (int kx = 0; kx < 3; ++kx) {
-          std::int32_t* dst = cols.row(c * 9 + ky * 3 + kx).data();
-          for (int y = 0; y < rows; ++y) {
-            const int sy = y0 + y + ky - 1;
-            if (sy < 0 || sy >= h) continue;
-            for (int x = 0; x < w; ++x) {
-              const int sx = x + kx - 1;
-              if (sx >= 0 && sx < w) dst[y * w + x] = plane[static_cast<std::size_t>(sy) * w + sx] - zp;
+  for (int g = 0; g < layer.groups; ++g) {
+    const ConstIntMap weight(layer.weight.data() + static_cast<std::size_t>(g) * group_out * layer.in,
+                             group_out, layer.in);
+    for (int y0 = 0; y0 < oh; y0 += band_rows) {
+      const int rows = std::min(band_rows, oh - y0);
+      const Eigen::Index n = static_cast<Eigen::Index>(rows) * ow;
+      for (int c = 0; c < group_in; ++c) {
+        const std::int32_t* plane = in.data.data() + static_cast<std::size_t>(g * group_in + c) * h * w;
+        for (int ky = 0; ky < k; ++ky) {
+          for (int kx = 0; kx < k; ++kx) {
+            std::int32_t* dst = cols.row((c * k + ky) * k + kx).data();
+            for (int y = 0; y < rows; ++y) {
+              const int sy = (y0 + y) * layer.stride + ky - layer.pad.top;
+              for (int x = 0; x < ow; ++x) {
+                const int sx = x * layer.stride + kx - layer.pad.left;
+                // Zero padding is a real 0, i.e. q = zero point: 0 once centred.
+                const bool inside = sy >= 0 && sy < h && sx >= 0 && sx < w;
+                dst[y * ow + x] = inside ? plane[static_cast<std::size_t>(sy) * w + sx] - zp : 0;
+              }
             }
           }
         }
       }
-    }
-    const IntMatrix acc = accumulate(layer, cols.leftCols(n));
-    for (int o = 0; o < layer.out; ++o) {
-      std::int32_t* dst = out.data.data() + static_cast<std::size_t>(o) * h * w + static_cast<std::size_t>(y0) * w;
-      for (Eigen::Index i = 0; i < n; ++i) dst[i] = requantize(acc(o, i), layer, o);
+      const IntMatrix acc = weight * cols.leftCols(n);
+      for (int j = 0; j < group_out; ++j) {
+        const int o = g * group_out + j;
+        std::int32_t* dst =
+            out.data.data() + static_cast<std::size_t>(o) * oh * ow + static_cast<std::size_t>(y0) * ow;
+        for (Eigen::Index i = 0; i < n; ++i) dst[i] = requantize(acc(j, i) + layer.bias[o], layer, o);
+      }
     }
   }
   return out;
 }
 
 // Max-pool on quantised values: the map q -> scale * (q - zp) is increasing, so the maximum is the
-// same element and the scale is kept.
-QTensor max_pool_2x2(const QTensor& in) {
-  QTensor out{in.channels, in.height / 2, in.width / 2, in.q, {}};
+// same element and the scale is kept. `layer`'s kernel and stride, no padding, its output shape
+// (floor: an odd last row or column is dropped).
+QTensor max_pool(const QTensor& in, const BackboneLayer& layer) {
+  const int k = layer.kernel;
+  const int s = layer.stride;
+  QTensor out{in.channels, layer.out.height, layer.out.width, in.q, {}};
   out.data.resize(static_cast<std::size_t>(out.channels) * out.height * out.width);
   for (int c = 0; c < in.channels; ++c) {
     const std::int32_t* p = in.data.data() + static_cast<std::size_t>(c) * in.height * in.width;
     for (int y = 0; y < out.height; ++y) {
       for (int x = 0; x < out.width; ++x) {
-        const std::int32_t* r0 = p + static_cast<std::size_t>(2 * y) * in.width + 2 * x;
-        const std::int32_t* r1 = r0 + in.width;
-        out.data[(static_cast<std::size_t>(c) * out.height + y) * out.width + x] =
-            std::max(std::max(r0[0], r0[1]), std::max(r1[0], r1[1]));
+        std::int32_t m = p[static_cast<std::size_t>(y * s) * in.width + x * s];
+        for (int ky = 0; ky < k; ++ky)
+          for (int kx = 0; kx < k; ++kx)
+            m = std::max(m, p[static_cast<std::size_t>(y * s + ky) * in.width + x * s + kx]);
+        out.data[(static_cast<std::size_t>(c) * out.height + y) * out.width + x] = m;
       }
     }
   }
+  return out;
+}
+
+// The residual add, element by element as fixed_point.h defines it.
+QTensor add(const QTensor& a, const QTensor& b, const AddRequantisation& r, const ActivationQuant& output) {
+  QTensor out{a.channels, a.height, a.width, output, std::vector<std::int32_t>(a.data.size())};
+  for (std::size_t i = 0; i < a.data.size(); ++i) out.data[i] = add_quantised(a.data[i], b.data[i], r);
   return out;
 }
 
@@ -100,7 +126,8 @@ QTensor global_average(const QTensor& in) {
 
 IntMatrix centred_column(const QTensor& x) {
   IntMatrix v(static_cast<Eigen::Index>(x.data.size()), 1);
-  for (std::size_t i = 0; i < x.data.size(); ++i) v(static_cast<Eigen::Index>(i), 0) = x.data[i] - x.q.zero_point;
+  for (std::size_t i = 0; i < x.data.size(); ++i)
+    v(static_cast<Eigen::Index>(i), 0) = x.data[i] - x.q.zero_point;
   return v;
 }
 
@@ -127,26 +154,37 @@ std::vector<std::int32_t> widen(const std::vector<T>& v) {
 }  // namespace
 
 // int32 accumulator of output channel o -> the output tensor's quantised value, activation fused:
-// ReLU clamps at the zero point, leaky ReLU uses the multiplier scaled by the slope below zero.
+// ReLU clamps at the zero point, ReLU6 also at the quantised 6 (TFLite's fused activation range),
+// leaky ReLU uses the multiplier scaled by the slope below zero.
 int requantize(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o) {
   const bool negative_side = acc < 0 && layer.activation == Activation::leaky_relu;
   const QuantizedMultiplier m = negative_side ? layer.negative_multiplier[o] : layer.multiplier[o];
-  const int lo = layer.activation == Activation::relu ? std::max(layer.output.qmin(), layer.output.zero_point)
-                                                      : layer.output.qmin();
-  return clamp_to(layer.output.zero_point + multiply_by_quantized_multiplier(acc, m), lo, layer.output.qmax());
+  const ActivationQuant& q = layer.output;
+  const bool clamped_below = layer.activation == Activation::relu || layer.activation == Activation::relu6;
+  const int lo = clamped_below ? std::max(q.qmin(), q.zero_point) : q.qmin();
+  int hi = q.qmax();
+  if (layer.activation == Activation::relu6) {
+    // round(6 / scale) in double from the stored float scale, ties away from zero; at least 255 for
+    // a calibrated range (max <= 6), so the clamp only bites for a range wider than the ReLU6's.
+    const double six = std::round(6.0 / static_cast<double>(q.scale));
+    hi = six < static_cast<double>(q.qmax() - q.zero_point) ? q.zero_point + static_cast<int>(six) : q.qmax();
+  }
+  return clamp_to(q.zero_point + multiply_by_quantized_multiplier(acc, m), lo, hi);
 }
 
 // The dequantised value of a last layer's accumulator, activation in fp32.
 float dequantize_accumulator(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o) {
   float v = static_cast<float>(acc) * (layer.input.scale * layer.weight_scales[o]);
   if (layer.activation == Activation::relu) v = std::max(v, 0.0F);
+  if (layer.activation == Activation::relu6) v = std::min(std::max(v, 0.0F), 6.0F);
   if (layer.activation == Activation::leaky_relu && v < 0.0F) v *= layer.negative_slope;
   return v;
 }
 
 QTensor quantize_vector(std::span<const float> v, const ActivationQuant& q) {
   QTensor t{static_cast<int>(v.size()), 1, 1, q, std::vector<std::int32_t>(v.size())};
-  for (std::size_t i = 0; i < v.size(); ++i) t.data[i] = quantize_value(v[i], q.scale, q.zero_point, q.qmin(), q.qmax());
+  for (std::size_t i = 0; i < v.size(); ++i)
+    t.data[i] = quantize_value(v[i], q.scale, q.zero_point, q.qmin(), q.qmax());
   return t;
 }
 
@@ -166,18 +204,22 @@ QTensor quantize(const FeatureMap& m, const ActivationQuant& q) {
 }
 
 Int8ReferenceEngine::Int8ReferenceEngine(NetworkDescription network, std::map<std::string, Layer> layers,
+                                         std::map<std::string, AddRequantisation> adds,
                                          QuantisationParams params, std::vector<float> centroids)
     : network_(std::move(network)),
+      graph_(lower(network_.backbone)),
       layers_(std::move(layers)),
+      adds_(std::move(adds)),
       params_(std::move(params)),
       centroids_(std::move(centroids)) {}
 
 platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model) {
   const NetworkDescription& network = model.network();
   if (!model.metadata().is_int8()) {
-    return make_error("{}: int8 engine: this is an fp32 model (empty \"quantisation\"); quantise it with "
-                      "`retrace quantize` first",
-                      model.label());
+    return make_error(
+        "{}: int8 engine: this is an fp32 model (empty \"quantisation\"); quantise it with "
+        "`retrace quantize` first",
+        model.label());
   }
   auto params = quantisation_from_json(model.metadata().quantisation, network);
   if (!params) return make_error("{}: metadata \"quantisation\": {}", model.label(), params.message());
@@ -189,22 +231,45 @@ platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model) {
   };
   if (const FcHead* f = network.fc()) note_dense("fc", f->layers);
   if (const PoseRegressorHead* p = network.pose_regressor()) note_dense("regressor", p->layers);
+  // Every conv's geometry and activation, by layer name.
+  const BackboneGraph graph = lower(network.backbone);
+  std::map<std::string, const BackboneLayer*> convs;
+  for (const BackboneLayer& l : graph.layers) {
+    if (l.op == LayerOp::conv) convs[l.name] = &l;
+  }
+  // Each weight's [out, in] row length, from the shapes the network requires.
+  std::map<std::string, std::int64_t> row_length;
+  for (const TensorSpec& spec : expected_tensors(network)) {
+    std::int64_t n = 1;
+    for (std::size_t d = 1; d < spec.shape.size(); ++d) n *= spec.shape[d];
+    row_length[spec.name] = n;
+  }
 
   Int8LayerPlan plan;
   for (const QuantisedLayer& spec : quantised_layers(network)) {
     Layer layer;
     layer.name = spec.weight.substr(0, spec.weight.size() - std::string_view(".weight").size());
     layer.out = spec.out_channels;
+    layer.in = static_cast<int>(row_length.at(spec.weight));
     layer.weight_scales = params->weights.at(spec.weight);
     layer.input = params->activations.at(spec.input);
     layer.requantised = !spec.output.empty();
     if (layer.requantised) layer.output = params->activations.at(spec.output);
-    if (spec.weight.starts_with("backbone.")) {
-      const bool last = spec.output == "backbone." + conv_layer_names(network.backbone).back();
-      layer.activation = !last || network.backbone.relu_after_last_conv ? Activation::relu : Activation::none;
-    } else if (const auto it = dense.find(layer.name); it != dense.end()) {
-      layer.activation = it->second->activation;
-      layer.negative_slope = it->second->negative_slope;
+    if (const auto c = convs.find(layer.name); c != convs.end()) {
+      const BackboneLayer& l = *c->second;
+      layer.activation = l.activation;
+      layer.kernel = l.kernel;
+      layer.stride = l.stride;
+      layer.pad = l.pad;
+      layer.groups = l.groups;
+      layer.in = l.patch();
+    } else {
+      layer.kernel = 1;
+      layer.pad = {};
+      if (const auto it = dense.find(layer.name); it != dense.end()) {
+        layer.activation = it->second->activation;
+        layer.negative_slope = it->second->negative_slope;
+      }
     }
     for (int o = 0; layer.requantised && o < layer.out; ++o) {
       // In double from the stored float scales, so every engine derives the same multipliers.
@@ -213,6 +278,16 @@ platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model) {
       layer.negative_multiplier.push_back(quantize_multiplier(m * layer.negative_slope));
     }
     plan.layers.emplace(layer.name, std::move(layer));
+  }
+  // Validated above: every add's operands and output have their parameters.
+  for (std::size_t i = 0; i < graph.layers.size(); ++i) {
+    const BackboneLayer& l = graph.layers[i];
+    if (l.op != LayerOp::add) continue;
+    const ActivationQuant& a = params->activations.at(graph.quantised_source(l.input));
+    const ActivationQuant& b = params->activations.at(graph.quantised_source(l.residual));
+    const ActivationQuant& out = params->activations.at(l.name);
+    plan.adds.emplace(l.name, add_requantisation(a.scale, a.zero_point, b.scale, b.zero_point, out.scale,
+                                                 out.zero_point, out.qmin(), out.qmax()));
   }
   plan.params = std::move(*params);
   return plan;
@@ -224,11 +299,14 @@ platform::Result<Int8ReferenceEngine> Int8ReferenceEngine::create(const ModelFil
   for (auto& [name, layer] : plan->layers) {
     auto w = model.read_i8(name + ".weight");
     if (!w) return w.error();
+    if (w->size() != static_cast<std::size_t>(layer.out) * static_cast<std::size_t>(layer.in)) {
+      return make_error("{}: tensor \"{}.weight\": expected {} x {} values, found {}", model.label(), name,
+                        layer.out, layer.in, w->size());
+    }
     if (auto s = check_weight_range(name + ".weight", *w, plan->params.weight_bits); !s)
       return make_error("{}: {}", model.label(), s.message());
     auto b = model.read_i32(name + ".bias");
     if (!b) return b.error();
-    layer.in = static_cast<int>(w->size() / static_cast<std::size_t>(layer.out));
     layer.weight = widen(*w);
     layer.bias = widen(*b);
   }
@@ -238,8 +316,8 @@ platform::Result<Int8ReferenceEngine> Int8ReferenceEngine::create(const ModelFil
     if (!c) return c.error();
     centroids = std::move(*c);
   }
-  return Int8ReferenceEngine(model.network(), std::move(plan->layers), std::move(plan->params),
-                             std::move(centroids));
+  return Int8ReferenceEngine(model.network(), std::move(plan->layers), std::move(plan->adds),
+                             std::move(plan->params), std::move(centroids));
 }
 
 void Int8ReferenceEngine::Trace::take(const std::string& name, QTensor& t) const {
@@ -249,24 +327,35 @@ void Int8ReferenceEngine::Trace::take(const std::string& name, QTensor& t) const
   if (const auto it = feed->find(name); it != feed->end()) t = it->second;
 }
 
-platform::Result<QTensor> Int8ReferenceEngine::run_backbone(const FeatureMap& input, const Trace& trace) const {
+platform::Result<QTensor> Int8ReferenceEngine::run_backbone(const FeatureMap& input,
+                                                            const Trace& trace) const {
   if (auto s = check_input(kName, network_, input); !s) return s.error();
-  const BackboneSpec& bb = network_.backbone;
   QTensor x = quantize(input, params_.activations.at("input"));
   trace.take("input", x);
-  const std::vector<std::string> names = conv_layer_names(bb);
-  std::size_t conv = 0;
-  for (std::size_t b = 0; b < bb.blocks.size(); ++b) {
-    for (int i = 0; i < bb.blocks[b].convs; ++i, ++conv) {
-      const std::string name = "backbone." + names[conv];
-      x = conv3x3(x, layer(name));
-      trace.take(name, x);
+  // As the fp32 reference: an output lives until the last layer that reads it.
+  const std::vector<int> last_reader = graph_.last_readers();
+  std::vector<QTensor> outputs(graph_.layers.size());
+  const auto output_of = [&](int index) -> const QTensor& { return index < 0 ? x : outputs[index]; };
+  for (std::size_t i = 0; i < graph_.layers.size(); ++i) {
+    const BackboneLayer& l = graph_.layers[i];
+    switch (l.op) {
+      case LayerOp::conv:
+        outputs[i] = conv(output_of(l.input), layer(l.name));
+        break;
+      case LayerOp::max_pool:
+        outputs[i] = max_pool(output_of(l.input), l);
+        break;
+      case LayerOp::add:
+        outputs[i] =
+            add(output_of(l.input), output_of(l.residual), adds_.at(l.name), params_.activations.at(l.name));
+        break;
     }
-    if (b + 1 < bb.blocks.size() || bb.pool_after_last_block) {
-      x = max_pool_2x2(x);
-      trace.take(fmt::format("backbone.pool{}", b + 1), x);
+    trace.take(l.name, outputs[i]);
+    for (std::size_t j = 0; j < i; ++j) {
+      if (last_reader[j] == static_cast<int>(i)) outputs[j] = QTensor();
     }
   }
+  if (!outputs.empty()) x = std::move(outputs.back());
   return x;
 }
 
@@ -301,19 +390,22 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
     if (h->normalize_input) {
       for (Eigen::Index i = 0; i < n; ++i) {
         double sum = 0.0;
-        for (int c = 0; c < d; ++c) sum += static_cast<double>(features.data[c * n + i]) * features.data[c * n + i];
+        for (int c = 0; c < d; ++c)
+          sum += static_cast<double>(features.data[c * n + i]) * features.data[c * n + i];
         const float inv = 1.0F / std::max(static_cast<float>(std::sqrt(sum)), reference::kNormEpsilon);
         for (int c = 0; c < d; ++c) features.data[c * n + i] *= inv;
       }
       assign_input = quantize(features, params_.activations.at("netvlad.input"));
-      const Trace assign_trace{nullptr, quantised, feed};  // int8 only, as before: no fp32 tensor of this name
+      // int8 only, as before: no fp32 tensor of this name.
+      const Trace assign_trace{nullptr, quantised, feed};
       assign_trace.take("netvlad.input", assign_input);
     }
     // Soft assignment: int8 1x1 conv to int32 logits, dequantised, softmax over k in fp32.
     const Layer& assign = layer("netvlad.assign");
     IntMatrix centred(d, n);
     for (int c = 0; c < d; ++c)
-      for (Eigen::Index i = 0; i < n; ++i) centred(c, i) = assign_input.data[c * n + i] - assign_input.q.zero_point;
+      for (Eigen::Index i = 0; i < n; ++i)
+        centred(c, i) = assign_input.data[c * n + i] - assign_input.q.zero_point;
     const IntMatrix logits = accumulate(assign, centred);
     Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> a(h->clusters, n);
     std::vector<float> column(static_cast<std::size_t>(h->clusters));

@@ -1,7 +1,8 @@
 // The int8 reference engine: runs an int8 model file (models/quantisation.h, written by
 // `retrace quantize`) in portable C++. It defines the int8 results, as the fp32 reference defines
-// the fp32 ones: every convolution and dense layer accumulates exactly in int32 and is requantised
-// with gemmlowp's fixed-point rounding (models/int8/fixed_point.h); only NetVLAD's normalisations,
+// the fp32 ones: it walks the backbone graph (models/backbone_graph.h); every convolution and dense
+// layer accumulates exactly in int32 and is requantised with gemmlowp's fixed-point rounding, and
+// a residual add is add_quantised() (models/int8/fixed_point.h); only NetVLAD's normalisations,
 // softmax and aggregation, and the dequantisation of a head's last layer, are fp32
 // (docs/quantization.md). Faster int8 engines must match it within 1 LSB per quantised element.
 //
@@ -17,6 +18,7 @@
 #include <string>
 #include <vector>
 
+#include "models/backbone_graph.h"
 #include "models/engine.h"
 #include "models/feature_map.h"
 #include "models/int8/fixed_point.h"
@@ -54,13 +56,15 @@ int mean_quantised(const T* values, std::int64_t n, const ActivationQuant& q) {
 }
 
 // The debug hook every int8 engine implements: the same results as encode() / branch_vector() /
-// regress(), and every int8 intermediate by the reference's names ("input", "backbone.conv1_1",
-// "backbone.pool1", ..., "netvlad.input", "netvlad.vlad", "fc.fc1", "regressor.input",
-// "regressor.fc1", ...), so parity tests compare engines tensor by tensor. Slow: for tests.
+// regress(), and every int8 intermediate by the reference's names: "input", each backbone layer's
+// output under its graph layer name ("backbone.conv1_1", "backbone.pool1", ...,
+// "backbone.block_2_add", ...), "netvlad.input", "netvlad.vlad", "fc.fc1", "regressor.input",
+// "regressor.fc1", ..., so parity tests compare engines tensor by tensor. Slow: for tests.
 class Int8Traced {
  public:
   virtual ~Int8Traced() = default;
-  virtual platform::Result<std::vector<float>> encode_traced(const FeatureMap& input, QIntermediates& out) = 0;
+  virtual platform::Result<std::vector<float>> encode_traced(const FeatureMap& input,
+                                                             QIntermediates& out) = 0;
   virtual platform::Result<std::vector<float>> branch_vector_traced(const FeatureMap& input,
                                                                     QIntermediates& out) = 0;
   virtual platform::Result<std::array<float, 7>> regress_traced(const std::vector<float>& branch_a,
@@ -83,7 +87,9 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
   // faster engine's intermediates, every recorded tensor is then the reference's layer applied to
   // the faster engine's input of that layer, so parity tests bound each layer's own rounding
   // instead of differences compounded through the network.
-  platform::Result<std::vector<float>> encode(const FeatureMap& input) override { return encode(input, nullptr); }
+  platform::Result<std::vector<float>> encode(const FeatureMap& input) override {
+    return encode(input, nullptr);
+  }
   platform::Result<std::vector<float>> encode(const FeatureMap& input, Intermediates* intermediates,
                                               QIntermediates* quantised = nullptr,
                                               const QIntermediates* feed = nullptr) const;
@@ -100,14 +106,16 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
     return regress(branch_a, branch_b, nullptr);
   }
   platform::Result<std::array<float, 7>> regress(const std::vector<float>& branch_a,
-                                                 const std::vector<float>& branch_b, Intermediates* intermediates,
+                                                 const std::vector<float>& branch_b,
+                                                 Intermediates* intermediates,
                                                  QIntermediates* quantised = nullptr,
                                                  const QIntermediates* feed = nullptr) const;
 
   platform::Result<std::vector<float>> encode_traced(const FeatureMap& input, QIntermediates& out) override {
     return encode(input, nullptr, &out);
   }
-  platform::Result<std::vector<float>> branch_vector_traced(const FeatureMap& input, QIntermediates& out) override {
+  platform::Result<std::vector<float>> branch_vector_traced(const FeatureMap& input,
+                                                            QIntermediates& out) override {
     return branch_vector(input, nullptr, &out);
   }
   platform::Result<std::array<float, 7>> regress_traced(const std::vector<float>& branch_a,
@@ -117,21 +125,34 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
   }
 
   // One conv or dense layer ready to run: int32 weights (for the exact int32 product), biases,
-  // the fixed-point multipliers of each output channel.
+  // the fixed-point multipliers of each output channel. A backbone conv's geometry and activation
+  // are its layer's in the backbone graph (models/backbone_graph.h); the defaults are VGG's 3x3
+  // stride-1 "same" conv. Dense layers (head layers, the NetVLAD assignment, the projection) have
+  // kernel 1, stride 1, no padding and one group, which engines ignore.
   struct Layer {
     std::string name;
     int out = 0;
-    int in = 0;                        // C*9 for a 3x3 conv, input features for a dense layer
+    // Inputs per output value, the patch: in.channels / groups * kernel * kernel for a conv (C*9
+    // for VGG's 3x3, 9 for a depthwise 3x3, C for a 1x1), input features for a dense layer.
+    int in = 0;
     std::vector<std::int32_t> weight;  // [out, in], row-major (OIHW flattened for convs)
     std::vector<std::int32_t> bias;
     std::vector<float> weight_scales;
     ActivationQuant input;
     bool requantised = true;  // false: the last layer, dequantised from int32 to fp32
     ActivationQuant output;
+    // relu and relu6 fused into the requantisation (requantize() below), leaky ReLU by
+    // negative_multiplier; a backbone conv's comes from its graph layer.
     Activation activation = Activation::none;
     float negative_slope = 0.0F;
     std::vector<QuantizedMultiplier> multiplier;           // per output channel
     std::vector<QuantizedMultiplier> negative_multiplier;  // leaky ReLU: multiplier * slope
+    int kernel = 3;
+    int stride = 1;
+    Padding pad{1, 1, 1, 1};  // zero padding per side, possibly asymmetric (TensorFlow's "same")
+    // Output channel o reads input channels [g * in.channels / groups, (g + 1) * ...) with
+    // g = o / (out / groups); groups == input channels == out is a depthwise conv.
+    int groups = 1;
   };
 
  private:
@@ -144,14 +165,17 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
   };
 
   Int8ReferenceEngine(NetworkDescription network, std::map<std::string, Layer> layers,
-                      QuantisationParams params, std::vector<float> centroids);
+                      std::map<std::string, AddRequantisation> adds, QuantisationParams params,
+                      std::vector<float> centroids);
   platform::Result<QTensor> run_backbone(const FeatureMap& input, const Trace& trace) const;
   std::vector<float> run_dense(QTensor x, std::string_view prefix, const std::vector<DenseLayer>& layers,
                                const Trace& trace) const;
   const Layer& layer(const std::string& name) const { return layers_.at(name); }
 
   NetworkDescription network_;
-  std::map<std::string, Layer> layers_;  // by weight tensor name without ".weight"
+  BackboneGraph graph_;                            // lower(network_.backbone), what run_backbone walks
+  std::map<std::string, Layer> layers_;            // by weight tensor name without ".weight"
+  std::map<std::string, AddRequantisation> adds_;  // by add layer name
   QuantisationParams params_;
   std::vector<float> centroids_;  // NetVLAD only, [K, D]
 };
@@ -162,11 +186,17 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
 struct Int8LayerPlan {
   QuantisationParams params;
   std::map<std::string, Int8ReferenceEngine::Layer> layers;
+  // Every residual add of the backbone graph by its layer name ("backbone.block_2_add"):
+  // add_requantisation() (fixed_point.h) of the activations of quantised_source(add.input) and
+  // quantised_source(add.residual) and of the add's own activation (I8); every element is then
+  // add_quantised(q_input, q_residual, adds.at(name)). Empty for VGG.
+  std::map<std::string, AddRequantisation> adds;
 };
 platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model);
 
 // An int32 accumulator of output channel o -> the output's quantised value, activation fused, with
-// gemmlowp rounding; and the dequantised value of a last layer's accumulator.
+// gemmlowp rounding: ReLU clamps below at max(qmin, zp), ReLU6 also above at
+// min(qmax, zp + round(6 / scale)); and the dequantised value of a last layer's accumulator.
 int requantize(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o);
 float dequantize_accumulator(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o);
 

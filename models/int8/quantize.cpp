@@ -7,6 +7,7 @@
 
 #include <fmt/format.h>
 
+#include "models/backbone_graph.h"
 #include "models/int8/fixed_point.h"
 #include "models/reference/ops.h"
 
@@ -31,10 +32,15 @@ void Calibrator::add_values(const std::string& name, std::span<const float> valu
 }
 
 void Calibrator::observe(const Intermediates& intermediates) {
+  // The fp32 reference records every backbone layer's output under its graph layer name, so each
+  // conv (ReLU, ReLU6 or none) and each residual add is found by the name of its activation.
+  const BackboneGraph graph = lower(network_.backbone);
+  const std::string backbone_output = graph.layers.empty() ? "input" : graph.layers.back().name;
   for (const ActivationSpec& spec : required_activations(network_)) {
     if (spec.name == "netvlad.input") {
-      // Not an fp32 intermediate: the backbone output L2-normalised per location, as NetVLAD does.
-      const auto it = intermediates.find("backbone." + conv_layer_names(network_.backbone).back());
+      // Not an fp32 intermediate: the backbone output (what NetVLAD reads, whichever layer ends the
+      // backbone) L2-normalised per location, as NetVLAD does.
+      const auto it = intermediates.find(backbone_output);
       if (it == intermediates.end()) continue;
       const FeatureMap& f = it->second;
       std::vector<float> normalised(f.data.size());
@@ -84,8 +90,9 @@ platform::Result<std::map<std::string, TensorRange>> Calibrator::ranges() const 
   for (const ActivationSpec& spec : required_activations(network_)) {
     const auto it = stats_.find(spec.name);
     if (it == stats_.end() || !it->second.seen) {
-      return make_error("calibration: no values of \"{}\" observed ({} frames; a pose regressor needs at least 2)",
-                        spec.name, frames_);
+      return make_error(
+          "calibration: no values of \"{}\" observed ({} frames; a pose regressor needs at least 2)",
+          spec.name, frames_);
     }
     const Stats& s = it->second;
     TensorRange r{s.min, s.max};
@@ -140,8 +147,10 @@ std::vector<std::int32_t> quantize_bias(std::span<const float> bias, float input
                                         std::span<const float> weight_scales) {
   std::vector<std::int32_t> out(bias.size());
   for (std::size_t o = 0; o < bias.size(); ++o) {
-    const double v = std::round(static_cast<double>(bias[o]) / (static_cast<double>(input_scale) * weight_scales[o]));
-    out[o] = static_cast<std::int32_t>(std::clamp(v, static_cast<double>(kInt32Min), static_cast<double>(kInt32Max)));
+    const double v =
+        std::round(static_cast<double>(bias[o]) / (static_cast<double>(input_scale) * weight_scales[o]));
+    out[o] = static_cast<std::int32_t>(
+        std::clamp(v, static_cast<double>(kInt32Min), static_cast<double>(kInt32Max)));
   }
   return out;
 }
@@ -149,7 +158,8 @@ std::vector<std::int32_t> quantize_bias(std::span<const float> bias, float input
 namespace {
 
 template <typename T>
-TensorData tensor_of(std::string name, DType dtype, std::vector<std::int64_t> shape, const std::vector<T>& values) {
+TensorData tensor_of(std::string name, DType dtype, std::vector<std::int64_t> shape,
+                     const std::vector<T>& values) {
   TensorData t{std::move(name), dtype, std::move(shape), std::vector<std::byte>(values.size() * sizeof(T))};
   if (!values.empty()) std::memcpy(t.bytes.data(), values.data(), t.bytes.size());
   return t;
@@ -170,7 +180,8 @@ platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
   params.calibration = calibration;
   for (const ActivationSpec& spec : required_activations(network)) {
     const auto it = ranges.find(spec.name);
-    if (it == ranges.end()) return make_error("quantize: no calibrated range for activation \"{}\"", spec.name);
+    if (it == ranges.end())
+      return make_error("quantize: no calibrated range for activation \"{}\"", spec.name);
     params.activations.emplace(spec.name, activation_params(it->second, spec.post_relu));
   }
   std::map<std::string, TensorData> by_name;

@@ -35,8 +35,9 @@ struct TensorRange {
   float max = 0.0F;
 };
 
-// Collects the ranges of the activations required_activations(network) names, from the fp32
-// reference's intermediates. Not thread-safe.
+// Collects the ranges of the activations required_activations(network) names (every backbone conv
+// and residual add output by its graph layer name, the head's), from the fp32 reference's
+// intermediates. Not thread-safe.
 class Calibrator {
  public:
   Calibrator(NetworkDescription network, CalibrationOptions options);
@@ -70,13 +71,15 @@ class Calibrator {
 };
 
 // Activation parameters for a range, after the TFLite spec: the range is widened to contain 0
-// (so 0 is exact, for zero padding); post-ReLU tensors are U8 with scale max/255 and zero point 0,
-// others I8 with scale (max - min)/255 and the zero point that maps min to -128.
+// (so 0 is exact, for zero padding); post-ReLU tensors (ReLU or ReLU6) are U8 with scale max/255
+// and zero point 0, others (residual adds among them) I8 with scale (max - min)/255 and the zero
+// point that maps min to -128.
 ActivationQuant activation_params(TensorRange range, bool post_relu);
 
 // Per-output-channel symmetric weights: scale[o] = max|w_o| / M (1 for an all-zero channel),
 // q = round(w / scale) in [-M, M], M = weight_max(weight_bits): 127 for 8 bits, 63 for 7.
-// `weights` is [out, rest] row-major.
+// `weights` is [out, rest] row-major; a depthwise conv's [C, 1, k, k] is one channel per row, so it
+// gets per-channel scales as any conv.
 struct QuantisedWeights {
   std::vector<std::int8_t> values;
   std::vector<float> scales;

@@ -1,15 +1,17 @@
-// The int8 path: gemmlowp fixed-point primitives on hand-computed cases, quantise/dequantise round
-// trips, the int8 reference against a naive integer convolution (exact) and against the fp32
-// reference (close), and the loader's refusal of broken int8 model files.
-#include <gtest/gtest.h>
-
+// The int8 path: gemmlowp fixed-point primitives on hand-computed cases, the residual add against
+// its real-valued definition, ReLU6's clamp, quantise/dequantise round trips, the int8 reference
+// against naive integer convolutions and adds (exact, VGG and MobileNetV2) and against the fp32
+// reference (close), quantised MobileNetV2 files, and the loader's refusal of broken int8 files.
 #include <cmath>
 #include <map>
-#include <nlohmann/json.hpp>
 #include <random>
 #include <string>
 #include <vector>
 
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "models/backbone_graph.h"
 #include "models/engine.h"
 #include "models/int8/fixed_point.h"
 #include "models/int8/int8_engine.h"
@@ -31,12 +33,12 @@ constexpr std::int32_t k2p30 = std::int32_t{1} << 30;
 TEST(FixedPoint, SaturatingRoundingDoublingHighMulRoundsHalfUpAndSaturates) {
   // round(a * b / 2^31): with b = 2^30 that is a / 2.
   EXPECT_EQ(saturating_rounding_doubling_high_mul(100, k2p30), 50);
-  EXPECT_EQ(saturating_rounding_doubling_high_mul(1, k2p30), 1);     // 0.5 -> 1
-  EXPECT_EQ(saturating_rounding_doubling_high_mul(3, k2p30), 2);     // 1.5 -> 2
-  EXPECT_EQ(saturating_rounding_doubling_high_mul(-1, k2p30), 0);    // -0.5 -> 0 (ties towards +inf)
-  EXPECT_EQ(saturating_rounding_doubling_high_mul(-3, k2p30), -1);   // -1.5 -> -1
-  EXPECT_EQ(saturating_rounding_doubling_high_mul(-5, k2p30), -2);   // -2.5 -> -2
-  EXPECT_EQ(saturating_rounding_doubling_high_mul(7, -k2p30), -3);   // -3.5 -> -3
+  EXPECT_EQ(saturating_rounding_doubling_high_mul(1, k2p30), 1);    // 0.5 -> 1
+  EXPECT_EQ(saturating_rounding_doubling_high_mul(3, k2p30), 2);    // 1.5 -> 2
+  EXPECT_EQ(saturating_rounding_doubling_high_mul(-1, k2p30), 0);   // -0.5 -> 0 (ties towards +inf)
+  EXPECT_EQ(saturating_rounding_doubling_high_mul(-3, k2p30), -1);  // -1.5 -> -1
+  EXPECT_EQ(saturating_rounding_doubling_high_mul(-5, k2p30), -2);  // -2.5 -> -2
+  EXPECT_EQ(saturating_rounding_doubling_high_mul(7, -k2p30), -3);  // -3.5 -> -3
   EXPECT_EQ(saturating_rounding_doubling_high_mul(kInt32Max, kInt32Max), kInt32Max - 1);
   // The one overflow: (-2^31)^2 / 2^31 = 2^31 does not fit.
   EXPECT_EQ(saturating_rounding_doubling_high_mul(kInt32Min, kInt32Min), kInt32Max);
@@ -44,14 +46,14 @@ TEST(FixedPoint, SaturatingRoundingDoublingHighMulRoundsHalfUpAndSaturates) {
 }
 
 TEST(FixedPoint, RoundingDivideByPotRoundsHalfAwayFromZero) {
-  EXPECT_EQ(rounding_divide_by_pot(5, 1), 3);     // 2.5
-  EXPECT_EQ(rounding_divide_by_pot(-5, 1), -3);   // -2.5
-  EXPECT_EQ(rounding_divide_by_pot(-3, 1), -2);   // -1.5
-  EXPECT_EQ(rounding_divide_by_pot(6, 2), 2);     // 1.5
-  EXPECT_EQ(rounding_divide_by_pot(-6, 2), -2);   // -1.5
-  EXPECT_EQ(rounding_divide_by_pot(-7, 2), -2);   // -1.75
-  EXPECT_EQ(rounding_divide_by_pot(5, 2), 1);     // 1.25
-  EXPECT_EQ(rounding_divide_by_pot(-5, 2), -1);   // -1.25
+  EXPECT_EQ(rounding_divide_by_pot(5, 1), 3);    // 2.5
+  EXPECT_EQ(rounding_divide_by_pot(-5, 1), -3);  // -2.5
+  EXPECT_EQ(rounding_divide_by_pot(-3, 1), -2);  // -1.5
+  EXPECT_EQ(rounding_divide_by_pot(6, 2), 2);    // 1.5
+  EXPECT_EQ(rounding_divide_by_pot(-6, 2), -2);  // -1.5
+  EXPECT_EQ(rounding_divide_by_pot(-7, 2), -2);  // -1.75
+  EXPECT_EQ(rounding_divide_by_pot(5, 2), 1);    // 1.25
+  EXPECT_EQ(rounding_divide_by_pot(-5, 2), -1);  // -1.25
   EXPECT_EQ(rounding_divide_by_pot(12345, 0), 12345);
   EXPECT_EQ(rounding_divide_by_pot(kInt32Max, 31), 1);   // 0.99999...
   EXPECT_EQ(rounding_divide_by_pot(kInt32Min, 31), -1);  // exactly -1
@@ -69,12 +71,13 @@ TEST(FixedPoint, QuantizeMultiplierIsQ31AndAPowerOfTwo) {
   check(0.25, k2p30, -1);
   check(3.0, 1610612736, 2);
   check(0.0, 0, 0);
-  check(1e-12, 0, 0);                      // below 2^-32: every product rounds to 0
+  check(1e-12, 0, 0);                           // below 2^-32: every product rounds to 0
   check(1.0 - std::ldexp(1.0, -40), k2p30, 1);  // the mantissa rounds up to 1.0: renormalised
   // m = M0 * 2^(shift - 31) holds to within half a unit of M0.
   for (const double m : {0.0123, 0.9, 1.7e-5, 42.0}) {
     const QuantizedMultiplier q = quantize_multiplier(m);
-    EXPECT_NEAR(std::ldexp(static_cast<double>(q.multiplier), q.shift - 31), m, std::ldexp(0.5, q.shift - 31));
+    EXPECT_NEAR(std::ldexp(static_cast<double>(q.multiplier), q.shift - 31), m,
+                std::ldexp(0.5, q.shift - 31));
   }
 }
 
@@ -101,11 +104,105 @@ TEST(FixedPoint, MultiplyByQuantizedMultiplierMatchesGemmlowp) {
 }
 
 TEST(FixedPoint, QuantizeValueRoundsHalfAwayAndClamps) {
-  EXPECT_EQ(quantize_value(0.25F, 0.5F, 3, -128, 127), 4);    // 0.5 -> 1, + 3
-  EXPECT_EQ(quantize_value(-0.25F, 0.5F, 3, -128, 127), 2);   // -0.5 -> -1
+  EXPECT_EQ(quantize_value(0.25F, 0.5F, 3, -128, 127), 4);   // 0.5 -> 1, + 3
+  EXPECT_EQ(quantize_value(-0.25F, 0.5F, 3, -128, 127), 2);  // -0.5 -> -1
   EXPECT_EQ(quantize_value(1000.0F, 0.5F, 0, -128, 127), 127);
   EXPECT_EQ(quantize_value(-1.0F, 0.5F, 0, 0, 255), 0);
   EXPECT_EQ(quantize_value(std::nanf(""), 1.0F, 0, 0, 255), 255);  // NaN saturates, never UB
+}
+
+// --- The residual add --------------------------------------------------------------------------
+
+TEST(FixedPoint, AddQuantisedOnHandComputedCases) {
+  // Equal unit scales, zero points 0: the plain integer sum, clamped to I8.
+  const AddRequantisation unit = add_requantisation(1.0F, 0, 1.0F, 0, 1.0F, 0, -128, 127);
+  EXPECT_EQ(add_quantised(3, 4, unit), 7);
+  EXPECT_EQ(add_quantised(-3, 4, unit), 1);
+  EXPECT_EQ(add_quantised(100, 100, unit), 127);
+  EXPECT_EQ(add_quantised(-100, -100, unit), -128);
+  // Zero points are removed from the inputs and added to the output: 0.5 (10 - 2) + 0.25 (-4 - 4)
+  // = 2, / 0.5 = 4, + 3.
+  const AddRequantisation r = add_requantisation(0.5F, 2, 0.25F, 4, 0.5F, 3, -128, 127);
+  EXPECT_EQ(add_quantised(10, -4, r), 7);
+  // The real zero (q = zero point) of both inputs is the output's zero point.
+  EXPECT_EQ(add_quantised(2, 4, r), 3);
+}
+
+// The definition in fixed_point.h against the real-valued sum it implements,
+// round((s_a (q_a - z_a) + s_b (q_b - z_b)) / s_out) + z_out clamped, over random scales (ratios up
+// to 50 between the inputs, or powers of two), zero points, U8 and I8 inputs and values.
+TEST(FixedPoint, AddQuantisedIsWithinOneLsbOfTheRealSumAndAlmostAlwaysExact) {
+  std::mt19937_64 rng = retrace::testing::seeded_rng(12);
+  std::uniform_real_distribution<double> log_scale(std::log(1e-3), std::log(1.0));
+  std::uniform_real_distribution<double> log_ratio(std::log(1.0 / 50.0), std::log(50.0));
+  std::uniform_real_distribution<double> log_out(std::log(0.3), std::log(3.0));
+  std::uniform_int_distribution<int> i8(-128, 127);
+  std::uniform_int_distribution<int> u8(0, 255);
+  std::uniform_int_distribution<int> power(-2, 2);
+  std::bernoulli_distribution coin(0.25);
+  long cases = 0;
+  long exact = 0;
+  int worst = 0;
+  for (int set = 0; set < 2000; ++set) {
+    const auto s_a = static_cast<float>(std::exp(log_scale(rng)));
+    // A quarter of the sets relate the scales by powers of two, so real quotients land on ties.
+    const bool ties = coin(rng);
+    const float s_b = ties ? std::ldexp(s_a, power(rng)) : static_cast<float>(s_a * std::exp(log_ratio(rng)));
+    const float s_out = ties ? std::ldexp(std::max(s_a, s_b), power(rng))
+                             : static_cast<float>(std::max(s_a, s_b) * std::exp(log_out(rng)));
+    const bool a_unsigned = coin(rng);
+    const bool b_unsigned = coin(rng);
+    const int z_a = a_unsigned ? 0 : i8(rng);
+    const int z_b = b_unsigned ? 0 : i8(rng);
+    const int z_out = i8(rng);
+    const AddRequantisation r = add_requantisation(s_a, z_a, s_b, z_b, s_out, z_out, -128, 127);
+    for (int i = 0; i < 50; ++i) {
+      const int q_a = a_unsigned ? u8(rng) : i8(rng);
+      const int q_b = b_unsigned ? u8(rng) : i8(rng);
+      const double real = static_cast<double>(s_a) * (q_a - z_a) + static_cast<double>(s_b) * (q_b - z_b);
+      const double expected = std::clamp(std::round(real / s_out) + z_out, -128.0, 127.0);
+      const int got = add_quantised(q_a, q_b, r);
+      const int error = std::abs(got - static_cast<int>(expected));
+      worst = std::max(worst, error);
+      ASSERT_LE(error, 1) << "s_a " << s_a << " z_a " << z_a << " q_a " << q_a << ", s_b " << s_b << " z_b "
+                          << z_b << " q_b " << q_b << ", s_out " << s_out << " z_out " << z_out;
+      ++cases;
+      exact += error == 0 ? 1 : 0;
+    }
+  }
+  // Off by one only where the real quotient is within the rescales' rounding (about 2^-12 LSB) of
+  // a rounding tie.
+  EXPECT_GT(static_cast<double>(exact) / static_cast<double>(cases), 0.999)
+      << exact << " of " << cases << " exact, worst " << worst << " LSB";
+}
+
+// --- ReLU6 -------------------------------------------------------------------------------------
+
+TEST(Requantize, ReluSixClampsAtTheQuantisedSix) {
+  Int8ReferenceEngine::Layer layer;
+  layer.out = 1;
+  layer.activation = Activation::relu6;
+  layer.output = {true, 0.05F, 0};  // U8, 6 / 0.05 = 120
+  layer.multiplier = {quantize_multiplier(1.0)};
+  layer.negative_multiplier = {quantize_multiplier(0.0)};
+  EXPECT_EQ(requantize(-5, layer, 0), 0);
+  EXPECT_EQ(requantize(0, layer, 0), 0);
+  EXPECT_EQ(requantize(50, layer, 0), 50);
+  EXPECT_EQ(requantize(120, layer, 0), 120);
+  EXPECT_EQ(requantize(121, layer, 0), 120);
+  EXPECT_EQ(requantize(100000, layer, 0), 120);
+  // A plain ReLU on the same tensor only clamps at the type's end.
+  layer.activation = Activation::relu;
+  EXPECT_EQ(requantize(121, layer, 0), 121);
+  EXPECT_EQ(requantize(100000, layer, 0), 255);
+  // The calibrated scale of a ReLU6 tensor (max 6 over 255 steps): 6 is the top of U8.
+  layer.activation = Activation::relu6;
+  layer.output.scale = 6.0F / 255.0F;
+  EXPECT_EQ(requantize(254, layer, 0), 254);
+  EXPECT_EQ(requantize(100000, layer, 0), 255);
+  // round(6 / scale) from the stored float: 6 / 0.048F = 124.999999 -> 125.
+  layer.output.scale = 0.048F;
+  EXPECT_EQ(requantize(100000, layer, 0), 125);
 }
 
 TEST(QuantiseRoundTrip, ActivationsMapZeroExactlyAndStayWithinHalfAStep) {
@@ -128,7 +225,8 @@ TEST(QuantiseRoundTrip, ActivationsMapZeroExactlyAndStayWithinHalfAStep) {
     const QTensor t = quantize(m, q);
     const FeatureMap back = dequantize(t);
     EXPECT_EQ(back.data[0], 0.0F);
-    for (std::size_t i = 0; i < m.data.size(); ++i) EXPECT_LE(std::fabs(back.data[i] - m.data[i]), q.scale * 0.5001F);
+    for (std::size_t i = 0; i < m.data.size(); ++i)
+      EXPECT_LE(std::fabs(back.data[i] - m.data[i]), q.scale * 0.5001F);
     // Dequantised values are fixed points of the round trip.
     EXPECT_EQ(quantize(back, q).data, t.data);
   }
@@ -199,8 +297,7 @@ TEST(Int8Reference, FirstConvolutionEqualsANaiveIntegerConvolution) {
   ASSERT_TRUE(out.q.is_unsigned);
   int checked = 0;
   for (int o = 0; o < out.channels; ++o) {
-    const QuantizedMultiplier m =
-        quantize_multiplier(static_cast<double>(in.q.scale) * ws[o] / out.q.scale);
+    const QuantizedMultiplier m = quantize_multiplier(static_cast<double>(in.q.scale) * ws[o] / out.q.scale);
     for (int y = 0; y < out.height; ++y) {
       for (int x = 0; x < out.width; ++x) {
         std::int64_t acc = b[o];
@@ -213,8 +310,10 @@ TEST(Int8Reference, FirstConvolutionEqualsANaiveIntegerConvolution) {
               acc += static_cast<std::int64_t>(w[((o * in.channels + c) * 3 + ky) * 3 + kx]) *
                      (in.data[(c * in.height + sy) * in.width + sx] - in.q.zero_point);
             }
-        const int expected = std::clamp(multiply_by_quantized_multiplier(static_cast<std::int32_t>(acc), m), 0, 255);
-        ASSERT_EQ(out.data[(o * out.height + y) * out.width + x], expected) << "o " << o << " y " << y << " x " << x;
+        const int expected =
+            std::clamp(multiply_by_quantized_multiplier(static_cast<std::int32_t>(acc), m), 0, 255);
+        ASSERT_EQ(out.data[(o * out.height + y) * out.width + x], expected)
+            << "o " << o << " y " << y << " x " << x;
         ++checked;
       }
     }
@@ -240,6 +339,36 @@ TEST(Int8Reference, PlaceDescriptorsCloseToFp32OnASmallRandomNetwork) {
       worst = std::min(worst, cosine(*a, *b));
     }
     EXPECT_GT(worst, 0.98) << "method " << (method == RangeMethod::minmax ? "minmax" : "percentile");
+  }
+}
+
+// Deeper than the tiny one: blocks 0-6, three stride-2 stages and three residual adds (block_2,
+// block_4 and block_5, the last two in a row). With random weights the NetVLAD descriptor hardly
+// depends on the input, so every backbone layer's output is compared too (dequantised int8 against
+// the fp32 intermediate of the same name).
+TEST(Int8Reference, PlaceDescriptorsAndEveryLayerCloseToFp32OnAMobileNetV2Preset) {
+  std::mt19937_64 rng = retrace::testing::seeded_rng(30);
+  auto network = network_preset("netvlad:mobilenetv2-w0.35-b7@48");
+  ASSERT_TRUE(network) << network.message();
+  const BackboneGraph graph = lower(network->backbone);
+  for (const RangeMethod method : {RangeMethod::minmax, RangeMethod::percentile}) {
+    SCOPED_TRACE(method == RangeMethod::minmax ? "minmax" : "percentile");
+    Quantised q = make_quantised(*network, random_inputs(rng, *network, 8), method);
+    auto engine = Int8ReferenceEngine::create(q.int8);
+    ASSERT_TRUE(engine) << engine.message();
+    double worst = 1.0;
+    for (const FeatureMap& input : random_inputs(rng, *network, 3)) {
+      Intermediates fp32;
+      Intermediates int8;
+      auto a = q.fp32.encode(input, &fp32);
+      auto b = engine->encode(input, &int8);
+      ASSERT_TRUE(a && b);
+      ASSERT_EQ(a->size(), b->size());
+      worst = std::min(worst, cosine(*a, *b));
+      for (const BackboneLayer& l : graph.layers)
+        EXPECT_GT(cosine(fp32.at(l.name).data, int8.at(l.name).data), 0.98) << l.name;
+    }
+    EXPECT_GT(worst, 0.98);
   }
 }
 
@@ -276,6 +405,300 @@ TEST(Int8Reference, FcAndPoseHeadsCloseToFp32) {
   const std::vector<float> v32(y32->begin(), y32->end());
   const std::vector<float> v8(y8->begin(), y8->end());
   EXPECT_GT(cosine(v32, v8), 0.98);
+}
+
+// The int8 reference against the fp32 one on the tiny MobileNetV2 networks of
+// tiny_networks_of_every_kind() (stride-2 convs with asymmetric padding, depthwise convs, ReLU6, a
+// residual add; NetVLAD and the pose regressor), as the tests above do for VGG.
+TEST(Int8Reference, TinyMobileNetV2NetworksCloseToFp32) {
+  std::mt19937_64 rng = retrace::testing::seeded_rng(26);
+  int mobilenets = 0;
+  for (const testing::NamedNetwork& n : testing::tiny_networks_of_every_kind()) {
+    if (!n.network.backbone.is_mobilenetv2()) continue;
+    SCOPED_TRACE(n.label);
+    ++mobilenets;
+    Quantised q = make_quantised(n.network, random_inputs(rng, n.network, 8));
+    auto engine = Int8ReferenceEngine::create(q.int8);
+    ASSERT_TRUE(engine) << engine.message();
+    const auto inputs = random_inputs(rng, n.network, 3);
+    const BackboneGraph graph = lower(n.network.backbone);
+    if (n.network.pose_regressor() == nullptr) {
+      for (const FeatureMap& input : inputs) {
+        Intermediates fp32;
+        Intermediates int8;
+        auto a = q.fp32.encode(input, &fp32);
+        auto b = engine->encode(input, &int8);
+        ASSERT_TRUE(a && b);
+        ASSERT_EQ(a->size(), b->size());
+        EXPECT_GT(cosine(*a, *b), 0.98);
+        // Random NetVLAD weights make the descriptor nearly constant: the layers show the backbone.
+        for (const BackboneLayer& l : graph.layers)
+          EXPECT_GT(cosine(fp32.at(l.name).data, int8.at(l.name).data), 0.98) << l.name;
+      }
+      continue;
+    }
+    auto a32 = q.fp32.branch_vector(inputs[0]);
+    auto b32 = q.fp32.branch_vector(inputs[1]);
+    auto a8 = engine->branch_vector(inputs[0]);
+    auto b8 = engine->branch_vector(inputs[1]);
+    ASSERT_TRUE(a32 && b32 && a8 && b8);
+    EXPECT_GT(cosine(*a32, *a8), 0.98);
+    EXPECT_GT(cosine(*b32, *b8), 0.98);
+    auto y32 = q.fp32.regress(*a32, *b32);
+    auto y8 = engine->regress(*a8, *b8);
+    ASSERT_TRUE(y32 && y8);
+    const std::vector<float> v32(y32->begin(), y32->end());
+    const std::vector<float> v8(y8->begin(), y8->end());
+    EXPECT_GT(cosine(v32, v8), 0.98);
+  }
+  EXPECT_EQ(mobilenets, 2);
+}
+
+// --- MobileNetV2 layer by layer ----------------------------------------------------------------
+
+// An int8 conv of a graph layer as loops, from docs/quantization.md: exact sums of
+// w (x - z_x) over the group's channels with zero padding as x = z_x, plus the bias; the gemmlowp
+// multiplier of s_x s_w[o] / s_y; ReLU / ReLU6 clamps. `above_six` counts the values ReLU6's upper
+// clamp changed.
+std::vector<std::int32_t> naive_int8_conv(const QTensor& in, const BackboneLayer& l,
+                                          const std::vector<std::int8_t>& w,
+                                          const std::vector<std::int32_t>& b, const std::vector<float>& ws,
+                                          const ActivationQuant& out, int* above_six = nullptr) {
+  const int k = l.kernel;
+  const int group_in = l.in.channels / l.groups;
+  const int group_out = l.out.channels / l.groups;
+  const bool relu = l.activation == Activation::relu || l.activation == Activation::relu6;
+  const int lo = relu ? std::max(out.qmin(), out.zero_point) : out.qmin();
+  const long six = out.zero_point + std::lround(6.0 / static_cast<double>(out.scale));
+  const int hi =
+      l.activation == Activation::relu6 ? static_cast<int>(std::min<long>(out.qmax(), six)) : out.qmax();
+  std::vector<std::int32_t> values;
+  for (int o = 0; o < l.out.channels; ++o) {
+    const QuantizedMultiplier m = quantize_multiplier(static_cast<double>(in.q.scale) * ws[o] / out.scale);
+    const int g = o / group_out;
+    for (int y = 0; y < l.out.height; ++y) {
+      for (int x = 0; x < l.out.width; ++x) {
+        std::int64_t acc = b[o];
+        for (int c = 0; c < group_in; ++c)
+          for (int ky = 0; ky < k; ++ky)
+            for (int kx = 0; kx < k; ++kx) {
+              const int sy = y * l.stride + ky - l.pad.top;
+              const int sx = x * l.stride + kx - l.pad.left;
+              if (sy < 0 || sy >= in.height || sx < 0 || sx >= in.width) continue;
+              acc += static_cast<std::int64_t>(w[((o * group_in + c) * k + ky) * k + kx]) *
+                     (in.data[((g * group_in + c) * in.height + sy) * in.width + sx] - in.q.zero_point);
+            }
+        const int v = out.zero_point + multiply_by_quantized_multiplier(static_cast<std::int32_t>(acc), m);
+        if (above_six != nullptr && v > hi) ++*above_six;
+        values.push_back(std::clamp(v, lo, hi));
+      }
+    }
+  }
+  return values;
+}
+
+// Every layer of the int8 reference on the tiny MobileNetV2 (stride-2 convs with odd and even
+// padding, depthwise convs, 1x1 convs, ReLU6, the residual add) equals its naive integer definition
+// on the traced input of that layer. conv1's weights are scaled up and its range calibrated wider
+// than ReLU6's, so ReLU6's upper clamp (q = round(6 / s) = 102 < 255) is hit.
+TEST(Int8Reference, MobileNetV2LayersEqualNaiveIntegerLayers) {
+  std::mt19937_64 rng = retrace::testing::seeded_rng(27);
+  const NetworkDescription network = testing::tiny_mobilenet_netvlad();
+  auto weights = random_weights(network, {.seed = 3, .random_biases = true});
+  for (float& v : weights.at("backbone.conv1.weight")) v *= 10.0F;
+  auto fp32 = reference::ReferenceEngine::create(network, weights);
+  ASSERT_TRUE(fp32) << fp32.message();
+  Calibrator calibrator(network, {.method = RangeMethod::minmax});
+  for (const FeatureMap& input : random_inputs(rng, network, 4))
+    ASSERT_TRUE(calibrator.add_frame(*fp32, input));
+  auto ranges = calibrator.ranges();
+  ASSERT_TRUE(ranges) << ranges.message();
+  ranges->at("backbone.conv1") = {0.0F, 15.0F};
+  auto quantised_model = quantize_model(default_metadata(network), weights, *ranges, {});
+  ASSERT_TRUE(quantised_model) << quantised_model.message();
+  auto bytes =
+      serialise_safetensors(quantised_model->tensors, metadata_to_strings(quantised_model->metadata));
+  ASSERT_TRUE(bytes) << bytes.message();
+  auto file = ModelFile::from_bytes(std::move(*bytes), "mobilenet-int8.safetensors");
+  ASSERT_TRUE(file) << file.message();
+  auto engine = Int8ReferenceEngine::create(*file);
+  ASSERT_TRUE(engine) << engine.message();
+  auto params = quantisation_from_json(file->metadata().quantisation, network);
+  ASSERT_TRUE(params) << params.message();
+
+  QIntermediates trace;
+  Intermediates dequantised;
+  ASSERT_TRUE(engine->encode(random_inputs(rng, network, 1)[0], &dequantised, &trace));
+  const BackboneGraph graph = lower(network.backbone);
+  const auto traced = [&](int index) -> const QTensor& {
+    return trace.at(index < 0 ? "input" : graph.layers[index].name);
+  };
+  int convs = 0;
+  int depthwise = 0;
+  int adds = 0;
+  for (std::size_t i = 0; i < graph.layers.size(); ++i) {
+    const BackboneLayer& l = graph.layers[i];
+    SCOPED_TRACE(l.name);
+    const QTensor& out = traced(static_cast<int>(i));
+    ASSERT_EQ(out.channels, l.out.channels);
+    ASSERT_EQ(out.height, l.out.height);
+    ASSERT_EQ(out.width, l.out.width);
+    ASSERT_EQ(out.q, params->activations.at(graph.quantised_source(static_cast<int>(i))));
+    if (l.op == LayerOp::conv) {
+      int above_six = 0;
+      const std::vector<std::int32_t> expected = naive_int8_conv(
+          traced(l.input), l, *file->read_i8(l.name + ".weight"), *file->read_i32(l.name + ".bias"),
+          params->weights.at(l.name + ".weight"), out.q, &above_six);
+      ASSERT_EQ(out.data, expected);
+      ++convs;
+      depthwise += l.depthwise() ? 1 : 0;
+      if (l.name == "backbone.conv1") {
+        ASSERT_EQ(l.activation, Activation::relu6);
+        EXPECT_GT(above_six, 0);
+        EXPECT_EQ(*std::max_element(out.data.begin(), out.data.end()), 102);
+        for (const float v : dequantised.at(l.name).data) EXPECT_LE(v, 6.0F + out.q.scale / 2);
+      }
+    } else if (l.op == LayerOp::add) {
+      const QTensor& a = traced(l.input);
+      const QTensor& b = traced(l.residual);
+      const AddRequantisation r =
+          add_requantisation(a.q.scale, a.q.zero_point, b.q.scale, b.q.zero_point, out.q.scale,
+                             out.q.zero_point, out.q.qmin(), out.q.qmax());
+      ASSERT_FALSE(out.q.is_unsigned);
+      for (std::size_t e = 0; e < out.data.size(); ++e)
+        ASSERT_EQ(out.data[e], add_quantised(a.data[e], b.data[e], r)) << "element " << e;
+      ++adds;
+    }
+  }
+  EXPECT_EQ(convs, 9);
+  EXPECT_EQ(depthwise, 3);
+  EXPECT_EQ(adds, 1);
+}
+
+// A quantised MobileNetV2 model file: depthwise weights are I8 [C, 1, 3, 3] with one scale per
+// channel, ReLU6 outputs U8 with zero point 0, project and add outputs I8; written and read back it
+// gives the same file, the same plan (each conv's geometry from the graph, the add's multipliers)
+// and the same outputs.
+TEST(Int8ModelFile, QuantisedMobileNetV2RoundTrips) {
+  std::mt19937_64 rng = retrace::testing::seeded_rng(28);
+  const NetworkDescription network = testing::tiny_mobilenet_netvlad();
+  Quantised q = make_quantised(network, random_inputs(rng, network, 4));
+  auto params = quantisation_from_json(q.int8.metadata().quantisation, network);
+  ASSERT_TRUE(params) << params.message();
+  const BackboneGraph graph = lower(network.backbone);
+  for (const BackboneLayer& l : graph.layers) {
+    SCOPED_TRACE(l.name);
+    const ActivationQuant& a = params->activations.at(l.name);
+    if (l.activation == Activation::relu6) {
+      EXPECT_TRUE(a.is_unsigned);
+      EXPECT_EQ(a.zero_point, 0);
+    } else {
+      EXPECT_FALSE(a.is_unsigned);
+    }
+    if (!l.depthwise()) continue;
+    const TensorEntry* w = q.int8.find(l.name + ".weight");
+    ASSERT_NE(w, nullptr);
+    EXPECT_EQ(w->dtype, DType::i8);
+    EXPECT_EQ(w->shape, (std::vector<std::int64_t>{l.out.channels, 1, 3, 3}));
+    EXPECT_EQ(params->weights.at(l.name + ".weight").size(), static_cast<std::size_t>(l.out.channels));
+  }
+
+  std::vector<TensorData> tensors;
+  for (const TensorEntry& t : q.int8.tensors()) {
+    const auto data = q.int8.data(t);
+    tensors.push_back({t.name, t.dtype, t.shape, {data.begin(), data.end()}});
+  }
+  auto bytes = serialise_safetensors(tensors, metadata_to_strings(q.int8.metadata()));
+  ASSERT_TRUE(bytes) << bytes.message();
+  auto again = ModelFile::from_bytes(std::move(*bytes), "again.safetensors");
+  ASSERT_TRUE(again) << again.message();
+  EXPECT_EQ(again->metadata().quantisation, q.int8.metadata().quantisation);
+  ASSERT_EQ(again->tensors().size(), q.int8.tensors().size());
+  for (const TensorEntry& t : q.int8.tensors()) {
+    const TensorEntry* u = again->find(t.name);
+    ASSERT_NE(u, nullptr) << t.name;
+    const auto x = q.int8.data(t);
+    const auto y = again->data(*u);
+    EXPECT_TRUE(std::equal(x.begin(), x.end(), y.begin(), y.end())) << t.name;
+  }
+
+  auto plan = plan_int8_layers(*again);
+  ASSERT_TRUE(plan) << plan.message();
+  for (const BackboneLayer& l : graph.layers) {
+    SCOPED_TRACE(l.name);
+    if (l.op == LayerOp::conv) {
+      const Int8ReferenceEngine::Layer& p = plan->layers.at(l.name);
+      EXPECT_EQ(p.kernel, l.kernel);
+      EXPECT_EQ(p.stride, l.stride);
+      EXPECT_EQ(p.pad, l.pad);
+      EXPECT_EQ(p.groups, l.groups);
+      EXPECT_EQ(p.in, l.patch());
+      EXPECT_EQ(p.activation, l.activation);
+      EXPECT_EQ(p.output, params->activations.at(l.name));
+    } else if (l.op == LayerOp::add) {
+      const ActivationQuant& a = params->activations.at(graph.quantised_source(l.input));
+      const ActivationQuant& b = params->activations.at(graph.quantised_source(l.residual));
+      const ActivationQuant& out = params->activations.at(l.name);
+      const AddRequantisation want = add_requantisation(a.scale, a.zero_point, b.scale, b.zero_point,
+                                                        out.scale, out.zero_point, out.qmin(), out.qmax());
+      const AddRequantisation& got = plan->adds.at(l.name);
+      EXPECT_EQ(got.a.multiplier, want.a.multiplier);
+      EXPECT_EQ(got.a.shift, want.a.shift);
+      EXPECT_EQ(got.b.multiplier, want.b.multiplier);
+      EXPECT_EQ(got.b.shift, want.b.shift);
+      EXPECT_EQ(got.out.multiplier, want.out.multiplier);
+      EXPECT_EQ(got.out.shift, want.out.shift);
+      EXPECT_EQ(got.zero_a, a.zero_point);
+      EXPECT_EQ(got.zero_b, b.zero_point);
+      EXPECT_EQ(got.zero_out, out.zero_point);
+      EXPECT_EQ(got.qmin, -128);
+      EXPECT_EQ(got.qmax, 127);
+    }
+  }
+  EXPECT_EQ(plan->adds.size(), 1U);
+  EXPECT_TRUE(plan->adds.contains("backbone.block_2_add"));
+  const Int8ReferenceEngine::Layer& stem = plan->layers.at("backbone.conv1");
+  EXPECT_EQ(stem.stride, 2);
+  EXPECT_EQ(stem.pad, (Padding{0, 0, 1, 1}));  // 20x18: even, so TensorFlow pads bottom and right only
+
+  auto e1 = Int8ReferenceEngine::create(q.int8);
+  auto e2 = Int8ReferenceEngine::create(*again);
+  ASSERT_TRUE(e1 && e2);
+  for (const FeatureMap& input : random_inputs(rng, network, 2)) {
+    auto a = e1->encode(input);
+    auto b = e2->encode(input);
+    ASSERT_TRUE(a && b);
+    EXPECT_EQ(*a, *b);
+  }
+}
+
+// The VGG plan keeps its meaning: 3x3 stride-1 "same" convs with one group, patch C * 9, ReLU
+// after every conv but a NetVLAD backbone's last, no adds; dense layers 1x1.
+TEST(Int8LayerPlanTest, VggConvsAreThreeByThreeSameWithOneGroup) {
+  std::mt19937_64 rng = retrace::testing::seeded_rng(29);
+  const NetworkDescription network = testing::tiny_netvlad();
+  Quantised q = make_quantised(network, random_inputs(rng, network, 2));
+  auto plan = plan_int8_layers(q.int8);
+  ASSERT_TRUE(plan) << plan.message();
+  EXPECT_TRUE(plan->adds.empty());
+  const BackboneGraph graph = lower(network.backbone);
+  int convs = 0;
+  for (const BackboneLayer& l : graph.layers) {
+    if (l.op != LayerOp::conv) continue;
+    SCOPED_TRACE(l.name);
+    const Int8ReferenceEngine::Layer& p = plan->layers.at(l.name);
+    EXPECT_EQ(p.kernel, 3);
+    EXPECT_EQ(p.stride, 1);
+    EXPECT_EQ(p.pad, (Padding{1, 1, 1, 1}));
+    EXPECT_EQ(p.groups, 1);
+    EXPECT_EQ(p.in, l.in.channels * 9);
+    EXPECT_EQ(p.activation, &l == &graph.layers.back() ? Activation::none : Activation::relu);
+    ++convs;
+  }
+  EXPECT_EQ(convs, 3);
+  const Int8ReferenceEngine::Layer& projection = plan->layers.at("projection");
+  EXPECT_EQ(projection.kernel, 1);
+  EXPECT_EQ(projection.in, 3 * 6);  // K * D
 }
 
 TEST(Int8Engine, FactoryRefusesMismatchedKinds) {
@@ -378,7 +801,8 @@ TEST_F(BrokenInt8File, BadScaleAndZeroPointAreRefused) {
 
 TEST_F(BrokenInt8File, UnknownSchemeAndUnknownActivationAreRefused) {
   quantisation_["activations"]["backbone.conv9_9"] = quantisation_["activations"]["input"];
-  EXPECT_NE(load_error().find("\"backbone.conv9_9\" is not an activation"), std::string::npos) << load_error();
+  EXPECT_NE(load_error().find("\"backbone.conv9_9\" is not an activation"), std::string::npos)
+      << load_error();
   quantisation_["activations"].erase("backbone.conv9_9");
   quantisation_["scheme"] = "int4";
   EXPECT_NE(load_error().find("quantisation.scheme: expected \"int8-per-channel-v1\""), std::string::npos)
