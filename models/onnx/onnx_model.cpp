@@ -1,14 +1,18 @@
 #include "models/onnx/onnx_model.h"
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <fstream>
 #include <initializer_list>
+#include <limits>
+#include <optional>
 #include <sstream>
 
 #include <fmt/format.h>
 #include <onnx/onnx_pb.h>
 
+#include "models/backbone_graph.h"
 #include "models/random_model.h"
 #include "platform/file_io.h"
 
@@ -77,13 +81,21 @@ class GraphBuilder {
   std::string shape_constant(const std::vector<std::int64_t>& values) {
     std::string name = "shape";
     for (const std::int64_t v : values) name += fmt::format("_{}", v);
-    if (std::find(shapes_.begin(), shapes_.end(), name) != shapes_.end()) return name;
-    shapes_.push_back(name);
+    if (std::find(constants_.begin(), constants_.end(), name) != constants_.end()) return name;
+    constants_.push_back(name);
     ::onnx::TensorProto* t = graph_->add_initializer();
     t->set_name(name);
     t->set_data_type(::onnx::TensorProto::INT64);
     t->add_dims(static_cast<std::int64_t>(values.size()));
     for (const std::int64_t v : values) t->add_int64_data(v);
+    return name;
+  }
+
+  // A constant float scalar (0-d tensor, Clip's bounds), stored once under `name`.
+  std::string scalar(const std::string& name, float v) {
+    if (std::find(constants_.begin(), constants_.end(), name) != constants_.end()) return name;
+    constants_.push_back(name);
+    floats(name, {}, {v});
     return name;
   }
 
@@ -98,7 +110,7 @@ class GraphBuilder {
  private:
   ::onnx::GraphProto* graph_;
   int count_ = 0;
-  std::vector<std::string> shapes_;
+  std::vector<std::string> constants_;
 };
 
 using Attr = GraphBuilder::Attr;
@@ -119,24 +131,49 @@ Names add_initializers(GraphBuilder& g, const NetworkDescription& network, const
   return names;
 }
 
-std::string add_backbone(GraphBuilder& g, const NetworkDescription& network, const Names& names, std::string x) {
-  const BackboneSpec& bb = network.backbone;
-  const std::vector<std::string> convs = conv_layer_names(bb);
-  std::size_t conv = 0;
-  for (std::size_t b = 0; b < bb.blocks.size(); ++b) {
-    const bool last_block = b + 1 == bb.blocks.size();
-    for (int i = 0; i < bb.blocks[b].convs; ++i, ++conv) {
-      const std::string p = "backbone." + convs[conv];
-      x = g.node("Conv", {x, names.torch.at(p + ".weight"), names.torch.at(p + ".bias")},
-                 {GraphBuilder::ints("kernel_shape", {3, 3}), GraphBuilder::ints("pads", {1, 1, 1, 1}),
-                  GraphBuilder::ints("strides", {1, 1})});
-      if (!(last_block && i + 1 == bb.blocks[b].convs) || bb.relu_after_last_conv) x = g.node("Relu", {x});
-    }
-    if (!last_block || bb.pool_after_last_block) {
-      x = g.node("MaxPool", {x}, {GraphBuilder::ints("kernel_shape", {2, 2}), GraphBuilder::ints("strides", {2, 2})});
+// The backbone graph (models/backbone_graph.h) node for node: a conv is Conv (pads in ONNX's
+// [top, left, bottom, right] order, `group` for depthwise convs) and its activation, Relu or, for
+// ReLU6, Clip(0, 6) with the bounds as scalar initializer inputs (the form from opset 11 on, which
+// torch.onnx writes too; OpenCV DNN 4.6 still wants opset 6's attributes, which
+// ExportOptions::opencv_4_6_clip writes); a max-pool is MaxPool, an add Add.
+std::string add_backbone(GraphBuilder& g, const NetworkDescription& network, const Names& names,
+                         const ExportOptions& options, std::string x) {
+  const BackboneGraph graph = lower(network.backbone);
+  std::vector<std::string> outputs(graph.layers.size());
+  const auto output_of = [&](int index) { return index < 0 ? x : outputs[static_cast<std::size_t>(index)]; };
+  for (std::size_t i = 0; i < graph.layers.size(); ++i) {
+    const BackboneLayer& l = graph.layers[i];
+    const std::string in = output_of(l.input);
+    switch (l.op) {
+      case LayerOp::conv: {
+        std::vector<Attr> attrs = {
+            GraphBuilder::ints("kernel_shape", {l.kernel, l.kernel}),
+            GraphBuilder::ints("pads", {l.pad.top, l.pad.left, l.pad.bottom, l.pad.right}),
+            GraphBuilder::ints("strides", {l.stride, l.stride})};
+        if (l.groups != 1) attrs.push_back(GraphBuilder::one("group", l.groups));
+        std::string y =
+            g.node("Conv", {in, names.torch.at(l.name + ".weight"), names.torch.at(l.name + ".bias")},
+                   std::move(attrs));
+        if (l.activation == Activation::relu) y = g.node("Relu", {y});
+        if (l.activation == Activation::relu6 && options.opencv_4_6_clip) {
+          y = g.node("Clip", {y}, {GraphBuilder::real("min", 0.0F), GraphBuilder::real("max", 6.0F)});
+        } else if (l.activation == Activation::relu6) {
+          y = g.node("Clip", {y, g.scalar("clip.min", 0.0F), g.scalar("clip.max", 6.0F)});
+        }
+        outputs[i] = y;
+        break;
+      }
+      case LayerOp::max_pool:
+        outputs[i] = g.node("MaxPool", {in},
+                            {GraphBuilder::ints("kernel_shape", {l.kernel, l.kernel}),
+                             GraphBuilder::ints("strides", {l.stride, l.stride})});
+        break;
+      case LayerOp::add:
+        outputs[i] = g.node("Add", {in, output_of(l.residual)});
+        break;
     }
   }
-  return x;
+  return graph.layers.empty() ? x : outputs.back();
 }
 
 // x / ||x||_2 along `axis`, spelt as ReduceL2 and Div (what torch.onnx writes for F.normalize):
@@ -247,7 +284,7 @@ platform::Result<std::string> export_onnx(const ModelMetadata& metadata, const W
   std::int64_t out_size = network.output_size();
   if (pose == nullptr) {
     g.value(true, "input", input_shape(bb));
-    out = add_backbone(g, network, names, "input");
+    out = add_backbone(g, network, names, options, "input");
     if (network.netvlad() != nullptr) {
       out = add_netvlad(g, network, names, out);
     } else {
@@ -256,7 +293,7 @@ platform::Result<std::string> export_onnx(const ModelMetadata& metadata, const W
     }
   } else if (options.pose_part == PosePart::branch) {
     g.value(true, "image", input_shape(bb));
-    out = vectorise(g, pose->vectorisation, add_backbone(g, network, names, "image"));
+    out = vectorise(g, pose->vectorisation, add_backbone(g, network, names, options, "image"));
     out_name = "branch";
     out_size = network.branch_vector_size();
   } else {
@@ -265,8 +302,8 @@ platform::Result<std::string> export_onnx(const ModelMetadata& metadata, const W
     if (options.pose_part == PosePart::both) {
       g.value(true, "image_a", input_shape(bb));
       g.value(true, "image_b", input_shape(bb));
-      a = vectorise(g, pose->vectorisation, add_backbone(g, network, names, "image_a"));
-      b = vectorise(g, pose->vectorisation, add_backbone(g, network, names, "image_b"));
+      a = vectorise(g, pose->vectorisation, add_backbone(g, network, names, options, "image_a"));
+      b = vectorise(g, pose->vectorisation, add_backbone(g, network, names, options, "image_b"));
     } else {
       g.value(true, "branch_a", {1, network.branch_vector_size()});
       g.value(true, "branch_b", {1, network.branch_vector_size()});
@@ -300,46 +337,69 @@ struct Initializer {
   std::vector<std::int64_t> shape;
   std::vector<float> values;
 };
+using Initializers = std::map<std::string, Initializer>;
 
-platform::Result<std::map<std::string, Initializer>> read_initializers(const ::onnx::GraphProto& graph,
-                                                                       const std::string& label) {
-  std::map<std::string, Initializer> out;
+platform::Result<Initializer> read_tensor(const ::onnx::TensorProto& t, std::string_view what,
+                                          const std::string& label) {
+  Initializer init;
+  std::int64_t n = 1;
+  for (const std::int64_t d : t.dims()) {
+    if (d < 0 || d > (std::int64_t{1} << 34))
+      return make_error("{}: {} \"{}\": dimension {} out of range", label, what, t.name(), d);
+    init.shape.push_back(d);
+    n *= d;
+    if (n > (std::int64_t{1} << 34)) return make_error("{}: {} \"{}\" is too large", label, what, t.name());
+  }
+  if (t.has_data_location() && t.data_location() == ::onnx::TensorProto::EXTERNAL) {
+    return make_error("{}: {} \"{}\" uses external data, which is not supported", label, what, t.name());
+  }
+  if (!t.raw_data().empty()) {
+    if (t.raw_data().size() != static_cast<std::size_t>(n) * sizeof(float)) {
+      return make_error("{}: {} \"{}\": expected {} bytes of raw data for shape, found {}", label, what,
+                        t.name(), n * 4, t.raw_data().size());
+    }
+    init.values.resize(static_cast<std::size_t>(n));
+    std::memcpy(init.values.data(), t.raw_data().data(), t.raw_data().size());
+  } else {
+    if (t.float_data_size() != n) {
+      return make_error("{}: {} \"{}\": expected {} floats, found {}", label, what, t.name(), n,
+                        t.float_data_size());
+    }
+    init.values.assign(t.float_data().begin(), t.float_data().end());
+  }
+  return init;
+}
+
+platform::Result<Initializers> read_initializers(const ::onnx::GraphProto& graph, const std::string& label) {
+  Initializers out;
   for (const ::onnx::TensorProto& t : graph.initializer()) {
     if (t.data_type() != ::onnx::TensorProto::FLOAT) continue;  // shapes and other constants
-    Initializer init;
-    std::int64_t n = 1;
-    for (const std::int64_t d : t.dims()) {
-      if (d < 0 || d > (std::int64_t{1} << 34)) return make_error("{}: initializer \"{}\": dimension {} out of range", label, t.name(), d);
-      init.shape.push_back(d);
-      n *= d;
-      if (n > (std::int64_t{1} << 34)) return make_error("{}: initializer \"{}\" is too large", label, t.name());
-    }
-    if (t.has_data_location() && t.data_location() == ::onnx::TensorProto::EXTERNAL) {
-      return make_error("{}: initializer \"{}\" uses external data, which is not supported", label, t.name());
-    }
-    if (!t.raw_data().empty()) {
-      if (t.raw_data().size() != static_cast<std::size_t>(n) * sizeof(float)) {
-        return make_error("{}: initializer \"{}\": expected {} bytes of raw data for shape, found {}", label,
-                          t.name(), n * 4, t.raw_data().size());
-      }
-      init.values.resize(static_cast<std::size_t>(n));
-      std::memcpy(init.values.data(), t.raw_data().data(), t.raw_data().size());
-    } else {
-      if (t.float_data_size() != n) {
-        return make_error("{}: initializer \"{}\": expected {} floats, found {}", label, t.name(), n,
-                          t.float_data_size());
-      }
-      init.values.assign(t.float_data().begin(), t.float_data().end());
-    }
-    out.emplace(t.name(), std::move(init));
+    auto init = read_tensor(t, "initializer", label);
+    if (!init) return init.error();
+    out.emplace(t.name(), std::move(*init));
   }
   return out;
 }
 
+// pytorch-NetVlad's head: pool.centroids [K, D] and an optional WPCA.0.weight projection.
+platform::Result<NetVladHead> infer_netvlad_head(const Initializers& inits, const std::string& label) {
+  const auto c = inits.find("pool.centroids");
+  if (c == inits.end() || c->second.shape.size() != 2) {
+    return make_error("{}: initializer \"pool.centroids\" [K, D] missing", label);
+  }
+  NetVladHead h;
+  h.clusters = static_cast<int>(c->second.shape[0]);
+  h.dim = static_cast<int>(c->second.shape[1]);
+  h.normalize_input = true;
+  const auto p = inits.find("WPCA.0.weight");
+  h.output_dim = p == inits.end() ? 0 : static_cast<int>(p->second.shape.empty() ? 0 : p->second.shape[0]);
+  return h;
+}
+
 // pytorch-NetVlad's encoder is torchvision's VGG features cut before the last ReLU and pool; the
 // module indices give the blocks back (conv, relu = +2 within a block; a pool adds one more).
-platform::Result<NetworkDescription> infer_netvlad(const std::map<std::string, Initializer>& inits,
-                                                   int input_h, int input_w, const std::string& label) {
+platform::Result<NetworkDescription> infer_netvlad(const Initializers& inits, int input_h, int input_w,
+                                                   const std::string& label) {
   std::vector<std::pair<int, const Initializer*>> convs;
   for (const auto& [name, init] : inits) {
     int index = 0;
@@ -377,19 +437,435 @@ platform::Result<NetworkDescription> infer_netvlad(const std::map<std::string, I
       ++n.backbone.blocks.back().convs;
     }
   }
-  const auto c = inits.find("pool.centroids");
-  if (c == inits.end() || c->second.shape.size() != 2) {
-    return make_error("{}: initializer \"pool.centroids\" [K, D] missing", label);
-  }
-  NetVladHead h;
-  h.clusters = static_cast<int>(c->second.shape[0]);
-  h.dim = static_cast<int>(c->second.shape[1]);
-  h.normalize_input = true;
-  const auto p = inits.find("WPCA.0.weight");
-  h.output_dim = p == inits.end() ? 0 : static_cast<int>(p->second.shape.empty() ? 0 : p->second.shape[0]);
-  n.head = h;
+  auto head = infer_netvlad_head(inits, label);
+  if (!head) return head.error();
+  n.head = *head;
   if (auto s = validate(n); !s) return make_error("{}: the inferred network is not valid: {}", label, s.message());
   return n;
+}
+
+// --- MobileNetV2 graphs -----------------------------------------------------------------------
+//
+// A MobileNetV2 file (torchvision's mobilenet_v2 through torch.onnx.export in eval mode, our own
+// export without its metadata) names its tensors arbitrarily ("onnx::Conv_538"), so its backbone is
+// read from the graph itself: the Conv, Relu / Clip(0, 6), Add (and an unfused
+// BatchNormalization) nodes from the input on, up to the first node of another kind (the head).
+
+// A conv or add as the walk found it; `layer` holds op, input, residual, kernel, stride, pad,
+// groups and activation, the channels are the weight's.
+struct WalkedLayer {
+  BackboneLayer layer;
+  std::string node;       // the ONNX node, for messages
+  std::string output;     // the tensor its value is now (after a folded BatchNormalization / activation)
+  bool consumed = false;  // read by a later conv or add: nothing may be fused into it any more
+  int in_channels = 0;
+  int out_channels = 0;
+  std::vector<float> weight;  // [O, I / groups, k, k], batch norm folded
+  std::vector<float> bias;    // [O]
+};
+
+struct WalkedBackbone {
+  std::string input;        // the graph input's name
+  TensorShape input_shape;  // {channels, height, width}; 0 where the graph does not fix it
+  std::vector<WalkedLayer> layers;
+};
+
+std::string node_label(const ::onnx::NodeProto& node) {
+  return fmt::format("node \"{}\" ({})", node.name().empty() ? node.output(0) : node.name(), node.op_type());
+}
+
+const ::onnx::AttributeProto* attribute(const ::onnx::NodeProto& node, std::string_view name) {
+  for (const ::onnx::AttributeProto& a : node.attribute()) {
+    if (a.name() == name) return &a;
+  }
+  return nullptr;
+}
+
+std::vector<std::int64_t> ints_or(const ::onnx::NodeProto& node, std::string_view name,
+                                  std::vector<std::int64_t> otherwise) {
+  const ::onnx::AttributeProto* a = attribute(node, name);
+  if (a == nullptr) return otherwise;
+  return {a->ints().begin(), a->ints().end()};
+}
+
+class BackboneWalk {
+ public:
+  BackboneWalk(const ::onnx::ModelProto& model, const std::string& label) : model_(model), label_(label) {}
+
+  platform::Result<WalkedBackbone> run() {
+    const ::onnx::GraphProto& graph = model_.graph();
+    for (const ::onnx::TensorProto& t : graph.initializer()) {
+      if (t.data_type() == ::onnx::TensorProto::FLOAT) constants_[t.name()] = &t;
+    }
+    for (const ::onnx::NodeProto& node : graph.node()) {
+      const ::onnx::AttributeProto* value = attribute(node, "value");
+      if (node.op_type() == "Constant" && value != nullptr && value->has_t() && node.output_size() == 1 &&
+          value->t().data_type() == ::onnx::TensorProto::FLOAT) {
+        constants_[node.output(0)] = &value->t();
+      }
+    }
+    // Before IR version 4 the initializers are listed among the inputs too.
+    for (const ::onnx::ValueInfoProto& v : graph.input()) {
+      if (constants_.contains(v.name())) continue;
+      result_.input = v.name();
+      const auto& shape = v.type().tensor_type().shape();
+      if (shape.dim_size() == 4) {
+        result_.input_shape = {static_cast<int>(shape.dim(1).dim_value()),
+                               static_cast<int>(shape.dim(2).dim_value()),
+                               static_cast<int>(shape.dim(3).dim_value())};
+      }
+      break;
+    }
+    if (result_.input.empty()) return make_error("{}: the graph has no input", label_);
+    producer_[result_.input] = -1;
+    for (const ::onnx::NodeProto& node : graph.node()) {
+      const std::string& op = node.op_type();
+      if (op == "Constant") continue;
+      platform::Status s;
+      if (op == "Conv") {
+        // pytorch-NetVlad's assignment and WPCA are 1x1 convs too, but of the head.
+        if (node.input_size() >= 2 &&
+            (node.input(1) == "pool.conv.weight" || node.input(1) == "WPCA.0.weight"))
+          break;
+        s = conv(node);
+      } else if (op == "BatchNormalization") {
+        s = batch_norm(node);
+      } else if (op == "Relu" || op == "Clip") {
+        s = activation(node);
+      } else if (op == "Add") {
+        s = add(node);
+      } else {
+        break;  // the head
+      }
+      if (!s) return s.error();
+    }
+    if (result_.layers.empty())
+      return make_error("{}: no Conv node reads the graph input \"{}\"", label_, result_.input);
+    return std::move(result_);
+  }
+
+ private:
+  // The layer (or -1, the graph input) whose current value input `input` of `node` reads.
+  platform::Result<int> source(const ::onnx::NodeProto& node, int input) {
+    const auto it = node.input_size() > input ? producer_.find(node.input(input)) : producer_.end();
+    if (it == producer_.end()) {
+      return make_error(
+          "{}: {} reads \"{}\": expected the graph input or the output of an earlier Conv, "
+          "activation or Add",
+          label_, node_label(node), node.input_size() > input ? node.input(input) : "");
+    }
+    // An earlier name of a value something was fused into since (a conv's output before its ReLU6).
+    if (it->second >= 0 && result_.layers[static_cast<std::size_t>(it->second)].output != it->first) {
+      return make_error(
+          "{}: {} reads \"{}\", which {} has since folded into \"{}\": expected one reader per value", label_,
+          node_label(node), it->first, result_.layers[static_cast<std::size_t>(it->second)].node,
+          result_.layers[static_cast<std::size_t>(it->second)].output);
+    }
+    return it->second;
+  }
+
+  platform::Result<Initializer> constant(const ::onnx::NodeProto& node, int input, std::string_view what) {
+    const auto it = node.input_size() > input ? constants_.find(node.input(input)) : constants_.end();
+    if (it == constants_.end()) {
+      return make_error("{}: {}: expected its {} (input {}) to be a float initializer or Constant", label_,
+                        node_label(node), what, input);
+    }
+    return read_tensor(*it->second, "initializer", label_);
+  }
+
+  // A conv layer whose current value `node` reads and into which it may fold (nobody has read it).
+  platform::Result<WalkedLayer*> fusable(const ::onnx::NodeProto& node, std::string_view expected) {
+    auto from = source(node, 0);
+    if (!from) return from.error();
+    WalkedLayer* l = *from < 0 ? nullptr : &result_.layers[static_cast<std::size_t>(*from)];
+    if (l == nullptr || l->layer.op != LayerOp::conv || l->consumed ||
+        l->layer.activation != Activation::none) {
+      return make_error("{}: {}: expected {}", label_, node_label(node), expected);
+    }
+    return l;
+  }
+
+  platform::Status conv(const ::onnx::NodeProto& node) {
+    auto from = source(node, 0);
+    if (!from) return from.error();
+    auto weight = constant(node, 1, "weight");
+    if (!weight) return weight.error();
+    const std::vector<std::int64_t>& ws = weight->shape;
+    if (ws.size() != 4 || ws[2] != ws[3]) {
+      return make_error("{}: {}: expected a square 2-d kernel [O, I / group, k, k]", label_,
+                        node_label(node));
+    }
+    WalkedLayer w;
+    w.node = node_label(node);
+    w.output = node.output(0);
+    BackboneLayer& l = w.layer;
+    l.op = LayerOp::conv;
+    l.input = *from;
+    l.kernel = static_cast<int>(ws[2]);
+    const std::vector<std::int64_t> strides = ints_or(node, "strides", {1, 1});
+    const std::vector<std::int64_t> pads = ints_or(node, "pads", {0, 0, 0, 0});
+    const std::vector<std::int64_t> dilations = ints_or(node, "dilations", {1, 1});
+    const std::vector<std::int64_t> kernel = ints_or(node, "kernel_shape", {ws[2], ws[3]});
+    const ::onnx::AttributeProto* group = attribute(node, "group");
+    const ::onnx::AttributeProto* auto_pad = attribute(node, "auto_pad");
+    if (strides.size() != 2 || strides[0] != strides[1] || pads.size() != 4 ||
+        dilations != std::vector<std::int64_t>{1, 1} || kernel != std::vector<std::int64_t>{ws[2], ws[3]} ||
+        (auto_pad != nullptr && auto_pad->s() != "NOTSET")) {
+      return make_error(
+          "{}: {}: expected equal strides, explicit pads [top, left, bottom, right], no dilation "
+          "and kernel_shape matching the weight",
+          label_, w.node);
+    }
+    l.stride = static_cast<int>(strides[0]);
+    l.pad = {static_cast<int>(pads[0]), static_cast<int>(pads[1]), static_cast<int>(pads[2]),
+             static_cast<int>(pads[3])};
+    l.groups = group == nullptr ? 1 : static_cast<int>(group->i());
+    w.out_channels = static_cast<int>(ws[0]);
+    w.in_channels = static_cast<int>(ws[1]) * l.groups;
+    const int have = *from < 0 ? result_.input_shape.channels
+                               : result_.layers[static_cast<std::size_t>(*from)].out_channels;
+    if (l.groups < 1 || w.out_channels % l.groups != 0 || (have > 0 && have != w.in_channels)) {
+      return make_error("{}: {}: weight [{}, {}, {}, {}] with group {} does not fit its {}-channel input",
+                        label_, w.node, ws[0], ws[1], ws[2], ws[3], l.groups, have);
+    }
+    w.weight = std::move(weight->values);
+    if (node.input_size() >= 3 && !node.input(2).empty()) {
+      auto bias = constant(node, 2, "bias");
+      if (!bias) return bias.error();
+      if (bias->shape != std::vector<std::int64_t>{ws[0]}) {
+        return make_error("{}: {}: expected a bias of shape [{}]", label_, w.node, ws[0]);
+      }
+      w.bias = std::move(bias->values);
+    } else {
+      w.bias.assign(static_cast<std::size_t>(ws[0]), 0.0F);
+    }
+    return push(std::move(w), {*from});
+  }
+
+  // y = scale (x - mean) / sqrt(var + epsilon) + B, folded into the conv before it:
+  // W' = W s, b' = (b - mean) s + B with s = scale / sqrt(var + epsilon), per output channel.
+  platform::Status batch_norm(const ::onnx::NodeProto& node) {
+    auto l = fusable(node, "BatchNormalization directly after a Conv (before its activation)");
+    if (!l) return l.error();
+    WalkedLayer& conv = **l;
+    const ::onnx::AttributeProto* eps = attribute(node, "epsilon");
+    const double epsilon = eps == nullptr ? 1e-5 : eps->f();
+    std::vector<std::vector<float>> params;
+    for (int i = 1; i <= 4; ++i) {
+      static constexpr std::string_view kWhat[] = {"", "scale", "B", "input_mean", "input_var"};
+      auto p = constant(node, i, kWhat[i]);
+      if (!p) return p.error();
+      if (p->values.size() != static_cast<std::size_t>(conv.out_channels)) {
+        return make_error("{}: {}: expected {} with {} values (the Conv's output channels), found {}", label_,
+                          node_label(node), kWhat[i], conv.out_channels, p->values.size());
+      }
+      params.push_back(std::move(p->values));
+    }
+    const std::size_t per_channel = conv.weight.size() / static_cast<std::size_t>(conv.out_channels);
+    for (std::size_t o = 0; o < static_cast<std::size_t>(conv.out_channels); ++o) {
+      const double s = params[0][o] / std::sqrt(static_cast<double>(params[3][o]) + epsilon);
+      for (std::size_t i = 0; i < per_channel; ++i) {
+        float& v = conv.weight[o * per_channel + i];
+        v = static_cast<float>(v * s);
+      }
+      conv.bias[o] = static_cast<float>((conv.bias[o] - params[2][o]) * s + params[1][o]);
+    }
+    return alias(conv, node);
+  }
+
+  platform::Status activation(const ::onnx::NodeProto& node) {
+    auto l = fusable(node, "an activation directly after a Conv (MobileNetV2 has ReLU6 only there)");
+    if (!l) return l.error();
+    WalkedLayer& conv = **l;
+    if (node.op_type() == "Relu") {
+      conv.layer.activation = Activation::relu;
+      return alias(conv, node);
+    }
+    // Clip's bounds are attributes before opset 11 (and in ExportOptions::opencv_4_6_clip files),
+    // optional inputs from it on.
+    float lo = -std::numeric_limits<float>::infinity();
+    float hi = std::numeric_limits<float>::infinity();
+    if (const ::onnx::AttributeProto* a = attribute(node, "min")) lo = a->f();
+    if (const ::onnx::AttributeProto* a = attribute(node, "max")) hi = a->f();
+    for (int i = 1; i <= 2; ++i) {
+      if (node.input_size() <= i || node.input(i).empty()) continue;
+      auto bound = constant(node, i, i == 1 ? "min" : "max");
+      if (!bound) return bound.error();
+      if (bound->values.size() != 1) {
+        return make_error("{}: {}: expected a scalar {}", label_, node_label(node), i == 1 ? "min" : "max");
+      }
+      (i == 1 ? lo : hi) = bound->values[0];
+    }
+    if (lo != 0.0F || hi != 6.0F) {
+      return make_error("{}: {}: expected Clip(0, 6), i.e. ReLU6, found Clip({}, {})", label_,
+                        node_label(node), lo, hi);
+    }
+    conv.layer.activation = Activation::relu6;
+    return alias(conv, node);
+  }
+
+  platform::Status add(const ::onnx::NodeProto& node) {
+    auto a = source(node, 0);
+    if (!a) return a.error();
+    auto b = source(node, 1);
+    if (!b) return b.error();
+    const auto channels = [&](int i) {
+      return i < 0 ? result_.input_shape.channels : result_.layers[static_cast<std::size_t>(i)].out_channels;
+    };
+    if (*a == *b || channels(*a) != channels(*b)) {
+      return make_error("{}: {}: expected the sum of two different tensors with the same channels", label_,
+                        node_label(node));
+    }
+    WalkedLayer w;
+    w.node = node_label(node);
+    w.output = node.output(0);
+    w.layer.op = LayerOp::add;
+    // The main path is the later operand (torchvision writes x + conv(x), Keras conv(x) + x).
+    w.layer.input = std::max(*a, *b);
+    w.layer.residual = std::min(*a, *b);
+    w.layer.kernel = 1;
+    w.in_channels = w.out_channels = channels(*a);
+    return push(std::move(w), {*a, *b});
+  }
+
+  platform::Status push(WalkedLayer w, std::initializer_list<int> reads) {
+    for (const int r : reads) {
+      if (r >= 0) result_.layers[static_cast<std::size_t>(r)].consumed = true;
+    }
+    producer_[w.output] = static_cast<int>(result_.layers.size());
+    result_.layers.push_back(std::move(w));
+    return {};
+  }
+
+  platform::Status alias(WalkedLayer& l, const ::onnx::NodeProto& node) {
+    l.output = node.output(0);
+    producer_[l.output] = producer_.at(node.input(0));
+    return {};
+  }
+
+  const ::onnx::ModelProto& model_;
+  const std::string& label_;
+  std::map<std::string, const ::onnx::TensorProto*> constants_;
+  std::map<std::string, int> producer_;
+  WalkedBackbone result_;
+};
+
+bool has_grouped_conv(const ::onnx::GraphProto& graph) {
+  for (const ::onnx::NodeProto& node : graph.node()) {
+    const ::onnx::AttributeProto* group = attribute(node, "group");
+    if (node.op_type() == "Conv" && group != nullptr && group->i() > 1) return true;
+  }
+  return false;
+}
+
+// A layer for messages; layers are counted from 0 in execution order, "the input" being -1.
+std::string describe(const BackboneLayer& l, int in_channels, int out_channels) {
+  const auto layer = [](int i) { return i < 0 ? std::string("the input") : fmt::format("layer {}", i); };
+  if (l.op == LayerOp::add) return fmt::format("an Add of {} and {}", layer(l.input), layer(l.residual));
+  if (l.op == LayerOp::max_pool) return fmt::format("a {}x{} MaxPool", l.kernel, l.kernel);
+  return fmt::format(
+      "a {}x{} Conv {} -> {} channels, stride {}, pads [{}, {}, {}, {}], group {}, {}, reading {}", l.kernel,
+      l.kernel, in_channels, out_channels, l.stride, l.pad.top, l.pad.left, l.pad.bottom, l.pad.right,
+      l.groups, to_string(l.activation), layer(l.input));
+}
+
+bool same_layer(const BackboneLayer& want, const WalkedLayer& got) {
+  const BackboneLayer& g = got.layer;
+  if (want.op != g.op || want.input != g.input) return false;
+  if (want.op == LayerOp::add) return want.residual == g.residual && want.out.channels == got.out_channels;
+  return want.kernel == g.kernel && want.stride == g.stride && want.pad == g.pad && want.groups == g.groups &&
+         want.activation == g.activation && want.in.channels == got.in_channels &&
+         want.out.channels == got.out_channels;
+}
+
+// The first walked layer that differs from `graph`; the shorter length when all agree.
+std::size_t first_difference(const BackboneGraph& graph, const WalkedBackbone& walk) {
+  const std::size_t n = std::min(graph.layers.size(), walk.layers.size());
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!same_layer(graph.layers[i], walk.layers[i])) return i;
+  }
+  return n;
+}
+
+bool matches(const BackboneGraph& graph, const WalkedBackbone& walk, bool prefix) {
+  const std::size_t d = first_difference(graph, walk);
+  return d == graph.layers.size() && (prefix || walk.layers.size() == graph.layers.size());
+}
+
+// What differs between `graph` (`what` names it) and the walk, for an error message.
+std::string difference(const BackboneGraph& graph, const WalkedBackbone& walk, const std::string& what) {
+  const std::size_t d = first_difference(graph, walk);
+  if (d < graph.layers.size() && d < walk.layers.size()) {
+    const BackboneLayer& want = graph.layers[d];
+    const WalkedLayer& got = walk.layers[d];
+    return fmt::format("{}: expected {} ({} {}), found {}", got.node,
+                       describe(want, want.in.channels, want.out.channels), what, want.name,
+                       describe(got.layer, got.in_channels, got.out_channels));
+  }
+  if (d < graph.layers.size()) {
+    return fmt::format("the backbone ends after {}, expected {} more layers ({} {} next)",
+                       walk.layers.back().node, graph.layers.size() - d, what, graph.layers[d].name);
+  }
+  return fmt::format("{}: not expected after {} {}", walk.layers[d].node, what, graph.layers.back().name);
+}
+
+// The BackboneSpec of a walked MobileNetV2: depth from the depthwise convs, final_conv from a 1x1
+// conv after the last block, width from the stem's channels (32 x width, rounded to 8) checked by
+// lowering the spec and comparing every layer; padding symmetric (torchvision) or tf_same (Keras:
+// bottom/right only on even sizes), whichever the strided convs' pads are.
+platform::Result<BackboneSpec> infer_mobilenetv2(const WalkedBackbone& walk, const std::string& label) {
+  const WalkedLayer& stem = walk.layers.front();
+  if (stem.layer.op != LayerOp::conv || stem.layer.input != -1 || stem.layer.kernel != 3 ||
+      stem.layer.stride != 2 || stem.layer.groups != 1 || stem.layer.activation != Activation::relu6) {
+    return make_error(
+        "{}: {}: expected MobileNetV2's stem, a 3x3 stride-2 Conv with ReLU6 (Clip(0, 6)) reading "
+        "the input, found {}",
+        label, stem.node, describe(stem.layer, stem.in_channels, stem.out_channels));
+  }
+  const TensorShape& in = walk.input_shape;
+  if (in.height <= 0 || in.width <= 0) {
+    return make_error("{}: input \"{}\": expected a fixed [1, C, H, W] shape (or --input-size)", label,
+                      walk.input);
+  }
+  int depth = 0;
+  for (const WalkedLayer& l : walk.layers) {
+    if (l.layer.groups > 1 && l.layer.groups == l.in_channels && l.out_channels == l.in_channels) ++depth;
+  }
+  if (depth < 1 || depth > kMobileNetV2Blocks) {
+    return make_error("{}: found {} depthwise Conv nodes: expected MobileNetV2's 1..{} blocks", label, depth,
+                      kMobileNetV2Blocks);
+  }
+  std::vector<double> widths = {stem.out_channels / 32.0, 0.35, 0.5, 0.75, 1.0, 1.3, 1.4};
+  for (int i = 2; i <= 80; ++i) widths.push_back(i * 0.05);
+  BackboneSpec spec;
+  spec.family = "mobilenetv2";
+  spec.input_channels = stem.in_channels;
+  spec.input_height = in.height;
+  spec.input_width = in.width;
+  spec.depth = depth;
+  spec.final_conv = depth == kMobileNetV2Blocks && walk.layers.back().layer.kernel == 1 &&
+                    walk.layers.back().layer.activation == Activation::relu6 &&
+                    walk.layers.back().layer.groups == 1;
+  std::optional<BackboneSpec> closest;
+  std::size_t closest_agree = 0;
+  for (const StridedPadding padding : {StridedPadding::symmetric, StridedPadding::tf_same}) {
+    for (const double width : widths) {
+      if (!(width >= 0.1 && width <= 4.0)) continue;
+      spec.padding = padding;
+      spec.width_multiplier = width;
+      const BackboneGraph graph = lower(spec);
+      if (matches(graph, walk, false)) return spec;
+      const std::size_t agree = first_difference(graph, walk);
+      if (!closest || agree > closest_agree) {
+        closest = spec;
+        closest_agree = agree;
+      }
+    }
+  }
+  return make_error("{}: not a MobileNetV2 backbone: {}", label,
+                    difference(lower(*closest), walk,
+                               fmt::format("MobileNetV2 width {} with {} padding,", closest->width_multiplier,
+                                           to_string(closest->padding))));
 }
 
 }  // namespace
@@ -405,12 +881,78 @@ platform::Result<ImportedModel> import_onnx(const std::string& bytes, const Impo
   std::map<std::string, std::string> props;
   for (const auto& p : model.metadata_props()) props[p.key()] = p.value();
   TorchLayout layout = options.layout;
+  // A MobileNetV2 graph's backbone weights, by our names (read from the graph, not by name).
+  std::optional<Weights> walked_weights;
   if (props.contains(std::string(kFormatKey))) {
     // Our own export: the metadata says exactly which network this is.
     auto metadata = metadata_from_strings(props, label);
     if (!metadata) return metadata.error();
     result.metadata = std::move(*metadata);
     layout = layout_for(result.metadata.network);
+  } else if (has_grouped_conv(model.graph())) {
+    // Depthwise convs: a MobileNetV2. Walk its graph; the head is the network given or the
+    // pytorch-NetVlad NetVLAD head the file holds.
+    auto walk = BackboneWalk(model, label).run();
+    if (!walk) return walk.error();
+    if (options.input_size > 0) walk->input_shape.height = walk->input_shape.width = options.input_size;
+    NetworkDescription network;
+    if (options.network) {
+      network = *options.network;
+      if (!network.backbone.is_mobilenetv2()) {
+        return make_error(
+            "{}: the graph is a MobileNetV2 (grouped Conv nodes), the network given has a \"{}\" "
+            "backbone",
+            label, network.backbone.family);
+      }
+      // The given backbone may keep fewer blocks than the file has: a prefix of its layers. The
+      // padding style belongs to the weights (torchvision's symmetric, Keras' bottom/right), so
+      // the file's wins over the preset's.
+      const BackboneGraph graph = lower(network.backbone);
+      if (!matches(graph, *walk, true)) {
+        BackboneSpec other = network.backbone;
+        other.padding =
+            other.padding == StridedPadding::tf_same ? StridedPadding::symmetric : StridedPadding::tf_same;
+        const BackboneGraph other_graph = lower(other);
+        if (!matches(other_graph, *walk, true)) {
+          // Say where the closer of the two stops agreeing.
+          const bool closer = first_difference(other_graph, *walk) > first_difference(graph, *walk);
+          return make_error(
+              "{}: {}", label,
+              difference(closer ? other_graph : graph, *walk,
+                         fmt::format("the backbone of {} with {} padding,", network.name,
+                                     to_string(closer ? other.padding : network.backbone.padding))));
+        }
+        network.backbone = other;
+      }
+    } else {
+      auto spec = infer_mobilenetv2(*walk, label);
+      if (!spec) return spec.error();
+      if (!inits->contains("pool.centroids")) {
+        return make_error(
+            "{}: a MobileNetV2 graph ({} blocks) without a NetVLAD head (initializer "
+            "\"pool.centroids\"): name the network its backbone initialises",
+            label, spec->depth);
+      }
+      auto head = infer_netvlad_head(*inits, label);
+      if (!head) return head.error();
+      network.name = "netvlad-imported";
+      network.head_kind = HeadKind::netvlad;
+      network.backbone = *spec;
+      network.head = *head;
+      layout = TorchLayout::pytorch_netvlad;
+      if (auto s = validate(network); !s) {
+        return make_error("{}: the inferred network is not valid: {}", label, s.message());
+      }
+    }
+    const BackboneGraph graph = lower(network.backbone);
+    walked_weights.emplace();
+    for (std::size_t i = 0; i < graph.layers.size(); ++i) {
+      if (graph.layers[i].op != LayerOp::conv) continue;
+      (*walked_weights)[graph.layers[i].name + ".weight"] = walk->layers[i].weight;
+      (*walked_weights)[graph.layers[i].name + ".bias"] = walk->layers[i].bias;
+    }
+    result.metadata = default_metadata(network);
+    result.metadata.provenance.extra["imported_from"] = label;
   } else {
     int h = options.input_size > 0 ? options.input_size : 224;
     int w = h;
@@ -437,10 +979,16 @@ platform::Result<ImportedModel> import_onnx(const std::string& bytes, const Impo
   const NetworkDescription& network = result.metadata.network;
   const Weights random = random_weights(network, {options.seed, false});
   for (const TorchName& t : torch_names(network, layout)) {
+    if (walked_weights && t.retrace_name.starts_with("backbone.")) {
+      result.weights[t.retrace_name] = walked_weights->at(t.retrace_name);
+      continue;
+    }
     const auto it = inits->find(t.torch_name);
     if (it == inits->end()) {
-      // vladv1 checkpoints have no assignment bias; torchvision files have no NetVLAD / regressor.
-      const bool optional = t.retrace_name == "netvlad.assign.bias" || layout == TorchLayout::torchvision;
+      // vladv1 checkpoints have no assignment bias; torchvision files have no NetVLAD / regressor,
+      // nor has a MobileNetV2 graph the head of the network it initialises.
+      const bool optional = t.retrace_name == "netvlad.assign.bias" || layout == TorchLayout::torchvision ||
+                            (walked_weights && options.network);
       if (!optional || t.retrace_name.starts_with("backbone.")) {
         return make_error("{}: initializer \"{}\" (for {}) missing", label, t.torch_name, t.retrace_name);
       }

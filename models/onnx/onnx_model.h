@@ -1,8 +1,10 @@
 // ONNX export and import of Retrace fp32 models (Debian's libonnx protobuf classes, opset 13).
 //
 // Export writes the whole network as one ONNX graph with fixed batch-1 shapes, using only
-// operators every runtime has (Conv, Relu, MaxPool, Softmax, MatMul, ReduceL2, Div, Gemm, ...),
-// so the file opens in Netron and runs in OpenCV DNN. Initializers carry PyTorch's names (the
+// operators every runtime has (Conv, Relu, Clip, MaxPool, Add, Softmax, MatMul, ReduceL2, Div,
+// Gemm, ...), so the file opens in Netron and runs in OpenCV DNN (4.6 needs MobileNetV2's Clip
+// nodes in their old attribute form: ExportOptions::opencv_4_6_clip). The backbone is written node for node
+// from its graph (models/backbone_graph.h). Initializers carry PyTorch's names (the
 // pytorch-NetVlad layout for netvlad networks, torchvision's for fc / fcnorm, see
 // torch_names() in models/network.h), and the Retrace metadata (network description,
 // preprocessing, pose scaling) is kept in the model's metadata_props, so an exported file imports
@@ -11,12 +13,16 @@
 // outputs ("pose"); PosePart::branch / head export the two halves alone (benchmarks, runtimes that
 // want to cache a keyframe's branch).
 //
-// Import reads the initializers by name; the graph itself is not interpreted. Without Retrace
+// Import reads a VGG's initializers by name; its graph is not interpreted. Without Retrace
 // metadata the network is inferred from the pytorch-NetVlad names and shapes (encoder.N.weight
 // convs, pool.conv.weight [K,D,1,1], pool.centroids [K,D], optional WPCA.0.weight), or, for
 // torchvision's features.N names, the backbone initialises a network given in ImportOptions
-// (its head then starts from seeded random weights). Errors name the file, the initializer and
-// what was expected.
+// (its head then starts from seeded random weights). A graph with grouped Conv nodes is a
+// MobileNetV2 (torchvision's mobilenet_v2 exported in eval mode, or our export without metadata):
+// its Conv / BatchNormalization (folded) / Relu / Clip(0, 6) / Add nodes are walked from the input
+// and mapped to a BackboneSpec (width, depth, final_conv, padding) and its weights; the head is
+// the NetVLAD the file holds under pytorch-NetVlad's names or the network given. Errors name the
+// file, the initializer or node and what was expected.
 #pragma once
 
 #include <cstdint>
@@ -37,6 +43,9 @@ enum class PosePart { both, branch, head };
 
 struct ExportOptions {
   PosePart pose_part = PosePart::both;  // pose regressors only
+  // ReLU6 as Clip with min / max attributes (opset 6's form) instead of opset 13's bound inputs:
+  // OpenCV DNN 4.6 reads only that form. Not valid opset 13; for OpenCV 4.6 alone.
+  bool opencv_4_6_clip = false;
 };
 
 // The serialised ModelProto.

@@ -1,6 +1,7 @@
 // ONNX export runs in another runtime (OpenCV DNN) with the reference engine's results, and
 // export -> import gives the same model back; a file with only pytorch-NetVlad names (no Retrace
-// metadata) imports to a network inferred from its shapes.
+// metadata) imports to a network inferred from its shapes, a MobileNetV2 graph to one inferred
+// from its nodes (batch norm folded), and other graphs are refused naming the node.
 #include "models/onnx/onnx_model.h"
 
 #include <cmath>
@@ -29,11 +30,48 @@ constexpr double kTolerance = 1e-4;
 using testing::preset;
 using testing::random_input;
 
+NetworkDescription tiny(const std::string& label) {
+  for (const testing::NamedNetwork& n : testing::tiny_networks_of_every_kind()) {
+    if (n.label == label) return n.network;
+  }
+  ADD_FAILURE() << "no tiny network " << label;
+  return {};
+}
+
+// FC heads on the tiny MobileNetV2: its whole feature map reaches the output, so OpenCV's
+// descriptor checks every backbone node.
+NetworkDescription tiny_mobilenet_fc() {
+  NetworkDescription n = testing::tiny_fc(false);
+  n.name = "tiny-mobilenet-fc";
+  n.backbone = testing::tiny_mobilenet_backbone();
+  return n;
+}
+
+// The export without Retrace metadata, as another exporter would write it.
+std::string strip_metadata(const std::string& bytes) {
+  ::onnx::ModelProto proto;
+  EXPECT_TRUE(proto.ParseFromString(bytes));
+  proto.clear_metadata_props();
+  std::string stripped;
+  EXPECT_TRUE(proto.SerializeToString(&stripped));
+  return stripped;
+}
+
 cv::Mat blob(const FeatureMap& m) {
   const int dims[] = {1, m.channels, m.height, m.width};
   cv::Mat b(4, dims, CV_32F);
   std::copy(m.data.begin(), m.data.end(), b.ptr<float>());
   return b;
+}
+
+// OpenCV 4.6's importer takes Clip only in its opset-6 form, min and max as attributes; it refuses
+// the bound inputs opset 11 introduced ("expected node_proto.input_size() == 1", pinned by
+// OpenCvClipOpenProblem). Exports for OpenCV write that form; every other node is as always.
+ExportOptions for_opencv(PosePart part = PosePart::both) {
+  ExportOptions options;
+  options.pose_part = part;
+  options.opencv_4_6_clip = true;
+  return options;
 }
 
 std::vector<float> run_opencv(const std::string& bytes, const std::vector<std::pair<std::string, cv::Mat>>& inputs) {
@@ -43,18 +81,17 @@ std::vector<float> run_opencv(const std::string& bytes, const std::vector<std::p
   return {out.ptr<float>(), out.ptr<float>() + out.total()};
 }
 
-
 TEST(OnnxModelTest, OpenCvRunsTheExportWithTheReferenceResults) {
   auto rng = retrace::testing::seeded_rng(501);
   for (const NetworkDescription& n :
        {testing::tiny_netvlad(5), testing::tiny_netvlad(0), testing::tiny_fc(false), testing::tiny_fc(true),
         testing::tiny_pose(Vectorisation::flatten), testing::tiny_pose(Vectorisation::global_average),
-        preset("netvlad:vgg16-w1/4@112")}) {
+        preset("netvlad:vgg16-w1/4@112"), tiny_mobilenet_fc(), tiny("tiny-mobilenet-pose")}) {
     SCOPED_TRACE(n.name);
     const Weights w = random_weights(n, {rng(), true});
     auto reference = reference::ReferenceEngine::create(n, w);
     ASSERT_TRUE(reference) << reference.message();
-    auto bytes = export_onnx(default_metadata(n), w);
+    auto bytes = export_onnx(default_metadata(n), w, for_opencv());
     ASSERT_TRUE(bytes) << bytes.message();
     const FeatureMap a = random_input(rng, n);
     if (n.head_kind != HeadKind::pose_regressor) {
@@ -69,7 +106,7 @@ TEST(OnnxModelTest, OpenCvRunsTheExportWithTheReferenceResults) {
     ASSERT_TRUE(want);
     EXPECT_LE(testing::relative_max_error(run_opencv(*bytes, {{"image_a", blob(a)}, {"image_b", blob(b)}}), *want),
               kTolerance);
-    auto branch = export_onnx(default_metadata(n), w, {PosePart::branch});
+    auto branch = export_onnx(default_metadata(n), w, for_opencv(PosePart::branch));
     ASSERT_TRUE(branch) << branch.message();
     auto want_branch = reference->branch_vector(a);
     ASSERT_TRUE(want_branch);
@@ -112,9 +149,26 @@ TEST(OnnxModelTest, OpenCvNetVladOpenProblem) {
   std::cout << "OpenCV DNN's NetVLAD descriptor is off by " << error << " (open problem)\n";
 }
 
+// The export's ReLU6 is opset 13's Clip(x, min, max), the form torch.onnx writes too; OpenCV 4.6
+// refuses it (see for_opencv). If OpenCV reads it (an upgrade), the test fails and says what to do.
+TEST(OnnxModelTest, OpenCvClipOpenProblem) {
+  const NetworkDescription n = tiny_mobilenet_fc();
+  auto bytes = export_onnx(default_metadata(n), random_weights(n, {18, true}));
+  ASSERT_TRUE(bytes) << bytes.message();
+  bool refused = false;
+  try {
+    cv::dnn::Net net = cv::dnn::readNetFromONNX(bytes->data(), bytes->size());
+  } catch (const cv::Exception& e) {
+    refused = std::string(e.what()).find("Clip") != std::string::npos;
+  }
+  EXPECT_TRUE(refused)
+      << "OpenCV DNN now reads Clip with bound inputs: drop with_attribute_clips() and this test";
+}
+
 TEST(OnnxModelTest, ExportThenImportGivesTheSameModel) {
   retrace::testing::ScratchDir dir("onnx_round_trip");
-  for (const NetworkDescription& n : {testing::tiny_netvlad(5), testing::tiny_fc(true), testing::tiny_pose()}) {
+  for (const NetworkDescription& n : {testing::tiny_netvlad(5), testing::tiny_fc(true), testing::tiny_pose(),
+                                      tiny("tiny-mobilenet-netvlad"), tiny("tiny-mobilenet-pose")}) {
     SCOPED_TRACE(n.name);
     const Weights w = random_weights(n, {11, true});
     ASSERT_TRUE(write_model_file(dir.file("m.safetensors"), default_metadata(n), to_tensor_data(n, w)));
@@ -127,6 +181,211 @@ TEST(OnnxModelTest, ExportThenImportGivesTheSameModel) {
     EXPECT_EQ(imported->metadata.preprocessing, model->metadata().preprocessing);
     EXPECT_TRUE(imported->initialised_randomly.empty());
     EXPECT_EQ(imported->weights, w);  // bit-exact: raw float data both ways
+  }
+}
+
+// Without the metadata a MobileNetV2 file is read from its graph: the walk gives the description
+// back (width 0.35 from the stem and every layer's channels, TensorFlow padding from the strided
+// convs on even sizes, depth from the depthwise convs) and the weights by our names.
+TEST(OnnxModelTest, AMobileNetV2GraphImportsToTheSameNetworkWithoutMetadata) {
+  NetworkDescription symmetric = tiny("tiny-mobilenet-netvlad");  // torchvision's padding
+  symmetric.backbone.padding = StridedPadding::symmetric;
+  for (const std::string label : {"tiny-mobilenet-netvlad", "tiny-mobilenet-pose", "symmetric"}) {
+    SCOPED_TRACE(label);
+    const NetworkDescription n = label == "symmetric" ? symmetric : tiny(label);
+    const Weights w = random_weights(n, {14, true});
+    auto bytes = export_onnx(default_metadata(n), w);
+    ASSERT_TRUE(bytes) << bytes.message();
+    const std::string stripped = strip_metadata(*bytes);
+    ImportOptions options;
+    if (n.pose_regressor() != nullptr) {
+      // No NetVLAD head in the file: the network its backbone initialises must be named.
+      EXPECT_THAT(import_onnx(stripped, {}, "pose.onnx").message(), HasSubstr("\"pool.centroids\""));
+      options.network = n;
+    }
+    auto imported = import_onnx(stripped, options, "mobilenet.onnx");
+    ASSERT_TRUE(imported) << imported.message();
+    NetworkDescription got = imported->metadata.network;
+    got.name = n.name;
+    EXPECT_EQ(to_json(got), to_json(n));
+    EXPECT_EQ(imported->weights, w);
+    auto original = reference::ReferenceEngine::create(n, w);
+    auto back = reference::ReferenceEngine::create(got, imported->weights);
+    ASSERT_TRUE(original && back) << back.message();
+    auto rng = retrace::testing::seeded_rng(505);
+    const FeatureMap a = random_input(rng, n);
+    EXPECT_EQ(original->backbone(a)->data, back->backbone(a)->data);
+    if (n.netvlad() != nullptr) {
+      EXPECT_EQ(*original->encode(a), *back->encode(a));
+    }
+    // The OpenCV 4.6 form (Clip bounds as attributes) reads the same.
+    auto for_cv = export_onnx(default_metadata(n), w, for_opencv());
+    ASSERT_TRUE(for_cv) << for_cv.message();
+    auto cv_imported = import_onnx(strip_metadata(*for_cv), options, "mobilenet-opencv.onnx");
+    ASSERT_TRUE(cv_imported) << cv_imported.message();
+    EXPECT_EQ(cv_imported->weights, w);
+  }
+}
+
+// A network given for a MobileNetV2 file may keep fewer blocks; the padding style is the file's.
+TEST(OnnxModelTest, AGivenNetworkTakesTheFirstBlocksAndTheFilesPadding) {
+  const NetworkDescription n = tiny("tiny-mobilenet-netvlad");
+  const Weights w = random_weights(n, {17, true});
+  auto bytes = export_onnx(default_metadata(n), w);
+  ASSERT_TRUE(bytes) << bytes.message();
+  ImportOptions options;
+  options.network = tiny("tiny-mobilenet-pose");
+  options.network->backbone.depth = 2;
+  options.network->backbone.padding = StridedPadding::symmetric;
+  auto imported = import_onnx(strip_metadata(*bytes), options, "mobilenet.onnx");
+  ASSERT_TRUE(imported) << imported.message();
+  const BackboneSpec& got = imported->metadata.network.backbone;
+  EXPECT_EQ(got.depth, 2);
+  EXPECT_EQ(got.padding, StridedPadding::tf_same);
+  for (const BackboneLayer& l : lower(got).layers) {
+    if (l.op == LayerOp::conv) {
+      EXPECT_EQ(imported->weights.at(l.name + ".weight"), w.at(l.name + ".weight")) << l.name;
+    }
+  }
+  EXPECT_THAT(imported->initialised_randomly, ::testing::Contains("regressor.fc1.weight"));
+  // More blocks than the file has are refused, naming the last node found.
+  options.network->backbone.depth = 4;
+  EXPECT_THAT(import_onnx(strip_metadata(*bytes), options, "mobilenet.onnx").message(),
+              HasSubstr("the backbone ends after node"));
+}
+
+// torch.onnx.export without constant folding keeps BatchNormalization after a Conv; the import
+// folds it into the conv's weight and bias.
+TEST(OnnxModelTest, ABatchNormalizationAfterAConvIsFoldedOnImport) {
+  const NetworkDescription n = tiny("tiny-mobilenet-netvlad");
+  const Weights w = random_weights(n, {15, true});
+  auto bytes = export_onnx(default_metadata(n), w);
+  ASSERT_TRUE(bytes) << bytes.message();
+  ::onnx::ModelProto proto;
+  ASSERT_TRUE(proto.ParseFromString(*bytes));
+  proto.clear_metadata_props();
+  ::onnx::GraphProto* graph = proto.mutable_graph();
+  ASSERT_EQ(graph->node(0).op_type(), "Conv");  // the stem
+  const int channels = lower(n.backbone).layers.front().out.channels;
+  auto rng = retrace::testing::seeded_rng(506);
+  std::uniform_real_distribution<float> u(0.5F, 2.0F);
+  std::map<std::string, std::vector<float>> bn;
+  for (const char* name : {"bn.scale", "bn.B", "bn.mean", "bn.var"}) {
+    std::vector<float>& v = bn[name];
+    for (int c = 0; c < channels; ++c) v.push_back(std::string(name) == "bn.var" ? u(rng) : u(rng) - 1.25F);
+    ::onnx::TensorProto* t = graph->add_initializer();
+    t->set_name(name);
+    t->set_data_type(::onnx::TensorProto::FLOAT);
+    t->add_dims(channels);
+    for (const float x : v) t->add_float_data(x);
+  }
+  constexpr float kEpsilon = 1e-3F;  // Keras' default, not ONNX's 1e-5: the attribute is read
+  const std::string conv_out = graph->node(0).output(0);
+  graph->mutable_node(0)->set_output(0, "stem_before_bn");
+  ::onnx::NodeProto* node = graph->add_node();
+  node->set_op_type("BatchNormalization");
+  node->set_name("stem_bn");
+  for (const char* in : {"stem_before_bn", "bn.scale", "bn.B", "bn.mean", "bn.var"}) node->add_input(in);
+  node->add_output(conv_out);
+  ::onnx::AttributeProto* eps = node->add_attribute();
+  eps->set_name("epsilon");
+  eps->set_type(::onnx::AttributeProto::FLOAT);
+  eps->set_f(kEpsilon);
+  for (int i = graph->node_size() - 1; i > 1; --i) graph->mutable_node()->SwapElements(i, i - 1);
+  std::string with_bn;
+  ASSERT_TRUE(proto.SerializeToString(&with_bn));
+
+  auto imported = import_onnx(with_bn, {}, "bn.onnx");
+  ASSERT_TRUE(imported) << imported.message();
+  NetworkDescription got_network = imported->metadata.network;
+  got_network.name = n.name;
+  EXPECT_EQ(to_json(got_network), to_json(n));
+  for (const auto& [name, values] : w) {
+    if (!name.starts_with("backbone.conv1.")) {
+      EXPECT_EQ(imported->weights.at(name), values) << name;
+    }
+  }
+  // The unfolded maths: conv without activation, then batch norm, then ReLU6.
+  const FeatureMap input = random_input(rng, n);
+  BackboneLayer stem = lower(n.backbone).layers.front();
+  stem.activation = Activation::none;
+  FeatureMap want = naive::conv2d(input, w.at("backbone.conv1.weight"), w.at("backbone.conv1.bias"), stem);
+  for (int c = 0; c < want.channels; ++c) {
+    const std::size_t i = static_cast<std::size_t>(c);
+    const double s = bn["bn.scale"][i] / std::sqrt(static_cast<double>(bn["bn.var"][i]) + kEpsilon);
+    for (int y = 0; y < want.height; ++y) {
+      for (int x = 0; x < want.width; ++x) {
+        const double v = (want.at(c, y, x) - bn["bn.mean"][i]) * s + bn["bn.B"][i];
+        want.at(c, y, x) = static_cast<float>(std::clamp(v, 0.0, 6.0));
+      }
+    }
+  }
+  auto engine = reference::ReferenceEngine::create(imported->metadata.network, imported->weights);
+  ASSERT_TRUE(engine) << engine.message();
+  Intermediates got;
+  ASSERT_TRUE(engine->backbone(input, &got));
+  const FeatureMap& folded = got.at("backbone.conv1");
+  ASSERT_EQ(folded.data.size(), want.data.size());
+  double error = 0.0;
+  for (std::size_t i = 0; i < want.data.size(); ++i)
+    error = std::max(error, std::abs(double{folded.data[i]} - want.data[i]));
+  EXPECT_LE(error, 1e-5);
+}
+
+// Nodes that are not MobileNetV2's are refused by name, saying what was expected there.
+TEST(OnnxModelTest, OtherGraphsAreRefusedNamingTheNode) {
+  const NetworkDescription n = tiny("tiny-mobilenet-netvlad");
+  const Weights w = random_weights(n, {16, true});
+  auto bytes = export_onnx(default_metadata(n), w);
+  ASSERT_TRUE(bytes) << bytes.message();
+  ::onnx::ModelProto proto;
+  ASSERT_TRUE(proto.ParseFromString(*bytes));
+  proto.clear_metadata_props();
+  const auto refused = [](const ::onnx::ModelProto& p) {
+    std::string s;
+    EXPECT_TRUE(p.SerializeToString(&s));
+    return import_onnx(s, {}, "other.onnx").message();
+  };
+  {
+    // A clip to 4 is not ReLU6.
+    ::onnx::ModelProto p = proto;
+    ::onnx::TensorProto* four = p.mutable_graph()->add_initializer();
+    four->set_name("four");
+    four->set_data_type(::onnx::TensorProto::FLOAT);
+    four->add_float_data(4.0F);
+    for (auto& node : *p.mutable_graph()->mutable_node()) {
+      if (node.op_type() == "Clip") {
+        node.set_input(2, "four");
+        const std::string message = refused(p);
+        EXPECT_THAT(message, HasSubstr(node.name()));
+        EXPECT_THAT(message, HasSubstr("expected Clip(0, 6)"));
+        break;
+      }
+    }
+  }
+  {
+    // Symmetric padding on the even 20x18 input, then TensorFlow's on the later convs: neither style.
+    ::onnx::ModelProto p = proto;
+    ::onnx::NodeProto* stem = p.mutable_graph()->mutable_node(0);
+    for (auto& a : *stem->mutable_attribute()) {
+      if (a.name() != "pads") continue;
+      for (int i = 0; i < 4; ++i) a.set_ints(i, 1);
+    }
+    const std::string message = refused(p);
+    EXPECT_THAT(message, HasSubstr("not a MobileNetV2 backbone"));
+    EXPECT_THAT(message, HasSubstr("expected a 3x3 Conv"));
+  }
+  {
+    // A depthwise conv reading the network input directly.
+    ::onnx::ModelProto p = proto;
+    for (auto& node : *p.mutable_graph()->mutable_node()) {
+      if (node.op_type() == "Conv" && node.name() != p.graph().node(0).name()) {
+        node.set_input(0, "nowhere");
+        EXPECT_THAT(refused(p),
+                    HasSubstr("reads \"nowhere\": expected the graph input or the output of an earlier"));
+        break;
+      }
+    }
   }
 }
 

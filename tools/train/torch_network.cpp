@@ -26,7 +26,8 @@ std::string parameter_key(const std::string& name) {
 }
 }  // namespace
 
-TorchNetworkImpl::TorchNetworkImpl(models::NetworkDescription network) : network_(std::move(network)) {
+TorchNetworkImpl::TorchNetworkImpl(models::NetworkDescription network)
+    : network_(std::move(network)), graph_(models::lower(network_.backbone)) {
   for (const models::TensorSpec& spec : models::expected_tensors(network_)) {
     torch::Tensor t = torch::empty(spec.shape);
     const bool is_bias = spec.name.ends_with(".bias");
@@ -50,23 +51,42 @@ TorchNetworkImpl::TorchNetworkImpl(models::NetworkDescription network) : network
   }
 }
 
+// The backbone graph layer by layer, as the reference engine walks it. PyTorch pads symmetrically
+// only, so TensorFlow's "same" padding of a stride-2 conv (bottom/right only) is an explicit
+// F::pad before an unpadded conv; ReLU6 is hardtanh(0, 6), what nn.ReLU6 computes.
 torch::Tensor TorchNetworkImpl::backbone(const torch::Tensor& input) {
-  const models::BackboneSpec& bb = network_.backbone;
-  const std::vector<std::string> names = models::conv_layer_names(bb);
-  torch::Tensor x = input;
-  std::size_t conv = 0;
-  for (std::size_t b = 0; b < bb.blocks.size(); ++b) {
-    const bool last_block = b + 1 == bb.blocks.size();
-    for (int i = 0; i < bb.blocks[b].convs; ++i, ++conv) {
-      const bool last_conv = last_block && i + 1 == bb.blocks[b].convs;
-      const std::string prefix = "backbone." + names[conv];
-      x = F::conv2d(x, parameters_.at(prefix + ".weight"),
-                    F::Conv2dFuncOptions().bias(parameters_.at(prefix + ".bias")).padding(1));
-      if (!last_conv || bb.relu_after_last_conv) x = torch::relu(x);
+  std::vector<torch::Tensor> outputs(graph_.layers.size());
+  const auto output_of = [&](int index) -> const torch::Tensor& {
+    return index < 0 ? input : outputs[static_cast<std::size_t>(index)];
+  };
+  for (std::size_t i = 0; i < graph_.layers.size(); ++i) {
+    const models::BackboneLayer& l = graph_.layers[i];
+    torch::Tensor x = output_of(l.input);
+    switch (l.op) {
+      case models::LayerOp::conv: {
+        auto options =
+            F::Conv2dFuncOptions().bias(parameters_.at(l.name + ".bias")).stride(l.stride).groups(l.groups);
+        if (l.pad.top == l.pad.bottom && l.pad.left == l.pad.right) {
+          options.padding(torch::ExpandingArray<2>(std::vector<int64_t>{l.pad.top, l.pad.left}));
+        } else {
+          x = F::pad(x, F::PadFuncOptions({l.pad.left, l.pad.right, l.pad.top, l.pad.bottom}));
+        }
+        x = F::conv2d(x, parameters_.at(l.name + ".weight"), options);
+        if (l.activation == models::Activation::relu) x = torch::relu(x);
+        if (l.activation == models::Activation::relu6)
+          x = F::hardtanh(x, F::HardtanhFuncOptions().min_val(0.0).max_val(6.0));
+        break;
+      }
+      case models::LayerOp::max_pool:
+        x = F::max_pool2d(x, F::MaxPool2dFuncOptions(l.kernel).stride(l.stride));
+        break;
+      case models::LayerOp::add:
+        x = x + output_of(l.residual);
+        break;
     }
-    if (!last_block || bb.pool_after_last_block) x = F::max_pool2d(x, F::MaxPool2dFuncOptions(2).stride(2));
+    outputs[i] = std::move(x);
   }
-  return x;
+  return outputs.empty() ? input : outputs.back();
 }
 
 torch::Tensor TorchNetworkImpl::vectorise(const torch::Tensor& features, models::Vectorisation how) {

@@ -1,7 +1,8 @@
 // The networks of models/network.h as libtorch modules, for training. The parameters carry the
-// model file's tensor names ("backbone.conv1_1.weight", "netvlad.centroids", ...), so saving a
-// trained network is a copy of named tensors, and the forward passes follow the fp32 reference
-// engine operation for operation (a parity test holds them together).
+// model file's tensor names ("backbone.conv1_1.weight", "backbone.block_2_depthwise.weight",
+// "netvlad.centroids", ...), so saving a trained network is a copy of named tensors, and the
+// forward passes follow the fp32 reference engine operation for operation: the backbone walks the
+// same graph (models/backbone_graph.h), whatever its family (a parity test holds them together).
 //
 // libtorch lives only under tools/train: the on-vehicle binary never links it.
 #pragma once
@@ -12,6 +13,7 @@
 
 #include <torch/torch.h>
 
+#include "models/backbone_graph.h"
 #include "models/feature_map.h"
 #include "models/model_file.h"
 #include "models/network.h"
@@ -56,6 +58,7 @@ class TorchNetworkImpl : public torch::nn::Module {
   torch::Tensor vectorise(const torch::Tensor& features, models::Vectorisation how);
 
   models::NetworkDescription network_;
+  models::BackboneGraph graph_;  // lower(network_.backbone): what backbone() walks
   std::map<std::string, torch::Tensor> parameters_;
 };
 TORCH_MODULE(TorchNetwork);

@@ -1,11 +1,11 @@
-// The libtorch networks against the fp32 reference engine on the same weights and input, and a
-// short training run that must lower the loss.
+// The libtorch networks against the fp32 reference engine on the same weights and input (VGG and
+// MobileNetV2 backbones), and short training runs that must lower the loss or move the weights.
 #include "tools/train/torch_network.h"
 
 #include <algorithm>
 #include <filesystem>
-#include <map>
 #include <fstream>
+#include <map>
 
 #include <fmt/format.h>
 #include <gtest/gtest.h>
@@ -15,6 +15,7 @@
 #include "models/random_model.h"
 #include "models/reference/reference_engine.h"
 #include "platform/text.h"
+#include "tests/models/tiny_networks.h"
 #include "tests/support/test_support.h"
 #include "tools/train/trainer.h"
 
@@ -76,6 +77,49 @@ INSTANTIATE_TEST_SUITE_P(Networks, Parity,
                          [](const ::testing::TestParamInfo<std::string>& param) {
                            return param.param.substr(0, param.param.find(':'));
                          });
+
+// Every tiny network, with the seeded weights retrace_random_model would write, so the backbone's
+// features are not dominated by biases: strided, depthwise and asymmetrically padded convs, ReLU6
+// and shortcut adds (MobileNetV2) as well as VGG's convs and pools.
+TEST(TinyParity, TorchNetworkMatchesTheReferenceEngineOnEveryTinyNetwork) {
+  auto rng = testing::seeded_rng(42);
+  for (const models::testing::NamedNetwork& named : models::testing::tiny_networks_of_every_kind()) {
+    SCOPED_TRACE(named.label);
+    const models::NetworkDescription& n = named.network;
+    models::RandomInitOptions init;
+    init.seed = rng();
+    init.random_biases = true;  // so a bias bug shows
+    const auto weights = models::random_weights(n, init);
+    TorchNetwork net(n);
+    net->eval();
+    torch::NoGradGuard no_grad;
+    for (const auto& [name, values] : weights) {
+      torch::Tensor& t = net->parameter(name);
+      ASSERT_EQ(t.numel(), static_cast<int64_t>(values.size())) << name;
+      t.copy_(torch::from_blob(const_cast<float*>(values.data()), t.sizes(), torch::kFloat32));
+    }
+    auto engine = models::reference::ReferenceEngine::create(n, weights);
+    ASSERT_TRUE(engine.ok()) << engine.message();
+    const models::FeatureMap a = random_input(n, rng);
+    const models::FeatureMap b = random_input(n, rng);
+    auto features = engine->backbone(a);
+    ASSERT_TRUE(features.ok()) << features.message();
+    const torch::Tensor got = net->backbone(to_batch({&a}));
+    EXPECT_EQ(got.sizes().vec(),
+              (std::vector<int64_t>{1, features->channels, features->height, features->width}));
+    EXPECT_LE(relative_max_error(got, features->data), 1e-5);
+    if (n.head_kind == models::HeadKind::pose_regressor) {
+      auto expected = engine->regress_images(a, b);
+      ASSERT_TRUE(expected.ok()) << expected.message();
+      const torch::Tensor pose = net->regress(net->branch(to_batch({&a})), net->branch(to_batch({&b})));
+      EXPECT_LE(relative_max_error(pose, std::vector<float>(expected->begin(), expected->end())), 1e-4);
+    } else {
+      auto expected = engine->encode(a);
+      ASSERT_TRUE(expected.ok()) << expected.message();
+      EXPECT_LE(relative_max_error(net->encode(to_batch({&a})), *expected), 1e-4);
+    }
+  }
+}
 
 // A tiny dataset of textures: a positive is a shifted, brightened copy of its query, a negative
 // another texture. Enough signal for a few steps of training to show.
@@ -199,6 +243,31 @@ TEST(Training, AFrozenBackboneKeepsItsWeightsWhileTheHeadLearns) {
   auto projection = model->read_f32("projection.weight");
   ASSERT_TRUE(projection.ok()) << projection.message();
   EXPECT_NE(*projection, initial.at("projection.weight"));
+}
+
+// The MobileNetV2 network trains: a step's gradients reach the stem, the depthwise and the
+// project convs (through the shortcut adds), and the saved model runs in the reference engine.
+TEST(Training, AStepOnAMobileNetV2ChangesItsWeights) {
+  testing::ScratchDir dir("train_mobilenet");
+  TrainOptions options = texture_run(dir, 45, 8, 4);
+  options.network = "netvlad:mobilenetv2-w0.35-b4@64";
+  options.epochs = 1;
+  options.max_steps_per_epoch = 1;
+  options.batch = 4;
+  options.lr = 1e-2;
+  const platform::Status trained = train_place(options);
+  ASSERT_TRUE(trained.ok()) << trained.message();
+  auto model = models::ModelFile::open(options.out);
+  ASSERT_TRUE(model.ok()) << model.message();
+  EXPECT_TRUE(model->network().backbone.is_mobilenetv2());
+  const auto initial = initial_weights(*model, options.seed);
+  for (const char* name : {"backbone.conv1.weight", "backbone.block_0_depthwise.weight",
+                           "backbone.block_2_project.weight", "backbone.block_3_expand.bias"}) {
+    auto got = model->read_f32(name);
+    ASSERT_TRUE(got.ok()) << got.message();
+    EXPECT_NE(*got, initial.at(name)) << name;
+  }
+  EXPECT_TRUE(models::reference::ReferenceEngine::create(*model).ok());
 }
 
 }  // namespace
