@@ -47,6 +47,9 @@ struct Prepared {
   Dataset val;
   models::NetworkDescription network;
   TorchNetwork net{nullptr};
+  // The network's own (ImageNet mean/std), or the --init model's: pretrained weights only work on
+  // inputs scaled as they were trained on (docs/pretrained.md).
+  models::Preprocessing preprocessing;
   std::unique_ptr<ImageCache> cache;
 };
 
@@ -93,14 +96,21 @@ platform::Result<Prepared> prepare(const TrainOptions& options) {
     auto copied = p.net->load_from(*random, /*backbone_only=*/false);
     if (!copied) return copied.error();
   }
-  p.cache = std::make_unique<ImageCache>(preprocessing_for(p.network));
+  p.preprocessing = preprocessing_for(p.network);
   if (!options.init.empty()) {
     auto init = models::ModelFile::open(options.init);
     if (!init) return init.error();
     auto copied = p.net->load_from(*init, /*backbone_only=*/true);
     if (!copied) return copied.error();
-    platform::logger("train")->info("initialised {} backbone tensors from {}", *copied, options.init);
+    const models::Preprocessing& theirs = init->metadata().preprocessing;
+    p.preprocessing.colour_order = theirs.colour_order;
+    p.preprocessing.pixel_scale = theirs.pixel_scale;
+    p.preprocessing.mean = theirs.mean;
+    p.preprocessing.std = theirs.std;
+    platform::logger("train")->info("initialised {} backbone tensors and the input scaling from {}", *copied,
+                                    options.init);
   }
+  p.cache = std::make_unique<ImageCache>(p.preprocessing);
   return p;
 }
 
@@ -118,7 +128,7 @@ platform::Status save(const TrainOptions& options, Prepared& p, std::optional<mo
                       const std::map<std::string, torch::Tensor>& best) {
   models::ModelMetadata metadata;
   metadata.network = p.network;
-  metadata.preprocessing = preprocessing_for(p.network);
+  metadata.preprocessing = p.preprocessing;
   metadata.pose_scaling = scaling;
   metadata.provenance.training_data = options.data + " (validation: " + options.val + ")";
   metadata.provenance.command_line = options.command_line;
