@@ -72,7 +72,8 @@ platform::Status write_outputs(const std::string& out, const eval::PlaceEvalOpti
   }
   j["models"] = nlohmann::json::array();
   std::string csv =
-      "model,case,queries,negatives,recall_at_1,recall_at_5,recall_at_10,auc,recall_at_100_precision\n";
+      "model,case,queries,negatives,recall_at_1,recall_at_5,recall_at_10,auc,recall_at_100_precision,chance_"
+      "at_1\n";
   for (const ModelResult& r : results) {
     nlohmann::json m = {{"model", r.path}, {"label", r.label}, {"cases", nlohmann::json::array()}};
     for (const eval::CaseMetrics& c : r.cases) {
@@ -86,10 +87,11 @@ platform::Status write_outputs(const std::string& out, const eval::PlaceEvalOpti
                             {"recall_at_10", c.recall_at_10},
                             {"auc", c.auc},
                             {"recall_at_100_precision", c.recall_at_full_precision},
+                            {"chance_at_1", c.chance_at_1},
                             {"pr_curve_recall_precision_threshold", curve}});
-      csv += fmt::format("{},{},{},{},{:.6f},{:.6f},{:.6f},{:.6f},{:.6f}\n", r.path, eval::to_string(c.kind),
-                         c.queries, c.negatives, c.recall_at_1, c.recall_at_5, c.recall_at_10, c.auc,
-                         c.recall_at_full_precision);
+      csv += fmt::format("{},{},{},{},{:.6f},{:.6f},{:.6f},{:.6f},{:.6f},{:.6f}\n", r.path,
+                         eval::to_string(c.kind), c.queries, c.negatives, c.recall_at_1, c.recall_at_5,
+                         c.recall_at_10, c.auc, c.recall_at_full_precision, c.chance_at_1);
     }
     j["models"].push_back(std::move(m));
   }
@@ -283,13 +285,13 @@ void add_eval_command(CLI::App& app, int& exit_code) {
                          eval::evaluate(sets->query, sets->db, relations)});
     }
 
-    fmt::print("{:<28} {:<9} {:>7} {:>5} {:>6} {:>6} {:>6} {:>6} {:>8}\n", "model", "case", "queries", "neg",
-               "R@1", "R@5", "R@10", "AUC", "R@P=1");
+    fmt::print("{:<28} {:<9} {:>7} {:>5} {:>6} {:>6} {:>6} {:>6} {:>8} {:>8}\n", "model", "case", "queries",
+               "neg", "R@1", "R@5", "R@10", "AUC", "R@P=1", "chance@1");
     for (const ModelResult& r : results) {
       for (const eval::CaseMetrics& c : r.cases) {
-        fmt::print("{:<28} {:<9} {:>7} {:>5} {:>6.3f} {:>6.3f} {:>6.3f} {:>6.3f} {:>8.3f}\n", r.label,
-                   eval::to_string(c.kind), c.queries, c.negatives, c.recall_at_1, c.recall_at_5,
-                   c.recall_at_10, c.auc, c.recall_at_full_precision);
+        fmt::print("{:<28} {:<9} {:>7} {:>5} {:>6.3f} {:>6.3f} {:>6.3f} {:>6.3f} {:>8.3f} {:>8.3f}\n",
+                   r.label, eval::to_string(c.kind), c.queries, c.negatives, c.recall_at_1, c.recall_at_5,
+                   c.recall_at_10, c.auc, c.recall_at_full_precision, c.chance_at_1);
       }
     }
     for (const auto& m : args->models) command.insert(command.end(), {"--model", m});

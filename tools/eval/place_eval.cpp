@@ -286,6 +286,7 @@ std::vector<CaseMetrics> evaluate(const std::vector<std::vector<float>>& query_d
     m.kind = c;
     std::vector<int> first_rank;
     std::vector<TopMatch> top;
+    double chance_sum = 0.0;
     for (std::size_t q = 0; q < ranked.size(); ++q) {
       const Ranked& r = ranked[q];
       if (r.order.empty()) continue;
@@ -303,6 +304,9 @@ std::vector<CaseMetrics> evaluate(const std::vector<std::vector<float>>& query_d
         continue;
       }
       ++m.queries;
+      const auto positives =
+          std::count_if(r.order.begin(), r.order.end(), [&](std::size_t d) { return matches(c, rel[d]); });
+      chance_sum += static_cast<double>(positives) / static_cast<double>(r.order.size());
       int rank = -1;
       for (std::size_t i = 0; i < r.order.size(); ++i) {
         if (matches(c, rel[r.order[i]])) {
@@ -312,6 +316,7 @@ std::vector<CaseMetrics> evaluate(const std::vector<std::vector<float>>& query_d
       }
       first_rank.push_back(rank);
     }
+    m.chance_at_1 = m.queries > 0 ? chance_sum / m.queries : 0.0;
     m.recall_at_1 = recall_at_k(first_rank, 1);
     m.recall_at_5 = recall_at_k(first_rank, 5);
     m.recall_at_10 = recall_at_k(first_rank, 10);

@@ -115,6 +115,9 @@ struct CaseMetrics {
   double recall_at_10 = 0;
   double auc = 0;
   double recall_at_full_precision = 0;
+  // Recall@1 of a database sample drawn at random: the mean over the case's queries of the share
+  // of its candidates that are positives of the case. What R@1 must beat to mean anything.
+  double chance_at_1 = 0;
   std::vector<PrPoint> curve;
 };
 

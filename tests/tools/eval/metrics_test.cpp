@@ -145,6 +145,10 @@ TEST(EvalPlace, EvaluateRanksByDescriptorDistancePerCase) {
   EXPECT_EQ(m[1].recall_at_1, 1.0);  // backward positive first
   EXPECT_EQ(m[1].auc, 1.0);          // its score beats the negative's
   EXPECT_EQ(m[2].recall_at_1, 1.0);
+  // Chance: query 0 has one forward and one backward positive among its three candidates.
+  EXPECT_DOUBLE_EQ(m[0].chance_at_1, 1.0 / 3.0);
+  EXPECT_DOUBLE_EQ(m[1].chance_at_1, 1.0 / 3.0);
+  EXPECT_DOUBLE_EQ(m[2].chance_at_1, 2.0 / 3.0);  // "all": either kind
 }
 
 }  // namespace
