@@ -588,9 +588,11 @@ platform::Result<NetworkDescription> network_from_json(std::string_view text) {
       } else if (padding != "tf_same" && b.ok()) {
         b.fail_field("padding", fmt::format("expected tf_same or symmetric, found \"{}\"", padding));
       }
-    } else {
+    } else if (bb.family == "vgg") {
       b.allow_only({"family", "input_channels", "input_height", "input_width", "blocks",
                     "relu_after_last_conv", "pool_after_last_block"});
+    } else if (b.ok()) {
+      b.fail_field("family", fmt::format("expected vgg or mobilenetv2, found \"{}\"", bb.family));
     }
     bb.input_channels = static_cast<int>(b.integer_or("input_channels", 3, 1, kMaxChannels));
     bb.input_height = static_cast<int>(b.integer("input_height", 1, kMaxInputSize));

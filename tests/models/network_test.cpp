@@ -131,6 +131,41 @@ TEST(NetworkTest, JsonErrorsNameTheField) {
   EXPECT_NE(error_of("[[[[[[[[[[[[1]]]]]]]]]]]]").find("nested"), std::string::npos);
 }
 
+TEST(NetworkTest, MobileNetV2DescriptionsRoundTripAndRefuseBadFields) {
+  for (const char* spec : {"netvlad:mobilenetv2", "pose_regressor:mobilenetv2-w0.5-b14@160", "fcnorm:mobilenetv2-b17"}) {
+    auto n = network_preset(spec);
+    ASSERT_TRUE(n) << spec << ": " << n.message();
+    auto back = network_from_json(to_json(*n));
+    ASSERT_TRUE(back) << spec << ": " << back.message();
+    EXPECT_EQ(to_json(*back), to_json(*n));
+    EXPECT_EQ(back->backbone.width_multiplier, n->backbone.width_multiplier);
+    EXPECT_EQ(back->backbone.depth, n->backbone.depth);
+  }
+  auto n = network_preset("netvlad:mobilenetv2");
+  ASSERT_TRUE(n);
+  EXPECT_EQ(n->backbone.output_channels(), 96);
+  EXPECT_EQ(n->netvlad()->output_dim, 4096);
+  const std::string good = to_json(*n);
+  const auto error_of = [&](const std::string& from, const std::string& to) {
+    std::string s = good;
+    const auto at = s.find(from);
+    EXPECT_NE(at, std::string::npos) << from;
+    if (at != std::string::npos) s.replace(at, from.size(), to);
+    auto r = network_from_json(s);
+    return r ? std::string("(accepted)") : r.message();
+  };
+  EXPECT_NE(error_of("\"depth\":11", "\"depth\":0").find("network.backbone.depth"), std::string::npos);
+  EXPECT_NE(error_of("\"final_conv\":false", "\"final_conv\":true").find("network.backbone.final_conv"),
+            std::string::npos);
+  EXPECT_NE(error_of("\"padding\":\"tf_same\"", "\"padding\":\"same\"").find("network.backbone.padding"),
+            std::string::npos);
+  EXPECT_NE(error_of("\"width_multiplier\":1.0", "\"width_multiplier\":9.0").find("width_multiplier"),
+            std::string::npos);
+  EXPECT_NE(error_of("\"depth\":11", "\"depth\":11,\"blocks\":[]").find("unknown field"), std::string::npos);
+  EXPECT_NE(error_of("\"family\":\"mobilenetv2\"", "\"family\":\"resnet\"").find("network.backbone.family"),
+            std::string::npos);
+}
+
 TEST(NetworkTest, ValidationRefusesInconsistentDescriptions) {
   NetworkDescription n = *network_preset("pose_regressor:vgg16-w1/4");
   std::get<PoseRegressorHead>(n.head).layers.back().out_features = 6;
