@@ -8,6 +8,20 @@
 
 namespace retrace::models::onednn::detail {
 
+ConvWeights conv_weights(const BackboneLayer& l) {
+  const dnnl::memory::dim k = l.kernel;
+  const dnnl::memory::dim out = l.out.channels;
+  const dnnl::memory::dim in = l.in.channels;
+  if (l.groups == 1) return {{out, in, k, k}, dnnl::memory::format_tag::oihw};
+  const dnnl::memory::dim g = l.groups;
+  return {{g, out / g, in / g, k, k}, dnnl::memory::format_tag::goihw};
+}
+
+void append_activation(dnnl::post_ops& ops, Activation activation, float upper) {
+  if (activation == Activation::relu) ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_relu, 0.0F, 0.0F);
+  if (activation == Activation::relu6) ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_clip, 0.0F, upper);
+}
+
 void run(dnnl::stream& stream, const std::vector<Step>& steps) {
   for (const Step& step : steps) step.primitive.execute(stream, step.args);
   stream.wait();

@@ -12,6 +12,8 @@
 
 #include <oneapi/dnnl/dnnl.hpp>
 
+#include "models/backbone_graph.h"
+
 namespace retrace::models::onednn::detail {
 
 struct Step {
@@ -27,6 +29,25 @@ inline dnnl::memory::dim element_count(const dnnl::memory::dims& dims) {
   for (const dnnl::memory::dim d : dims) n *= d;
   return n;
 }
+
+// A conv layer's weights as oneDNN sees them: {out, in, k, k} (oihw) for a plain conv, {groups,
+// out / groups, in / groups, k, k} (goihw) for a grouped or depthwise one; either is the same
+// memory as the model file's [out, in / groups, k, k] (backbone_graph.h).
+struct ConvWeights {
+  dnnl::memory::dims dims;
+  dnnl::memory::format_tag user_tag;
+};
+ConvWeights conv_weights(const BackboneLayer& layer);
+
+// Stride, padding_l {top, left} and padding_r {bottom, right} of a conv or pool layer.
+inline dnnl::memory::dims strides_of(const BackboneLayer& l) { return {l.stride, l.stride}; }
+inline dnnl::memory::dims padding_l(const BackboneLayer& l) { return {l.pad.top, l.pad.left}; }
+inline dnnl::memory::dims padding_r(const BackboneLayer& l) { return {l.pad.bottom, l.pad.right}; }
+inline dnnl::memory::dims dims_of(const TensorShape& s) { return {1, s.channels, s.height, s.width}; }
+
+// The layer fused as a post-op after the conv: ReLU, or ReLU6 as a clip to [0, upper] (6 in fp32;
+// 6 / s_out in the int8 engine, whose post-ops see the output in units of its scale).
+void append_activation(dnnl::post_ops& ops, Activation activation, float upper);
 
 // "conv: brgconv:avx512_core_vnni", in first-use order, without repeats.
 class KernelLog {

@@ -10,6 +10,7 @@
 #include <fmt/format.h>
 #include <oneapi/dnnl/dnnl.hpp>
 
+#include "models/backbone_graph.h"
 #include "models/onednn/onednn_common.h"
 #include "models/reference/ops.h"
 
@@ -32,10 +33,13 @@ float* data_of(const memory& m) { return static_cast<float*>(m.get_data_handle()
 dnnl::primitive_attr activation_attr(Activation activation, float negative_slope) {
   dnnl::primitive_attr attr;
   if (activation == Activation::none) return attr;
-  // oneDNN's eltwise_relu with alpha is leaky ReLU (x < 0 -> alpha x); alpha 0 is plain ReLU.
   dnnl::post_ops ops;
-  ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_relu,
-                     activation == Activation::leaky_relu ? negative_slope : 0.0F, 0.0F);
+  if (activation == Activation::leaky_relu) {
+    // oneDNN's eltwise_relu with alpha is leaky ReLU (x < 0 -> alpha x).
+    ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_relu, negative_slope, 0.0F);
+  } else {
+    detail::append_activation(ops, activation, 6.0F);
+  }
   attr.set_post_ops(ops);
   return attr;
 }
@@ -61,8 +65,9 @@ class Fp32Engine final : public InferenceEngine {
   memory to_layout(std::vector<Step>& steps, const memory& current, const memory::desc& wanted);
   platform::Result<memory> add_conv(std::vector<Step>& steps, const memory& src, const memory::desc& src_md,
                                     const memory::desc& dst_md, const WeightSource& weights,
-                                    const std::string& prefix, int kernel, bool relu);
-  memory add_pool(std::vector<Step>& steps, const memory& src);
+                                    const BackboneLayer& layer);
+  memory add_pool(std::vector<Step>& steps, const memory& src, const BackboneLayer& layer);
+  memory add_sum(std::vector<Step>& steps, const memory& a, const memory& b);
   platform::Status build_dense(const std::vector<DenseLayer>& layers, std::string_view prefix,
                                memory::dim in_features, const WeightSource& weights);
 
@@ -120,25 +125,21 @@ memory Fp32Engine::to_layout(std::vector<Step>& steps, const memory& current, co
 
 platform::Result<memory> Fp32Engine::add_conv(std::vector<Step>& steps, const memory& src,
                                               const memory::desc& src_md, const memory::desc& dst_md,
-                                              const WeightSource& weights, const std::string& prefix, int kernel,
-                                              bool relu) {
-  const memory::dim in_c = src_md.dims()[1];
-  const memory::dim out_c = dst_md.dims()[1];
-  const memory::dim pad = kernel / 2;
-  const memory::dims w_dims = {out_c, in_c, kernel, kernel};
-  const memory::desc w_any(w_dims, DataType::f32, Tag::any);
+                                              const WeightSource& weights, const BackboneLayer& layer) {
+  const memory::dim out_c = layer.out.channels;
+  const detail::ConvWeights wd = detail::conv_weights(layer);
+  const memory::desc w_any(wd.dims, DataType::f32, Tag::any);
   const memory::desc b_md({out_c}, DataType::f32, Tag::x);
   // Direct, not auto: oneDNN's Winograd would round differently from the reference.
-  const dnnl::convolution_forward::desc desc(dnnl::prop_kind::forward_inference,
-                                             dnnl::algorithm::convolution_direct, src_md, w_any, b_md, dst_md,
-                                             {1, 1}, {pad, pad}, {pad, pad});
-  const dnnl::convolution_forward::primitive_desc pd(
-      desc, activation_attr(relu ? Activation::relu : Activation::none, 0.0F), engine_);
-  kernels_.note("conv", pd.impl_info_str());
+  const dnnl::convolution_forward::desc desc(
+      dnnl::prop_kind::forward_inference, dnnl::algorithm::convolution_direct, src_md, w_any, b_md, dst_md,
+      detail::strides_of(layer), detail::padding_l(layer), detail::padding_r(layer));
+  const dnnl::convolution_forward::primitive_desc pd(desc, activation_attr(layer.activation, 0.0F), engine_);
+  kernels_.note(layer.depthwise() ? "dw conv" : "conv", pd.impl_info_str());
   const memory in = to_layout(steps, src, pd.src_desc());
-  auto w = load(weights, prefix + ".weight", w_dims, Tag::oihw, pd.weights_desc());
+  auto w = load(weights, layer.name + ".weight", wd.dims, wd.user_tag, pd.weights_desc());
   if (!w) return w.error();
-  auto b = load(weights, prefix + ".bias", {out_c}, Tag::x, b_md);
+  auto b = load(weights, layer.name + ".bias", {out_c}, Tag::x, b_md);
   if (!b) return b.error();
   memory dst(pd.dst_desc(), engine_);
   steps.push_back({dnnl::convolution_forward(pd),
@@ -146,16 +147,31 @@ platform::Result<memory> Fp32Engine::add_conv(std::vector<Step>& steps, const me
   return dst;
 }
 
-memory Fp32Engine::add_pool(std::vector<Step>& steps, const memory& src) {
-  const memory::dims dims = src.get_desc().dims();
-  // 2x2 stride 2 without padding drops an odd last row/column, PyTorch's floor mode.
-  const memory::desc dst_any({dims[0], dims[1], dims[2] / 2, dims[3] / 2}, DataType::f32, Tag::any);
+memory Fp32Engine::add_pool(std::vector<Step>& steps, const memory& src, const BackboneLayer& layer) {
+  // Without padding an odd last row/column is dropped, PyTorch's floor mode (the graph's shapes).
+  const memory::desc dst_any(detail::dims_of(layer.out), DataType::f32, Tag::any);
+  const memory::dim k = layer.kernel;
   const dnnl::pooling_forward::desc desc(dnnl::prop_kind::forward_inference, dnnl::algorithm::pooling_max,
-                                         src.get_desc(), dst_any, {2, 2}, {2, 2}, {0, 0}, {0, 0});
+                                         src.get_desc(), dst_any, {k, k}, detail::strides_of(layer), {0, 0},
+                                         {0, 0});
   const dnnl::pooling_forward::primitive_desc pd(desc, engine_);
   kernels_.note("pool", pd.impl_info_str());
   memory dst(pd.dst_desc(), engine_);
   steps.push_back({dnnl::pooling_forward(pd), {{DNNL_ARG_SRC, src}, {DNNL_ARG_DST, dst}}});
+  return dst;
+}
+
+memory Fp32Engine::add_sum(std::vector<Step>& steps, const memory& a, const memory& b) {
+  // The shortcut add as a binary primitive in `a`'s layout; the residual is reordered only if its
+  // producer chose another one.
+  const memory rb = to_layout(steps, b, a.get_desc());
+  const dnnl::binary::primitive_desc pd(
+      dnnl::binary::desc(dnnl::algorithm::binary_add, a.get_desc(), rb.get_desc(),
+                         memory::desc(a.get_desc().dims(), DataType::f32, Tag::any)),
+      engine_);
+  kernels_.note("add", pd.impl_info_str());
+  memory dst(pd.dst_desc(), engine_);
+  steps.push_back({dnnl::binary(pd), {{DNNL_ARG_SRC_0, a}, {DNNL_ARG_SRC_1, rb}, {DNNL_ARG_DST, dst}}});
   return dst;
 }
 
@@ -193,31 +209,40 @@ platform::Status Fp32Engine::build(const WeightSource& weights) {
   const BackboneSpec& bb = network_.backbone;
   input_ = memory({{1, bb.input_channels, bb.input_height, bb.input_width}, DataType::f32, Tag::nchw}, engine_,
                   DNNL_MEMORY_NONE);
-  const std::vector<std::string> names = conv_layer_names(bb);
-  memory x = input_;
-  memory::dim channels = bb.input_channels;
-  memory::dim h = bb.input_height;
-  memory::dim w = bb.input_width;
-  std::size_t conv = 0;
-  for (std::size_t b = 0; b < bb.blocks.size(); ++b) {
-    const bool last_block = b + 1 == bb.blocks.size();
-    for (int i = 0; i < bb.blocks[b].convs; ++i, ++conv) {
-      const bool last_conv = last_block && i + 1 == bb.blocks[b].convs;
-      const memory::desc src_any({1, channels, h, w}, DataType::f32, Tag::any);
-      channels = bb.blocks[b].channels;
-      const memory::desc dst_any({1, channels, h, w}, DataType::f32, Tag::any);
-      auto y = add_conv(backbone_, x, src_any, dst_any, weights, "backbone." + names[conv], 3,
-                        !last_conv || bb.relu_after_last_conv);
-      if (!y) return y.error();
-      x = *y;
-    }
-    if (!last_block || bb.pool_after_last_block) {
-      x = add_pool(backbone_, x);
-      h /= 2;
-      w /= 2;
+  // The backbone's graph in its order, each layer's output kept as a memory of its own (oneDNN's
+  // primitives run once per call, so buffers are not recycled: MobileNetV2 at 224x224 needs a few
+  // MB).
+  const BackboneGraph graph = lower(bb);
+  if (graph.layers.empty()) return make_error("onednn-fp32: backbone family {} has no layers", bb.family);
+  std::vector<memory> outputs(graph.layers.size());
+  const auto output_of = [&](int index) {
+    return index < 0 ? input_ : outputs[static_cast<std::size_t>(index)];
+  };
+  for (std::size_t i = 0; i < graph.layers.size(); ++i) {
+    const BackboneLayer& l = graph.layers[i];
+    const memory x = output_of(l.input);
+    switch (l.op) {
+      case LayerOp::conv: {
+        auto y = add_conv(backbone_, x, memory::desc(detail::dims_of(l.in), DataType::f32, Tag::any),
+                          memory::desc(detail::dims_of(l.out), DataType::f32, Tag::any), weights, l);
+        if (!y) return y.error();
+        outputs[i] = *y;
+        break;
+      }
+      case LayerOp::max_pool:
+        outputs[i] = add_pool(backbone_, x, l);
+        break;
+      case LayerOp::add:
+        outputs[i] = add_sum(backbone_, x, output_of(l.residual));
+        break;
     }
   }
-  const memory::desc chw({1, channels, h, w}, DataType::f32, Tag::nchw);
+  const TensorShape& features = graph.output();
+  const memory::dim channels = features.channels;
+  const memory::dim h = features.height;
+  const memory::dim w = features.width;
+  const memory::desc chw(detail::dims_of(features), DataType::f32, Tag::nchw);
+  const memory x = outputs.back();
   features_ = to_layout(backbone_, x, chw);
   const memory::dim n = h * w;
 
@@ -225,7 +250,13 @@ platform::Status Fp32Engine::build(const WeightSource& weights) {
     const memory::dim k = head->clusters;
     normalized_ = head->normalize_input ? memory(chw, engine_) : features_;
     const memory::desc logits_md({1, k, h, w}, DataType::f32, Tag::nchw);
-    auto logits = add_conv(assign_, normalized_, chw, logits_md, weights, "netvlad.assign", 1, false);
+    BackboneLayer assign;  // a 1x1 conv over the descriptors
+    assign.name = "netvlad.assign";
+    assign.in = features;
+    assign.out = {static_cast<int>(k), features.height, features.width};
+    assign.kernel = 1;
+    assign.pad = {};
+    auto logits = add_conv(assign_, normalized_, chw, logits_md, weights, assign);
     if (!logits) return logits.error();
     logits_ = *logits;
     // V = A X^T: A is the logits buffer as [K, N] after the in-place softmax, X^T is the

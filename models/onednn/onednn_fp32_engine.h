@@ -2,10 +2,12 @@
 // regressor's branch and dense layers), computed with oneDNN 2.6 primitives. Results equal the
 // reference within float rounding (the parity test asks for a relative max error <= 1e-4).
 //
-// Everything is set up in make_fp32_engine(): one primitive per layer for the network's fixed input
-// size, weights reordered once into the layouts the primitives prefer, activations kept in those
-// layouts across layers (a reorder only where two primitives disagree), ReLU fused as a post-op,
-// max-pool as a oneDNN pooling. A call to encode() / branch_vector() / regress() allocates only the
+// Everything is set up in make_fp32_engine(): one primitive per layer of the backbone graph
+// (models/backbone_graph.h) for the network's fixed input size, with the layer's stride, padding
+// and groups (depthwise convs as oneDNN's grouped convs), weights reordered once into the layouts
+// the primitives prefer, activations kept in those layouts across layers (a reorder only where two
+// primitives disagree), ReLU / ReLU6 fused as post-ops, max-pool as a oneDNN pooling, the shortcut
+// add as a binary add. A call to encode() / branch_vector() / regress() allocates only the
 // std::vector it returns. Threads: OpenMP (oneDNN's runtime in Debian), the count set from
 // EngineOptions::threads on every call, so whichever thread calls the engine gets that many.
 //

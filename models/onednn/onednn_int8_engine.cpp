@@ -11,6 +11,7 @@
 #include <fmt/format.h>
 #include <oneapi/dnnl/dnnl.hpp>
 
+#include "models/backbone_graph.h"
 #include "models/int8/fixed_point.h"
 #include "models/int8/int8_engine.h"
 #include "models/onednn/onednn_common.h"
@@ -34,6 +35,55 @@ int u8_offset(const ActivationQuant& q) { return q.is_unsigned ? 0 : 128; }
 int u8_zero_point(const ActivationQuant& q) { return q.zero_point + u8_offset(q); }
 std::uint8_t to_u8(int q, const ActivationQuant& aq) { return static_cast<std::uint8_t>(q + u8_offset(aq)); }
 DataType dtype_of(const ActivationQuant& q) { return q.is_unsigned ? DataType::u8 : DataType::s8; }
+
+// int8::quantize_value (fixed_point.h) as stored here (to_u8), without its call to lround, for
+// the image and NetVLAD's tensors (at 224x224 the image's 150 528 values cost more than all of
+// MobileNetV2's adds). Bit-identical: rounding is monotonic, so clamping x / scale to one step
+// beyond the quantised range first changes no result (a NaN still ends at qmax, as fmin / fmax
+// send it there in both), and on that small range a truncating conversion plus a half step away
+// from zero is exactly lround, in a form the compiler vectorises.
+class U8Quantiser {
+ public:
+  explicit U8Quantiser(const ActivationQuant& q)
+      : scale_(q.scale),
+        lo_(static_cast<float>(q.qmin() - q.zero_point - 1)),
+        hi_(static_cast<float>(q.qmax() - q.zero_point + 1)),
+        zero_(q.zero_point),
+        qmin_(q.qmin()),
+        qmax_(q.qmax()),
+        offset_(q.is_unsigned ? 0 : 128) {}
+
+  int quantised(float x) const {
+    // std::fmin / std::fmax as comparisons (no libm calls): a NaN fails `<=` and becomes hi_.
+    const float scaled = x / scale_;
+    const float upper = scaled <= hi_ ? scaled : hi_;
+    const float b = upper < lo_ ? lo_ : upper;
+    const int t = static_cast<int>(b);
+    const float frac = b - static_cast<float>(t);
+    const int rounded = t + (frac >= 0.5F ? 1 : 0) - (frac <= -0.5F ? 1 : 0);
+    return std::clamp(rounded + zero_, qmin_, qmax_);
+  }
+  std::uint8_t operator()(float x) const { return static_cast<std::uint8_t>(quantised(x) + offset_); }
+
+
+ private:
+  float scale_;
+  float lo_;
+  float hi_;
+  int zero_;
+  int qmin_;
+  int qmax_;
+  int offset_;
+};
+
+// A row of values through `q`. The division dominates: on x86 GCC also compiles AVX2 and AVX-512
+// versions and picks one at load time (IEEE division is exact at any vector width, so all agree).
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+__attribute__((target_clones("avx512f", "avx2", "default")))
+#endif
+void quantise_row(const U8Quantiser& q, const float* in, std::size_t n, std::uint8_t* out) {
+  for (std::size_t i = 0; i < n; ++i) out[i] = q(in[i]);
+}
 
 std::uint8_t* u8_data(const memory& m) { return static_cast<std::uint8_t*>(m.get_data_handle()); }
 float* f32_data(const memory& m) { return static_cast<float*>(m.get_data_handle()); }
@@ -131,17 +181,22 @@ class Int8Engine final : public InferenceEngine, public int8::Int8Traced {
   }
 
  private:
-  // A backbone tensor a traced run reads back, by its reference name.
-  struct Traced {
+  // A backbone tensor as stored: the quantised value plus `offset` (128 for an I8 tensor that a
+  // conv or add reads, stored as u8; else 0), in `data`'s type and layout. The traced runs read
+  // these back by their reference names.
+  struct Stored {
     std::string name;
     memory data;
     ActivationQuant q;
+    int offset = 0;
   };
 
   platform::Result<std::pair<memory, memory>> load_layer(const Layer& layer, const memory::dims& dims, Tag user_tag,
                                                           const memory::desc& wanted);
-  platform::Result<memory> add_conv(const Layer& layer, const memory& src, bool first);
-  memory add_pool(const memory& src);
+  platform::Result<memory> add_conv(const Layer& layer, const BackboneLayer& geometry, const memory& src,
+                                    bool first, const Stored& out);
+  memory add_pool(const memory& src, const BackboneLayer& layer);
+  platform::Result<memory> add_sum(const Stored& a, const Stored& b, const Stored& out);
   platform::Status build_netvlad(const NetVladHead& head);
   platform::Status build_dense(const std::vector<DenseLayer>& layers, std::string_view prefix, memory::dim in);
 
@@ -154,7 +209,7 @@ class Int8Engine final : public InferenceEngine, public int8::Int8Traced {
   void netvlad_head(std::span<float> out, int8::QIntermediates* trace);
   void vectorise_into_dense(Vectorisation how);
   void run_dense(std::span<float> out, int8::QIntermediates* trace);
-  int8::QTensor read_back(memory m, const ActivationQuant& q);  // a handle: oneDNN wants it non-const
+  int8::QTensor read_back(const Stored& t);
 
   const ModelFile& model_;  // read while building only
   NetworkDescription network_;
@@ -165,12 +220,15 @@ class Int8Engine final : public InferenceEngine, public int8::Int8Traced {
   dnnl::stream stream_{engine_};
   detail::KernelLog kernels_;
 
-  // Backbone: the image quantised into an explicitly padded u8 nhwc buffer whose border holds the
-  // input zero point, the conv / pool chain, its output as nchw (CHW order) u8 or s8.
+  // Backbone: the image quantised into an explicitly padded u8 nhwc buffer (the first conv's
+  // padding, top / left at `stem_pad_`) whose border holds the input zero point, the graph's
+  // primitives, its output as nchw (CHW order) u8 or s8.
   ActivationQuant input_q_;
+  std::vector<std::uint8_t> row_;  // one quantised image row
+  Padding stem_pad_;
   memory padded_;
   std::vector<Step> backbone_;
-  std::vector<Traced> traced_;
+  std::vector<Stored> traced_;
   memory features_;
   ActivationQuant features_q_;
 
@@ -229,39 +287,42 @@ platform::Result<std::pair<memory, memory>> Int8Engine::load_layer(const Layer& 
   return std::pair{weights, bias};
 }
 
-platform::Result<memory> Int8Engine::add_conv(const Layer& layer, const memory& src, bool first) {
-  const memory::dims sd = src.get_desc().dims();
-  // The first conv reads the explicitly padded image (no padding of its own); the others read
-  // post-ReLU u8 tensors whose zero point is 0, so oneDNN's zero padding is the real 0.
-  const memory::dim pad = first ? 0 : 1;
-  if (!first && u8_zero_point(layer.input) != 0) {
-    return make_error("int8-onednn: {} reads a tensor with zero point {}; only the first convolution's input may "
-                      "have one",
-                      layer.name, layer.input.zero_point);
+platform::Result<memory> Int8Engine::add_conv(const Layer& layer, const BackboneLayer& geometry,
+                                              const memory& src, bool first, const Stored& out) {
+  // oneDNN pads with a real 0 only where the stored zero point is 0: true of every padded conv's
+  // input but the image (post-ReLU / ReLU6 tensors, U8 with zero point 0); the first conv reads
+  // the explicitly padded image instead (`geometry` has no padding then). 1x1 convs have no
+  // padding, so the projections' I8 outputs with any zero point are read exactly.
+  const bool padded = geometry.pad != Padding{};
+  if (!first && padded && u8_zero_point(layer.input) != 0) {
+    return make_error(
+        "int8-onednn: {} pads a tensor with zero point {}; only the first convolution's padded input "
+        "may have one",
+        layer.name, layer.input.zero_point);
   }
-  const memory::dim in_c = sd[1];
-  const memory::dim out_c = layer.out;
-  const memory::dim h = sd[2] - 2 * (1 - pad);
-  const memory::dim w = sd[3] - 2 * (1 - pad);
-  const memory::desc src_any({1, in_c, sd[2], sd[3]}, DataType::u8, Tag::any);
-  const memory::desc w_any({out_c, in_c, 3, 3}, DataType::s8, Tag::any);
+  const memory::dim out_c = geometry.out.channels;
+  const detail::ConvWeights wd = detail::conv_weights(geometry);
+  const memory::desc src_any(detail::dims_of(geometry.in), DataType::u8, Tag::any);
+  const memory::desc w_any(wd.dims, DataType::s8, Tag::any);
   const memory::desc b_md({out_c}, DataType::s32, Tag::x);
-  const memory::desc dst_any({1, out_c, h, w}, dtype_of(layer.output), Tag::any);
+  const memory::desc dst_any(detail::dims_of(geometry.out), out.data.get_desc().data_type(), Tag::any);
   dnnl::primitive_attr attr;
   attr.set_output_scales(1 << 1, output_scales(layer));
-  if (layer.output.zero_point != 0) attr.set_zero_points(DNNL_ARG_DST, 0, {layer.output.zero_point});
-  if (layer.activation == Activation::relu) {
-    dnnl::post_ops ops;
-    ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_relu, 0.0F, 0.0F);
-    attr.set_post_ops(ops);
-  }
+  if (const int zero = out.q.zero_point + out.offset; zero != 0)
+    attr.set_zero_points(DNNL_ARG_DST, 0, {zero});
+  // Post-ops see the output in units of its scale, before the zero point is added: ReLU6's 6 is
+  // 6 / s_out there; clipped before rounding, as the reference's clamp after it (monotonic).
+  dnnl::post_ops ops;
+  detail::append_activation(ops, geometry.activation, 6.0F / out.q.scale);
+  attr.set_post_ops(ops);
   const dnnl::convolution_forward::primitive_desc pd(
       dnnl::convolution_forward::desc(dnnl::prop_kind::forward_inference, dnnl::algorithm::convolution_direct,
-                                      src_any, w_any, b_md, dst_any, {1, 1}, {pad, pad}, {pad, pad}),
+                                      src_any, w_any, b_md, dst_any, detail::strides_of(geometry),
+                                      detail::padding_l(geometry), detail::padding_r(geometry)),
       attr, engine_);
-  kernels_.note("conv", pd.impl_info_str());
+  kernels_.note(geometry.depthwise() ? "dw conv" : "conv", pd.impl_info_str());
   const memory in = detail::to_layout(engine_, backbone_, src, pd.src_desc(), kernels_);
-  auto wb = load_layer(layer, {out_c, in_c, 3, 3}, Tag::oihw, pd.weights_desc());
+  auto wb = load_layer(layer, wd.dims, wd.user_tag, pd.weights_desc());
   if (!wb) return wb.error();
   memory dst(pd.dst_desc(), engine_);
   backbone_.push_back({dnnl::convolution_forward(pd),
@@ -270,13 +331,13 @@ platform::Result<memory> Int8Engine::add_conv(const Layer& layer, const memory& 
   return dst;
 }
 
-memory Int8Engine::add_pool(const memory& src) {
-  const memory::dims dims = src.get_desc().dims();
-  // 2x2 stride 2 without padding drops an odd last row/column, as the reference.
-  const memory::desc dst_any({dims[0], dims[1], dims[2] / 2, dims[3] / 2}, src.get_desc().data_type(), Tag::any);
+memory Int8Engine::add_pool(const memory& src, const BackboneLayer& layer) {
+  // Without padding an odd last row/column is dropped, as the reference (the graph's shapes).
+  const memory::desc dst_any(detail::dims_of(layer.out), src.get_desc().data_type(), Tag::any);
+  const memory::dim k = layer.kernel;
   const dnnl::pooling_forward::primitive_desc pd(
-      dnnl::pooling_forward::desc(dnnl::prop_kind::forward_inference, dnnl::algorithm::pooling_max, src.get_desc(),
-                                  dst_any, {2, 2}, {2, 2}, {0, 0}, {0, 0}),
+      dnnl::pooling_forward::desc(dnnl::prop_kind::forward_inference, dnnl::algorithm::pooling_max,
+                                  src.get_desc(), dst_any, {k, k}, detail::strides_of(layer), {0, 0}, {0, 0}),
       engine_);
   kernels_.note("pool", pd.impl_info_str());
   memory dst(pd.dst_desc(), engine_);
@@ -284,32 +345,113 @@ memory Int8Engine::add_pool(const memory& src) {
   return dst;
 }
 
+// The residual add: one binary primitive computing, in float, s_a / s_out * a + s_b / s_out * b
+// plus the constant that folds the three stored zero points in, rounded to nearest and saturated
+// by oneDNN. The exact sum lies within 2^-12 LSB of what add_quantised (models/int8/fixed_point.h)
+// rounds, and float's error here is below 1e-4 LSB, so the two differ by at most 1 LSB, only near a
+// rounding tie. A separate primitive rather than a sum post-op on the project conv: the project's
+// own requantised output is a traced tensor the reference rounds on its own, and the add reads it.
+platform::Result<memory> Int8Engine::add_sum(const Stored& a, const Stored& b, const Stored& out) {
+  if (a.data.get_desc().data_type() != DataType::u8 || b.data.get_desc().data_type() != DataType::u8)
+    return make_error("int8-onednn: {} reads {} and {}, which are not stored as u8", out.name, a.name,
+                      b.name);
+  const memory rb = detail::to_layout(engine_, backbone_, b.data, a.data.get_desc(), kernels_);
+  const double s_out = out.q.scale;
+  const double scale_a = a.q.scale / s_out;
+  const double scale_b = b.q.scale / s_out;
+  const double constant = (out.q.zero_point + out.offset) - scale_a * (a.q.zero_point + a.offset) -
+                          scale_b * (b.q.zero_point + b.offset);
+  dnnl::primitive_attr attr;
+  attr.set_scales(DNNL_ARG_SRC_0, 0, {static_cast<float>(scale_a)});
+  attr.set_scales(DNNL_ARG_SRC_1, 0, {static_cast<float>(scale_b)});
+  dnnl::post_ops ops;
+  ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_linear, 1.0F, static_cast<float>(constant));
+  attr.set_post_ops(ops);
+  const dnnl::binary::primitive_desc pd(
+      dnnl::binary::desc(dnnl::algorithm::binary_add, a.data.get_desc(), rb.get_desc(),
+                         memory::desc(a.data.get_desc().dims(), out.data.get_desc().data_type(), Tag::any)),
+      attr, engine_);
+  kernels_.note("add", pd.impl_info_str());
+  memory dst(pd.dst_desc(), engine_);
+  backbone_.push_back(
+      {dnnl::binary(pd), {{DNNL_ARG_SRC_0, a.data}, {DNNL_ARG_SRC_1, rb}, {DNNL_ARG_DST, dst}}});
+  return dst;
+}
+
 platform::Status Int8Engine::build() {
   if (auto s = validate(network_); !s) return s.error();
   const BackboneSpec& bb = network_.backbone;
-  input_q_ = plan_.params.activations.at("input");
-  padded_ = memory({{1, bb.input_channels, bb.input_height + 2, bb.input_width + 2}, DataType::u8, Tag::nhwc},
-                   engine_);
-  std::memset(padded_.get_data_handle(), u8_zero_point(input_q_), padded_.get_desc().get_size());
-  const std::vector<std::string> names = conv_layer_names(bb);
-  memory x = padded_;
-  std::size_t conv = 0;
-  for (std::size_t b = 0; b < bb.blocks.size(); ++b) {
-    for (int i = 0; i < bb.blocks[b].convs; ++i, ++conv) {
-      const Layer& layer = plan_.layers.at("backbone." + names[conv]);
-      auto y = add_conv(layer, x, conv == 0);
-      if (!y) return y.error();
-      x = *y;
-      features_q_ = layer.output;
-      traced_.push_back({layer.name, x, layer.output});
-    }
-    if (b + 1 < bb.blocks.size() || bb.pool_after_last_block) {
-      x = add_pool(x);
-      traced_.push_back({fmt::format("backbone.pool{}", b + 1), x, features_q_});
-    }
+  const BackboneGraph graph = lower(bb);
+  const std::size_t n = graph.layers.size();
+  if (n == 0 || graph.layers.front().op != LayerOp::conv)
+    return make_error("int8-onednn: the {} backbone does not start with a convolution", bb.family);
+  for (std::size_t i = 1; i < n; ++i) {
+    const BackboneLayer& l = graph.layers[i];
+    if (l.input < 0 || (l.op == LayerOp::add && l.residual < 0))
+      return make_error("int8-onednn: {} reads the network input; only the first convolution may", l.name);
   }
-  const memory::dims dims = x.get_desc().dims();
-  features_ = detail::to_layout(engine_, backbone_, x, {dims, dtype_of(features_q_), Tag::nchw}, kernels_);
+  // The first conv reads the image quantised into a buffer with that conv's padding around it,
+  // filled with the input zero point (a real 0): its zero point then folds into the bias exactly,
+  // for any stride and asymmetric padding (MobileNetV2's stem: TensorFlow "same", stride 2).
+  const BackboneLayer& stem = graph.layers.front();
+  input_q_ = plan_.params.activations.at("input");
+  stem_pad_ = stem.pad;
+  BackboneLayer stem_geometry = stem;
+  stem_geometry.in.height += stem.pad.top + stem.pad.bottom;
+  stem_geometry.in.width += stem.pad.left + stem.pad.right;
+  stem_geometry.pad = {};
+  padded_ = memory(memory::desc(detail::dims_of(stem_geometry.in), DataType::u8, Tag::nhwc), engine_);
+  std::memset(padded_.get_data_handle(), u8_zero_point(input_q_), padded_.get_desc().get_size());
+
+  // Which outputs a conv or an add reads, directly or through max-pools: an I8 one is stored as u8
+  // (+128), the only source type oneDNN's int8 kernels read exactly (see the header). The others
+  // (the backbone output) keep their own type.
+  std::vector<bool> read_as_u8(n, false);
+  for (std::size_t i = n; i-- > 0;) {
+    const BackboneLayer& l = graph.layers[i];
+    if (l.op == LayerOp::max_pool && !read_as_u8[i]) continue;
+    for (const int source : {l.input, l.residual})
+      if (source >= 0) read_as_u8[static_cast<std::size_t>(source)] = true;
+  }
+  std::vector<Stored> stored(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const BackboneLayer& l = graph.layers[i];
+    Stored& out = stored[i];
+    out.name = l.name;
+    if (l.op == LayerOp::max_pool) {
+      // The input's values, scale and storage.
+      const Stored& in = stored[static_cast<std::size_t>(l.input)];
+      out.q = in.q;
+      out.offset = in.offset;
+      out.data = add_pool(in.data, l);
+      traced_.push_back(out);
+      continue;
+    }
+    out.q = plan_.params.activations.at(l.name);
+    out.offset = read_as_u8[i] ? u8_offset(out.q) : 0;
+    // A placeholder of the stored type; the primitive picks the layout.
+    out.data = memory(
+        memory::desc(detail::dims_of(l.out), out.offset != 0 ? DataType::u8 : dtype_of(out.q), Tag::nchw),
+        engine_, DNNL_MEMORY_NONE);
+    platform::Result<memory> y = memory();
+    if (l.op == LayerOp::conv) {
+      const Layer& layer = plan_.layers.at(l.name);
+      y = i == 0 ? add_conv(layer, stem_geometry, padded_, true, out)
+                 : add_conv(layer, l, stored[static_cast<std::size_t>(l.input)].data, false, out);
+    } else {
+      y = add_sum(stored[static_cast<std::size_t>(l.input)], stored[static_cast<std::size_t>(l.residual)],
+                  out);
+    }
+    if (!y) return y.error();
+    out.data = *y;
+    traced_.push_back(out);
+  }
+  const Stored& last = stored.back();
+  if (last.offset != 0) return make_error("int8-onednn: the backbone output {} is stored shifted", last.name);
+  features_q_ = last.q;
+  const memory::dims dims = last.data.get_desc().dims();
+  features_ = detail::to_layout(engine_, backbone_, last.data,
+                                {dims, last.data.get_desc().data_type(), Tag::nchw}, kernels_);
 
   if (const NetVladHead* head = network_.netvlad()) return build_netvlad(*head);
   if (const FcHead* f = network_.fc()) return build_dense(f->layers, "fc", network_.branch_vector_size());
@@ -410,14 +552,18 @@ platform::Status Int8Engine::build_dense(const std::vector<DenseLayer>& layers, 
   return {};
 }
 
-int8::QTensor Int8Engine::read_back(memory m, const ActivationQuant& q) {
+int8::QTensor Int8Engine::read_back(const Stored& s) {
+  // oneDNN wants a non-const handle.
+  memory m = s.data;
   const memory::dims dims = m.get_desc().dims();
   memory plain({dims, m.get_desc().data_type(), Tag::nchw}, engine_);
   dnnl::reorder(m, plain).execute(stream_, m, plain);
   stream_.wait();
-  int8::QTensor t{static_cast<int>(dims[1]), static_cast<int>(dims[2]), static_cast<int>(dims[3]), q, {}};
+  int8::QTensor t{static_cast<int>(dims[1]), static_cast<int>(dims[2]), static_cast<int>(dims[3]), s.q, {}};
   t.data.resize(static_cast<std::size_t>(element_count(dims)));
-  with_values(plain, [&](const auto* v) { std::copy(v, v + t.data.size(), t.data.begin()); });
+  with_values(plain, [&](const auto* v) {
+    for (std::size_t i = 0; i < t.data.size(); ++i) t.data[i] = static_cast<std::int32_t>(v[i]) - s.offset;
+  });
   return t;
 }
 
@@ -431,13 +577,21 @@ platform::Status Int8Engine::run_backbone(const FeatureMap& input, int8::QInterm
   const int w = input.width;
   std::uint8_t* p = u8_data(padded_);
   const ActivationQuant& q = input_q_;
+  const auto top = static_cast<std::size_t>(stem_pad_.top);
+  const auto left = static_cast<std::size_t>(stem_pad_.left);
+  const auto row_pixels = static_cast<std::size_t>(padded_.get_desc().dims()[3]);
+  const U8Quantiser quantise(q);
+  row_.resize(static_cast<std::size_t>(w));  // no-op after the first call
+  // Locals: a u8 store may alias anything, so members would be reloaded on every element.
+  std::uint8_t* const row = row_.data();
+  const std::size_t width = row_.size();
+  const auto stride = static_cast<std::size_t>(c_count);
   for (int c = 0; c < c_count; ++c) {
     for (int y = 0; y < h; ++y) {
-      const float* row = input.data.data() + (static_cast<std::size_t>(c) * h + y) * w;
-      std::uint8_t* dst = p + ((static_cast<std::size_t>(y) + 1) * (w + 2) + 1) * c_count + c;
-      for (int x = 0; x < w; ++x)
-        dst[static_cast<std::size_t>(x) * c_count] =
-            to_u8(int8::quantize_value(row[x], q.scale, q.zero_point, q.qmin(), q.qmax()), q);
+      // Quantised contiguously (vectorised), then interleaved into the nhwc buffer.
+      quantise_row(quantise, input.data.data() + (static_cast<std::size_t>(c) * h + y) * w, width, row);
+      std::uint8_t* dst = p + ((static_cast<std::size_t>(y) + top) * row_pixels + left) * stride + c;
+      for (std::size_t x = 0; x < width; ++x) dst[x * stride] = row[x];
     }
   }
   detail::run(stream_, backbone_);
@@ -447,9 +601,9 @@ platform::Status Int8Engine::run_backbone(const FeatureMap& input, int8::QInterm
     for (int y = 0; y < h; ++y)
       for (int x = 0; x < w; ++x)
         in.data[(static_cast<std::size_t>(c) * h + y) * w + x] =
-            p[((static_cast<std::size_t>(y) + 1) * (w + 2) + x + 1) * c_count + c] - u8_offset(q);
+            p[((static_cast<std::size_t>(y) + top) * row_pixels + left + x) * c_count + c] - u8_offset(q);
   (*trace)["input"] = std::move(in);
-  for (const Traced& t : traced_) (*trace)[t.name] = read_back(t.data, t.q);
+  for (const Stored& t : traced_) (*trace)[t.name] = read_back(t);
   return {};
 }
 
@@ -466,6 +620,7 @@ void Int8Engine::netvlad_head(std::span<float> out, int8::QIntermediates* trace)
       for (std::size_t i = 0; i < n; ++i) local_[i * d + c] = fq.scale * static_cast<float>(f[c * n + i] - fq.zero_point);
   });
   const ActivationQuant& aq = assign_layer_->input;
+  const U8Quantiser quantise_assign(aq);
   std::uint8_t* src = u8_data(assign_src_);
   if (head.normalize_input) {
     for (std::size_t i = 0; i < n; ++i) {
@@ -475,7 +630,7 @@ void Int8Engine::netvlad_head(std::span<float> out, int8::QIntermediates* trace)
       const float inv = 1.0F / std::max(static_cast<float>(std::sqrt(sum)), reference::kNormEpsilon);
       for (std::size_t c = 0; c < d; ++c) {
         x[c] *= inv;
-        src[i * d + c] = to_u8(int8::quantize_value(x[c], aq.scale, aq.zero_point, aq.qmin(), aq.qmax()), aq);
+        src[i * d + c] = quantise_assign(x[c]);
       }
     }
     if (trace != nullptr) {
@@ -508,8 +663,7 @@ void Int8Engine::netvlad_head(std::span<float> out, int8::QIntermediates* trace)
   }
   const ActivationQuant& vq = projection_layer_->input;
   std::uint8_t* vs = u8_data(vlad_src_);
-  for (std::size_t j = 0; j < v.size(); ++j)
-    vs[j] = to_u8(int8::quantize_value(v[j], vq.scale, vq.zero_point, vq.qmin(), vq.qmax()), vq);
+  quantise_row(U8Quantiser(vq), v.data(), v.size(), vs);
   if (trace != nullptr) {
     int8::QTensor t{static_cast<int>(v.size()), 1, 1, vq, std::vector<std::int32_t>(v.size())};
     for (std::size_t j = 0; j < v.size(); ++j) t.data[j] = vs[j] - u8_offset(vq);

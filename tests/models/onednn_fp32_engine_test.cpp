@@ -1,6 +1,7 @@
 // The oneDNN fp32 engine against the fp32 reference on the same seeded random weights and inputs,
-// for every head kind, on tiny networks (odd sizes, every vectorisation) and on the narrow VGG16
-// presets (real layer structure, blocked layouts), with 1 and 2 threads.
+// for every head kind, on tiny networks (odd sizes, every vectorisation, both backbone families) and
+// on narrow VGG16 and MobileNetV2 presets (real layer structure, blocked layouts, depthwise convs,
+// strides, asymmetric padding, shortcut adds), with 1 and 2 threads.
 #include "models/onednn/onednn_fp32_engine.h"
 
 #include <gmock/gmock.h>
@@ -29,7 +30,9 @@ using Case = testing::NamedNetwork;
 
 std::vector<Case> cases() {
   std::vector<Case> all = testing::tiny_networks_of_every_kind();
-  for (const char* spec : {"netvlad:vgg16-w1/4@112", "fcnorm:vgg16-w1/8@64", "pose_regressor:vgg16-w1/4@112"}) all.push_back({spec, preset(spec)});
+  for (const char* spec : {"netvlad:vgg16-w1/4@112", "fcnorm:vgg16-w1/8@64", "pose_regressor:vgg16-w1/4@112",
+                           "netvlad:mobilenetv2-w0.5@96", "pose_regressor:mobilenetv2-w0.35-b14@64"})
+    all.push_back({spec, preset(spec)});
   return all;
 }
 
@@ -81,6 +84,18 @@ TEST(OnednnFp32EngineTest, DescribesTheConvolutionKernels) {
   EXPECT_THAT(text, HasSubstr("conv: "));
   EXPECT_THAT(text, HasSubstr("pool: "));
   EXPECT_THAT(text, HasSubstr("ip: "));
+}
+
+// MobileNetV2's layers as their own primitives: depthwise convs, the shortcut adds (no pools).
+TEST(OnednnFp32EngineTest, DescribesTheMobileNetV2Kernels) {
+  const NetworkDescription n = testing::tiny_mobilenet_netvlad();
+  auto engine = make_fp32_engine(n, random_weights(n), 1);
+  ASSERT_TRUE(engine) << engine.message();
+  const std::string text = (*engine)->describe();
+  EXPECT_THAT(text, HasSubstr("conv: "));
+  EXPECT_THAT(text, HasSubstr("dw conv: "));
+  EXPECT_THAT(text, HasSubstr("add: "));
+  EXPECT_THAT(text, ::testing::Not(HasSubstr("pool: ")));
 }
 
 TEST(OnednnFp32EngineTest, RefusesWrongInputsAndCallsForTheOtherFamily) {

@@ -1,9 +1,9 @@
 // The oneDNN int8 engine against the int8 reference, tensor by tensor: on seeded random inputs and
 // on real frames of the forest-small recording, for tiny networks of every head kind (odd sizes,
-// both vectorisations, NetVLAD with and without input normalisation or projection) and for narrow
-// VGG16 presets, with 1 and 2 threads, every int8 intermediate must be within 1 LSB of the
-// reference's, and the final descriptors within cosine 0.9998. The seed is printed (replay with
-// RETRACE_TEST_SEED=N).
+// both vectorisations, NetVLAD with and without input normalisation or projection, VGG and
+// MobileNetV2 backbones) and for narrow VGG16 and MobileNetV2 presets, with 1 and 2 threads,
+// every int8 intermediate must be within 1 LSB of the reference's, and the final descriptors
+// within cosine 0.9998. The seed is printed (replay with RETRACE_TEST_SEED=N).
 #include "models/onednn/onednn_int8_engine.h"
 
 #include <gmock/gmock.h>
@@ -12,8 +12,10 @@
 #include <fmt/format.h>
 #include <opencv2/imgcodecs.hpp>
 
+#include <cstdint>
 #include <cstdlib>
 #include <filesystem>
+#include <random>
 
 #include "models/engine.h"
 #include "models/int8/int8_engine.h"
@@ -34,6 +36,9 @@ using testing::preset;
 // pose branch at 64x64 ends at cosine 0.99988 (8-bit weights: above 0.9999). The per-layer bound
 // is the contract; this one catches a layer that drifts systematically.
 constexpr double kCosine = 0.9998;
+// int8 against fp32 on random weights: the quantisation error itself (0.99998 measured, printed);
+// a misplaced stride, padding or add drops it far lower.
+constexpr double kFp32Cosine = 0.999;
 
 #define SKIP_WITHOUT_VNNI()                                                                 \
   do {                                                                                      \
@@ -45,7 +50,9 @@ using Case = testing::NamedNetwork;
 
 std::vector<Case> cases() {
   std::vector<Case> all = testing::tiny_networks_of_every_kind();
-  for (const char* spec : {"netvlad:vgg16-w1/8@112", "fcnorm:vgg16-w1/16@64", "pose_regressor:vgg16-w1/8@64"}) all.push_back({spec, preset(spec)});
+  for (const char* spec : {"netvlad:vgg16-w1/8@112", "fcnorm:vgg16-w1/16@64", "pose_regressor:vgg16-w1/8@64",
+                           "netvlad:mobilenetv2-w0.5@96", "pose_regressor:mobilenetv2-w0.35-b14@64"})
+    all.push_back({spec, preset(spec)});
   return all;
 }
 
@@ -171,10 +178,20 @@ void compare(const Case& c, const ModelFile& model, const std::vector<FeatureMap
   }
 }
 
+// Each case draws from a generator of its own, seeded from the test's seed and the case's label, so
+// adding a network to the list leaves the others' weights and inputs as they were.
+std::mt19937_64 case_rng(std::uint64_t seed, const std::string& label) {
+  std::uint64_t h = 1469598103934665603ULL;  // FNV-1a
+  for (const char ch : label) h = (h ^ static_cast<unsigned char>(ch)) * 1099511628211ULL;
+  std::seed_seq seq{seed, h};
+  return std::mt19937_64(seq);
+}
+
 TEST(OnednnInt8EngineTest, WithinOneLsbOfTheReferenceOnRandomInputs) {
   SKIP_WITHOUT_VNNI();
-  auto rng = retrace::testing::seeded_rng(411);
+  const std::uint64_t seed = retrace::testing::seeded_rng(411)();
   for (const Case& c : cases()) {
+    auto rng = case_rng(seed, c.label);
     testing::Quantised q = testing::make_quantised(c.network, testing::random_inputs(rng, c.network, 4));
     compare(c, q.int8, testing::random_inputs(rng, c.network, 3));
   }
@@ -203,6 +220,31 @@ TEST(OnednnInt8EngineTest, WithinOneLsbOfTheReferenceOnRecordedFrames) {
     };
     testing::Quantised q = testing::make_quantised(c.network, frames({0, 20, 40, 60}));
     compare(c, q.int8, frames({10, 50, 90}));
+  }
+}
+
+// MobileNetV2 against the fp32 reference, end to end (the per-layer contract is the parity above):
+// strides, TensorFlow's asymmetric padding on the stem and the stride-2 depthwise conv, ReLU6 and
+// the shortcut add must all be in place for the descriptor to stay this close to fp32's.
+TEST(OnednnInt8EngineTest, MobileNetV2StaysCloseToTheFp32Reference) {
+  SKIP_WITHOUT_VNNI();
+  auto rng = retrace::testing::seeded_rng(415);
+  for (const char* spec : {"netvlad:mobilenetv2-w0.5@96"}) {
+    SCOPED_TRACE(spec);
+    const NetworkDescription network = preset(spec);
+    testing::Quantised q = testing::make_quantised(network, testing::random_inputs(rng, network, 4));
+    auto engine = make_int8_engine(q.int8, 1);
+    ASSERT_TRUE(engine) << engine.message();
+    EXPECT_THAT((*engine)->describe(), HasSubstr("dw conv: "));
+    EXPECT_THAT((*engine)->describe(), HasSubstr("add: "));
+    for (const FeatureMap& input : testing::random_inputs(rng, network, 2)) {
+      auto want = q.fp32.encode(input);
+      auto got = (*engine)->encode(input);
+      ASSERT_TRUE(want && got) << want.message() << got.message();
+      const double cosine = testing::cosine(*want, *got);
+      std::printf("%s: int8-onednn vs fp32 reference, cosine %.5f\n", spec, cosine);
+      EXPECT_GT(cosine, kFp32Cosine);
+    }
   }
 }
 

@@ -1,9 +1,11 @@
 // `retrace bench encode`: the full encode of one network (VGG16-NetVLAD at 224x224 by default,
-// batch 1) by every engine and peer present in this build, in one process, on the same seeded
-// random weights and input, for each thread count: median and p99 over the iterations after
-// warm-up, and ratios to the int8 engine (or the fastest subject when there is none) and to the
-// bare oneDNN int8 floor. Preprocessing (camera image -> float CHW) is timed on its own. For a
-// pose regressor, "branch" is one image's branch vector and "both" two branches plus the head.
+// any preset with --network, e.g. netvlad:mobilenetv2; batch 1) by every engine and peer present
+// in this build (one that cannot run the network says why and is left out), in one process, on
+// the same seeded random weights and input, for each thread count: median and p99 over the
+// iterations after warm-up, and ratios to the int8 engine (or the fastest subject when there is
+// none) and to the bare oneDNN int8 floor (the same backbone graph). Preprocessing (camera image
+// -> float CHW) is timed on its own. For a pose regressor, "branch" is one image's branch vector
+// and "both" two branches plus the head.
 //
 // The int8 engines run the same weights quantised by the library (calibrated on a few random
 // inputs, as `retrace quantize` does on frames). The slow portable references (fp32 and int8) run
@@ -109,6 +111,12 @@ platform::Status run_encode(const EncodeOptions& o) {
         continue;
       }
       models::InferenceEngine& e = **engine;
+      // An engine that builds but cannot run this backbone yet fails its first call: say so rather
+      // than time nothing.
+      if (auto probe = pose ? e.branch_vector(a) : e.encode(a); !probe) {
+        fmt::print("bench encode: engine {} not measured: {}\n", kind, probe.message());
+        continue;
+      }
       const int n = slow_reference(kind) ? o.reference_iterations : o.iterations;
       const int warm = slow_reference(kind) ? 1 : o.warmup;
       if (!pose) {
@@ -127,7 +135,7 @@ platform::Status run_encode(const EncodeOptions& o) {
     }
 #if RETRACE_ONNX_ENABLED
     const auto opencv = [&](models::onnx::PosePart part, const std::string& label) -> platform::Status {
-      auto bytes = models::onnx::export_onnx(model->metadata(), weights, {part});
+      auto bytes = models::onnx::export_onnx(model->metadata(), weights, {part, /*opencv_4_6_clip=*/true});
       if (!bytes) return bytes.error();
       cv::dnn::Net net = cv::dnn::readNetFromONNX(bytes->data(), bytes->size());
       const int dims[] = {1, a.channels, a.height, a.width};
@@ -147,9 +155,22 @@ platform::Status run_encode(const EncodeOptions& o) {
           "opencv-dnn-fp32 (onnx)", label, "OpenCV " CV_VERSION " DNN, OpenCV backend, CPU");
       return {};
     };
-    if (auto s = pose ? opencv(models::onnx::PosePart::branch, "branch") : opencv({}, "encode"); !s) return s;
-    if (pose) {
-      if (auto s = opencv(models::onnx::PosePart::both, "both"); !s) return s;
+    // A network the exporter or OpenCV cannot handle leaves the peer out, with the reason.
+    const auto opencv_or_say = [&](models::onnx::PosePart part, const std::string& label) {
+      platform::Status s;
+      try {
+        s = opencv(part, label);
+      } catch (const cv::Exception& e) {
+        s = make_error("OpenCV: {}", e.what());
+      }
+      if (!s)
+        fmt::print("bench encode: peer opencv-dnn-fp32 (onnx) {} not measured: {}\n", label, s.message());
+      return static_cast<bool>(s);
+    };
+    if (!pose) {
+      opencv_or_say({}, "encode");
+    } else if (opencv_or_say(models::onnx::PosePart::branch, "branch")) {
+      opencv_or_say(models::onnx::PosePart::both, "both");
     }
 #endif
 #if RETRACE_DNNL_ENABLED

@@ -1,8 +1,10 @@
-// The bare oneDNN int8 floor of `retrace bench encode`: VGG16's conv1_1..conv5_3 at the network's
-// input size (u8 activations, s8 per-channel weights, layouts chosen by oneDNN, ReLU fused, u8
-// max-pools between blocks) and the NetVLAD-size projection FC (K*D -> D_out) in int8, on random
-// weights. No NetVLAD, no requantisation logic of our own: the speed an int8 engine with the same
-// shapes can approach, measured in the same run as the engines.
+// The bare oneDNN int8 floor of `retrace bench encode`: the layers of the network's backbone graph
+// (models/backbone_graph.h) at its input size: every conv with its stride, padding and groups
+// (MobileNetV2's depthwise convs included), u8 activations, s8 per-channel weights, layouts chosen
+// by oneDNN, ReLU / ReLU6 fused, u8 max-pools, the shortcut adds as plain u8 binary adds; then the
+// NetVLAD-size projection FC (K*D -> D_out) in int8, on random weights. No NetVLAD, no zero points,
+// no requantisation logic of our own: the speed an int8 engine with the same layers can approach,
+// measured in the same run as the engines.
 #pragma once
 
 #include <memory>
