@@ -181,13 +181,6 @@ std::string_view to_string(Vectorisation vectorisation) {
   return vectorisation == Vectorisation::flatten ? "flatten" : "global_average";
 }
 
-std::vector<std::string> conv_layer_names(const BackboneSpec& backbone) {
-  std::vector<std::string> names;
-  for (const BackboneLayer& l : lower(backbone).layers)
-    if (l.op == LayerOp::conv) names.push_back(l.name.substr(std::string_view("backbone.").size()));
-  return names;
-}
-
 std::string_view to_string(StridedPadding padding) {
   return padding == StridedPadding::tf_same ? "tf_same" : "symmetric";
 }

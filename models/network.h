@@ -148,9 +148,6 @@ platform::Status validate(const NetworkDescription& network);
 // The tensors a valid description requires, in forward order.
 std::vector<TensorSpec> expected_tensors(const NetworkDescription& network);
 
-// TEMPORARY (removed once every engine walks lower()): conv layer names without "backbone.".
-std::vector<std::string> conv_layer_names(const BackboneSpec& backbone);
-
 // --- Presets -------------------------------------------------------------------------------
 // Backbones: "vgg16" (64-128-256-512-512 at 224x224, the paper's) and narrow variants
 // "vgg16-w1/<n>" (channels divided by n, at 112x112; "vgg16-w1/4" = 16-32-64-128-128 is the
