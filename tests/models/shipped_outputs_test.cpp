@@ -80,7 +80,9 @@ Outputs run(const std::string& path) {
   EXPECT_TRUE(calibrator.add_frame(*fp32, a));
   EXPECT_TRUE(calibrator.add_frame(*fp32, b));
   const bool regressor = network.pose_regressor() != nullptr;
-  if (regressor) EXPECT_TRUE(calibrator.add_pairs(*fp32));
+  if (regressor) {
+    EXPECT_TRUE(calibrator.add_pairs(*fp32));
+  }
   auto ranges = calibrator.ranges();
   EXPECT_TRUE(ranges) << ranges.message();
   if (!ranges) return out;
