@@ -126,17 +126,19 @@ Vectorisation vectorisation_from(detail::FieldReader& r) {
 
 // --- BackboneSpec ---------------------------------------------------------------------------
 
-int BackboneSpec::output_channels() const { return lower(*this).output().channels; }
-int BackboneSpec::output_height() const { return lower(*this).output().height; }
-int BackboneSpec::output_width() const { return lower(*this).output().width; }
+BackboneSpec::OutputShape BackboneSpec::output_shape() const {
+  const TensorShape out = lower(*this).output();
+  return {out.channels, out.height, out.width};
+}
 
 std::int64_t NetworkDescription::branch_vector_size() const {
   Vectorisation v = Vectorisation::flatten;
   if (const FcHead* f = fc()) v = f->vectorisation;
   if (const PoseRegressorHead* p = pose_regressor()) v = p->vectorisation;
-  const std::int64_t c = backbone.output_channels();
+  const BackboneSpec::OutputShape out = backbone.output_shape();
+  const std::int64_t c = out.channels;
   if (v == Vectorisation::global_average) return c;
-  return c * backbone.output_height() * backbone.output_width();
+  return c * out.height * out.width;
 }
 
 std::int64_t NetworkDescription::output_size() const {

@@ -68,10 +68,17 @@ struct BackboneSpec {
   bool is_vgg() const { return family == "vgg"; }
   bool is_mobilenetv2() const { return family == "mobilenetv2"; }
 
-  // Shape of the feature map the backbone produces (from its graph, models/backbone_graph.h).
-  int output_channels() const;
-  int output_height() const;
-  int output_width() const;
+  // Shape of the feature map the backbone produces (from its graph, models/backbone_graph.h:
+  // each call lowers the spec once, so callers that need several dimensions take them together).
+  struct OutputShape {
+    int channels = 0;
+    int height = 0;
+    int width = 0;
+  };
+  OutputShape output_shape() const;
+  int output_channels() const { return output_shape().channels; }
+  int output_height() const { return output_shape().height; }
+  int output_width() const { return output_shape().width; }
 };
 
 enum class Activation { none, relu, leaky_relu, relu6 };

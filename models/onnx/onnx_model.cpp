@@ -188,7 +188,8 @@ std::string add_netvlad(GraphBuilder& g, const NetworkDescription& network, cons
   const NetVladHead& h = *network.netvlad();
   const std::int64_t k = h.clusters;
   const std::int64_t d = h.dim;
-  const std::int64_t n = std::int64_t{network.backbone.output_height()} * network.backbone.output_width();
+  const BackboneSpec::OutputShape out = network.backbone.output_shape();
+  const std::int64_t n = std::int64_t{out.height} * out.width;
   if (h.normalize_input) x = l2(g, x, 1);
   std::string a = g.node("Conv", {x, names.torch.at("netvlad.assign.weight"), names.torch.at("netvlad.assign.bias")},
                          {GraphBuilder::ints("kernel_shape", {1, 1})});
