@@ -1,5 +1,6 @@
 # retrace synth: the procedural forest, rendered with OpenGL ES 3 through headless EGL.
-set(SYNTH_PRESETS ${CMAKE_CURRENT_SOURCE_DIR}/presets/forest-small.toml ${CMAKE_CURRENT_SOURCE_DIR}/presets/forest-run.toml)
+set(SYNTH_PRESETS ${CMAKE_CURRENT_SOURCE_DIR}/presets/forest-small.toml ${CMAKE_CURRENT_SOURCE_DIR}/presets/forest-run.toml
+                  ${CMAKE_CURRENT_SOURCE_DIR}/presets/forest-rig.toml)
 set(SYNTH_PRESETS_CPP ${CMAKE_CURRENT_BINARY_DIR}/embedded_presets.cpp)
 add_custom_command(
   OUTPUT ${SYNTH_PRESETS_CPP}

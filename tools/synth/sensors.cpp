@@ -14,43 +14,78 @@ namespace {
 constexpr double kPi = std::numbers::pi;
 }
 
-StereoRig make_rig(const CameraParams& params) {
-  StereoRig rig;
-  rig.intrinsics.width = params.width;
-  rig.intrinsics.height = params.height;
-  rig.intrinsics.fx = 0.5 * params.width / std::tan(0.5 * params.hfov_deg * kPi / 180.0);
-  rig.intrinsics.fy = rig.intrinsics.fx;  // square pixels
-  rig.intrinsics.cx = 0.5 * (params.width - 1);
-  rig.intrinsics.cy = 0.5 * (params.height - 1);
-  rig.baseline_m = params.baseline_m;
-  // Camera axes in the vehicle frame, pitched down by pitch_deg about the camera's x axis.
-  const double p = params.pitch_deg * kPi / 180.0;
+namespace {
+
+PinholeCamera pinhole(int width, int height, double hfov_deg) {
+  PinholeCamera c;
+  c.width = width;
+  c.height = height;
+  c.fx = 0.5 * width / std::tan(0.5 * hfov_deg * kPi / 180.0);
+  c.fy = c.fx;  // square pixels
+  c.cx = 0.5 * (width - 1);
+  c.cy = 0.5 * (height - 1);
+  return c;
+}
+
+// Camera axes in the vehicle frame for a camera looking along yaw_deg (0: forward, 90: left),
+// pitched down by pitch_deg about the camera's x axis.
+Eigen::Quaterniond camera_orientation(double yaw_deg, double pitch_deg) {
+  const double p = pitch_deg * kPi / 180.0;
+  const double y = yaw_deg * kPi / 180.0;
+  const Eigen::Vector3d ahead(std::cos(y), std::sin(y), 0);
+  const Eigen::Vector3d right(std::sin(y), -std::cos(y), 0);
   Eigen::Matrix3d R;
-  R.col(0) = Eigen::Vector3d(0, -1, 0);                       // x right
-  R.col(1) = Eigen::Vector3d(-std::sin(p), 0, -std::cos(p));  // y down
-  R.col(2) = Eigen::Vector3d(std::cos(p), 0, -std::sin(p));   // z forward
-  rig.T_vehicle_left.q = Eigen::Quaterniond(R).normalized();
+  // Written out per component (0.0 - ...) so that a forward camera gets exactly the matrix it always
+  // had, without negative zeros, and recordings stay byte-identical.
+  const double sp = std::sin(p), cp = std::cos(p);
+  R.col(0) = right;                                                             // x right
+  R.col(1) = Eigen::Vector3d(0.0 - sp * ahead.x(), 0.0 - sp * ahead.y(), -cp);  // y down
+  R.col(2) = Eigen::Vector3d(cp * ahead.x(), cp * ahead.y(), -sp);              // z forward
+  return Eigen::Quaterniond(R).normalized();
+}
+
+}  // namespace
+
+StereoRig make_rig(const CameraParams& params, const std::vector<ExtraCameraParams>& extra) {
+  StereoRig rig;
+  rig.intrinsics = pinhole(params.width, params.height, params.hfov_deg);
+  rig.baseline_m = params.baseline_m;
+  rig.T_vehicle_left.q = camera_orientation(0.0, params.pitch_deg);
   rig.T_vehicle_left.t = Eigen::Vector3d(params.forward_m, 0.5 * params.baseline_m, params.height_m);
   rig.T_left_right.t = Eigen::Vector3d(params.baseline_m, 0, 0);
   rig.T_vehicle_right = rig.T_vehicle_left * rig.T_left_right;
+  for (const auto& c : extra) {
+    RigCamera camera;
+    camera.name = c.name;
+    camera.intrinsics = pinhole(params.width, params.height, c.hfov_deg);
+    camera.T_vehicle_cam.q = camera_orientation(c.yaw_deg, c.pitch_deg);
+    camera.T_vehicle_cam.t = Eigen::Vector3d(c.forward_m, c.lateral_m, c.height_m);
+    camera.T_left_cam = rig.T_vehicle_left.inverse() * camera.T_vehicle_cam;
+    rig.extra.push_back(std::move(camera));
+  }
   return rig;
 }
 
 std::vector<drivers::recording::CameraCalibration> calibrations(const StereoRig& rig) {
-  std::vector<drivers::recording::CameraCalibration> out(2);
-  for (int i = 0; i < 2; ++i) {
-    auto& c = out[static_cast<std::size_t>(i)];
-    c.name = i == 0 ? "left" : "right";
-    c.width = rig.intrinsics.width;
-    c.height = rig.intrinsics.height;
-    c.fx = rig.intrinsics.fx;
-    c.fy = rig.intrinsics.fy;
-    c.cx = rig.intrinsics.cx;
-    c.cy = rig.intrinsics.cy;
+  auto calibration = [](const std::string& name, const PinholeCamera& intrinsics,
+                        const platform::Pose& T_vehicle_cam) {
+    drivers::recording::CameraCalibration c;
+    c.name = name;
+    c.width = intrinsics.width;
+    c.height = intrinsics.height;
+    c.fx = intrinsics.fx;
+    c.fy = intrinsics.fy;
+    c.cx = intrinsics.cx;
+    c.cy = intrinsics.cy;
     c.distortion_model = "radtan";
     c.distortion = {0, 0, 0, 0, 0};
-    c.T_vehicle_cam = i == 0 ? rig.T_vehicle_left : rig.T_vehicle_right;
-  }
+    c.T_vehicle_cam = T_vehicle_cam;
+    return c;
+  };
+  std::vector<drivers::recording::CameraCalibration> out;
+  out.push_back(calibration("left", rig.intrinsics, rig.T_vehicle_left));
+  out.push_back(calibration("right", rig.intrinsics, rig.T_vehicle_right));
+  for (const auto& c : rig.extra) out.push_back(calibration(c.name, c.intrinsics, c.T_vehicle_cam));
   return out;
 }
 

@@ -16,16 +16,28 @@
 
 namespace retrace::tools::synth {
 
+// A camera of the rig besides the stereo pair (ExtraCameraParams), fixed to the same mount: the
+// mount's vibration moves the whole rig, so T_world_cam = T_world_left * T_left_cam exactly and the
+// ground truth of the left camera gives every camera's.
+struct RigCamera {
+  std::string name;
+  PinholeCamera intrinsics;
+  platform::Pose T_vehicle_cam;
+  platform::Pose T_left_cam;
+};
+
 struct StereoRig {
   PinholeCamera intrinsics;           // the same for both cameras (rectified pair)
   platform::Pose T_vehicle_left;      // camera frame: x right, y down, z forward (OpenCV)
   platform::Pose T_vehicle_right;
   platform::Pose T_left_right;        // the right camera in the left camera's frame: +baseline along x
   double baseline_m = 0;
+  std::vector<RigCamera> extra;  // recorded as cameras 2, 3, ... in this order
 };
 
-StereoRig make_rig(const CameraParams& params);
-// The rig as Recording format v1 describes it: cameras "left" and "right", one stereo pair.
+StereoRig make_rig(const CameraParams& params, const std::vector<ExtraCameraParams>& extra = {});
+// The rig as the recording format describes it: cameras "left" and "right", one stereo pair, then
+// the extra cameras.
 std::vector<drivers::recording::CameraCalibration> calibrations(const StereoRig& rig);
 
 // Vibration of the camera mount: a small rotation and translation, band-limited (sums of sinusoids

@@ -33,6 +33,7 @@ struct FrameJob {
   TimeNs t_ns = 0;
   platform::Pose T_world_left;
   std::vector<std::uint8_t> left, right;  // RGBA, bottom row first
+  std::vector<std::vector<std::uint8_t>> extra;  // the rig's extra cameras, in StereoRig::extra order
 };
 
 // Owns the RecordingWriter; every write happens on its thread, in the order jobs arrive.
@@ -73,6 +74,7 @@ class WriterThread {
       }
       spare_.push(std::move(job->left));
       spare_.push(std::move(job->right));
+      for (auto& image : job->extra) spare_.push(std::move(image));
     }
   }
 
@@ -82,6 +84,10 @@ class WriterThread {
     if (auto s = writer_.add_frame(0, job.t_ns, left); !s.ok()) return s;
     const cv::Mat right = rgba_bottom_up_to_bgr(job.right.data(), width_, height_);
     if (auto s = writer_.add_frame(1, job.t_ns, right); !s.ok()) return s;
+    for (std::size_t i = 0; i < job.extra.size(); ++i) {
+      const cv::Mat image = rgba_bottom_up_to_bgr(job.extra[i].data(), width_, height_);
+      if (auto s = writer_.add_frame(static_cast<int>(2 + i), job.t_ns, image); !s.ok()) return s;
+    }
     return writer_.add_groundtruth(job.t_ns, job.T_world_left);
   }
 
@@ -140,7 +146,7 @@ Result<SynthReport> run_synth(const SynthOptions& options) {
   log->info("route {:.0f} m in {:.0f} s; {} objects; terrain {}x{} vertices", route.length_m(), route.duration_s(),
             world->objects.size(), world->terrain.nx(), world->terrain.ny());
 
-  const StereoRig rig = make_rig(params.camera);
+  const StereoRig rig = make_rig(params.camera, params.extra_cameras);
   const double fps = params.camera.fps;
   auto frame_time = [fps](int k) { return static_cast<TimeNs>(std::llround(k * 1e9 / fps)); };
   const int route_frames = static_cast<int>(std::floor(route.duration_s() * fps)) + 1;
@@ -179,6 +185,7 @@ Result<SynthReport> run_synth(const SynthOptions& options) {
 
   const auto loop_start = std::chrono::steady_clock::now();
   std::vector<std::uint8_t> scratch_left, scratch_right;
+  std::vector<std::vector<std::uint8_t>> scratch_extra(rig.extra.size());
   for (int k = first; k <= last; ++k) {
     const TimeNs t_ns = frame_time(k);
     const double t = static_cast<double>(t_ns) * 1e-9;
@@ -197,6 +204,15 @@ Result<SynthReport> run_synth(const SynthOptions& options) {
     std::vector<std::uint8_t>& right = writer ? job.right : scratch_right;
     if (auto s = (*renderer)->render_pair(job.T_world_left, T_world_right, rig.intrinsics, left, right); !s.ok()) {
       return s.error();
+    }
+    if (writer) job.extra.resize(rig.extra.size());
+    for (std::size_t i = 0; i < rig.extra.size(); ++i) {
+      const platform::Pose T_world_cam = job.T_world_left * rig.extra[i].T_left_cam;
+      if (writer) job.extra[i] = writer->buffer();
+      std::vector<std::uint8_t>& image = writer ? job.extra[i] : scratch_extra[i];
+      (*renderer)->prepare(T_world_cam, rig.extra[i].intrinsics, 0.0);
+      if (auto s = (*renderer)->render(T_world_cam, rig.extra[i].intrinsics, image); !s.ok())
+        return s.error();
     }
     if (writer && !writer->push(std::move(job))) break;  // the writer failed; finish() says why
     const RenderStats& stats = (*renderer)->stats();

@@ -1,5 +1,6 @@
 #include "tools/synth/world_params.h"
 
+#include <algorithm>
 #include <cmath>
 #include <sstream>
 
@@ -183,6 +184,33 @@ Status parse_camera(const ConfigTable& root, CameraParams& p) {
   return {};
 }
 
+Status parse_extra_cameras(const ConfigTable& root, std::vector<ExtraCameraParams>& out) {
+  auto tables = root.tables("cameras");
+  if (!tables.ok()) return tables.error();
+  for (const ConfigTable& t : *tables) {
+    SYNTH_TRY(
+        t.reject_unknown({"name", "hfov_deg", "forward_m", "lateral_m", "height_m", "yaw_deg", "pitch_deg"}));
+    ExtraCameraParams p;
+    SYNTH_TRY(t.get("name", p.name));
+    const bool taken = p.name == "left" || p.name == "right" ||
+                       std::ranges::any_of(out, [&](const ExtraCameraParams& c) { return c.name == p.name; });
+    if (p.name.empty() || taken) {
+      return make_error(
+          "{}: key '{}': expected a camera name other than \"left\", \"right\" and the other "
+          "[[cameras]], got '{}'",
+          t.where("name"), t.path("name"), p.name);
+    }
+    SYNTH_TRY(number(t, "hfov_deg", p.hfov_deg, 20.0, 150.0));
+    SYNTH_TRY(number(t, "forward_m", p.forward_m, -10.0, 10.0));
+    SYNTH_TRY(number(t, "lateral_m", p.lateral_m, -3.0, 3.0));
+    SYNTH_TRY(number(t, "height_m", p.height_m, 0.3, 10.0));
+    SYNTH_TRY(number(t, "yaw_deg", p.yaw_deg, -360.0, 360.0));
+    SYNTH_TRY(number(t, "pitch_deg", p.pitch_deg, -30.0, 45.0));
+    out.push_back(std::move(p));
+  }
+  return {};
+}
+
 Status parse_environment(const ConfigTable& root, EnvironmentParams& p) {
   auto t = section(root, "environment", {"sun_elevation_deg", "sun_azimuth_deg", "fog_density", "exposure",
                                          "transition_s", "view_distance_m"});
@@ -231,8 +259,8 @@ Status parse_markers(const ConfigTable& root, MarkerParams& p) {
 }  // namespace
 
 Result<WorldParams> parse_world(const ConfigTable& root) {
-  SYNTH_TRY(root.reject_unknown(
-      {"name", "terrain", "road", "forest", "route", "camera", "environment", "odometry", "markers"}));
+  SYNTH_TRY(root.reject_unknown({"name", "terrain", "road", "forest", "route", "camera", "cameras",
+                                 "environment", "odometry", "markers"}));
   WorldParams world;
   world.source = root.source();
   SYNTH_TRY(root.get("name", world.name));
@@ -241,6 +269,7 @@ Result<WorldParams> parse_world(const ConfigTable& root) {
   SYNTH_TRY(parse_forest(root, world.forest));
   SYNTH_TRY(parse_route(root, world.route, world.road));
   SYNTH_TRY(parse_camera(root, world.camera));
+  SYNTH_TRY(parse_extra_cameras(root, world.extra_cameras));
   SYNTH_TRY(parse_environment(root, world.environment));
   SYNTH_TRY(parse_odometry(root, world.odometry));
   SYNTH_TRY(parse_markers(root, world.markers));
@@ -322,6 +351,11 @@ std::string describe(const WorldParams& w) {
   line("camera.pitch_deg", w.camera.pitch_deg);
   line("camera.jitter", fmt::format("{} deg, {} m", w.camera.jitter_deg, w.camera.jitter_m));
   line("camera.max_frames", w.camera.max_frames);
+  for (const auto& c : w.extra_cameras) {
+    line("cameras." + c.name,
+         fmt::format("hfov {} deg, at ({}, {}, {}) m, yaw {} deg, pitch {} deg", c.hfov_deg, c.forward_m,
+                     c.lateral_m, c.height_m, c.yaw_deg, c.pitch_deg));
+  }
   line("environment.sun_elevation_deg", fmt::format("[{}]", fmt::join(w.environment.sun_elevation_deg, ", ")));
   line("environment.sun_azimuth_deg", fmt::format("[{}]", fmt::join(w.environment.sun_azimuth_deg, ", ")));
   line("environment.fog_density", fmt::format("[{}]", fmt::join(w.environment.fog_density, ", ")));

@@ -77,6 +77,19 @@ struct CameraParams {
   int max_frames = 0;           // 0: the whole route
 };
 
+// A camera of the rig besides the front stereo pair ([camera]), rendered at the same image size:
+// e.g. a rear camera, which on the return pass of an out-and-back haul sees the road from the side
+// the front camera saw it on the way out (docs/rigs.md). Vehicle frame: x forward, y left, z up.
+struct ExtraCameraParams {
+  std::string name;
+  double hfov_deg = 90.0;
+  double forward_m = -1.0;  // ahead of the vehicle origin (negative: behind)
+  double lateral_m = 0.0;   // to the left of the vehicle's centre line
+  double height_m = 2.5;    // above the ground under the vehicle origin
+  double yaw_deg = 180.0;   // 0 looks forward, 180 backward, counter-clockwise seen from above
+  double pitch_deg = 6.0;   // downward
+};
+
 struct EnvironmentParams {
   // Each pass draws its sun, fog and exposure from these [min, max] ranges.
   std::vector<double> sun_elevation_deg = {18.0, 55.0};
@@ -118,6 +131,7 @@ struct WorldParams {
   ForestParams forest;
   RouteParams route;
   CameraParams camera;
+  std::vector<ExtraCameraParams> extra_cameras;  // [[cameras]]: recorded after "left" and "right"
   EnvironmentParams environment;
   OdometryParams odometry;
   MarkerParams markers;

@@ -331,6 +331,58 @@ TEST(SynthRig, CameraLooksForwardAndSlightlyDown) {
   EXPECT_GT(rig.T_vehicle_left.t.y(), rig.T_vehicle_right.t.y());  // left is left
 }
 
+TEST(SynthWorldFile, ExtraCamerasAreReadInOrderAndBadOnesNamed) {
+  auto w = parse_world_text(
+      "[[cameras]]\nname = \"rear\"\nyaw_deg = 180\n[[cameras]]\nname = \"side\"\nyaw_deg = 90\nhfov_deg = "
+      "120\n",
+      "w.toml");
+  ASSERT_TRUE(w.ok()) << w.message();
+  ASSERT_EQ(w->extra_cameras.size(), 2u);
+  EXPECT_EQ(w->extra_cameras[0].name, "rear");
+  EXPECT_DOUBLE_EQ(w->extra_cameras[0].forward_m, -1.0);  // default: behind the vehicle origin
+  EXPECT_EQ(w->extra_cameras[1].name, "side");
+  EXPECT_DOUBLE_EQ(w->extra_cameras[1].hfov_deg, 120.0);
+
+  auto taken = parse_world_text("[[cameras]]\nname = \"left\"\n", "w.toml");
+  ASSERT_FALSE(taken.ok());
+  EXPECT_THAT(taken.message(), HasSubstr("w.toml:2"));
+  EXPECT_THAT(taken.message(), HasSubstr("name"));
+  auto twice = parse_world_text("[[cameras]]\nname = \"rear\"\n[[cameras]]\nname = \"rear\"\n", "w.toml");
+  EXPECT_FALSE(twice.ok());
+  auto wide = parse_world_text("[[cameras]]\nname = \"rear\"\nhfov_deg = 200\n", "w.toml");
+  ASSERT_FALSE(wide.ok());
+  EXPECT_THAT(wide.message(), HasSubstr("hfov_deg"));
+  auto unknown = parse_world_text("[[cameras]]\nname = \"rear\"\nroll_deg = 3\n", "w.toml");
+  ASSERT_FALSE(unknown.ok());
+  EXPECT_THAT(unknown.message(), HasSubstr("roll_deg"));
+}
+
+TEST(SynthRig, ARearCameraLooksBackAndDownAndRidesOnTheSameMount) {
+  CameraParams params;
+  ExtraCameraParams rear;
+  rear.name = "rear";
+  rear.hfov_deg = 120;
+  const StereoRig rig = make_rig(params, {rear});
+  ASSERT_EQ(rig.extra.size(), 1u);
+  const RigCamera& c = rig.extra[0];
+  const Eigen::Matrix3d R = c.T_vehicle_cam.rotation();
+  EXPECT_LT(R.col(2).x(), -0.99);        // optical axis backward
+  EXPECT_LT(R.col(2).z(), -0.05);        // pitched down
+  EXPECT_NEAR(R.col(0).y(), 1.0, 1e-9);  // x to the right of a camera looking back: vehicle +y
+  EXPECT_GT(-R.col(1).z(), 0.99);        // y down
+  EXPECT_NEAR(c.T_vehicle_cam.t.x(), -1.0, 1e-12);
+  EXPECT_NEAR(c.intrinsics.fx, 0.5 * 640 / std::tan(60.0 * kPi / 180.0), 1e-9);
+  // The left camera's pose times T_left_cam is the rear camera's.
+  EXPECT_LT(((rig.T_vehicle_left * c.T_left_cam).t - c.T_vehicle_cam.t).norm(), 1e-12);
+  EXPECT_LT(platform::rotation_angle((rig.T_vehicle_left * c.T_left_cam).q, c.T_vehicle_cam.q), 1e-12);
+  // Forward cameras are as they always were (no rig camera changes the stereo pair).
+  EXPECT_EQ(make_rig(params).T_vehicle_left.q.coeffs(), rig.T_vehicle_left.q.coeffs());
+  const auto calibration = calibrations(rig);
+  ASSERT_EQ(calibration.size(), 3u);
+  EXPECT_EQ(calibration[2].name, "rear");
+  EXPECT_NEAR(calibration[2].fx, c.intrinsics.fx, 1e-12);
+}
+
 TEST(SynthRig, JitterIsSmallAndDeterministic) {
   CameraParams params;
   const Jitter a(params, Rng(3, kStreamJitter)), b(params, Rng(3, kStreamJitter));
