@@ -148,11 +148,12 @@ std::vector<Decision> ConfidenceSharing::finish() {
   return out;
 }
 
-std::vector<Decision> ConfidenceSharing::verified(const Candidate& candidate, std::string reason) {
+std::vector<Decision> ConfidenceSharing::verified(const Candidate& candidate, std::string reason,
+                                                  Direction direction) {
   std::vector<Decision> out;
   expire_before(candidate.query_s, out);
-  out.push_back({candidate, Verdict::kAccepted, Direction::kSame, std::move(reason)});
-  remember(candidate, Direction::kSame);
+  out.push_back({candidate, Verdict::kAccepted, direction, std::move(reason)});
+  remember(candidate, direction);
   return out;
 }
 

@@ -62,6 +62,8 @@ struct Candidate {
   std::uint32_t match_session = 0;
   double match_s = 0;             // the matched keyframe's travelled distance in its session
   double score = 0;
+  int query_camera = 0;  // the views that matched (KeyframeInfo::camera)
+  int match_camera = 0;
 };
 
 enum class Verdict { kAccepted, kRejected, kTentative };
@@ -92,7 +94,10 @@ class ConfidenceSharing {
   // A candidate that geometric verification proved (verification.h): accepted as a same-direction
   // localisation without asking the neighbours, and remembered as a neighbour for later ones.
   // Returns the tentative candidates that expire by it, then its own decision.
-  std::vector<Decision> verified(const Candidate& candidate, std::string reason);
+  // `direction`: how the vehicle drove, from the verified geometry (a rig's rear view now and front
+  // view then verify an opposite pass).
+  std::vector<Decision> verified(const Candidate& candidate, std::string reason,
+                                 Direction direction = Direction::kSame);
 
   // Forgets an acceptance that a later check (verification, the sequence check) overruled, so it
   // vouches for no later candidate.

@@ -18,7 +18,11 @@ namespace {
 // Both refs carry their session: keyframe ids restart per session, so (session, keyframe) is what
 // names a keyframe across a map's sessions.
 nlohmann::json ref_json(const KeyframeRef& k) {
-  return {{"keyframe", k.keyframe}, {"t_ns", k.t_ns}, {"s_m", k.s_m}, {"session", k.session}};
+  return {{"keyframe", k.keyframe},
+          {"t_ns", k.t_ns},
+          {"s_m", k.s_m},
+          {"session", k.session},
+          {"camera", k.camera}};
 }
 
 class FileSink final : public EventSink {
@@ -74,15 +78,18 @@ std::string to_json_line(const LoopClosureEvent& e) {
                       {"direction", std::string(to_string(e.direction))},
                       {"accepted", e.accepted},
                       {"reason", e.reason}};
-  if (e.relative_pose) {
-    const auto& p = *e.relative_pose;
-    j["relative_pose"] = {{"t", {p.t.x(), p.t.y(), p.t.z()}}, {"q", {p.q.w(), p.q.x(), p.q.y(), p.q.z()}}};
-  } else {
-    j["relative_pose"] = nullptr;
-  }
+  auto pose_json = [](const std::optional<platform::Pose>& pose) -> nlohmann::json {
+    if (!pose) return nullptr;
+    const auto& p = *pose;
+    return {{"t", {p.t.x(), p.t.y(), p.t.z()}}, {"q", {p.q.w(), p.q.x(), p.q.y(), p.q.z()}}};
+  };
+  j["relative_pose"] = pose_json(e.relative_pose);
+  j["relative_pose_vehicle"] = pose_json(e.relative_pose_vehicle);
   j["pose_source"] = e.pose_source.empty() ? "none" : e.pose_source;
-  // One camera per rig today: the views face the way the passes drove.
-  j["view_direction"] = std::string(to_string(e.direction));
+  j["vehicle_direction"] = std::string(to_string(e.direction));
+  const Direction view = e.view == Direction::kUnknown ? e.direction : e.view;
+  j["view_direction"] = std::string(to_string(view));
+  j["view"] = std::string(to_string(view));
   const auto& v = e.verification;
   j["verification"] = {{"method", v.method},
                        {"matches", v.matches},
@@ -97,6 +104,7 @@ std::string to_json_line(const KeyframeEvent& e) {
   nlohmann::json j = {{"type", "keyframe"}, {"keyframe", e.keyframe.keyframe}, {"t_ns", e.keyframe.t_ns},
                       {"s_m", e.keyframe.s_m}, {"session", e.keyframe.session}, {"camera", e.camera},
                       {"latency_ms", e.latency_ms}};
+  if (!e.views.empty()) j["views"] = e.views;
   return j.dump();
 }
 

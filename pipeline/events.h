@@ -23,6 +23,11 @@ struct KeyframeRef {
   platform::TimeNs t_ns = 0;
   double s_m = 0;
   std::uint32_t session = 0;
+  int camera = 0;  // which camera of the rig took this view of the keyframe (docs/rigs.md)
+  // The vehicle's dead-reckoned heading at the keyframe (odometry's integrated yaw rate, radians, in
+  // its session's own frame); absent without a yaw-rate signal and for keyframes from the map. Not
+  // in the events: the verification's heading check uses it (verification.h).
+  std::optional<double> odometry_yaw_rad;
 };
 
 // How a candidate was checked beyond its score (docs/verification.md).
@@ -38,10 +43,18 @@ struct LoopClosureEvent {
   KeyframeRef query;
   KeyframeRef match;
   double score = 0;
-  Direction direction = Direction::kUnknown;
+  Direction direction =
+      Direction::kUnknown;  // how the vehicle drove the two times (JSON also vehicle_direction)
+  // Whether the two views face the same way ("view_direction", "view"): for a one-camera rig the
+  // same as `direction`; a rear view now and a front view then face the same way on an opposite
+  // pass. kUnknown: as `direction`.
+  Direction view = Direction::kUnknown;
   bool accepted = false;
   std::string reason;
   std::optional<platform::Pose> relative_pose;  // T_match_query, present for accepted matches
+  // The same closure between the two vehicle poses, T_vehicle(match)⁻¹ · T_vehicle(query): the
+  // camera extrinsics composed in. Present with relative_pose when the rig is calibrated.
+  std::optional<platform::Pose> relative_pose_vehicle;
   std::string pose_source;                      // "pnp", "regressor", or "" (none)
   ClosureVerification verification;
   std::map<std::string, double> latency_ms;     // per stage, plus "total"
@@ -51,6 +64,7 @@ struct KeyframeEvent {
   KeyframeRef keyframe;
   int camera = 0;
   std::map<std::string, double> latency_ms;
+  std::vector<int> views;  // the rig's other cameras whose views the keyframe has (pipeline.cameras)
 };
 
 struct StatsEvent {

@@ -26,6 +26,7 @@ struct KeyframeInfo {
   std::uint32_t session = 0;
   double s_m = 0;            // travelled distance in its session
   platform::TimeNs t_ns = 0;
+  int camera = 0;  // the view's camera (RunInputs::cameras index); a rig's keyframe has a row per view
 };
 
 struct SearchHit {

@@ -34,6 +34,13 @@ platform::Result<double> OdometrySource::distance_at(platform::TimeNs t_ns, plat
   return decoder_.distance_at(t_ns);
 }
 
+std::optional<double> OdometrySource::yaw_at(platform::TimeNs t_ns) const {
+  std::lock_guard lock(mutex_);
+  auto yaw = decoder_.yaw_at(t_ns);
+  if (!yaw) return std::nullopt;
+  return *yaw;
+}
+
 drivers::odometry::OdometryCounters OdometrySource::counters() const {
   std::lock_guard lock(mutex_);
   return decoder_.counters();

@@ -32,6 +32,9 @@ class OdometrySource {
   // Travelled distance at t_ns, once the speed signal covers t_ns or the input ended, waiting at
   // most wait_ns (negative: no limit). Fails when the signal is stale or absent at t_ns.
   platform::Result<double> distance_at(platform::TimeNs t_ns, platform::TimeNs wait_ns);
+  // The dead-reckoned yaw at t_ns (no waiting: ask after distance_at); nullopt without a yaw-rate
+  // signal or outside its span.
+  std::optional<double> yaw_at(platform::TimeNs t_ns) const;
 
   // A copy of the decoder's counters and stale intervals, for the run summary.
   drivers::odometry::OdometryCounters counters() const;

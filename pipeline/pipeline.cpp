@@ -1,12 +1,14 @@
 #include "pipeline/pipeline.h"
 
 #include <algorithm>
+#include <functional>
 #include <mutex>
 #include <optional>
 #include <thread>
 #include <variant>
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 #include <opencv2/core.hpp>
 
 #include "models/engine.h"
@@ -97,14 +99,29 @@ namespace {
 
 enum class FrameRead { kFrame, kNone, kEnd };
 
-// The keyframe camera's stereo partner, read alongside it on the capture thread: it keeps the
-// partner's latest frame and copies the one taken at a keyframe's time (the copy frees the pool
-// buffer for the driver; only keyframes pay for it).
-class StereoPartner {
+// A camera read alongside the keyframe camera on the capture thread (its stereo partner, or
+// another camera of the rig, docs/rigs.md): it keeps the camera's latest frame and copies the one
+// taken at a keyframe's time (the copy frees the pool buffer for the driver; only keyframes pay
+// for it).
+// Its faults are reported like the keyframe camera's: a failed read opens a gap ("device" event
+// "lost"), the next good frame closes it ("back"), and the run's summary counts them per camera.
+class SyncedCamera {
  public:
-  StereoPartner() = default;
-  StereoPartner(drivers::Camera* camera, TimeNs max_skew_ns, TimeNs wait_ns)
-      : camera_(camera), max_skew_ns_(max_skew_ns), wait_ns_(wait_ns) {}
+  using Report = std::function<void(const DeviceEvent&)>;
+  SyncedCamera() = default;
+  SyncedCamera(drivers::Camera* camera, int index, TimeNs max_skew_ns, TimeNs wait_ns, Report report)
+      : camera_(camera),
+        index_(index),
+        max_skew_ns_(max_skew_ns),
+        wait_ns_(wait_ns),
+        report_(std::move(report)),
+        gaps_(std::make_unique<CameraGapTracker>()) {}
+  int index() const { return index_; }
+  bool active() const { return camera_ != nullptr; }
+  RigCameraCounts counts() const {
+    if (camera_ == nullptr) return {};
+    return {index_, camera_->name(), gaps_->frame_errors(), gaps_->camera_dropped(), keyframes_without_};
+  }
 
   // Reads partner frames until one is at least as recent as `t_ns` less the skew. A partner that
   // times out, fails a read or ends gives no depth to the keyframes meanwhile; it never stalls
@@ -118,23 +135,41 @@ class StereoPartner {
         ended_ = true;
         return;
       }
+      if (r.status == ReadStatus::kError) {
+        if (gaps_->on_error() && report_) {
+          report_(DeviceEvent{platform::now_ns(), camera_->name(), index_, "lost", r.message, 0, 0});
+        }
+        return;
+      }
       if (r.status != ReadStatus::kOk) return;
+      if (const auto closed = gaps_->on_frame(frame.sequence, frame.t_capture_ns); closed && report_) {
+        report_(DeviceEvent{
+            frame.t_capture_ns, camera_->name(), index_, "back", {}, closed->gap_ms, closed->errors});
+      }
       held_t_ns_ = frame.t_sensor_ns;
       held_ = std::move(frame);
     }
   }
+  // The frame taken at the keyframe's time `t_ns` (a copy), or empty: counted as a keyframe without it.
   cv::Mat copy_at(TimeNs t_ns) {
-    if (!held_ || std::abs(held_t_ns_ - t_ns) > max_skew_ns_) return {};
+    if (!held_ || std::abs(held_t_ns_ - t_ns) > max_skew_ns_) {
+      if (camera_ != nullptr) ++keyframes_without_;
+      return {};
+    }
     return held_->image().clone();
   }
 
  private:
   drivers::Camera* camera_ = nullptr;
+  int index_ = -1;
   TimeNs max_skew_ns_ = 0;
   TimeNs wait_ns_ = 0;
   bool ended_ = false;
   std::optional<drivers::Frame> held_;
   TimeNs held_t_ns_ = 0;
+  Report report_;
+  std::unique_ptr<CameraGapTracker> gaps_;  // a pointer: the tracker's atomic counter does not move
+  std::uint64_t keyframes_without_ = 0;
 };
 
 // The last stage's input after the final keyframe: the verdicts MatchStage::finish settled at the end
@@ -144,6 +179,17 @@ struct EndOfStream {
   MatchedKeyframe settled;
 };
 using RegressItem = std::variant<MatchedKeyframe, EndOfStream>;
+
+// Whether any closure of this run can carry the regressor's pose. With verification gating (a
+// calibrated keyframe camera), a same-direction closure is published only with its PnP pose, and an
+// opposite-view one only when verification.opposite = "accept"; otherwise the regressor's output
+// would be thrown away, so the encode stage does not compute the branch vectors it needs (a second
+// backbone pass per keyframe: half the encode time with VGG16, docs/benchmarks.md). Keyframes of
+// such a run carry no branch vector in the map either.
+bool regressor_publishes(const PipelineOptions& options, const std::optional<StereoGeometry>& rig) {
+  const bool gating = options.verification.enabled && rig.has_value();
+  return !gating || options.verification.accept_opposite;
+}
 
 // One run over the stages, in two parts with their own threads: the capture side (frames, gaps,
 // keyframe selection) and the sink side (regress, events, counters, stats, memory samples). The
@@ -157,7 +203,8 @@ class Run {
       ProgressCounters& progress, const std::optional<StereoGeometry>& rig, const Eigen::Vector3d& up_cam)
       : options_(options),
         selector_(options.keyframes),
-        encode_(place, place_pre, pose, pose_pre, rig ? &*rig : nullptr, options.verification),
+        encode_(place, place_pre, regressor_publishes(options, rig) ? pose : nullptr, pose_pre,
+                rig ? &*rig : nullptr, options.verification),
         match_(options.match, options.confidence, static_cast<int>(place.network().output_size()), session,
                options.verification, rig ? &rig->left : nullptr),
         regress_(pose_regress, std::move(scaling), up_cam),
@@ -174,7 +221,7 @@ class Run {
 
   // A frame becomes a KeyframeJob when odometry says it is due.
   std::optional<KeyframeJob> select(drivers::Frame frame, OdometrySource& odometry, TimeNs wait_ns,
-                                    StereoPartner& partner) {
+                                    SyncedCamera& partner, std::vector<SyncedCamera>& views) {
     frames_.fetch_add(1);
     progress_.frames.fetch_add(1);
     auto s = odometry.distance_at(frame.t_sensor_ns, wait_ns);
@@ -190,11 +237,17 @@ class Run {
     odometry_ok_ = true;
     if (!selector_.offer(*s)) return std::nullopt;
     KeyframeJob job;
-    job.ref = {next_keyframe_++, frame.t_sensor_ns, *s, summary_.session};
+    job.ref = {next_keyframe_++, frame.t_sensor_ns, *s,
+               summary_.session, options_.camera,   odometry.yaw_at(frame.t_sensor_ns)};
     job.stamps.capture = frame.t_capture_ns;
     job.stamps.selected = platform::now_ns();
     span("select", job.stamps.capture, job.stamps.selected, job.ref.keyframe);
     job.partner = partner.copy_at(frame.t_sensor_ns);
+    for (auto& view : views) {
+      // A view missing at this time (a gap, more skew than allowed) leaves the keyframe without it.
+      if (cv::Mat image = view.copy_at(frame.t_sensor_ns); !image.empty())
+        job.views.push_back({view.index(), std::move(image)});
+    }
     job.frame = std::move(frame);
     keyframes_.fetch_add(1);
     progress_.keyframes_selected.fetch_add(1);
@@ -205,6 +258,18 @@ class Run {
   // counted and skipped), or the end of a finite source. The gaps between good frames are "device"
   // events (CameraGapTracker), so a consumer sees where the camera was missing (the driver itself
   // reconnects with backoff meanwhile).
+  // A synced camera's gap (the stereo partner, a rig's other camera): logged, counted, emitted.
+  void report_device(const DeviceEvent& event) {
+    if (event.status == "lost") {
+      log_->warn("camera {}: {} (its view is missing from keyframes meanwhile)", event.device, event.message);
+      progress_.device_gaps.fetch_add(1);
+    } else {
+      log_->info("camera {}: frames again after {:.0f} ms ({} failed reads)", event.device, event.gap_ms,
+                 event.errors);
+    }
+    events_.write(to_json_line(event));
+  }
+
   FrameRead read_frame(drivers::Camera& camera, drivers::Frame& frame) {
     const auto r = camera.read(frame, kPollNs);
     if (r.status == ReadStatus::kEndOfStream) return FrameRead::kEnd;
@@ -339,6 +404,8 @@ class Run {
       KeyframeEvent event;
       event.keyframe = ref;
       event.camera = options_.camera;
+      if (options_.cameras.size() > 1)
+        event.views.assign(options_.cameras.begin() + 1, options_.cameras.end());
       event.latency_ms = latency;
       events_.write(to_json_line(event));
     }
@@ -423,7 +490,8 @@ struct RunLoop {
   const PipelineOptions& options;
   drivers::Camera& camera;
   OdometrySource& odometry;
-  StereoPartner& partner;
+  SyncedCamera& partner;
+  std::vector<SyncedCamera>& views;  // the rig's other keyframe cameras
   const std::atomic<bool>& stop;
   ProgressCounters& progress;
 };
@@ -434,7 +502,7 @@ void run_stepped(const RunLoop& loop) {
   const RunInputs& inputs = loop.inputs;
   drivers::Camera& camera = loop.camera;
   OdometrySource& odometry = loop.odometry;
-  StereoPartner& partner = loop.partner;
+  SyncedCamera& partner = loop.partner;
   const std::atomic<bool>& stop = loop.stop;
   std::vector<bool> bus_open(inputs.buses.size(), true);
   std::vector<TimeNs> bus_time(inputs.buses.size(), INT64_MIN);
@@ -463,7 +531,8 @@ void run_stepped(const RunLoop& loop) {
     // Feed one frame past the camera frame so interpolation has both neighbours.
     feed_until(frame.t_sensor_ns + 1);
     partner.advance_to(frame.t_sensor_ns);
-    auto job = run.select(std::move(frame), odometry, 0, partner);
+    for (auto& view : loop.views) view.advance_to(frame.t_sensor_ns);
+    auto job = run.select(std::move(frame), odometry, 0, partner, loop.views);
     if (!job) continue;
     auto encoded = run.encode(std::move(*job));
     if (!encoded) continue;
@@ -496,7 +565,7 @@ void run_threaded(const RunLoop& loop) {
   const PipelineOptions& options = loop.options;
   drivers::Camera& camera = loop.camera;
   OdometrySource& odometry = loop.odometry;
-  StereoPartner& partner = loop.partner;
+  SyncedCamera& partner = loop.partner;
   const std::atomic<bool>& stop = loop.stop;
   ProgressCounters& progress = loop.progress;
   const auto policy = queue_policy(options.queue_mode, inputs.as_fast_as_possible);
@@ -539,7 +608,8 @@ void run_threaded(const RunLoop& loop) {
         // be anywhere, and waiting for it is what keeps the run reproducible.
         const TimeNs wait = inputs.as_fast_as_possible ? -1 : options.odometry.options.stale_timeout_ns;
         partner.advance_to(frame.t_sensor_ns);
-        if (auto job = run.select(std::move(frame), odometry, wait, partner)) {
+        for (auto& view : loop.views) view.advance_to(frame.t_sensor_ns);
+        if (auto job = run.select(std::move(frame), odometry, wait, partner, loop.views)) {
           forward(queues.encode, "encode", std::move(*job));
         }
       }
@@ -603,6 +673,12 @@ std::string use_recording_rig(const drivers::recording::RecordingInfo& info, int
   const auto& left = info.cameras[static_cast<std::size_t>(camera)];
   inputs.camera_model = PinholeCamera{left.fx, left.fy, left.cx, left.cy, left.distortion};
   inputs.up_cam = models::up_in_camera(left.T_vehicle_cam);
+  inputs.rig.clear();
+  for (std::size_t i = 0; i < info.cameras.size(); ++i) {
+    const auto& c = info.cameras[i];
+    inputs.rig.push_back(
+        {static_cast<int>(i), PinholeCamera{c.fx, c.fy, c.cx, c.cy, c.distortion}, c.T_vehicle_cam});
+  }
   inputs.stereo_partner = -1;
   for (const auto& pair : info.stereo) {
     if (pair.left != left.name) continue;
@@ -713,6 +789,16 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
     return platform::make_error("pipeline.camera = {}: the input has {} camera(s)", options_.camera,
                                 inputs.cameras.size());
   }
+  for (std::size_t i = 1; i < options_.cameras.size(); ++i) {
+    const int index = options_.cameras[i];
+    if (index >= static_cast<int>(inputs.cameras.size()) || index == inputs.stereo_partner) {
+      return platform::make_error(
+          "pipeline.cameras: camera {} {}", index,
+          index == inputs.stereo_partner
+              ? "is the keyframe camera's stereo partner"
+              : fmt::format("is not an input (the input has {} camera(s))", inputs.cameras.size()));
+    }
+  }
   const auto& signals = options_.odometry.signals.empty() ? inputs.signals : options_.odometry.signals;
   auto decoder = drivers::odometry::OdometryDecoder::create(signals, options_.odometry.options);
   if (!decoder) return platform::make_error("odometry: {}", decoder.message());
@@ -761,13 +847,6 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
                !rig ? "no calibration for the keyframe camera"
                     : "no stereo partner, so no 3-D points to verify against");
   }
-  StereoPartner partner;
-  if (rig && rig->baseline_m > 0) {
-    // Replaying fast, the partner's frame is always there to read; live, it arrives within a few ms.
-    partner = StereoPartner(inputs.cameras[static_cast<std::size_t>(inputs.stereo_partner)],
-                            inputs.stereo_max_skew_ns,
-                            inputs.as_fast_as_possible ? kPollNs : 20 * platform::kNsPerMs);
-  }
   Run run(options_, *impl_->place.engine, place_file.metadata().preprocessing,
           impl_->pose ? impl_->pose->engine.get() : nullptr,
           impl_->pose ? impl_->pose->regress_engine.get() : nullptr,
@@ -778,15 +857,40 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   run.summary().preloaded_keyframes = earlier.size();
   run.match_stage().preload(earlier, std::move(earlier_branches), std::move(earlier_geometry));
   if (map) run.attach_map(*map);
+  // Replaying fast, a synced camera's frame is always there to read; live, it arrives within a few ms.
+  const TimeNs synced_wait = inputs.as_fast_as_possible ? kPollNs : 20 * platform::kNsPerMs;
+  const auto report = [&run](const DeviceEvent& event) { run.report_device(event); };
+  SyncedCamera partner;
+  if (rig && rig->baseline_m > 0) {
+    partner = SyncedCamera(inputs.cameras[static_cast<std::size_t>(inputs.stereo_partner)],
+                           inputs.stereo_partner, inputs.stereo_max_skew_ns, synced_wait, report);
+  }
+  // The rig's other keyframe cameras, read alongside the keyframe camera like its stereo partner.
+  std::vector<SyncedCamera> views;
+  for (std::size_t i = 1; i < options_.cameras.size(); ++i) {
+    const int index = options_.cameras[i];
+    views.emplace_back(inputs.cameras[static_cast<std::size_t>(index)], index, inputs.stereo_max_skew_ns,
+                       synced_wait, report);
+  }
+  if (!views.empty() && map) {
+    platform::logger("pipeline")
+        ->warn(
+            "map {}: the map stores the keyframe camera's view of each keyframe only (docs/rigs.md); "
+            "the views of cameras {} are matched in this session but not kept",
+            options_.map, fmt::join(options_.cameras.begin() + 1, options_.cameras.end(), ", "));
+  }
+  run.match_stage().set_rig(inputs.rig);
   drivers::Camera& camera = *inputs.cameras[static_cast<std::size_t>(options_.camera)];
   run.sample_memory_at_start();
-  const RunLoop loop{run, inputs, options_, camera, odometry, partner, stop_, progress_};
+  const RunLoop loop{run, inputs, options_, camera, odometry, partner, views, stop_, progress_};
   if (mode == RunMode::kStepped) {
     run_stepped(loop);
   } else {
     run_threaded(loop);
   }
   run.summary().distance_m = odometry.total_distance_m();
+  if (partner.active()) run.summary().rig_cameras.push_back(partner.counts());
+  for (const auto& view : views) run.summary().rig_cameras.push_back(view.counts());
   if (trace) {
     if (auto status = trace->close(); !status) return status.error();
   }

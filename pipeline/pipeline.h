@@ -50,6 +50,9 @@ struct RunInputs {
   bool keep_records = true;
   // The keyframe camera's calibration, which verification needs (absent: no verification).
   std::optional<PinholeCamera> camera_model;
+  // Every calibrated camera of the rig, by RunInputs::cameras index: what verification and the
+  // vehicle-frame poses of a rig (pipeline.cameras) need. Empty: the keyframe camera alone.
+  std::vector<RigCamera> rig;
   // The vehicle's up axis in the keyframe camera's coordinates (models::up_in_camera): the axis of
   // the half turn between opposite views. Default: a level camera (camera y points down).
   Eigen::Vector3d up_cam = -Eigen::Vector3d::UnitY();
@@ -79,11 +82,22 @@ enum class RunMode { kThreaded, kStepped };
 // every keyframe would do, but a sample every few keyframes is plenty for a slope.
 constexpr std::uint64_t kMemorySampleKeyframes = 10;
 
+// What a camera read alongside the keyframe camera (its stereo partner, a rig's other keyframe
+// cameras) went through in a run.
+struct RigCameraCounts {
+  int camera = -1;                      // RunInputs::cameras index
+  std::string name;                     // Camera::name()
+  std::uint64_t frame_errors = 0;       // failed reads
+  std::uint64_t camera_dropped = 0;     // frames the driver lost (sequence gaps, not failed reads)
+  std::uint64_t keyframes_without = 0;  // keyframes its frame was missing from (gap, skew)
+};
+
 struct RunSummary {
   std::uint32_t session = 0;
   std::uint64_t frames = 0;               // frames read from the keyframe camera
   std::uint64_t frame_errors = 0;         // unreadable frames, skipped
-  std::uint64_t device_gaps = 0;          // camera gaps ("device" events), each reported lost and back
+  std::uint64_t device_gaps =
+      0;  // camera gaps ("device" events) of every camera, each reported lost and back
   std::uint64_t odometry_unavailable = 0; // frames without odometry (stale or absent), not keyframes
   std::uint64_t keyframes = 0;            // keyframes selected
   std::uint64_t encode_errors = 0;        // keyframes the models failed on, skipped
@@ -94,6 +108,7 @@ struct RunSummary {
   std::uint64_t map_failures = 0;         // keyframes or closures the map could not store
   std::uint64_t preloaded_keyframes = 0;  // from earlier sessions in the map
   double distance_m = 0;
+  std::vector<RigCameraCounts> rig_cameras;     // the stereo partner, then pipeline.cameras after the first
   std::vector<KeyframeRef> keyframe_refs;       // every encoded keyframe, in order (RunInputs::keep_records)
   std::vector<LoopClosureEvent> closures;       // every settled candidate, in order (RunInputs::keep_records)
   std::uint64_t keyframes_emitted = 0;          // counted whether or not records are kept

@@ -1,7 +1,9 @@
 #include "pipeline/pipeline_config.h"
 
 #include <charconv>
+#include <cmath>
 #include <filesystem>
+#include <set>
 
 #include <fmt/format.h>
 
@@ -24,8 +26,8 @@ std::string resolve(const std::string& base_dir, const std::string& path) {
 }
 
 Status load_pipeline_section(const ConfigTable& t, PipelineOptions& o) {
-  if (auto s = t.reject_unknown(
-          {"camera", "latency_budget_ms", "queue_capacity", "queue_policy", "map", "session_name", "rig"});
+  if (auto s = t.reject_unknown({"camera", "cameras", "latency_budget_ms", "queue_capacity", "queue_policy",
+                                 "map", "session_name", "rig"});
       !s) {
     return s;
   }
@@ -36,6 +38,28 @@ Status load_pipeline_section(const ConfigTable& t, PipelineOptions& o) {
     if (!s) return s;
   }
   if (auto s = expect(t, o.camera >= 0, "camera", "a camera index >= 0"); !s) return s;
+  if (t.contains("cameras")) {
+    std::vector<double> listed;
+    if (auto s = t.get("cameras", listed); !s) return s;
+    o.cameras.clear();
+    bool valid = !listed.empty();
+    for (double c : listed) {
+      valid = valid && c >= 0 && c < 16 && c == std::floor(c);
+      if (valid) o.cameras.push_back(static_cast<int>(c));
+    }
+    valid = valid && std::set<int>(o.cameras.begin(), o.cameras.end()).size() == o.cameras.size();
+    if (auto s =
+            expect(t, valid, "cameras", "a list of distinct camera indices 0..15, the keyframe camera first");
+        !s) {
+      return s;
+    }
+    if (t.contains("camera") && o.cameras.front() != o.camera) {
+      return expect(t, false, "cameras", fmt::format("the keyframe camera (camera = {}) first", o.camera));
+    }
+    o.camera = o.cameras.front();
+  } else {
+    o.cameras = {o.camera};
+  }
   if (auto s = expect(t, o.latency_budget_ms > 0, "latency_budget_ms", "a positive time in ms"); !s) return s;
   if (auto s = expect(t, o.queue_capacity >= 1 && o.queue_capacity <= 1024, "queue_capacity", "1..1024"); !s) {
     return s;

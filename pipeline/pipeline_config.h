@@ -44,6 +44,9 @@ enum class QueueMode { kAuto, kBlock, kDropOldest };
 
 struct PipelineOptions {
   int camera = 0;                  // which camera's frames become keyframes (the rig's left one)
+  // The rig's keyframe cameras (pipeline.cameras): `camera` first, then the cameras whose frames at
+  // each keyframe's time are further views of it (a rear camera, docs/rigs.md). Default: {camera}.
+  std::vector<int> cameras;
   double latency_budget_ms = 100;  // capture -> event deadline; misses are counted
   int queue_capacity = 4;
   QueueMode queue_mode = QueueMode::kAuto;

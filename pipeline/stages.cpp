@@ -1,5 +1,8 @@
 #include "pipeline/stages.h"
 
+#include <algorithm>
+#include <cmath>
+
 #include <fmt/format.h>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -28,6 +31,23 @@ std::vector<std::uint8_t> thumbnail(const cv::Mat& image) {
 }
 
 std::vector<Half> to_half(std::span<const float> values) { return {values.begin(), values.end()}; }
+
+// Whether two views face the same way, from how the vehicle drove and where the two cameras point
+// on it: the same camera (or two pointing the same way) faces as the vehicle drove; a rear view
+// and a front view face the same way on an opposite pass. Unknown cameras: as the vehicle drove.
+// The heading of a pose between two vehicle frames (x forward, y left, z up): its yaw about z.
+double planar_yaw(const platform::Pose& pose) {
+  const Eigen::Matrix3d R = pose.rotation();
+  return std::atan2(R(1, 0), R(0, 0));
+}
+
+Direction view_relation(Direction vehicle, const RigCamera* query, const RigCamera* match) {
+  if (vehicle == Direction::kUnknown || query == nullptr || match == nullptr) return vehicle;
+  const Eigen::Vector3d axis_query = query->T_vehicle_cam.q * Eigen::Vector3d::UnitZ();
+  const Eigen::Vector3d axis_match = match->T_vehicle_cam.q * Eigen::Vector3d::UnitZ();
+  const bool cameras_agree = axis_query.dot(axis_match) > 0;
+  return (vehicle == Direction::kSame) == cameras_agree ? Direction::kSame : Direction::kOpposite;
+}
 std::vector<float> to_float(const std::vector<Half>& values) { return {values.begin(), values.end()}; }
 
 }  // namespace
@@ -78,6 +98,25 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
   out.thumbnail_jpeg = thumbnail(image);
   if (rig_ && verification_.enabled)
     out.geometry = extract_geometry(image, job.partner, *rig_, verification_);
+  for (auto& view : job.views) {
+    EncodedView encoded;
+    encoded.camera = view.camera;
+    auto view_input = models::preprocess(view.image, place_preprocessing_);
+    if (!view_input)
+      return platform::make_error("keyframe {} camera {}: {}", job.ref.keyframe, view.camera,
+                                  view_input.message());
+    auto view_descriptor = place_.encode(*view_input);
+    if (!view_descriptor) {
+      return platform::make_error("keyframe {} camera {}: place model: {}", job.ref.keyframe, view.camera,
+                                  view_descriptor.message());
+    }
+    encoded.descriptor = std::move(*view_descriptor);
+    // Monocular: depth comes from the view it is matched with, when that one has a stereo pair.
+    if (rig_ && verification_.enabled)
+      encoded.geometry = extract_geometry(view.image, {}, StereoGeometry{}, verification_);
+    view.image.release();
+    out.views.push_back(std::move(encoded));
+  }
   job.frame = drivers::Frame{};  // back to the camera's pool before the next stage
   out.stamps = job.stamps;
   out.stamps.encode_end = platform::now_ns();
@@ -100,16 +139,34 @@ MatchStage::MatchStage(const MatchOptions& match, const ConfidenceOptions& confi
 
 void MatchStage::preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
                          std::vector<float> branch, KeyframeGeometry geometry) {
-  database_.add_quantised({ref.keyframe, ref.session, ref.s_m, ref.t_ns}, codes, scale);
-  row_of_[key(ref.session, ref.keyframe)] = rows_.size();
+  database_.add_quantised({ref.keyframe, ref.session, ref.s_m, ref.t_ns, ref.camera}, codes, scale);
+  row_of_[key(ref.session, ref.keyframe, ref.camera)] = rows_.size();
   rows_.push_back({ref, to_half(branch), std::move(geometry)});
+}
+
+void MatchStage::add_row(const KeyframeRef& ref, std::span<const float> descriptor,
+                         std::span<const float> branch, KeyframeGeometry geometry) {
+  database_.add({ref.keyframe, ref.session, ref.s_m, ref.t_ns, ref.camera}, descriptor);
+  row_of_[key(ref.session, ref.keyframe, ref.camera)] = rows_.size();
+  rows_.push_back({ref, to_half(branch), std::move(geometry)});
+}
+
+const RigCamera* MatchStage::rig_camera(int camera) const {
+  const auto found = std::ranges::find_if(rig_, [&](const RigCamera& c) { return c.camera == camera; });
+  return found == rig_.end() ? nullptr : &*found;
+}
+
+const PinholeCamera* MatchStage::model_of(int camera) const {
+  if (rig_.empty()) return camera_ ? &*camera_ : nullptr;  // one camera: every row is the keyframe camera's
+  const RigCamera* c = rig_camera(camera);
+  return c != nullptr ? &c->model : nullptr;
 }
 
 void MatchStage::preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches,
                          std::vector<KeyframeGeometry> geometry) {
   for (std::size_t row = 0; row < loaded.size(); ++row) {
     const auto& info = loaded.info(row);
-    preload({info.id, info.t_ns, info.s_m, info.session}, loaded.codes(row), loaded.scale(row),
+    preload({info.id, info.t_ns, info.s_m, info.session, info.camera}, loaded.codes(row), loaded.scale(row),
             row < branches.size() ? std::move(branches[row]) : std::vector<float>{},
             row < geometry.size() ? std::move(geometry[row]) : KeyframeGeometry{});
   }
@@ -120,8 +177,8 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
     // A tentative candidate has no verdict yet; its one event comes when it is confirmed or expires.
     if (decision.verdict == Verdict::kTentative) continue;
     const auto& c = decision.candidate;
-    const auto query_row = row_of_.find(key(session_, c.query));
-    const auto match_row = row_of_.find(key(c.match_session, c.match));
+    const auto query_row = row_of_.find(key(session_, c.query, c.query_camera));
+    const auto match_row = row_of_.find(key(c.match_session, c.match, c.match_camera));
     if (query_row == row_of_.end() || match_row == row_of_.end()) continue;  // cannot happen: both were added
     const Row& query = rows_[query_row->second];
     const Row& match = rows_[match_row->second];
@@ -130,6 +187,8 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
     event.match = match.ref;
     event.score = c.score;
     event.direction = decision.direction;
+    event.view =
+        view_relation(decision.direction, rig_camera(query.ref.camera), rig_camera(match.ref.camera));
     event.accepted = decision.verdict == Verdict::kAccepted;
     event.reason = decision.reason;
     Check check;
@@ -140,11 +199,13 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
     event.verification = check.verification;
     if (check.pose) {
       event.relative_pose = check.pose;
+      event.relative_pose_vehicle = check.pose_vehicle;
       event.pose_source = "pnp";
+      event.view = Direction::kSame;  // features matched: the views face the same way
     } else if (event.accepted && gating()) {
-      // Confidence sharing accepted a candidate that geometry did not prove; its direction decides
-      // which check it still has to pass.
-      if (decision.direction == Direction::kOpposite) {
+      // Confidence sharing accepted a candidate that geometry did not prove; which way the two views
+      // face decides which check it still has to pass.
+      if (event.view == Direction::kOpposite) {
         const auto run = sequence_.run_through(c);
         event.verification = {"sequence", 0, 0, run.length_m, run.matches};
         if (!sequence_.sufficient(run)) {
@@ -165,7 +226,7 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
       } else {
         event.accepted = false;
         event.reason =
-            fmt::format("{} direction but not verified geometrically: {} ({})", to_string(decision.direction),
+            fmt::format("{} view but not verified geometrically: {} ({})", to_string(event.view),
                         check.failure.empty() ? "no features to check" : check.failure, decision.reason);
       }
       if (!event.accepted) confidence_.revoke(c);
@@ -181,11 +242,16 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
 }
 
 std::size_t MatchStage::bytes_per_keyframe() const {
-  const std::size_t branch = rows_.empty() ? 0 : rows_.back().branch.size() * sizeof(Half);
   // An unordered_map node: the key-value pair and the next pointer, plus its bucket slot.
   const std::size_t index = sizeof(std::pair<const std::uint64_t, std::size_t>) + 2 * sizeof(void*);
-  const std::size_t geometry = rows_.empty() ? 0 : rows_.back().geometry.bytes();
-  return database_.bytes_per_row() + sizeof(Row) + branch + geometry + index;
+  // The last keyframe's rows: one per view of a rig.
+  std::size_t bytes = 0;
+  const std::size_t views = std::min(rows_.size(), views_per_keyframe_);
+  for (std::size_t i = rows_.size() - views; i < rows_.size(); ++i) {
+    bytes += database_.bytes_per_row() + sizeof(Row) + rows_[i].branch.size() * sizeof(Half) +
+             rows_[i].geometry.bytes() + index;
+  }
+  return bytes;
 }
 
 MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
@@ -193,67 +259,120 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   MatchedKeyframe out;
   out.ref = keyframe.ref;
 
-  // Search before adding, so a keyframe never matches itself.
-  std::vector<SearchHit> hits;
+  // The keyframe's views: the keyframe camera's, then the rig's other cameras'.
+  struct View {
+    int camera;
+    std::span<const float> descriptor;
+    const KeyframeGeometry* geometry;
+  };
+  std::vector<View> views{{keyframe.ref.camera, keyframe.descriptor, &keyframe.geometry}};
+  for (const auto& v : keyframe.views) views.push_back({v.camera, v.descriptor, &v.geometry});
+  views_per_keyframe_ = views.size();
+
+  // Search before adding, so a keyframe never matches itself: every view against every view of the
+  // database (a rear view now may find a front view then).
+  struct ViewHit {
+    std::size_t view;
+    SearchHit hit;
+  };
+  std::vector<ViewHit> hits;
   out.database_ready = database_.size() >= static_cast<std::size_t>(options_.min_database);
   if (out.database_ready) {
     const SearchFilter filter{session_, keyframe.ref.s_m, options_.exclude_recent_m};
-    hits = database_.search(keyframe.descriptor, gating() ? verification_.candidates : 1, filter);
+    for (std::size_t v = 0; v < views.size(); ++v) {
+      for (const auto& hit :
+           database_.search(views[v].descriptor, gating() ? verification_.candidates : 1, filter)) {
+        hits.push_back({v, hit});
+      }
+    }
   }
   const double tau = confidence_.options().tau;
-  std::erase_if(hits, [&](const SearchHit& hit) { return hit.score() < tau; });
+  std::erase_if(hits, [&](const ViewHit& h) { return h.hit.score() < tau; });
+  // Best score first across the views; one view keeps the database's order.
+  std::ranges::stable_sort(hits,
+                           [](const ViewHit& a, const ViewHit& b) { return a.hit.score() > b.hit.score(); });
 
-  auto candidate_of = [&](const SearchHit& hit) {
-    const auto& info = database_.info(hit.row);
+  auto candidate_of = [&](const ViewHit& h) {
+    const auto& info = database_.info(h.hit.row);
     Candidate candidate;
     candidate.query = keyframe.ref.keyframe;
     candidate.query_s = keyframe.ref.s_m;
     candidate.match = info.id;
     candidate.match_session = info.session;
     candidate.match_s = info.s_m;
-    candidate.score = hit.score();
+    candidate.score = h.hit.score();
+    candidate.query_camera = views[h.view].camera;
+    candidate.match_camera = info.camera;
     return candidate;
   };
 
   // Geometry first: the nearest keyframes, best score first, until one verifies.
   Check check;
   std::optional<Candidate> verified;
+  Direction verified_direction = Direction::kSame;
   keyframe.stamps.verify_start = platform::now_ns();
-  if (gating() && !keyframe.geometry.empty()) {
-    for (const auto& hit : hits) {
-      const KeyframeGeometry& geometry = rows_[hit.row].geometry;
-      if (geometry.empty()) continue;
-      auto result = verify_pnp(keyframe.geometry, geometry, *camera_, verification_);
-      if (check.failure.empty() || result.verified) {
-        check.verification = {"pnp", result.matches, result.inliers, 0, 0};
-        check.failure = result.reason;
+  if (gating()) {
+    for (const auto& h : hits) {
+      const View& view = views[h.view];
+      const Row& row = rows_[h.hit.row];
+      auto result = verify_views(*view.geometry, view.camera, row.geometry, row.ref.camera);
+      if (!result) continue;
+      const RigCamera* q = rig_camera(view.camera);
+      const RigCamera* m = rig_camera(row.ref.camera);
+      std::optional<platform::Pose> pose_vehicle;
+      if (result->verified && q != nullptr && m != nullptr) {
+        pose_vehicle = m->T_vehicle_cam * result->T_match_query * q->T_vehicle_cam.inverse();
+        KeyframeRef query_view = keyframe.ref;
+        query_view.camera = view.camera;
+        if (auto conflict = heading_conflict(query_view, row.ref, *pose_vehicle); !conflict.empty()) {
+          result->verified = false;
+          result->reason = std::move(conflict);
+        }
       }
-      if (result.verified) {
-        verified = candidate_of(hit);
-        check.pose = result.T_match_query;
+      if (check.failure.empty() || result->verified) {
+        check.verification = {"pnp", result->matches, result->inliers, 0, 0};
+        check.failure = result->reason;
+      }
+      if (result->verified) {
+        verified = candidate_of(h);
+        check.pose = result->T_match_query;
+        if (pose_vehicle) {
+          check.pose_vehicle = pose_vehicle;
+          // The query vehicle's forward axis in the match vehicle's frame: backwards is an opposite pass.
+          verified_direction =
+              (pose_vehicle->q * Eigen::Vector3d::UnitX()).x() < 0 ? Direction::kOpposite : Direction::kSame;
+          last_verified_ = VerifiedClosure{keyframe.ref, row.ref, planar_yaw(*pose_vehicle)};
+        }
         break;
       }
     }
   }
   keyframe.stamps.verify_end = platform::now_ns();
 
-  database_.add({keyframe.ref.keyframe, keyframe.ref.session, keyframe.ref.s_m, keyframe.ref.t_ns},
-                keyframe.descriptor);
-  row_of_[key(keyframe.ref.session, keyframe.ref.keyframe)] = rows_.size();
-  rows_.push_back({keyframe.ref, to_half(keyframe.branch), std::move(keyframe.geometry)});
+  add_row(keyframe.ref, keyframe.descriptor, keyframe.branch, {});
   if (on_added_) {
+    // Before the geometry moves into the row: the map stores it too.
     const std::size_t row = database_.size() - 1;
     on_added_(keyframe, database_.codes(row), database_.scale(row));
   }
+  rows_.back().geometry = std::move(keyframe.geometry);
+  for (auto& v : keyframe.views) {
+    KeyframeRef ref = keyframe.ref;
+    ref.camera = v.camera;
+    add_row(ref, v.descriptor, {}, std::move(v.geometry));
+  }
 
   std::vector<Decision> decisions;
+  const auto primary_best = std::ranges::find_if(hits, [](const ViewHit& h) { return h.view == 0; });
   if (verified) {
     checks_[keyframe.ref.keyframe] = std::move(check);
     decisions = confidence_.verified(
         *verified,
-        fmt::format("verified: {} PnP inliers", checks_[keyframe.ref.keyframe].verification.inliers));
-  } else if (!hits.empty()) {
-    const Candidate candidate = candidate_of(hits.front());
+        fmt::format("verified: {} PnP inliers", checks_[keyframe.ref.keyframe].verification.inliers),
+        verified_direction);
+  } else if (primary_best != hits.end()) {
+    // Unverified, the keyframe camera's best hit goes to confidence sharing (as with one camera).
+    const Candidate candidate = candidate_of(*primary_best);
     sequence_.remember(candidate);
     checks_[keyframe.ref.keyframe] = std::move(check);
     decisions = confidence_.judge(candidate);
@@ -264,6 +383,43 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   out.stamps = keyframe.stamps;
   out.stamps.match_end = platform::now_ns();
   return out;
+}
+
+std::string MatchStage::heading_conflict(const KeyframeRef& query, const KeyframeRef& match,
+                                         const platform::Pose& pose) const {
+  if (!last_verified_ || verification_.consistency_yaw_deg <= 0) return "";
+  const VerifiedClosure& last = *last_verified_;
+  const double travelled = query.s_m - last.query.s_m;
+  if (travelled > verification_.consistency_window_m || match.session != last.match.session) return "";
+  if (!query.odometry_yaw_rad || !last.query.odometry_yaw_rad || !match.odometry_yaw_rad ||
+      !last.match.odometry_yaw_rad) {
+    return "";  // no yaw-rate signal, or a match from the map
+  }
+  // Both vehicles turned by what their odometry says since the last closure: its heading, carried over.
+  const double predicted = last.yaw_rad + (*query.odometry_yaw_rad - *last.query.odometry_yaw_rad) -
+                           (*match.odometry_yaw_rad - *last.match.odometry_yaw_rad);
+  const double error_deg = std::abs(std::remainder(planar_yaw(pose) - predicted, 2 * M_PI)) * 180.0 / M_PI;
+  if (error_deg <= verification_.consistency_yaw_deg) return "";
+  return fmt::format(
+      "the PnP pose's heading is {:.0f} deg off what the closure of keyframe {} to {} and odometry give "
+      "({:.1f} m of travel since), more than consistency_yaw_deg {}",
+      error_deg, last.query.keyframe, last.match.keyframe, travelled, verification_.consistency_yaw_deg);
+}
+
+std::optional<VerificationResult> MatchStage::verify_views(const KeyframeGeometry& query, int query_camera,
+                                                           const KeyframeGeometry& match,
+                                                           int match_camera) const {
+  if (query.empty() || match.empty()) return std::nullopt;
+  // PnP needs 3-D points on one side: the match's stereo points, or else the query's (a monocular
+  // view in the database against a stereo view now), the pose then inverted.
+  const bool reverse =
+      match.with_depth < verification_.min_inliers && query.with_depth >= verification_.min_inliers;
+  const PinholeCamera* model = model_of(reverse ? match_camera : query_camera);
+  if (model == nullptr) return std::nullopt;
+  if (!reverse) return verify_pnp(query, match, *model, verification_);
+  auto result = verify_pnp(match, query, *model, verification_);
+  if (result.verified) result.T_match_query = result.T_match_query.inverse();
+  return result;
 }
 
 MatchedKeyframe MatchStage::finish(const StageStamps& stamps) {

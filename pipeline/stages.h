@@ -52,11 +52,26 @@ struct StageStamps {
 // ("queue_encode", "queue_match", "queue_regress"), and "total" (capture -> regress_end, i.e. the event).
 std::map<std::string, double> latency_breakdown(const StageStamps& stamps);
 
+// A further view of a keyframe: the image another camera of the rig took at the keyframe's time
+// (docs/rigs.md).
+struct ViewImage {
+  int camera = 0;
+  cv::Mat image;  // a copy
+};
+
 struct KeyframeJob {
-  KeyframeRef ref;  // id, sensor time, travelled distance, session
+  KeyframeRef ref;  // id, sensor time, travelled distance, session, the keyframe camera
   drivers::Frame frame;
   cv::Mat partner;  // the stereo partner's image at the same time (a copy), or empty
+  std::vector<ViewImage> views;  // the rig's other cameras (pipeline.cameras after the first)
   StageStamps stamps;
+};
+
+// The place descriptor and features of a further view (ViewImage).
+struct EncodedView {
+  int camera = 0;
+  std::vector<float> descriptor;
+  KeyframeGeometry geometry;  // features without depth (empty: verification off)
 };
 
 struct EncodedKeyframe {
@@ -65,6 +80,7 @@ struct EncodedKeyframe {
   std::vector<float> branch;                  // pose-regressor branch vector (empty without one)
   std::vector<std::uint8_t> thumbnail_jpeg;   // small JPEG of the keyframe, for the map
   KeyframeGeometry geometry;                  // features and stereo points (empty: verification off)
+  std::vector<EncodedView> views;             // the rig's other cameras
   StageStamps stamps;
 };
 
@@ -111,6 +127,12 @@ class MatchStage {
              std::uint32_t session, const VerificationOptions& verification = {},
              const PinholeCamera* camera = nullptr);
 
+  // The rig's cameras (the keyframe camera among them): each view of a keyframe is searched against
+  // every view in the database, and a closure between two cameras gets relative_pose_vehicle. Without
+  // it, only the keyframe camera's model (the constructor's) is known and views of other cameras
+  // are not verified.
+  void set_rig(std::vector<RigCamera> cameras) { rig_ = std::move(cameras); }
+
   void preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
                std::vector<float> branch, KeyframeGeometry geometry = {});
   // Every row of `loaded` (keyframes read from the map), with branches[i] and geometry[i] for row i
@@ -148,10 +170,25 @@ class MatchStage {
     ClosureVerification verification;
     std::string failure;                 // why the best hit did not verify ("" if it did, or was not tried)
     std::optional<platform::Pose> pose;  // the PnP pose of a verified candidate
+    std::optional<platform::Pose> pose_vehicle;  // the same between the vehicle poses (a calibrated rig)
   };
-  static std::uint64_t key(std::uint32_t session, std::uint64_t keyframe) {
-    return (static_cast<std::uint64_t>(session) << 40) | keyframe;
+  // Sessions below 2^20, cameras below 16, keyframes below 2^40.
+  static std::uint64_t key(std::uint32_t session, std::uint64_t keyframe, int camera) {
+    return (static_cast<std::uint64_t>(session) << 44) | (static_cast<std::uint64_t>(camera & 0xF) << 40) |
+           keyframe;
   }
+  const RigCamera* rig_camera(int camera) const;
+  // Why a verified pose T_vehicle(match)⁻¹·T_vehicle(query) disagrees with the last verified closure
+  // and odometry on heading (VerificationOptions::consistency_yaw_deg), or "".
+  std::string heading_conflict(const KeyframeRef& query, const KeyframeRef& match,
+                               const platform::Pose& pose) const;
+  // PnP between a view of the query and a database row, whichever side has the 3-D points; nullopt
+  // when neither has features or the camera model is unknown.
+  std::optional<VerificationResult> verify_views(const KeyframeGeometry& query, int query_camera,
+                                                 const KeyframeGeometry& match, int match_camera) const;
+  const PinholeCamera* model_of(int camera) const;
+  void add_row(const KeyframeRef& ref, std::span<const float> descriptor, std::span<const float> branch,
+               KeyframeGeometry geometry);
   void settle(const std::vector<Decision>& decisions, MatchedKeyframe& out);
   bool gating() const { return verification_.enabled && camera_.has_value(); }
 
@@ -164,6 +201,13 @@ class MatchStage {
   AddedCallback on_added_;
   VerificationOptions verification_;
   std::optional<PinholeCamera> camera_;
+  std::vector<RigCamera> rig_;
+  std::size_t views_per_keyframe_ = 1;
+  struct VerifiedClosure {
+    KeyframeRef query, match;
+    double yaw_rad = 0;  // heading of the query vehicle in the match vehicle's frame
+  };
+  std::optional<VerifiedClosure> last_verified_;
   RecedingSequence sequence_;
   std::unordered_map<std::uint64_t, Check> checks_;  // by query keyframe, until its verdict settles
 };

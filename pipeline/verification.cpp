@@ -70,10 +70,11 @@ double refine_disparity(const cv::Mat& left, const cv::Mat& right, cv::Point2f p
 }  // namespace
 
 platform::Status load_options(const platform::ConfigTable& table, VerificationOptions& options) {
-  if (auto s = table.reject_unknown(
-          {"enabled", "features", "candidates", "min_inliers", "max_reprojection_px", "ratio", "max_hamming",
-           "stereo_max_row_px", "min_depth_m", "max_depth_m", "sequence_min_m", "sequence_max_gap_m",
-           "sequence_min_matches", "sequence_tol_abs_m", "sequence_tol_rel", "opposite"});
+  if (auto s = table.reject_unknown({"enabled", "features", "candidates", "min_inliers",
+                                     "max_reprojection_px", "ratio", "max_hamming", "stereo_max_row_px",
+                                     "min_depth_m", "max_depth_m", "sequence_min_m", "sequence_max_gap_m",
+                                     "sequence_min_matches", "sequence_tol_abs_m", "sequence_tol_rel",
+                                     "opposite", "consistency_window_m", "consistency_yaw_deg"});
       !s) {
     return s;
   }
@@ -88,7 +89,9 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
         table.get("sequence_max_gap_m", options.sequence_max_gap_m),
         table.get("sequence_min_matches", options.sequence_min_matches),
         table.get("sequence_tol_abs_m", options.sequence_tol_abs_m),
-        table.get("sequence_tol_rel", options.sequence_tol_rel)}) {
+        table.get("sequence_tol_rel", options.sequence_tol_rel),
+        table.get("consistency_window_m", options.consistency_window_m),
+        table.get("consistency_yaw_deg", options.consistency_yaw_deg)}) {
     if (!status) return status;
   }
   std::string opposite = options.accept_opposite ? "accept" : "reject";
@@ -117,7 +120,10 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
         check(options.sequence_max_gap_m > 0, "sequence_max_gap_m", "a positive distance"),
         check(options.sequence_min_matches >= 1, "sequence_min_matches", "an integer >= 1"),
         check(options.sequence_tol_abs_m >= 0, "sequence_tol_abs_m", "a distance >= 0"),
-        check(options.sequence_tol_rel >= 0, "sequence_tol_rel", "a ratio >= 0")}) {
+        check(options.sequence_tol_rel >= 0, "sequence_tol_rel", "a ratio >= 0"),
+        check(options.consistency_window_m >= 0, "consistency_window_m", "a distance >= 0"),
+        check(options.consistency_yaw_deg >= 0 && options.consistency_yaw_deg <= 180, "consistency_yaw_deg",
+              "an angle 0..180 degrees")}) {
     if (!s) return s;
   }
   return {};
@@ -127,11 +133,12 @@ std::string describe(const VerificationOptions& o) {
   return fmt::format(
       "verification: enabled={} features={} candidates={} min_inliers={} max_reprojection_px={} ratio={} "
       "max_hamming={} stereo_max_row_px={} depth={}..{} m sequence_min_m={} sequence_max_gap_m={} "
-      "sequence_min_matches={} sequence_tol_abs_m={} sequence_tol_rel={} opposite={}",
+      "sequence_min_matches={} sequence_tol_abs_m={} sequence_tol_rel={} opposite={} consistency={} m / {} "
+      "deg",
       o.enabled, o.features, o.candidates, o.min_inliers, o.max_reprojection_px, o.ratio, o.max_hamming,
       o.stereo_max_row_px, o.min_depth_m, o.max_depth_m, o.sequence_min_m, o.sequence_max_gap_m,
       o.sequence_min_matches, o.sequence_tol_abs_m, o.sequence_tol_rel,
-      o.accept_opposite ? "accept" : "reject");
+      o.accept_opposite ? "accept" : "reject", o.consistency_window_m, o.consistency_yaw_deg);
 }
 
 std::size_t KeyframeGeometry::bytes() const {

@@ -30,6 +30,14 @@ struct PinholeCamera {
   std::vector<double> distortion = {0, 0, 0, 0, 0};
 };
 
+// A camera of the rig as matching needs it: its intrinsics (verification) and its place on the
+// vehicle (composing a closure between two cameras into one between two vehicle poses).
+struct RigCamera {
+  int camera = 0;  // RunInputs::cameras index
+  PinholeCamera model;
+  platform::Pose T_vehicle_cam;
+};
+
 // The keyframe camera and, where the rig has one, its rectified stereo partner: the same
 // intrinsics, the partner `baseline_m` to the right along x (rows are epipolar lines).
 struct StereoGeometry {
@@ -62,6 +70,14 @@ struct VerificationOptions {
   // it back, since its translation comes from a regressor that predicts about the mean of its
   // training pairs (docs/verification.md); "accept" publishes it with that pose.
   bool accept_opposite = false;
+  // Heading consistency with odometry (docs/verification.md): a PnP pose whose heading between the
+  // two vehicle poses disagrees by more than consistency_yaw_deg with the last verified closure
+  // within consistency_window_m of query travel, carried over by the odometry yaw of both sessions
+  // between them, is not accepted. A wrong PnP solution that passes min_inliers (a place seen while
+  // turning, few inliers in one corner) is tens of degrees off; the odometry yaw over a few metres
+  // is right to a degree. 10 deg is the pose rule's own rotation tolerance. 0 turns it off.
+  double consistency_window_m = 10.0;
+  double consistency_yaw_deg = 10.0;
 };
 
 platform::Status load_options(const platform::ConfigTable& table, VerificationOptions& options);

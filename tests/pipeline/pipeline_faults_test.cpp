@@ -82,8 +82,9 @@ class SilentBus final : public drivers::CanBus {
 
 class PipelineFaults : public ::testing::Test {
  protected:
-  RunSummary run(drivers::Camera& camera, drivers::CanBus& bus) {
+  RunSummary run(drivers::Camera& camera, drivers::CanBus& bus, drivers::Camera* view = nullptr) {
     PipelineOptions options;
+    if (view != nullptr) options.cameras = {0, 1};  // a rig: camera 1's frames are further views
     options.models.place = models_.place;
     options.models.engine.kind = "reference";
     options.keyframes.spacing_m = 1.0;
@@ -94,6 +95,7 @@ class PipelineFaults : public ::testing::Test {
     (*pipeline)->add_sink(std::make_unique<MemorySink>(lines_));
     RunInputs inputs;
     inputs.cameras = {&camera};
+    if (view != nullptr) inputs.cameras.push_back(view);
     inputs.buses = {{"can0", &bus}};
     auto summary = (*pipeline)->run(inputs, RunMode::kStepped);
     EXPECT_TRUE(summary) << summary.message();
@@ -148,6 +150,38 @@ TEST_F(PipelineFaults, ACameraGapIsMarkedInTheEventsAndTheRunGoesOn) {
   ASSERT_FALSE(keyframes.empty());
   EXPECT_LT(keyframes.front()["t_ns"].get<TimeNs>(), 20 * kFramePeriod);
   EXPECT_GE(keyframes.back()["t_ns"].get<TimeNs>(), 32 * kFramePeriod);
+}
+
+TEST_F(PipelineFaults, ARigCamerasGapIsMarkedAndCountedAndItsKeyframesGoOnWithoutIt) {
+  FlakyCamera camera(60, -1, -1);
+  FlakyCamera rear(60, 20, 32);  // the rig's other camera: 12 failed reads from frame 20 on
+  SilentBus bus(7 * platform::kNsPerSecond, INT64_MAX, INT64_MAX);
+  const auto summary = run(camera, bus, &rear);
+  EXPECT_EQ(summary.frames, 60U);
+  EXPECT_EQ(summary.frame_errors, 0U) << "the keyframe camera had no fault";
+  EXPECT_EQ(summary.device_gaps, 1U);
+  ASSERT_EQ(summary.rig_cameras.size(), 1U);
+  EXPECT_EQ(summary.rig_cameras[0].camera, 1);
+  EXPECT_EQ(summary.rig_cameras[0].frame_errors, 12U);
+  EXPECT_GT(summary.rig_cameras[0].keyframes_without, 0U);
+  EXPECT_LT(summary.rig_cameras[0].keyframes_without, summary.keyframes);
+  const auto device = events("device");
+  ASSERT_EQ(device.size(), 2U);
+  EXPECT_EQ(device[0]["status"], "lost");
+  EXPECT_EQ(device[0]["camera"], 1);
+  EXPECT_EQ(device[1]["status"], "back");
+  EXPECT_EQ(device[1]["camera"], 1);
+  EXPECT_EQ(device[1]["errors"], 12);
+  // Keyframes through the gap: the keyframe camera never waited for the other one.
+  const auto keyframes = events("keyframe");
+  ASSERT_FALSE(keyframes.empty());
+  EXPECT_EQ(keyframes.front()["views"], nlohmann::json::array({1}));
+  bool during_gap = false;
+  for (const auto& k : keyframes) {
+    const auto t = k["t_ns"].get<TimeNs>();
+    during_gap = during_gap || (t >= 21 * kFramePeriod && t < 31 * kFramePeriod);
+  }
+  EXPECT_TRUE(during_gap);
 }
 
 TEST_F(PipelineFaults, CanSilenceMarksOdometryStaleAndKeyframesResumeAfterIt) {

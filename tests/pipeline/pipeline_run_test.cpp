@@ -158,7 +158,8 @@ struct RunOutput {
   std::vector<std::string> lines;
 };
 
-RunOutput run_on(const std::string& recording_dir, PipelineOptions options, RunMode mode, bool keep_records = true) {
+RunOutput run_on(const std::string& recording_dir, PipelineOptions options, RunMode mode,
+                 bool keep_records = true, bool calibrated = false) {
   RunOutput out;
   auto recording = drivers::recording::Recording::open(recording_dir);
   EXPECT_TRUE(recording) << recording.message();
@@ -176,6 +177,8 @@ RunOutput run_on(const std::string& recording_dir, PipelineOptions options, RunM
   inputs.signals = recording->info().can_signals;
   inputs.as_fast_as_possible = true;
   inputs.keep_records = keep_records;
+  // With the recording's calibration the match stage verifies candidates geometrically.
+  if (calibrated) EXPECT_EQ(use_recording_rig(recording->info(), options.camera, inputs), "");
   auto summary = (*pipeline)->run(inputs, mode);
   EXPECT_TRUE(summary) << summary.message();
   if (summary) out.summary = std::move(*summary);
@@ -370,6 +373,37 @@ TEST_F(PipelineRun, ASecondSessionRelocalisesAgainstTheFirstThroughTheMap) {
   auto closures = map->loop_closures(second.summary.session);
   ASSERT_TRUE(closures) << closures.message();
   EXPECT_EQ(closures->size(), second.summary.closures.size());
+}
+
+// The map keeps what verification needs (each keyframe's features and stereo points), so a second
+// session verifies its closures against the first one's keyframes with PnP.
+TEST_F(PipelineRun, TheMapKeepsEachKeyframesGeometryForTheNextSessionToVerifyAgainst) {
+  auto options = small_options(models);
+  options.map = dir.file("map-geometry.sqlite");
+  auto first = run_on(testing::forest_small_dir(), options, RunMode::kStepped, true, /*calibrated=*/true);
+  ASSERT_GT(first.summary.keyframes, 20U);
+  {
+    auto map = MapStore::open(options.map);
+    ASSERT_TRUE(map) << map.message();
+    auto network = models::network_preset("netvlad:vgg16-w1/16@64");  // write_models' place network
+    ASSERT_TRUE(network) << network.message();
+    std::vector<KeyframeGeometry> geometry;
+    KeyframeDatabase database(static_cast<int>(network->output_size()));
+    auto summary = map->load_keyframes(database, {}, nullptr, &geometry);
+    ASSERT_TRUE(summary) << summary.message();
+    ASSERT_EQ(geometry.size(), first.summary.keyframes);
+    std::size_t with_depth = 0;
+    for (const auto& g : geometry) with_depth += g.with_depth >= VerificationOptions{}.min_inliers ? 1 : 0;
+    EXPECT_GE(with_depth, geometry.size() * 3 / 4) << "stereo points of most keyframes are in the map";
+  }
+  auto second = run_on(testing::forest_small_dir(), options, RunMode::kStepped, true, /*calibrated=*/true);
+  std::size_t verified_against_first = 0;
+  for (const auto& c : second.summary.closures) {
+    if (c.accepted && c.match.session == first.summary.session && c.pose_source == "pnp")
+      ++verified_against_first;
+  }
+  EXPECT_GE(verified_against_first, second.summary.keyframes / 2)
+      << "the same drive again verifies against the map";
 }
 
 }  // namespace

@@ -227,6 +227,174 @@ TEST(VerifiedMatchStage, AFalseCandidateWithAPerfectScoreIsRejectedAndATrueOneCa
   EXPECT_FALSE(right.pose_inputs[0]) << "a verified closure needs no regression";
 }
 
+// --- A rig of two cameras: a front stereo pair and a rear camera (docs/rigs.md) -------------------
+
+// Camera axes on the vehicle (x forward, y left, z up) for a level camera looking along yaw.
+platform::Pose mounted(double yaw_rad, const Eigen::Vector3d& at) {
+  Eigen::Matrix3d R;
+  const Eigen::Vector3d ahead(std::cos(yaw_rad), std::sin(yaw_rad), 0);
+  R.col(0) = Eigen::Vector3d(std::sin(yaw_rad), -std::cos(yaw_rad), 0);  // x right
+  R.col(1) = -Eigen::Vector3d::UnitZ();                                  // y down
+  R.col(2) = ahead;                                                      // z forward
+  platform::Pose T;
+  T.q = Eigen::Quaterniond(R);
+  T.t = at;
+  return T;
+}
+
+constexpr int kFront = 0;
+constexpr int kRear = 2;
+
+std::vector<RigCamera> front_and_rear() {
+  return {{kFront, camera(), mounted(0.0, {1.0, 0.15, 2.5})},
+          {kRear, camera(), mounted(M_PI, {-1.2, 0.0, 2.4})}};
+}
+
+MatchStage rig_stage(std::size_t dim) {
+  MatchOptions match;
+  match.min_database = 1;
+  match.exclude_recent_m = 10;
+  const PinholeCamera cam = camera();
+  MatchStage stage(match, ConfidenceOptions{}, static_cast<int>(dim), 1, VerificationOptions{}, &cam);
+  stage.set_rig(front_and_rear());
+  return stage;
+}
+
+EncodedView view(int camera, std::vector<float> descriptor, KeyframeGeometry geometry) {
+  return {camera, std::move(descriptor), std::move(geometry)};
+}
+
+TEST(RigMatchStage, ARearViewNowVerifiesAgainstAFrontViewThenAndThePoseComposesIntoTheVehicleFrame) {
+  constexpr std::size_t kDim = 16;
+  MatchStage stage = rig_stage(kDim);
+  const VerificationOptions options;
+  const auto rig_cameras = front_and_rear();
+  const cv::Mat place = texture(21);
+  // Then: the front pair at the place (stereo depth), the rear camera at something else.
+  EncodedKeyframe then =
+      keyframe(0, 0.0, one_hot(kDim, 0), extract_geometry(place, right_of(place), rig(), options));
+  then.views.push_back(
+      view(kRear, one_hot(kDim, 5), extract_geometry(texture(22), {}, StereoGeometry{}, options)));
+  stage.process(std::move(then));
+  // Now, driving back: the front pair sees an unrelated place, the rear camera sees the place from
+  // a known pose relative to the front camera then.
+  EncodedKeyframe now = keyframe(1, 40.0, one_hot(kDim, 7),
+                                 extract_geometry(texture(23), right_of(texture(23)), rig(), options));
+  now.views.push_back(view(kRear, one_hot(kDim, 0),
+                           extract_geometry(view_from(place, known_pose()), {}, StereoGeometry{}, options)));
+  MatchedKeyframe out = stage.process(std::move(now));
+
+  ASSERT_EQ(out.closures.size(), 1u);
+  const auto& closure = out.closures[0];
+  ASSERT_TRUE(closure.accepted) << closure.reason;
+  EXPECT_EQ(closure.query.camera, kRear);
+  EXPECT_EQ(closure.match.camera, kFront);
+  EXPECT_EQ(closure.match.keyframe, 0u);
+  EXPECT_EQ(closure.pose_source, "pnp");
+  EXPECT_EQ(closure.view, Direction::kSame) << "features matched, so the views face the same way";
+  EXPECT_EQ(closure.direction, Direction::kOpposite)
+      << "a rear view matching a front view: the vehicle turned";
+  ASSERT_TRUE(closure.relative_pose);
+  EXPECT_LT((closure.relative_pose->t - known_pose().t).norm(), 0.05);
+  // The vehicle pose now in the vehicle frame then, from the cameras' extrinsics and the truth.
+  const platform::Pose truth =
+      rig_cameras[0].T_vehicle_cam * known_pose() * rig_cameras[1].T_vehicle_cam.inverse();
+  ASSERT_TRUE(closure.relative_pose_vehicle);
+  EXPECT_LT((closure.relative_pose_vehicle->t - truth.t).norm(), 0.05);
+  EXPECT_LT(platform::rotation_angle(closure.relative_pose_vehicle->q, truth.q), 0.5 * M_PI / 180.0);
+  EXPECT_GT(platform::rotation_angle(closure.relative_pose_vehicle->q, Eigen::Quaterniond::Identity()),
+            0.9 * M_PI)
+      << "the vehicle faces about the other way";
+}
+
+TEST(RigMatchStage, AFrontViewWithDepthVerifiesAgainstAMonocularRearViewInTheDatabase) {
+  constexpr std::size_t kDim = 16;
+  MatchStage stage = rig_stage(kDim);
+  const VerificationOptions options;
+  const cv::Mat place = texture(31);
+  // Then: the rear camera (no depth) saw the place from where the front pair will be at a known
+  // offset: the plane lives in the front camera now, the rear view then is at T_front_rear.
+  const platform::Pose T_front_rear = known_pose();
+  EncodedKeyframe then = keyframe(0, 0.0, one_hot(kDim, 3),
+                                  extract_geometry(texture(32), right_of(texture(32)), rig(), options));
+  then.views.push_back(view(kRear, one_hot(kDim, 0),
+                            extract_geometry(view_from(place, T_front_rear), {}, StereoGeometry{}, options)));
+  stage.process(std::move(then));
+  MatchedKeyframe out = stage.process(
+      keyframe(1, 40.0, one_hot(kDim, 0), extract_geometry(place, right_of(place), rig(), options)));
+
+  ASSERT_EQ(out.closures.size(), 1u);
+  const auto& closure = out.closures[0];
+  ASSERT_TRUE(closure.accepted) << closure.reason;
+  EXPECT_EQ(closure.query.camera, kFront);
+  EXPECT_EQ(closure.match.camera, kRear);
+  ASSERT_TRUE(closure.relative_pose);
+  // T_match_query is the front camera now in the rear camera's frame then.
+  const platform::Pose expected = T_front_rear.inverse();
+  EXPECT_LT((closure.relative_pose->t - expected.t).norm(), 0.05);
+  EXPECT_LT(platform::rotation_angle(closure.relative_pose->q, expected.q), 0.5 * M_PI / 180.0);
+}
+
+TEST(RigMatchStage, AVerifiedPoseWhoseHeadingOdometryContradictsIsNotAccepted) {
+  constexpr std::size_t kDim = 16;
+  MatchStage stage = rig_stage(kDim);
+  const VerificationOptions options;
+  const cv::Mat place_a = texture(51);
+  const cv::Mat place_b = texture(52);
+  auto with_yaw = [](EncodedKeyframe k, double yaw_rad) {
+    k.ref.odometry_yaw_rad = yaw_rad;
+    return k;
+  };
+  stage.process(with_yaw(
+      keyframe(0, 0.0, one_hot(kDim, 0), extract_geometry(place_a, right_of(place_a), rig(), options)), 0.0));
+  stage.process(with_yaw(
+      keyframe(1, 2.0, one_hot(kDim, 1), extract_geometry(place_b, right_of(place_b), rig(), options)), 0.0));
+  // Back at A and then at B, seen from the same known pose each time, with odometry that agrees:
+  // both verify.
+  const cv::Mat again_a = view_from(place_a, known_pose());
+  const cv::Mat again_b = view_from(place_b, known_pose());
+  MatchedKeyframe first = stage.process(
+      with_yaw(keyframe(2, 40.0, one_hot(kDim, 0), extract_geometry(again_a, {}, rig(), options)), 0.3));
+  ASSERT_EQ(first.closures.size(), 1u);
+  ASSERT_TRUE(first.closures[0].accepted) << first.closures[0].reason;
+  MatchedKeyframe second = stage.process(
+      with_yaw(keyframe(3, 42.0, one_hot(kDim, 1), extract_geometry(again_b, {}, rig(), options)), 0.3));
+  ASSERT_EQ(second.closures.size(), 1u);
+  EXPECT_TRUE(second.closures[0].accepted) << second.closures[0].reason;
+  // The same view of B again, but odometry says the vehicle turned 30 deg in the 2 m since: the PnP
+  // heading (unchanged) contradicts it, so it is not accepted, and the reason says why.
+  MatchedKeyframe turned = stage.process(
+      with_yaw(keyframe(4, 44.0, one_hot(kDim, 1), extract_geometry(again_b, {}, rig(), options)),
+               0.3 + 30.0 * M_PI / 180.0));
+  ASSERT_EQ(turned.closures.size(), 1u);
+  EXPECT_FALSE(turned.closures[0].accepted);
+  EXPECT_NE(turned.closures[0].reason.find("consistency_yaw_deg"), std::string::npos)
+      << turned.closures[0].reason;
+  // Beyond the window the check no longer applies: nothing recent to contradict.
+  MatchedKeyframe later = stage.process(
+      with_yaw(keyframe(5, 60.0, one_hot(kDim, 1), extract_geometry(again_b, {}, rig(), options)), 2.0));
+  ASSERT_EQ(later.closures.size(), 1u);
+  EXPECT_TRUE(later.closures[0].accepted) << later.closures[0].reason;
+}
+
+TEST(RigMatchStage, EveryViewIsARowAndCountsInTheMemoryPerKeyframe) {
+  constexpr std::size_t kDim = 16;
+  MatchStage one = rig_stage(kDim);
+  MatchStage two = rig_stage(kDim);
+  const VerificationOptions options;
+  const cv::Mat place = texture(41);
+  one.process(keyframe(0, 0.0, one_hot(kDim, 0), extract_geometry(place, right_of(place), rig(), options)));
+  EncodedKeyframe both =
+      keyframe(0, 0.0, one_hot(kDim, 0), extract_geometry(place, right_of(place), rig(), options));
+  both.views.push_back(
+      view(kRear, one_hot(kDim, 1), extract_geometry(texture(42), {}, StereoGeometry{}, options)));
+  two.process(std::move(both));
+  EXPECT_EQ(one.database().size(), 1u);
+  ASSERT_EQ(two.database().size(), 2u);
+  EXPECT_EQ(two.database().info(1).camera, kRear);
+  EXPECT_GT(two.bytes_per_keyframe(), one.bytes_per_keyframe() + one.database().bytes_per_row());
+}
+
 TEST(RecedingSequence, AcceptsAReceedingRunAndRefusesAHubAndASameDirectionRun) {
   VerificationOptions options;  // 6 m, gaps <= 4.5 m, 3 matches
   auto candidate = [](std::uint64_t q, double qs, double ms) {

@@ -86,7 +86,25 @@ std::string effective_pose_source(const pipeline::LoopClosureEvent& e) {
 }
 
 pipeline::Direction direction_label(const pipeline::LoopClosureEvent& e, pipeline::Direction view_direction) {
-  return e.direction != pipeline::Direction::kUnknown ? e.direction : view_direction;
+  if (e.view != pipeline::Direction::kUnknown) return e.view;
+  if (view_direction != pipeline::Direction::kUnknown) return view_direction;
+  return e.direction;
+}
+
+platform::Result<std::vector<platform::Pose>> cameras_in_groundtruth_frame(
+    const drivers::recording::RecordingInfo& info) {
+  if (info.cameras.empty())
+    return platform::make_error("recording.yaml: field 'cameras': expected at least one camera");
+  const auto gt =
+      std::ranges::find_if(info.cameras, [&](const auto& c) { return c.name == info.groundtruth_frame; });
+  if (!info.groundtruth_frame.empty() && gt == info.cameras.end()) {
+    return platform::make_error("recording.yaml: field 'groundtruth.frame': camera '{}' is not listed",
+                                info.groundtruth_frame);
+  }
+  const platform::Pose T_vehicle_gt = (gt == info.cameras.end() ? info.cameras.front() : *gt).T_vehicle_cam;
+  std::vector<platform::Pose> out;
+  for (const auto& c : info.cameras) out.push_back(T_vehicle_gt.inverse() * c.T_vehicle_cam);
+  return out;
 }
 
 ClosureTruth judge_closure(const pipeline::LoopClosureEvent& e, const platform::Pose& T_world_query,
@@ -118,11 +136,19 @@ ClosureTruth judge_closure(const pipeline::LoopClosureEvent& e, const platform::
 
 ClosureTruth judge_closure(const pipeline::LoopClosureEvent& e, const platform::Trajectory& truth,
                            double hfov_rad, const ClosureTruthOptions& options,
-                           pipeline::Direction view_direction) {
+                           pipeline::Direction view_direction, std::span<const platform::Pose> T_gt_cam) {
   auto q = truth.at(e.query.t_ns);
   auto m = truth.at(e.match.t_ns);
   if (!q || !m) return {};
-  return judge_closure(e, *q, *m, hfov_rad, options, view_direction);
+  auto in_rig = [&](const platform::Pose& T_world_gt, int camera) -> std::optional<platform::Pose> {
+    if (T_gt_cam.empty()) return T_world_gt;  // one camera: the ground-truth one
+    if (camera < 0 || camera >= static_cast<int>(T_gt_cam.size())) return std::nullopt;
+    return T_world_gt * T_gt_cam[static_cast<std::size_t>(camera)];
+  };
+  const auto query = in_rig(*q, e.query.camera);
+  const auto match = in_rig(*m, e.match.camera);
+  if (!query || !match) return {};
+  return judge_closure(e, *query, *match, hfov_rad, options, view_direction);
 }
 
 platform::Result<double> groundtruth_hfov(const drivers::recording::RecordingInfo& info) {

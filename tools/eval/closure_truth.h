@@ -20,8 +20,10 @@
 // what the pipeline's same/opposite label is checked against.
 #pragma once
 
+#include <span>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include "drivers/recording/recording.h"
 #include "pipeline/events.h"
@@ -71,8 +73,10 @@ std::string view_overlap_rejection(const platform::Pose& T_world_query, const pl
 // opposite-view pose the pipeline had), else "" (unknown: the strict tolerance).
 std::string effective_pose_source(const pipeline::LoopClosureEvent& event);
 
-// The direction label an event carries: its `direction`, or `view_direction` (docs/events.md)
-// when `direction` is unknown.
+// The direction label an event carries, which ground truth's optical axes check: whether its views
+// face the same way (LoopClosureEvent::view, or the log's `view_direction`, docs/events.md), else,
+// for older logs, its `direction`.
+// A rig's rear view now and front view then are "same" although the vehicle drove the other way.
 pipeline::Direction direction_label(const pipeline::LoopClosureEvent& event,
                                     pipeline::Direction view_direction = pipeline::Direction::kUnknown);
 
@@ -99,11 +103,18 @@ ClosureTruth judge_closure(const pipeline::LoopClosureEvent& event, const platfo
                            const ClosureTruthOptions& options,
                            pipeline::Direction view_direction = pipeline::Direction::kUnknown);
 
-// The same with poses looked up in `truth` at the event's times; has_truth is false when either
-// time lies outside it.
+// The same with poses looked up in `truth` at the event's times, composed with `T_gt_cam` (each
+// camera in the ground-truth camera's frame, cameras_in_groundtruth_frame; empty: every view is the
+// ground-truth camera's); has_truth is false when either time lies outside it or a camera is unknown.
 ClosureTruth judge_closure(const pipeline::LoopClosureEvent& event, const platform::Trajectory& truth,
                            double hfov_rad, const ClosureTruthOptions& options,
-                           pipeline::Direction view_direction = pipeline::Direction::kUnknown);
+                           pipeline::Direction view_direction = pipeline::Direction::kUnknown,
+                           std::span<const platform::Pose> T_gt_cam = {});
+
+// Every camera of the recording in the frame of the camera groundtruth.tum describes, by camera
+// index: T_gt_cam = T_vehicle_gt⁻¹ · T_vehicle_cam. Ground truth at t times it is that camera's pose.
+platform::Result<std::vector<platform::Pose>> cameras_in_groundtruth_frame(
+    const drivers::recording::RecordingInfo& info);
 
 // The horizontal field of view of the camera groundtruth.tum describes (recording.yaml's
 // groundtruth.frame, default the first camera). Errors name recording.yaml's field.

@@ -126,8 +126,24 @@ void add_eval_drift_command(CLI::App& eval_app, int& exit_code) {
         ++accepted_without_pose;
         continue;
       }
+      const auto& cameras = recording->info().cameras;
+      const auto extrinsics = [&](int camera) -> const platform::Pose* {
+        return camera >= 0 && camera < static_cast<int>(cameras.size())
+                   ? &cameras[static_cast<std::size_t>(camera)].T_vehicle_cam
+                   : nullptr;
+      };
+      const platform::Pose* query_cam = extrinsics(e.query.camera);
+      const platform::Pose* match_cam = extrinsics(e.match.camera);
+      if (query_cam == nullptr || match_cam == nullptr) {
+        return fail(fmt::format("{}: a loop closure names camera {} or {}, which {} does not have",
+                                args->events, e.query.camera, e.match.camera, args->recording));
+      }
+      // One camera: the ground-truth camera's extrinsics, as before; a rig: each view's own.
+      const bool one_camera = e.query.camera == 0 && e.match.camera == 0;
       loops.push_back({node_of.at(e.match.t_ns), node_of.at(e.query.t_ns),
-                       eval::drift::vehicle_relative_pose(*e.relative_pose, *T_vehicle_cam)});
+                       one_camera
+                           ? eval::drift::vehicle_relative_pose(*e.relative_pose, *T_vehicle_cam)
+                           : eval::drift::vehicle_relative_pose(*e.relative_pose, *query_cam, *match_cam)});
     }
     if (accepted_without_pose > 0) {
       log->warn("{} accepted loop closures have no relative_pose and are left out", accepted_without_pose);

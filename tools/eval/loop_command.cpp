@@ -120,7 +120,9 @@ void add_eval_loop_command(CLI::App& eval_app, int& exit_code) {
     if (!hfov) return fail(fmt::format("{}/{}", args->recording, hfov.message()));
     fmt::print("{}\n", eval::describe(options));
     fmt::print("{}\n{}\n", eval::describe_view_overlap_rule(rules), eval::describe_pose_rule(rules));
-    auto result = eval::evaluate_loops(*events, recording->groundtruth(), *hfov, options);
+    auto rig = eval::cameras_in_groundtruth_frame(recording->info());
+    if (!rig) return fail(fmt::format("{}/{}", args->recording, rig.message()));
+    auto result = eval::evaluate_loops(*events, recording->groundtruth(), *hfov, options, *rig);
     if (!result) return fail(fmt::format("{}: {}", args->events, result.message()));
     fmt::print("{} loop-closure events, {} keyframe events, {} query keyframes\n", events->loop_closures.size(),
                events->keyframes.size(), result->queries.size());
@@ -206,6 +208,10 @@ void add_eval_loop_command(CLI::App& eval_app, int& exit_code) {
           r.empty() ? "-" : r);
     }
     fmt::print("(med.: median pose error of the accepted closures correct by the view-overlap rule)\n");
+    fmt::print(
+        "chance: an earlier view drawn at random overlaps a query view: same {:.3f}, opposite {:.3f}\n",
+        result->chance_same, result->chance_opposite);
+    j["chance"] = {{"same", result->chance_same}, {"opposite", result->chance_opposite}};
 
     j["keyframes"] = nlohmann::json::array();
     for (const eval::QueryResult& q : result->queries) {

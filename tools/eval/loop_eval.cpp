@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <map>
+#include <tuple>
 #include <utility>
 
 #include <fmt/format.h>
@@ -52,30 +53,37 @@ platform::Result<pipeline::KeyframeRef> keyframe_ref(const json& object, const s
     if (!(*o)["session"].is_number_unsigned()) return field_error(source, line, dot + "session", "an integer >= 0");
     ref.session = (*o)["session"].get<std::uint32_t>();
   }
+  if (o->contains("camera")) {  // optional (docs/events.md); older logs lack it
+    const json& c = (*o)["camera"];
+    if (!c.is_number_unsigned() || c.get<std::uint64_t>() > 15) {
+      return field_error(source, line, dot + "camera", "a camera index 0..15");
+    }
+    ref.camera = c.get<int>();
+  }
   return ref;
 }
 
-platform::Result<platform::Pose> relative_pose(const json& value, const std::string& source, int line) {
+// A pose field ("relative_pose", "relative_pose_vehicle"): {"t": [3 numbers], "q": [w, x, y, z]}.
+platform::Result<platform::Pose> pose_field(const json& value, const std::string& field,
+                                            const std::string& source, int line) {
   auto numbers = [&](const char* name, std::size_t n) -> platform::Result<std::vector<double>> {
     if (!value.contains(name) || !value[name].is_array() || value[name].size() != n) {
-      return field_error(source, line, std::string("relative_pose.") + name, fmt::format("{} numbers", n));
+      return field_error(source, line, field + "." + name, fmt::format("{} numbers", n));
     }
     std::vector<double> out;
     for (const json& x : value[name]) {
-      if (!x.is_number()) {
-        return field_error(source, line, std::string("relative_pose.") + name, fmt::format("{} numbers", n));
-      }
+      if (!x.is_number()) return field_error(source, line, field + "." + name, fmt::format("{} numbers", n));
       out.push_back(x.get<double>());
     }
     return out;
   };
-  if (!value.is_object()) return field_error(source, line, "relative_pose", "an object or null");
+  if (!value.is_object()) return field_error(source, line, field, "an object or null");
   auto t = numbers("t", 3);
   if (!t) return t.error();
   auto q = numbers("q", 4);
   if (!q) return q.error();
   const Eigen::Quaterniond quaternion((*q)[0], (*q)[1], (*q)[2], (*q)[3]);  // w, x, y, z
-  if (!(quaternion.norm() > 1e-9)) return field_error(source, line, "relative_pose.q", "a non-zero quaternion");
+  if (!(quaternion.norm() > 1e-9)) return field_error(source, line, field + ".q", "a non-zero quaternion");
   platform::Pose pose;
   pose.t = Eigen::Vector3d((*t)[0], (*t)[1], (*t)[2]);
   pose.q = quaternion.normalized();
@@ -111,14 +119,21 @@ platform::Result<pipeline::LoopClosureEvent> loop_closure(const json& j, const s
     auto view = direction_field(j, "view_direction", source, line);
     if (!view) return view.error();
     view_direction = *view;
+    e.view = *view;
   }
   if (!j.contains("accepted") || !j["accepted"].is_boolean()) return field_error(source, line, "accepted", "true or false");
   e.accepted = j["accepted"].get<bool>();
   if (j.contains("reason") && j["reason"].is_string()) e.reason = j["reason"].get<std::string>();
   if (j.contains("relative_pose") && !j["relative_pose"].is_null()) {
-    auto pose = relative_pose(j["relative_pose"], source, line);
+    auto pose = pose_field(j["relative_pose"], "relative_pose", source, line);
     if (!pose) return pose.error();
     e.relative_pose = *pose;
+  }
+  if (j.contains("relative_pose_vehicle") &&
+      !j["relative_pose_vehicle"].is_null()) {  // optional: a calibrated rig
+    auto pose = pose_field(j["relative_pose_vehicle"], "relative_pose_vehicle", source, line);
+    if (!pose) return pose.error();
+    e.relative_pose_vehicle = *pose;
   }
   if (j.contains("pose_source")) {  // optional (docs/events.md); older logs lack it
     const json& p = j["pose_source"];
@@ -131,9 +146,11 @@ platform::Result<pipeline::LoopClosureEvent> loop_closure(const json& j, const s
   return e;
 }
 
-// Keyframes are told apart by session and time (ids restart per session).
+// Keyframes are told apart by session and time (ids restart per session), their views by camera.
 using KeyframeKey = std::pair<std::uint32_t, platform::TimeNs>;
 KeyframeKey key(const pipeline::KeyframeRef& k) { return {k.session, k.t_ns}; }
+using ViewKey = std::tuple<std::uint32_t, platform::TimeNs, int>;
+ViewKey view_key(const pipeline::KeyframeRef& k) { return {k.session, k.t_ns, k.camera}; }
 
 }  // namespace
 
@@ -152,6 +169,17 @@ platform::Result<EventLog> parse_event_log(std::string_view text, const std::str
       auto ref = keyframe_ref(j, "", source, n);
       if (!ref) return ref.error();
       log.keyframes.push_back(*ref);
+      std::vector<int> views;
+      if (j.contains("views")) {  // optional (docs/events.md): the rig's other cameras
+        const json& v = j["views"];
+        bool ok = v.is_array();
+        for (std::size_t i = 0; ok && i < v.size(); ++i) {
+          ok = v[i].is_number_unsigned() && v[i].get<std::uint64_t>() <= 15;
+          if (ok) views.push_back(v[i].get<int>());
+        }
+        if (!ok) return field_error(source, n, "views", "an array of camera indices 0..15");
+      }
+      log.keyframe_views.push_back(std::move(views));
     } else if (type == "loop_closure") {
       pipeline::Direction view_direction = pipeline::Direction::kUnknown;
       auto e = loop_closure(j, source, n, view_direction);
@@ -205,7 +233,8 @@ Outcome classify(int valid, int invalid) {
 }
 
 platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platform::Trajectory& truth,
-                                                double hfov_rad, const LoopEvalOptions& options) {
+                                                double hfov_rad, const LoopEvalOptions& options,
+                                                std::span<const platform::Pose> T_gt_cam) {
   if (truth.empty()) return make_error("no ground truth to score against");
   auto pose_at = [&](const pipeline::KeyframeRef& k, std::string_view what) -> platform::Result<platform::Pose> {
     auto pose = truth.at(k.t_ns);
@@ -213,23 +242,34 @@ platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platf
       return make_error("{} keyframe {} (t_ns {}): outside the ground truth: {}", what, k.keyframe, k.t_ns,
                         pose.message());
     }
-    return *pose;
+    if (T_gt_cam.empty()) return *pose;  // every view is the ground-truth camera's
+    if (k.camera < 0 || k.camera >= static_cast<int>(T_gt_cam.size())) {
+      return make_error("{} keyframe {}: camera {} is not in the recording (it has {})", what, k.keyframe,
+                        k.camera, T_gt_cam.size());
+    }
+    return *pose * T_gt_cam[static_cast<std::size_t>(k.camera)];
   };
 
-  // Every keyframe the log knows of, by key, with its ground-truth pose.
-  std::map<KeyframeKey, std::pair<pipeline::KeyframeRef, platform::Pose>> keyframes;
+  // Every view of a keyframe the log knows of, by key, with its ground-truth camera pose.
+  std::map<ViewKey, std::pair<pipeline::KeyframeRef, platform::Pose>> keyframes;
   auto add_keyframe = [&](const pipeline::KeyframeRef& k, std::string_view what) -> platform::Status {
-    if (keyframes.count(key(k)) != 0) return {};
+    if (keyframes.count(view_key(k)) != 0) return {};
     auto pose = pose_at(k, what);
     if (!pose) return pose.error();
-    keyframes.emplace(key(k), std::make_pair(k, *pose));
+    keyframes.emplace(view_key(k), std::make_pair(k, *pose));
     return {};
   };
-  for (const auto& k : log.keyframes) {
-    if (auto s = add_keyframe(k, "keyframe event"); !s) return s.error();
+  for (std::size_t i = 0; i < log.keyframes.size(); ++i) {
+    if (auto s = add_keyframe(log.keyframes[i], "keyframe event"); !s) return s.error();
+    if (i >= log.keyframe_views.size()) continue;
+    for (int camera : log.keyframe_views[i]) {
+      pipeline::KeyframeRef view = log.keyframes[i];
+      view.camera = camera;
+      if (auto s = add_keyframe(view, "keyframe event's view"); !s) return s.error();
+    }
   }
   std::vector<KeyframeKey> query_keys;
-  for (const auto& [k, value] : keyframes) query_keys.push_back(k);
+  for (const auto& [k, value] : keyframes) query_keys.push_back(key(value.first));
   for (const auto& e : log.loop_closures) {
     if (auto s = add_keyframe(e.query, "query"); !s) return s.error();
     if (auto s = add_keyframe(e.match, "match"); !s) return s.error();
@@ -244,8 +284,8 @@ platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platf
   out.after.stage = "after";
   for (std::size_t i = 0; i < log.loop_closures.size(); ++i) {
     const auto& e = log.loop_closures[i];
-    const platform::Pose& q = keyframes.at(key(e.query)).second;
-    const platform::Pose& m = keyframes.at(key(e.match)).second;
+    const platform::Pose& q = keyframes.at(view_key(e.query)).second;
+    const platform::Pose& m = keyframes.at(view_key(e.match)).second;
     const pipeline::Direction view =
         i < log.view_directions.size() ? log.view_directions[i] : pipeline::Direction::kUnknown;
     ScoredCandidate c;
@@ -302,23 +342,41 @@ platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platf
   }
 
   const double separation_ns = options.min_separation_s * 1e9;
+  int chance_queries = 0;
   for (const KeyframeKey& k : query_keys) {
-    const auto& [ref, pose] = keyframes.at(k);
+    // The keyframe's views (one for one camera); a revisit of any of them by any earlier view counts.
     QueryResult r;
-    r.keyframe = ref;
-    r.position = pose.t;
-    for (const auto& [other_key, other] : keyframes) {
-      if (static_cast<double>(other.first.t_ns) > static_cast<double>(ref.t_ns) - separation_ns) continue;
-      switch (view_overlap(pose, other.second, hfov_rad, options.truth)) {
-        case ViewOverlap::kSame:
-          r.true_same = true;
-          break;
-        case ViewOverlap::kOpposite:
-          r.true_opposite = true;
-          break;
-        case ViewOverlap::kNone:
-          break;
+    bool first = true;
+    int earlier = 0, overlapping_same = 0, overlapping_opposite = 0;
+    for (auto it = keyframes.lower_bound({k.first, k.second, 0});
+         it != keyframes.end() && key(it->second.first) == k; ++it) {
+      const auto& [ref, pose] = it->second;
+      if (first) {
+        r.keyframe = ref;
+        r.position = pose.t;
+        first = false;
       }
+      for (const auto& [other_key, other] : keyframes) {
+        if (static_cast<double>(other.first.t_ns) > static_cast<double>(ref.t_ns) - separation_ns) continue;
+        ++earlier;
+        switch (view_overlap(pose, other.second, hfov_rad, options.truth)) {
+          case ViewOverlap::kSame:
+            r.true_same = true;
+            ++overlapping_same;
+            break;
+          case ViewOverlap::kOpposite:
+            r.true_opposite = true;
+            ++overlapping_opposite;
+            break;
+          case ViewOverlap::kNone:
+            break;
+        }
+      }
+    }
+    if (earlier > 0) {
+      chance_queries += 1;
+      out.chance_same += static_cast<double>(overlapping_same) / earlier;
+      out.chance_opposite += static_cast<double>(overlapping_opposite) / earlier;
     }
     const Counts n = counts.count(k) != 0 ? counts.at(k) : Counts{};
     const bool truths[2] = {r.true_same, r.true_opposite};
@@ -351,6 +409,10 @@ platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platf
       out.accepted_all.queries_found_pose += n.pose_ok[0] + n.pose_ok[1] > 0 ? 1 : 0;
     }
     out.queries.push_back(r);
+  }
+  if (chance_queries > 0) {
+    out.chance_same /= chance_queries;
+    out.chance_opposite /= chance_queries;
   }
   auto ratio = [](int a, int b) { return b > 0 ? static_cast<double>(a) / b : 0.0; };
   for (StageScore* stage : stages) {

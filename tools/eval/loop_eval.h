@@ -24,6 +24,9 @@ namespace retrace::tools::eval {
 // older logs and UDP captures carry only loop closures); other event types are skipped.
 struct EventLog {
   std::vector<pipeline::KeyframeRef> keyframes;
+  // Parallel to keyframes: the cameras of further views of each keyframe (a rig, `views`; empty
+  // for one camera and older logs).
+  std::vector<std::vector<int>> keyframe_views;
   std::vector<pipeline::LoopClosureEvent> loop_closures;
   std::vector<int> loop_closure_lines;  // 1-based line of each loop closure, for messages
   // Parallel to loop_closures: the event's `view_direction` (kUnknown when absent, older logs).
@@ -120,14 +123,21 @@ struct LoopEvaluation {
   std::vector<QueryResult> queries;         // in time order
   StageScore before, after;
   AcceptedLevel accepted_same, accepted_opposite, accepted_all;
+  // Chance level: the share of earlier views (>= min_separation_s before) that overlap a query's
+  // views by the view-overlap rule, same and opposite, averaged over the query keyframes that have
+  // earlier views: what an earlier view drawn at random scores.
+  double chance_same = 0, chance_opposite = 0;
 };
 
 // Query keyframes: the log's keyframe events if any (every keyframe was searched), else the
 // distinct query keyframes of its loop closures. Keyframes are told apart by (session, t_ns). The
 // ground truth is T_world_cam over time; every keyframe and match time must lie inside its span.
 // `hfov_rad`: the ground-truth camera's horizontal field of view (groundtruth_hfov()), for the
-// view-overlap rule's backward window.
+// view-overlap rule's backward window. `T_gt_cam`: a rig's cameras in the ground-truth camera's
+// frame (cameras_in_groundtruth_frame); each view's pose is ground truth composed with its camera's.
+// Empty: every view is the ground-truth camera's (one-camera logs).
 platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platform::Trajectory& truth,
-                                                double hfov_rad, const LoopEvalOptions& options);
+                                                double hfov_rad, const LoopEvalOptions& options,
+                                                std::span<const platform::Pose> T_gt_cam = {});
 
 }  // namespace retrace::tools::eval

@@ -57,6 +57,11 @@ void print_run_summary(const pipeline::RunSummary& s, double wall_s, const Truth
   std::printf("frames: %llu (%llu unreadable, %llu without odometry)\n", u(s.frames), u(s.frame_errors),
               u(s.odometry_unavailable));
   if (s.device_gaps > 0) std::printf("camera gaps: %llu (see the \"device\" events)\n", u(s.device_gaps));
+  for (const auto& c : s.rig_cameras) {
+    std::printf(
+        "camera %d (%s), read alongside: %llu unreadable, %llu dropped, missing from %llu keyframes\n",
+        c.camera, c.name.c_str(), u(c.frame_errors), u(c.camera_dropped), u(c.keyframes_without));
+  }
   std::printf("travelled distance: %.1f m\n", s.distance_m);
   std::printf("keyframes: %llu (%llu from earlier sessions in the map, %llu failed to encode)\n", u(s.keyframes),
               u(s.preloaded_keyframes), u(s.encode_errors));

@@ -172,10 +172,19 @@ TruthCheck check_truth(const drivers::recording::Recording& recording,
   auto hfov = eval::groundtruth_hfov(recording.info());
   if (!hfov) return {};
   const auto origin = devices.clock().origin_ns();
+  auto rig = eval::cameras_in_groundtruth_frame(recording.info());
+  if (!rig) return {};
+  const auto camera = [&](int index) -> const platform::Pose* {
+    return index >= 0 && index < static_cast<int>(rig->size()) ? &(*rig)[static_cast<std::size_t>(index)]
+                                                               : nullptr;
+  };
   auto a = recording.groundtruth().at(devices.passes().in_first_pass(closure.query.t_ns, origin));
   auto b = recording.groundtruth().at(devices.passes().in_first_pass(closure.match.t_ns, origin));
-  if (!a || !b) return {};
-  const eval::ClosureTruth t = eval::judge_closure(closure, *a, *b, *hfov, rules);
+  const platform::Pose* qc = camera(closure.query.camera);
+  const platform::Pose* mc = camera(closure.match.camera);
+  if (!a || !b || qc == nullptr || mc == nullptr) return {};
+  // Ground truth is one camera's; a rig's views are composed with their extrinsics.
+  const eval::ClosureTruth t = eval::judge_closure(closure, *a * *qc, *b * *mc, *hfov, rules);
   return {t.has_truth, t.view_overlap_ok, t.has_pose, t.pose_ok, t.direction_labelled, t.direction_label_ok};
 }
 
@@ -291,6 +300,14 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
     report["memory"] = memory_json(*summary);
     report["repeat"] = args.repeat;
     report["camera_dropped"] = summary->camera_dropped;  // frames lost for want of a buffer (paced)
+    report["rig_cameras"] = nlohmann::json::array();
+    for (const auto& c : summary->rig_cameras) {
+      report["rig_cameras"].push_back({{"camera", c.camera},
+                                       {"name", c.name},
+                                       {"frame_errors", c.frame_errors},
+                                       {"camera_dropped", c.camera_dropped},
+                                       {"keyframes_without", c.keyframes_without}});
+    }
     f << report.dump() << "\n";
     if (!f) {
       std::fprintf(stderr, "retrace bench pipeline: %s: write failed\n", json_path.c_str());

@@ -134,7 +134,12 @@ Eigen::Vector3d camera_position(const Pose2& vehicle, const platform::Pose& T_ve
 }
 
 Pose2 vehicle_relative_pose(const platform::Pose& T_match_query, const platform::Pose& T_vehicle_cam) {
-  const platform::Pose T = T_vehicle_cam * T_match_query * T_vehicle_cam.inverse();
+  return vehicle_relative_pose(T_match_query, T_vehicle_cam, T_vehicle_cam);
+}
+
+Pose2 vehicle_relative_pose(const platform::Pose& T_match_query, const platform::Pose& T_vehicle_query_cam,
+                            const platform::Pose& T_vehicle_match_cam) {
+  const platform::Pose T = T_vehicle_match_cam * T_match_query * T_vehicle_query_cam.inverse();
   const Eigen::Matrix3d R = T.rotation();
   return {T.t.x(), T.t.y(), std::atan2(R(1, 0), R(0, 0))};
 }

@@ -62,6 +62,10 @@ Eigen::Vector3d camera_position(const Pose2& vehicle, const platform::Pose& T_ve
 // relative pose of the query vehicle in the match vehicle's frame: T_vehicle_cam · T_match_query ·
 // T_vehicle_cam⁻¹, projected on the ground plane (yaw about vehicle z).
 Pose2 vehicle_relative_pose(const platform::Pose& T_match_query, const platform::Pose& T_vehicle_cam);
+// The same between two cameras of a rig (a rear view now, a front view then): T_vehicle_match_cam ·
+// T_match_query · T_vehicle_query_cam⁻¹.
+Pose2 vehicle_relative_pose(const platform::Pose& T_match_query, const platform::Pose& T_vehicle_query_cam,
+                            const platform::Pose& T_vehicle_match_cam);
 
 // --- Pose graph -----------------------------------------------------------------------------------
 
