@@ -1,7 +1,7 @@
 # install() rules: `cmake --install BUILD [--prefix P]` and the Debian package (RetracePackaging.cmake)
 # lay out
 #   bin/retrace                         (and bin/retrace-train with libtorch, tools build)
-#   share/retrace/models/               the shipped models and their metrics
+#   share/retrace/models/               the shipped models, their metrics and licences
 #   share/retrace/config/               the configs, model paths pointing at share/retrace/models
 #   share/retrace/plots/                the plotting scripts (bench pipeline, eval, mine)
 #   lib/systemd/system/retrace.service  the unit, ExecStart naming bin/retrace
@@ -23,8 +23,9 @@ if(TARGET retrace-train)
   install(TARGETS retrace-train RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 endif()
 
+# LICENSE.*: the licences of weights the models derive from (the place model's backbone: nsfwjs, MIT).
 file(GLOB RETRACE_SHIPPED_MODELS ${PROJECT_SOURCE_DIR}/models/shipped/*.safetensors
-  ${PROJECT_SOURCE_DIR}/models/shipped/*.metrics.csv)
+  ${PROJECT_SOURCE_DIR}/models/shipped/*.metrics.csv ${PROJECT_SOURCE_DIR}/models/shipped/LICENSE.*)
 install(FILES ${RETRACE_SHIPPED_MODELS} DESTINATION ${RETRACE_INSTALL_DATADIR}/models)
 
 # The configs name the models relative to themselves (../models/shipped/ in the source tree) or by

@@ -469,7 +469,20 @@ platform::Result<NetworkDescription> network_preset(std::string_view spec) {
   if (colon == std::string_view::npos) {
     return make_error("network preset \"{}\": expected <head>:<backbone>, e.g. netvlad:vgg16", spec);
   }
-  const std::string_view head = spec.substr(0, colon);
+  std::string_view head = spec.substr(0, colon);
+  // "netvlad-p<N>": the projection to N dimensions instead of the default, 0 for none (the raw,
+  // L2-normalised K*D vector): a pretrained backbone's VLAD needs no random projection, and the
+  // projection is most of a MobileNetV2-NetVLAD file (docs/pretrained.md).
+  std::optional<int> projection;
+  if (constexpr std::string_view kProjected = "netvlad-p"; head.starts_with(kProjected)) {
+    const auto parsed = platform::parse_int64(head.substr(kProjected.size()));
+    if (!parsed || *parsed < 0 || *parsed > 65536) {
+      return make_error(
+          "network preset \"{}\": expected netvlad-p<projection size 0..65536>, e.g. netvlad-p0", spec);
+    }
+    projection = static_cast<int>(*parsed);
+    head = "netvlad";
+  }
   auto backbone = backbone_preset(spec.substr(colon + 1));
   if (!backbone) return backbone.error();
   NetworkDescription n;
@@ -486,6 +499,7 @@ platform::Result<NetworkDescription> network_preset(std::string_view spec) {
     h.dim = n.backbone.output_channels();
     // MobileNetV2: the paper's 4096-d descriptor (or K*D if smaller), its projection being small.
     h.output_dim = n.backbone.is_vgg() ? 4096 / divisor : std::min(4096, h.clusters * h.dim);
+    if (projection) h.output_dim = *projection;
     n.head = h;
   } else if (head == "fc" || head == "fcnorm") {
     n.head_kind = head == "fc" ? HeadKind::fc : HeadKind::fcnorm;

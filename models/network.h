@@ -167,7 +167,8 @@ platform::Result<BackboneSpec> backbone_preset(std::string_view name);
 
 // A whole network from a head kind and backbone preset, with the head sized to the backbone
 // (FC widths and projection size scale with the width divisor). `spec` is "<head>:<backbone>",
-// e.g. "netvlad:vgg16", "fcnorm:vgg16-w1/4", "pose_regressor:vgg16-w1/4".
+// e.g. "netvlad:vgg16", "fcnorm:vgg16-w1/4", "pose_regressor:vgg16-w1/4". "netvlad-p<N>" sets the
+// projection size (0: none, the descriptor is the normalised K*D vector), e.g. "netvlad-p0:mobilenetv2".
 platform::Result<NetworkDescription> network_preset(std::string_view spec);
 
 // --- Names ---------------------------------------------------------------------------------

@@ -105,6 +105,22 @@ TEST(NetworkTest, JsonRoundTripOfEveryPreset) {
   }
 }
 
+TEST(NetworkTest, NetVladProjectionSizeFromThePresetAndNoneAtZero) {
+  auto raw = network_preset("netvlad-p0:mobilenetv2");
+  ASSERT_TRUE(raw) << raw.message();
+  const auto& h = std::get<NetVladHead>(raw->head);
+  EXPECT_EQ(h.output_dim, 0);
+  EXPECT_EQ(raw->output_size(), std::int64_t{h.clusters} * h.dim);  // the K*D vector
+  for (const auto& t : expected_tensors(*raw))
+    EXPECT_EQ(t.name.find("projection"), std::string::npos) << t.name;
+  auto small = network_preset("netvlad-p256:vgg16-w1/8");
+  ASSERT_TRUE(small) << small.message();
+  EXPECT_EQ(small->output_size(), 256);
+  auto bad = network_preset("netvlad-px:mobilenetv2");
+  ASSERT_FALSE(bad);
+  EXPECT_NE(bad.message().find("netvlad-p"), std::string::npos) << bad.message();
+}
+
 TEST(NetworkTest, JsonErrorsNameTheField) {
   const std::string good = to_json(*network_preset("netvlad:vgg16-w1/4"));
   const auto error_of = [](const std::string& json) {

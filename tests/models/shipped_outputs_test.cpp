@@ -1,8 +1,9 @@
-// The shipped models' outputs, bit for bit, as they were before the engines walked the backbone
-// graph (models/backbone_graph.h): the fp32 reference and the int8 reference (quantised here,
-// deterministically) on a fixed input. The expected hashes were printed by this test built against
-// commit 9115218, the last one with a VGG-only walk in each engine; a change to how any engine
-// walks or computes a VGG backbone that alters one bit of an output fails here.
+// The shipped VGG16 models' outputs (the paper's trained place network, place-vgg16, and the pose
+// regressor), bit for bit, as they were before the engines walked the backbone graph
+// (models/backbone_graph.h): the fp32 reference and the int8 reference (quantised here, deterministically) on
+// a fixed input. The expected hashes were printed by this test built against commit 9115218, the last one
+// with a VGG-only walk in each engine; a change to how any engine walks or computes a VGG backbone that
+// alters one bit of an output fails here.
 //
 // The hashes hold for x86-64 builds without -march (Eigen's SSE2 kernels, this project's flags);
 // other targets sum the fp32 parts (the whole fp32 engine, NetVLAD's tail of the int8 one) in
@@ -125,7 +126,7 @@ Outputs run(const std::string& path) {
 
 TEST(ShippedOutputs, PlaceModelIsBitIdenticalToTheVggWalk) {
   if (!kHashesHold) GTEST_SKIP() << "the expected hashes are of x86-64 SSE2 builds";
-  const Outputs got = run(shipped("place.safetensors"));
+  const Outputs got = run(shipped("place-vgg16.safetensors"));
   EXPECT_EQ(got.fp32, 0x3c5fe34c4f83b7efULL);
   EXPECT_EQ(got.int8, 0x1c54ac4bc78f8b4aULL);
 }

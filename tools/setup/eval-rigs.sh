@@ -3,9 +3,9 @@
 # front stereo pair and a rear camera, where every revisit is an opposite-direction one, replayed
 #   - with the front camera alone (config/replay.toml) and with the rig (config/replay-rig.toml,
 #     pipeline.cameras = [0, 2]);
-#   - with the shipped place model, the same network with random weights, and, when
-#     tools/setup/fetch-pretrained.sh and `retrace model import-tfjs` have made it
-#     (docs/pretrained.md), the pretrained MobileNetV2-NetVLAD without training;
+#   - with the shipped place model (MobileNetV2-NetVLAD), the same network with random weights,
+#     the paper's trained VGG16-NetVLAD (models/shipped/place-vgg16) and its random weights (the
+#     front camera alone only with the shipped model: it accepts nothing with any);
 # each scored by `retrace eval loop` (both rules, chance level) and `retrace eval drift`.
 # Worlds: config/worlds/held-out-rig-*.toml (held out: no model, test or threshold used them) and
 # the forest-rig preset, seed 3. Writes out/rigs/. RETRACE_BIN=path/to/retrace uses an existing build.
@@ -18,11 +18,11 @@ fi
 bin=${RETRACE_BIN:-build/release/tools/retrace/retrace}
 random_model_bin=$(dirname "$bin")/../../models/retrace_random_model
 out=out/rigs
-pretrained=${RETRACE_PRETRAINED:-out/pretrained/mobilenetv2-netvlad.safetensors}
 mkdir -p "$out"
-[ -f "$out/random-place.safetensors" ] || "$random_model_bin" --network "netvlad:vgg16-w1/8@112" --seed 1 --out "$out/random-place.safetensors"
-models=("shipped:models/shipped/place.safetensors" "random:$out/random-place.safetensors")
-[ -f "$pretrained" ] && models+=("mnv2-pretrained:$pretrained")
+[ -f "$out/random-place.safetensors" ] || "$random_model_bin" --network "netvlad-p0:mobilenetv2" --seed 1 --out "$out/random-place.safetensors"
+[ -f "$out/random-vgg16.safetensors" ] || "$random_model_bin" --network "netvlad:vgg16-w1/8@112" --seed 1 --out "$out/random-vgg16.safetensors"
+models=("shipped:models/shipped/place.safetensors" "random:$out/random-place.safetensors"
+        "vgg16:models/shipped/place-vgg16.safetensors" "random-vgg16:$out/random-vgg16.safetensors")
 
 declare -A worlds=([rig-birch-curvy]="--world config/worlds/held-out-rig-birch-curvy.toml"
                    [rig-spruce-fog]="--world config/worlds/held-out-rig-spruce-fog.toml"
@@ -34,7 +34,9 @@ for name in rig-birch-curvy rig-spruce-fog forest-rig; do
   for model in "${models[@]}"; do
     label=${model%%:*}
     file=${model#*:}
-    for rig in front rig; do
+    rigs=(rig)
+    [ "$label" = shipped ] && rigs=(front rig)
+    for rig in "${rigs[@]}"; do
       config=config/replay.toml
       [ "$rig" = rig ] && config=config/replay-rig.toml
       tag=$name.$rig.$label

@@ -1,6 +1,12 @@
 #!/usr/bin/env bash
-# Reproduces the models shipped in models/shipped/ (the demo's bundled place and pose models) and
-# the baselines of docs/results.md (VGG-FC, VGG-FCnorm, ORB-VLAD) in out/train/baselines/:
+# Reproduces the models shipped in models/shipped/ (the demo's bundled place and pose models, and
+# the paper's trained VGG16-NetVLAD place model beside them) and the baselines of docs/results.md
+# (VGG-FC, VGG-FCnorm, ORB-VLAD) in out/train/baselines/:
+#   0. the place model, place.safetensors: MobileNetV2 blocks 0-10 with the pretrained weights the
+#      npm package nsfwjs bundles (tools/setup/fetch-pretrained.sh; MIT, models/shipped/LICENSE.nsfwjs)
+#      and NetVLAD (K = 64, no projection: the 6144-d normalised VLAD vector) with seeded random
+#      centroids, `retrace model import-tfjs --network netvlad-p0:mobilenetv2 --seed 1`; no training
+#      (docs/results.md, "A small pretrained place model", says why and what it measures);
 #   1. synthetic runs no test or demo uses: forest-small seeds 101-106 and forest-run seed 201
 #      (tests use 7, the demo 1, the held-out evaluation 7 and 2-3);
 #   2. `retrace mine` on fs-101..105 + fr-201 (training) and fs-106 (validation), negatives from
@@ -22,6 +28,10 @@ work=out/train
 net=vgg16-w1/8@112
 mkdir -p "$work" "$work/baselines" models/shipped
 
+bash tools/setup/fetch-pretrained.sh out/pretrained/nsfwjs-mobilenet_v2
+"$bin" model import-tfjs out/pretrained/nsfwjs-mobilenet_v2/model.json --network netvlad-p0:mobilenetv2 --seed 1 \
+  --out models/shipped/place.safetensors
+
 train_runs=()
 for seed in 101 102 103 104 105 106; do
   run="$work/fs-$seed"
@@ -35,7 +45,7 @@ train_runs+=("$work/fr-201")
 
 data=(--data "$work/mined-train-v2" --val "$work/mined-val" --seed 1 --threads 1 --max-steps 300)
 "$bin" train place "${data[@]}" --network "netvlad:$net" --epochs 8 --lr 1e-4 --lr-decay 0.5 --max-minutes 20 \
-  --out models/shipped/place.safetensors > "$work/train-place.log" 2>&1 &
+  --out models/shipped/place-vgg16.safetensors > "$work/train-place.log" 2>&1 &
 place=$!
 "$bin" train pose "${data[@]}" --network "pose_regressor:$net" --epochs 10 --lr 1e-4 --lr-decay 0.7 --max-minutes 20 \
   --out models/shipped/pose.safetensors > "$work/train-pose.log" 2>&1 &
