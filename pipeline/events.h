@@ -27,7 +27,7 @@ struct KeyframeRef {
   // The vehicle's dead-reckoned heading at the keyframe (odometry's integrated yaw rate, radians, in
   // its session's own frame); absent without a yaw-rate signal and for keyframes from the map. Not
   // in the events: the verification's heading check uses it (verification.h).
-  std::optional<double> odometry_yaw_rad;
+  std::optional<double> odometry_yaw_rad{};
 };
 
 // How a candidate was checked beyond its score (docs/verification.md).
@@ -54,7 +54,7 @@ struct LoopClosureEvent {
   std::optional<platform::Pose> relative_pose;  // T_match_query, present for accepted matches
   // The same closure between the two vehicle poses, T_vehicle(match)⁻¹ · T_vehicle(query): the
   // camera extrinsics composed in. Present with relative_pose when the rig is calibrated.
-  std::optional<platform::Pose> relative_pose_vehicle;
+  std::optional<platform::Pose> relative_pose_vehicle{};
   std::string pose_source;                      // "pnp", "regressor", or "" (none)
   ClosureVerification verification;
   std::map<std::string, double> latency_ms;     // per stage, plus "total"
@@ -64,7 +64,7 @@ struct KeyframeEvent {
   KeyframeRef keyframe;
   int camera = 0;
   std::map<std::string, double> latency_ms;
-  std::vector<int> views;  // the rig's other cameras whose views the keyframe has (pipeline.cameras)
+  std::vector<int> views{};  // the rig's other cameras whose views the keyframe has (pipeline.cameras)
 };
 
 struct StatsEvent {

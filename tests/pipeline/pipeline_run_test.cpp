@@ -178,7 +178,9 @@ RunOutput run_on(const std::string& recording_dir, PipelineOptions options, RunM
   inputs.as_fast_as_possible = true;
   inputs.keep_records = keep_records;
   // With the recording's calibration the match stage verifies candidates geometrically.
-  if (calibrated) EXPECT_EQ(use_recording_rig(recording->info(), options.camera, inputs), "");
+  if (calibrated) {
+    EXPECT_EQ(use_recording_rig(recording->info(), options.camera, inputs), "");
+  }
   auto summary = (*pipeline)->run(inputs, mode);
   EXPECT_TRUE(summary) << summary.message();
   if (summary) out.summary = std::move(*summary);
