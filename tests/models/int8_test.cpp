@@ -372,6 +372,25 @@ TEST(Int8Reference, PlaceDescriptorsAndEveryLayerCloseToFp32OnAMobileNetV2Preset
   }
 }
 
+// A pose regressor through the int8 engine against the fp32 reference on two inputs: both branch
+// vectors and the head's outputs within cosine 0.98.
+template <typename Int8Engine>
+void expect_pose_close(Quantised& q, Int8Engine& int8, const FeatureMap& first, const FeatureMap& second) {
+  auto a32 = q.fp32.branch_vector(first);
+  auto b32 = q.fp32.branch_vector(second);
+  auto a8 = int8.branch_vector(first);
+  auto b8 = int8.branch_vector(second);
+  ASSERT_TRUE(a32 && b32 && a8 && b8);
+  EXPECT_GT(cosine(*a32, *a8), 0.98);
+  EXPECT_GT(cosine(*b32, *b8), 0.98);
+  auto y32 = q.fp32.regress(*a32, *b32);
+  auto y8 = int8.regress(*a8, *b8);
+  ASSERT_TRUE(y32 && y8);
+  const std::vector<float> v32(y32->begin(), y32->end());
+  const std::vector<float> v8(y8->begin(), y8->end());
+  EXPECT_GT(cosine(v32, v8), 0.98);
+}
+
 TEST(Int8Reference, FcAndPoseHeadsCloseToFp32) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(23);
   for (const char* preset : {"fcnorm:vgg16-w1/16@32", "fc:vgg16-w1/16@32"}) {
@@ -393,18 +412,7 @@ TEST(Int8Reference, FcAndPoseHeadsCloseToFp32) {
   auto engine = Int8ReferenceEngine::create(q.int8);
   ASSERT_TRUE(engine) << engine.message();
   const auto inputs = random_inputs(rng, *pose, 2);
-  auto a32 = q.fp32.branch_vector(inputs[0]);
-  auto b32 = q.fp32.branch_vector(inputs[1]);
-  auto a8 = engine->branch_vector(inputs[0]);
-  auto b8 = engine->branch_vector(inputs[1]);
-  ASSERT_TRUE(a32 && b32 && a8 && b8);
-  EXPECT_GT(cosine(*a32, *a8), 0.98);
-  auto y32 = q.fp32.regress(*a32, *b32);
-  auto y8 = engine->regress(*a8, *b8);
-  ASSERT_TRUE(y32 && y8);
-  const std::vector<float> v32(y32->begin(), y32->end());
-  const std::vector<float> v8(y8->begin(), y8->end());
-  EXPECT_GT(cosine(v32, v8), 0.98);
+  expect_pose_close(q, *engine, inputs[0], inputs[1]);
 }
 
 // The int8 reference against the fp32 one on the tiny MobileNetV2 networks of
@@ -437,19 +445,7 @@ TEST(Int8Reference, TinyMobileNetV2NetworksCloseToFp32) {
       }
       continue;
     }
-    auto a32 = q.fp32.branch_vector(inputs[0]);
-    auto b32 = q.fp32.branch_vector(inputs[1]);
-    auto a8 = engine->branch_vector(inputs[0]);
-    auto b8 = engine->branch_vector(inputs[1]);
-    ASSERT_TRUE(a32 && b32 && a8 && b8);
-    EXPECT_GT(cosine(*a32, *a8), 0.98);
-    EXPECT_GT(cosine(*b32, *b8), 0.98);
-    auto y32 = q.fp32.regress(*a32, *b32);
-    auto y8 = engine->regress(*a8, *b8);
-    ASSERT_TRUE(y32 && y8);
-    const std::vector<float> v32(y32->begin(), y32->end());
-    const std::vector<float> v8(y8->begin(), y8->end());
-    EXPECT_GT(cosine(v32, v8), 0.98);
+    expect_pose_close(q, *engine, inputs[0], inputs[1]);
   }
   EXPECT_EQ(mobilenets, 2);
 }

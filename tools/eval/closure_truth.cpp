@@ -91,6 +91,13 @@ pipeline::Direction direction_label(const pipeline::LoopClosureEvent& e, pipelin
   return e.direction;
 }
 
+std::optional<platform::Pose> view_pose(const platform::Pose& T_world_gt, int camera,
+                                        std::span<const platform::Pose> T_gt_cam) {
+  if (T_gt_cam.empty()) return T_world_gt;  // one camera: the ground-truth one
+  if (camera < 0 || camera >= static_cast<int>(T_gt_cam.size())) return std::nullopt;
+  return T_world_gt * T_gt_cam[static_cast<std::size_t>(camera)];
+}
+
 platform::Result<std::vector<platform::Pose>> cameras_in_groundtruth_frame(
     const drivers::recording::RecordingInfo& info) {
   if (info.cameras.empty())
@@ -140,13 +147,8 @@ ClosureTruth judge_closure(const pipeline::LoopClosureEvent& e, const platform::
   auto q = truth.at(e.query.t_ns);
   auto m = truth.at(e.match.t_ns);
   if (!q || !m) return {};
-  auto in_rig = [&](const platform::Pose& T_world_gt, int camera) -> std::optional<platform::Pose> {
-    if (T_gt_cam.empty()) return T_world_gt;  // one camera: the ground-truth one
-    if (camera < 0 || camera >= static_cast<int>(T_gt_cam.size())) return std::nullopt;
-    return T_world_gt * T_gt_cam[static_cast<std::size_t>(camera)];
-  };
-  const auto query = in_rig(*q, e.query.camera);
-  const auto match = in_rig(*m, e.match.camera);
+  const auto query = view_pose(*q, e.query.camera, T_gt_cam);
+  const auto match = view_pose(*m, e.match.camera, T_gt_cam);
   if (!query || !match) return {};
   return judge_closure(e, *query, *match, hfov_rad, options, view_direction);
 }

@@ -20,6 +20,7 @@
 // what the pipeline's same/opposite label is checked against.
 #pragma once
 
+#include <optional>
 #include <span>
 #include <string>
 #include <string_view>
@@ -110,6 +111,12 @@ ClosureTruth judge_closure(const pipeline::LoopClosureEvent& event, const platfo
                            double hfov_rad, const ClosureTruthOptions& options,
                            pipeline::Direction view_direction = pipeline::Direction::kUnknown,
                            std::span<const platform::Pose> T_gt_cam = {});
+
+// The pose of a rig's view `camera` from the ground-truth camera's pose T_world_gt: T_world_gt ·
+// T_gt_cam[camera] (cameras_in_groundtruth_frame). Empty T_gt_cam: every view is the ground-truth
+// camera's. nullopt for a camera the rig does not have.
+std::optional<platform::Pose> view_pose(const platform::Pose& T_world_gt, int camera,
+                                        std::span<const platform::Pose> T_gt_cam);
 
 // Every camera of the recording in the frame of the camera groundtruth.tum describes, by camera
 // index: T_gt_cam = T_vehicle_gt⁻¹ · T_vehicle_cam. Ground truth at t times it is that camera's pose.

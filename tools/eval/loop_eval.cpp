@@ -242,12 +242,12 @@ platform::Result<LoopEvaluation> evaluate_loops(const EventLog& log, const platf
       return make_error("{} keyframe {} (t_ns {}): outside the ground truth: {}", what, k.keyframe, k.t_ns,
                         pose.message());
     }
-    if (T_gt_cam.empty()) return *pose;  // every view is the ground-truth camera's
-    if (k.camera < 0 || k.camera >= static_cast<int>(T_gt_cam.size())) {
+    auto view = view_pose(*pose, k.camera, T_gt_cam);
+    if (!view) {
       return make_error("{} keyframe {}: camera {} is not in the recording (it has {})", what, k.keyframe,
                         k.camera, T_gt_cam.size());
     }
-    return *pose * T_gt_cam[static_cast<std::size_t>(k.camera)];
+    return *view;
   };
 
   // Every view of a keyframe the log knows of, by key, with its ground-truth camera pose.

@@ -174,17 +174,14 @@ TruthCheck check_truth(const drivers::recording::Recording& recording,
   const auto origin = devices.clock().origin_ns();
   auto rig = eval::cameras_in_groundtruth_frame(recording.info());
   if (!rig) return {};
-  const auto camera = [&](int index) -> const platform::Pose* {
-    return index >= 0 && index < static_cast<int>(rig->size()) ? &(*rig)[static_cast<std::size_t>(index)]
-                                                               : nullptr;
-  };
   auto a = recording.groundtruth().at(devices.passes().in_first_pass(closure.query.t_ns, origin));
   auto b = recording.groundtruth().at(devices.passes().in_first_pass(closure.match.t_ns, origin));
-  const platform::Pose* qc = camera(closure.query.camera);
-  const platform::Pose* mc = camera(closure.match.camera);
-  if (!a || !b || qc == nullptr || mc == nullptr) return {};
+  if (!a || !b) return {};
   // Ground truth is one camera's; a rig's views are composed with their extrinsics.
-  const eval::ClosureTruth t = eval::judge_closure(closure, *a * *qc, *b * *mc, *hfov, rules);
+  const auto query = eval::view_pose(*a, closure.query.camera, *rig);
+  const auto match = eval::view_pose(*b, closure.match.camera, *rig);
+  if (!query || !match) return {};
+  const eval::ClosureTruth t = eval::judge_closure(closure, *query, *match, *hfov, rules);
   return {t.has_truth, t.view_overlap_ok, t.has_pose, t.pose_ok, t.direction_labelled, t.direction_label_ok};
 }
 
