@@ -78,6 +78,11 @@ precision highp sampler2DArray;
 uniform sampler2DArray u_textures;
 uniform highp sampler2D u_shadow;
 uniform float u_exposure;
+#ifdef GROUND
+uniform highp sampler2D u_clouds;  // tiling fbm noise, reused as the ground's detail source
+uniform vec4 u_shadow_map;
+uniform float u_ground_detail;
+#endif
 in vec3 v_uvl;
 in vec3 v_fog_add;
 #ifdef GROUND
@@ -91,6 +96,16 @@ out vec4 o_color;
 void main() {
   vec3 albedo = texture(u_textures, v_uvl).rgb;
 #ifdef GROUND
+  if (u_ground_detail > 0.0) {
+    // World position from the shadow-map coordinate. Two samples of the noise, 9.7 m and 2.3 m per
+    // tile, the second turned by 37 deg: their sum never repeats over a run (the road texture's tile
+    // is 8 m), so no two stretches of road look the same.
+    vec2 wp = v_shadow_uv / u_shadow_map.zw + u_shadow_map.xy;
+    float coarse = texture(u_clouds, wp * (1.0 / 9.7)).r;
+    float fine = texture(u_clouds, mat2(0.7986, 0.6018, -0.6018, 0.7986) * wp * (1.0 / 2.3) + 0.31).r;
+    float n = 1.6 * (coarse - 0.5) + 0.9 * (fine - 0.5);
+    albedo *= 1.0 + u_ground_detail * clamp(n, -0.6, 0.6);
+  }
   vec3 color = albedo * (v_ambient + v_sun * texture(u_shadow, v_shadow_uv).r) + v_fog_add;
 #else
   vec3 color = albedo * v_light + v_fog_add;

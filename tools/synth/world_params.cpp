@@ -61,13 +61,15 @@ Result<ConfigTable> section(const ConfigTable& root, std::string_view key,
 }
 
 Status parse_terrain(const ConfigTable& root, TerrainParams& p) {
-  auto t = section(root, "terrain", {"relief_m", "hill_wavelength_m", "roughness_m", "margin_m", "cell_m"});
+  auto t = section(root, "terrain",
+                   {"relief_m", "hill_wavelength_m", "roughness_m", "margin_m", "cell_m", "ground_detail"});
   if (!t.ok()) return t.error();
   SYNTH_TRY(number(*t, "relief_m", p.relief_m, 0.0, 60.0));
   SYNTH_TRY(number(*t, "hill_wavelength_m", p.hill_wavelength_m, 20.0, 5000.0));
   SYNTH_TRY(number(*t, "roughness_m", p.roughness_m, 0.0, 3.0));
   SYNTH_TRY(number(*t, "margin_m", p.margin_m, 20.0, 600.0));
   SYNTH_TRY(number(*t, "cell_m", p.cell_m, 0.5, 8.0));
+  SYNTH_TRY(number(*t, "ground_detail", p.ground_detail, 0.0, 1.0));
   return {};
 }
 
@@ -317,6 +319,7 @@ std::string describe(const WorldParams& w) {
   line("terrain.relief_m", w.terrain.relief_m);
   line("terrain.hill_wavelength_m", w.terrain.hill_wavelength_m);
   line("terrain.roughness_m", w.terrain.roughness_m);
+  line("terrain.ground_detail", w.terrain.ground_detail);
   line("terrain.margin_m", w.terrain.margin_m);
   line("terrain.cell_m", w.terrain.cell_m);
   line("road.main_length_m", w.road.main_length_m);

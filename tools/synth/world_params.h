@@ -22,6 +22,11 @@ struct TerrainParams {
   double roughness_m = 0.35;        // small bumps on top
   double margin_m = 150.0;          // how far the terrain and forest reach beyond the roads
   double cell_m = 2.0;              // heightfield grid spacing
+  // Strength (0..1) of a non-repeating detail layer over the ground and road textures, drawn in
+  // world coordinates: patches of dirt, wet spots and stones that never repeat. Without it the
+  // road texture repeats every 8 m, so the road surface itself is a place cue no real road gives.
+  // 0 (the default) renders exactly as before.
+  double ground_detail = 0.0;
 };
 
 struct RoadParams {

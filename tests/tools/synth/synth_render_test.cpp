@@ -5,6 +5,7 @@
 #include <cstdio>
 
 #include <gtest/gtest.h>
+#include <opencv2/imgproc.hpp>
 
 #include "tests/tools/synth/marker_support.h"
 #include "tools/synth/meshes.h"
@@ -242,6 +243,56 @@ TEST(SynthRender, ProjectionMatrixMatchesThePinholeModel) {
     EXPECT_GT(ndc.z(), -1.0);
     EXPECT_LT(ndc.z(), 1.0);
   }
+}
+
+// The road texture repeats every 8 m; [terrain] ground_detail lays a non-repeating layer over it.
+// On a straight, flat road without trees, a camera 8 m further on sees the same road surface in
+// front of it without the detail, and another one with it; at 0 the frame is the one of a world
+// without the key.
+TEST(SynthRender, GroundDetailBreaksTheRoadTexturesRepeatAndIsOffAtZero) {
+  // The marker world without its markers, flat and straight.
+  auto base = parse_world_text(kMarkerWorld, "markers.toml");
+  ASSERT_TRUE(base.ok()) << base.message();
+  base->markers.count = 0;
+  base->terrain.relief_m = 0;
+  base->terrain.roughness_m = 0;
+  base->road.curviness = 0;
+  base->route.lateral_wander_m = 0;
+  base->camera.width = 320;
+  base->camera.height = 240;
+  WorldParams zero = *base;
+  zero.terrain.ground_detail = 0.0;
+  WorldParams detail = *base;
+  detail.terrain.ground_detail = 1.0;
+  std::string why;
+  auto plain_scene = make_scene(*base, 1, 320, 240, &why);
+  if (!plain_scene) GTEST_SKIP() << "no OpenGL ES renderer: " << why;
+  auto zero_scene = make_scene(zero, 1, 320, 240, &why);
+  auto detail_scene = make_scene(detail, 1, 320, 240, &why);
+  ASSERT_TRUE(zero_scene && detail_scene) << why;
+  const StereoRig rig = make_rig(base->camera);
+  const platform::Pose here = plain_scene->world.route.state_at(5.0).T_world_vehicle;
+  platform::Pose ahead = here;
+  ahead.t += here.q * Eigen::Vector3d(8.0, 0, 0);
+  const cv::Rect road(120, 180, 80, 60);  // the road surface 3-5 m in front of the camera
+  auto at = [&](Scene& scene, const platform::Pose& T_world_vehicle) {
+    cv::Mat gray;
+    cv::cvtColor(render(scene, T_world_vehicle * rig.T_vehicle_left, rig.intrinsics), gray,
+                 cv::COLOR_BGR2GRAY);
+    return gray;
+  };
+  const cv::Mat plain_here = at(*plain_scene, here);
+  EXPECT_EQ(cv::norm(plain_here, at(*zero_scene, here), cv::NORM_INF), 0.0)
+      << "ground_detail 0 changed the frame";
+  const double repeat_plain =
+      cv::norm(plain_here(road), at(*plain_scene, ahead)(road), cv::NORM_L1) / road.area();
+  const cv::Mat detail_here = at(*detail_scene, here);
+  const double repeat_detail =
+      cv::norm(detail_here(road), at(*detail_scene, ahead)(road), cv::NORM_L1) / road.area();
+  EXPECT_LT(repeat_plain, 3.0) << "the plain road surface should repeat 8 m on";
+  EXPECT_GT(repeat_detail, 4.0 * std::max(repeat_plain, 1.0)) << "the detail should differ 8 m on";
+  // The sky is not ground: the detail leaves it alone.
+  EXPECT_EQ(cv::norm(plain_here.rowRange(0, 20), detail_here.rowRange(0, 20), cv::NORM_INF), 0.0);
 }
 
 }  // namespace
