@@ -2,6 +2,7 @@
 add_library(retrace_pipeline
   confidence_sharing.cpp
   events.cpp
+  ground_check.cpp
   keyframe_database.cpp
   keyframe_selector.cpp
   map_store.cpp

@@ -215,4 +215,15 @@ std::vector<SearchHit> KeyframeDatabase::search(std::span<const float> query, in
   return hits;
 }
 
+SearchHit KeyframeDatabase::score_row(std::span<const float> query, std::size_t row) const {
+  assert(static_cast<int>(query.size()) == dimension_ && row < infos_.size());
+  std::vector<std::int8_t> q(stride_);
+  const float q_scale = quantise_int8(query, q);
+  const float q_norm_sq =
+      q_scale * q_scale * static_cast<float>(dot_int8_scalar(q.data(), q.data(), stride_));
+  const std::int32_t dot = kDot.kernel(q.data(), codes_.data() + row * stride_, stride_);
+  return {row, std::max(0.0f, q_norm_sq + norms_sq_[row] -
+                                  2.0f * q_scale * scales_[row] * static_cast<float>(dot))};
+}
+
 }  // namespace retrace::pipeline

@@ -63,6 +63,9 @@ class KeyframeDatabase {
   // The top_n nearest rows, nearest first; ties broken by row order (deterministic).
   std::vector<SearchHit> search(std::span<const float> query, int top_n, const SearchFilter& filter) const;
 
+  // One row's distance to `query`, as search() computes it.
+  SearchHit score_row(std::span<const float> query, std::size_t row) const;
+
   std::span<const std::int8_t> codes(std::size_t row) const;
   float scale(std::size_t row) const { return scales_[row]; }
 

@@ -320,6 +320,7 @@ class Run {
     return {match_.finish(stamps)};
   }
   MatchStage& match_stage() { return match_; }
+  EncodeStage& encode_stage() { return encode_; }
 
   // --- Sink side: regress + sinks, the last stage, one thread ---
 
@@ -880,6 +881,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
             options_.map, fmt::join(options_.cameras.begin() + 1, options_.cameras.end(), ", "));
   }
   run.match_stage().set_rig(inputs.rig);
+  run.encode_stage().set_rig(inputs.rig);
   drivers::Camera& camera = *inputs.cameras[static_cast<std::size_t>(options_.camera)];
   run.sample_memory_at_start();
   const RunLoop loop{run, inputs, options_, camera, odometry, partner, views, stop_, progress_};

@@ -96,8 +96,10 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
     out.branch = std::move(*branch);
   }
   out.thumbnail_jpeg = thumbnail(image);
-  if (rig_ && verification_.enabled)
+  if (rig_ && verification_.enabled) {
     out.geometry = extract_geometry(image, job.partner, *rig_, verification_);
+    out.geometry.ground = ground_features(job.ref.camera, image);
+  }
   for (auto& view : job.views) {
     EncodedView encoded;
     encoded.camera = view.camera;
@@ -112,8 +114,10 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
     }
     encoded.descriptor = std::move(*view_descriptor);
     // Monocular: depth comes from the view it is matched with, when that one has a stereo pair.
-    if (rig_ && verification_.enabled)
+    if (rig_ && verification_.enabled) {
       encoded.geometry = extract_geometry(view.image, {}, StereoGeometry{}, verification_);
+      encoded.geometry.ground = ground_features(view.camera, view.image);
+    }
     view.image.release();
     out.views.push_back(std::move(encoded));
   }
@@ -121,6 +125,19 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
   out.stamps = job.stamps;
   out.stamps.encode_end = platform::now_ns();
   return out;
+}
+
+GroundFeatures EncodeStage::ground_features(int camera, const cv::Mat& image) {
+  if (!verification_.ground.enabled || image.empty()) return {};
+  auto found = projectors_.find(camera);
+  if (found == projectors_.end()) {
+    const auto c = std::ranges::find_if(rig_cameras_, [&](const RigCamera& r) { return r.camera == camera; });
+    std::optional<GroundProjector> projector;
+    if (c != rig_cameras_.end())
+      projector.emplace(c->model, c->T_vehicle_cam, image.cols, image.rows, verification_.ground);
+    found = projectors_.emplace(camera, std::move(projector)).first;
+  }
+  return found->second ? found->second->extract(image) : GroundFeatures{};
 }
 
 // --- Match ------------------------------------------------------------------------------------
@@ -200,8 +217,8 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
     if (check.pose) {
       event.relative_pose = check.pose;
       event.relative_pose_vehicle = check.pose_vehicle;
-      event.pose_source = "pnp";
-      event.view = Direction::kSame;  // features matched: the views face the same way
+      event.pose_source = check.pose_source;
+      event.view = check.view;  // the geometry says which way the matched views face
     } else if (event.accepted && gating()) {
       // Confidence sharing accepted a candidate that geometry did not prove; which way the two views
       // face decides which check it still has to pass.
@@ -265,6 +282,18 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
     std::span<const float> descriptor;
     const KeyframeGeometry* geometry;
   };
+  if (keyframe.ref.odometry_yaw_rad) {
+    // Dead reckoning between keyframes a couple of metres apart: the chord at the mean heading.
+    const double yaw = *keyframe.ref.odometry_yaw_rad;
+    Eigen::Vector2d xy = Eigen::Vector2d::Zero();
+    if (last_dead_reckoned_) {
+      const DeadReckoned& last = *last_dead_reckoned_;
+      const double mid = last.yaw_rad + 0.5 * std::remainder(yaw - last.yaw_rad, 2 * M_PI);
+      xy = last.xy + (keyframe.ref.s_m - last.s_m) * Eigen::Vector2d(std::cos(mid), std::sin(mid));
+    }
+    last_dead_reckoned_ = DeadReckoned{keyframe.ref.s_m, yaw, xy};
+    odometry_xy_[keyframe.ref.keyframe] = xy;
+  }
   std::vector<View> views{{keyframe.ref.camera, keyframe.descriptor, &keyframe.geometry}};
   for (const auto& v : keyframe.views) views.push_back({v.camera, v.descriptor, &v.geometry});
   views_per_keyframe_ = views.size();
@@ -324,7 +353,9 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
         pose_vehicle = m->T_vehicle_cam * result->T_match_query * q->T_vehicle_cam.inverse();
         KeyframeRef query_view = keyframe.ref;
         query_view.camera = view.camera;
-        if (auto conflict = heading_conflict(query_view, row.ref, *pose_vehicle); !conflict.empty()) {
+        std::string conflict = odometry_conflict(query_view, row.ref, *pose_vehicle);
+        if (conflict.empty()) conflict = heading_conflict(query_view, row.ref, *pose_vehicle);
+        if (!conflict.empty()) {
           result->verified = false;
           result->reason = std::move(conflict);
         }
@@ -347,6 +378,79 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
       }
     }
   }
+  // The road surface next, for the candidates PnP could not verify: two views facing opposite ways.
+  if (gating() && !verified && verification_.ground.enabled) {
+    // Loop tracking first: where the last verified closure and odometry put this query's match;
+    // then the place model's nearest, up to ground.candidates checks in all (each costs milliseconds).
+    const GroundCheckOptions& g = verification_.ground;
+    std::vector<ViewHit> ground_hits;
+    if (last_verified_ && g.track_window_m > 0 && out.database_ready) {
+      const VerifiedClosure& last = *last_verified_;
+      const double travelled = keyframe.ref.s_m - last.query.s_m;
+      if (last.query.session == keyframe.ref.session && travelled >= 0 && travelled <= g.track_window_m) {
+        // An opposite pass recedes along the matched session while the query advances.
+        const bool receding = std::cos(last.yaw_rad) < 0;
+        const double predicted = last.match.s_m + (receding ? -travelled : travelled);
+        const double recent_from = keyframe.ref.s_m - options_.exclude_recent_m;
+        std::vector<std::pair<double, std::size_t>> near;  // |s - predicted|, row
+        for (std::size_t row = 0; row < database_.size(); ++row) {
+          const auto& info = database_.info(row);
+          if (info.session != last.match.session || std::abs(info.s_m - predicted) > g.track_tol_m) continue;
+          if (info.session == session_ && info.s_m > recent_from) continue;
+          near.emplace_back(std::abs(info.s_m - predicted), row);
+        }
+        std::ranges::sort(near);
+        for (const auto& [offset, row] : near) {
+          for (std::size_t v = 0; v < views.size(); ++v) {
+            ground_hits.push_back({v, database_.score_row(views[v].descriptor, row)});
+          }
+        }
+      }
+    }
+    for (const auto& h : hits) {
+      const bool known = std::ranges::any_of(
+          ground_hits, [&](const ViewHit& k) { return k.view == h.view && k.hit.row == h.hit.row; });
+      if (!known) ground_hits.push_back(h);
+    }
+    int tried = 0;
+    std::string ground_failure;  // the first check's reason, for the event when none verifies
+    for (const auto& h : ground_hits) {
+      const View& view = views[h.view];
+      const Row& row = rows_[h.hit.row];
+      if (tried >= g.candidates) break;
+      auto ground = check_ground(keyframe.ref, *view.geometry, view.camera, row);
+      if (!ground) continue;
+      ++tried;
+      std::optional<platform::Pose> pose_vehicle = ground->result.T_match_query_vehicle;
+      if (ground->result.verified) {
+        KeyframeRef query_view = keyframe.ref;
+        query_view.camera = view.camera;
+        std::string conflict = odometry_conflict(query_view, row.ref, *pose_vehicle);
+        if (conflict.empty()) conflict = heading_conflict(query_view, row.ref, *pose_vehicle);
+        if (!conflict.empty()) {
+          ground->result.verified = false;
+          ground->result.reason = std::move(conflict);
+        }
+      }
+      if (!ground->result.verified && ground_failure.empty()) ground_failure = ground->result.reason;
+      if (ground->result.verified) {
+        verified = candidate_of(h);
+        check.verification = {"ground", ground->result.matches, ground->result.inliers, 0, 0};
+        check.failure.clear();
+        check.pose = ground->T_match_query;
+        check.pose_vehicle = pose_vehicle;
+        check.pose_source = "ground";
+        check.view = Direction::kOpposite;
+        verified_direction =
+            (pose_vehicle->q * Eigen::Vector3d::UnitX()).x() < 0 ? Direction::kOpposite : Direction::kSame;
+        last_verified_ = VerifiedClosure{keyframe.ref, row.ref, planar_yaw(*pose_vehicle)};
+        break;
+      }
+    }
+    if (!verified && !ground_failure.empty()) {
+      check.failure += (check.failure.empty() ? "road surface: " : "; road surface: ") + ground_failure;
+    }
+  }
   keyframe.stamps.verify_end = platform::now_ns();
 
   add_row(keyframe.ref, keyframe.descriptor, keyframe.branch, {});
@@ -366,10 +470,11 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   const auto primary_best = std::ranges::find_if(hits, [](const ViewHit& h) { return h.view == 0; });
   if (verified) {
     checks_[keyframe.ref.keyframe] = std::move(check);
-    decisions = confidence_.verified(
-        *verified,
-        fmt::format("verified: {} PnP inliers", checks_[keyframe.ref.keyframe].verification.inliers),
-        verified_direction);
+    const Check& c = checks_[keyframe.ref.keyframe];
+    decisions = confidence_.verified(*verified,
+                                     fmt::format("verified: {} {} inliers", c.verification.inliers,
+                                                 c.pose_source == "ground" ? "road-surface" : "PnP"),
+                                     verified_direction);
   } else if (primary_best != hits.end()) {
     // Unverified, the keyframe camera's best hit goes to confidence sharing (as with one camera).
     const Candidate candidate = candidate_of(*primary_best);
@@ -383,6 +488,26 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   out.stamps = keyframe.stamps;
   out.stamps.match_end = platform::now_ns();
   return out;
+}
+
+std::string MatchStage::odometry_conflict(const KeyframeRef& query, const KeyframeRef& match,
+                                          const platform::Pose& pose_vehicle) const {
+  if (verification_.odometry_window_m <= 0 || query.session != session_ || match.session != session_)
+    return "";
+  const double travelled = query.s_m - match.s_m;
+  if (travelled < 0 || travelled > verification_.odometry_window_m || !match.odometry_yaw_rad) return "";
+  const auto q = odometry_xy_.find(query.keyframe);
+  const auto m = odometry_xy_.find(match.keyframe);
+  if (q == odometry_xy_.end() || m == odometry_xy_.end()) return "";
+  const Eigen::Vector2d predicted = Eigen::Rotation2Dd(-*match.odometry_yaw_rad) * (q->second - m->second);
+  const double off = (pose_vehicle.t.head<2>() - predicted).norm();
+  const double tolerance = verification_.odometry_tol_abs_m + verification_.odometry_tol_rel * travelled;
+  if (off <= tolerance) return "";
+  return fmt::format(
+      "the pose puts the query vehicle {:.1f} m from where dead reckoning over {:.1f} m of travel puts it "
+      "({:.1f} m from the match vehicle), more than odometry_tol_abs_m + odometry_tol_rel x travel = {:.1f} "
+      "m",
+      off, travelled, predicted.norm(), tolerance);
 }
 
 std::string MatchStage::heading_conflict(const KeyframeRef& query, const KeyframeRef& match,
@@ -404,6 +529,35 @@ std::string MatchStage::heading_conflict(const KeyframeRef& query, const Keyfram
       "the PnP pose's heading is {:.0f} deg off what the closure of keyframe {} to {} and odometry give "
       "({:.1f} m of travel since), more than consistency_yaw_deg {}",
       error_deg, last.query.keyframe, last.match.keyframe, travelled, verification_.consistency_yaw_deg);
+}
+
+std::optional<MatchStage::GroundCheck> MatchStage::check_ground(const KeyframeRef& query_ref,
+                                                                const KeyframeGeometry& query,
+                                                                int query_camera, const Row& match) const {
+  if (query.ground.empty() || match.geometry.ground.empty()) return std::nullopt;
+  const RigCamera* q = rig_camera(query_camera);
+  const RigCamera* m = rig_camera(match.ref.camera);
+  if (q == nullptr || m == nullptr) return std::nullopt;
+  // Odometry knows, within a session, which way both vehicles faced: views it says face the same
+  // way are PnP's, and skipping them keeps the check off most candidates (it costs milliseconds each).
+  if (query_ref.odometry_yaw_rad && match.ref.odometry_yaw_rad && match.ref.session == query_ref.session) {
+    auto axis_yaw = [](const RigCamera& c) {
+      const Eigen::Vector3d axis = c.T_vehicle_cam.q * Eigen::Vector3d::UnitZ();
+      return std::atan2(axis.y(), axis.x());
+    };
+    const double between =
+        (*query_ref.odometry_yaw_rad + axis_yaw(*q)) - (*match.ref.odometry_yaw_rad + axis_yaw(*m));
+    if (std::abs(std::remainder(between, 2 * M_PI)) < M_PI / 2) return std::nullopt;
+  }
+  GroundCheck out{register_ground(query.ground, match.geometry.ground, verification_.ground), {}};
+  if (!out.result.verified) return out;
+  out.T_match_query = m->T_vehicle_cam.inverse() * out.result.T_match_query_vehicle * q->T_vehicle_cam;
+  // The query camera's axis in the match camera's frame: a same-facing pair is PnP's to verify.
+  if ((out.T_match_query.q * Eigen::Vector3d::UnitZ()).z() > 0) {
+    out.result.verified = false;
+    out.result.reason = "the road surface matches, but the views face the same way (PnP's case)";
+  }
+  return out;
 }
 
 std::optional<VerificationResult> MatchStage::verify_views(const KeyframeGeometry& query, int query_camera,

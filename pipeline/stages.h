@@ -101,16 +101,23 @@ class EncodeStage {
   EncodeStage(models::InferenceEngine& place, const models::Preprocessing& place_preprocessing,
               models::InferenceEngine* pose, const models::Preprocessing* pose_preprocessing,
               const StereoGeometry* rig = nullptr, const VerificationOptions& verification = {});
+  // The rig's cameras: each view's road-surface features (ground_check.h) are extracted through its
+  // camera's bird's-eye view, made at the first frame of that camera. Without it, none are.
+  void set_rig(std::vector<RigCamera> cameras) { rig_cameras_ = std::move(cameras); }
   // Preprocesses and encodes the keyframe's image; the frame's buffer is released before it returns.
   platform::Result<EncodedKeyframe> process(KeyframeJob job);
 
  private:
+  GroundFeatures ground_features(int camera, const cv::Mat& image);
+
   models::InferenceEngine& place_;
   models::Preprocessing place_preprocessing_;
   models::InferenceEngine* pose_;
   std::optional<models::Preprocessing> pose_preprocessing_;
   std::optional<StereoGeometry> rig_;
   VerificationOptions verification_;
+  std::vector<RigCamera> rig_cameras_;
+  std::map<int, std::optional<GroundProjector>> projectors_;  // by camera; nullopt: not calibrated
 };
 
 // Keyframe database + neighbour confidence sharing + verification. The current session's keyframes
@@ -169,9 +176,20 @@ class MatchStage {
   struct Check {  // what verification said about a query's best hits
     ClosureVerification verification;
     std::string failure;                 // why the best hit did not verify ("" if it did, or was not tried)
-    std::optional<platform::Pose> pose;  // the PnP pose of a verified candidate
+    std::optional<platform::Pose> pose;  // the geometric pose of a verified candidate
     std::optional<platform::Pose> pose_vehicle;  // the same between the vehicle poses (a calibrated rig)
+    std::string pose_source = "pnp";             // "pnp" or "ground" (the road-surface check)
+    Direction view = Direction::kSame;           // which way the verified views face
   };
+  // The road-surface check of a query view (of keyframe `query_ref`) against a database row: the
+  // vehicle and camera poses when it verifies and the two views face opposite ways (same-facing
+  // views have PnP, which is finer); the result says why not otherwise. nullopt: not tried.
+  struct GroundCheck {
+    GroundResult result;
+    platform::Pose T_match_query;  // cameras
+  };
+  std::optional<GroundCheck> check_ground(const KeyframeRef& query_ref, const KeyframeGeometry& query,
+                                          int query_camera, const Row& match) const;
   // Sessions below 2^20, cameras below 16, keyframes below 2^40.
   static std::uint64_t key(std::uint32_t session, std::uint64_t keyframe, int camera) {
     return (static_cast<std::uint64_t>(session) << 44) | (static_cast<std::uint64_t>(camera & 0xF) << 40) |
@@ -180,6 +198,10 @@ class MatchStage {
   const RigCamera* rig_camera(int camera) const;
   // Why a verified pose T_vehicle(match)⁻¹·T_vehicle(query) disagrees with the last verified closure
   // and odometry on heading (VerificationOptions::consistency_yaw_deg), or "".
+  // Why a verified pose disagrees with where dead reckoning puts the query vehicle relative to the
+  // match vehicle, within a session and odometry_window_m of travel ("" if it agrees or is not known).
+  std::string odometry_conflict(const KeyframeRef& query, const KeyframeRef& match,
+                                const platform::Pose& pose_vehicle) const;
   std::string heading_conflict(const KeyframeRef& query, const KeyframeRef& match,
                                const platform::Pose& pose) const;
   // PnP between a view of the query and a database row, whichever side has the 3-D points; nullopt
@@ -208,6 +230,15 @@ class MatchStage {
     double yaw_rad = 0;  // heading of the query vehicle in the match vehicle's frame
   };
   std::optional<VerifiedClosure> last_verified_;
+  // This session's dead-reckoned vehicle positions at its keyframes (integrated from the keyframes'
+  // travelled distance and odometry heading), by keyframe id; none without a yaw-rate signal.
+  std::unordered_map<std::uint64_t, Eigen::Vector2d> odometry_xy_;
+  struct DeadReckoned {
+    double s_m;
+    double yaw_rad;
+    Eigen::Vector2d xy;
+  };
+  std::optional<DeadReckoned> last_dead_reckoned_;
   RecedingSequence sequence_;
   std::unordered_map<std::uint64_t, Check> checks_;  // by query keyframe, until its verdict settles
 };

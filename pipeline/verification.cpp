@@ -70,28 +70,51 @@ double refine_disparity(const cv::Mat& left, const cv::Mat& right, cv::Point2f p
 }  // namespace
 
 platform::Status load_options(const platform::ConfigTable& table, VerificationOptions& options) {
-  if (auto s = table.reject_unknown({"enabled", "features", "candidates", "min_inliers",
-                                     "max_reprojection_px", "ratio", "max_hamming", "stereo_max_row_px",
-                                     "min_depth_m", "max_depth_m", "sequence_min_m", "sequence_max_gap_m",
-                                     "sequence_min_matches", "sequence_tol_abs_m", "sequence_tol_rel",
-                                     "opposite", "consistency_window_m", "consistency_yaw_deg"});
+  if (auto s = table.reject_unknown({"enabled",
+                                     "features",
+                                     "candidates",
+                                     "min_inliers",
+                                     "max_reprojection_px",
+                                     "ratio",
+                                     "max_hamming",
+                                     "stereo_max_row_px",
+                                     "min_depth_m",
+                                     "max_depth_m",
+                                     "sequence_min_m",
+                                     "sequence_max_gap_m",
+                                     "sequence_min_matches",
+                                     "sequence_tol_abs_m",
+                                     "sequence_tol_rel",
+                                     "opposite",
+                                     "consistency_window_m",
+                                     "consistency_yaw_deg",
+                                     "odometry_window_m",
+                                     "odometry_tol_abs_m",
+                                     "odometry_tol_rel",
+                                     "ground"});
       !s) {
     return s;
   }
-  for (auto status :
-       {table.get("enabled", options.enabled), table.get("features", options.features),
-        table.get("candidates", options.candidates), table.get("min_inliers", options.min_inliers),
-        table.get("max_reprojection_px", options.max_reprojection_px), table.get("ratio", options.ratio),
-        table.get("max_hamming", options.max_hamming),
-        table.get("stereo_max_row_px", options.stereo_max_row_px),
-        table.get("min_depth_m", options.min_depth_m), table.get("max_depth_m", options.max_depth_m),
-        table.get("sequence_min_m", options.sequence_min_m),
-        table.get("sequence_max_gap_m", options.sequence_max_gap_m),
-        table.get("sequence_min_matches", options.sequence_min_matches),
-        table.get("sequence_tol_abs_m", options.sequence_tol_abs_m),
-        table.get("sequence_tol_rel", options.sequence_tol_rel),
-        table.get("consistency_window_m", options.consistency_window_m),
-        table.get("consistency_yaw_deg", options.consistency_yaw_deg)}) {
+  for (auto status : {table.get("enabled", options.enabled),
+                      table.get("features", options.features),
+                      table.get("candidates", options.candidates),
+                      table.get("min_inliers", options.min_inliers),
+                      table.get("max_reprojection_px", options.max_reprojection_px),
+                      table.get("ratio", options.ratio),
+                      table.get("max_hamming", options.max_hamming),
+                      table.get("stereo_max_row_px", options.stereo_max_row_px),
+                      table.get("min_depth_m", options.min_depth_m),
+                      table.get("max_depth_m", options.max_depth_m),
+                      table.get("sequence_min_m", options.sequence_min_m),
+                      table.get("sequence_max_gap_m", options.sequence_max_gap_m),
+                      table.get("sequence_min_matches", options.sequence_min_matches),
+                      table.get("sequence_tol_abs_m", options.sequence_tol_abs_m),
+                      table.get("sequence_tol_rel", options.sequence_tol_rel),
+                      table.get("consistency_window_m", options.consistency_window_m),
+                      table.get("consistency_yaw_deg", options.consistency_yaw_deg),
+                      table.get("odometry_window_m", options.odometry_window_m),
+                      table.get("odometry_tol_abs_m", options.odometry_tol_abs_m),
+                      table.get("odometry_tol_rel", options.odometry_tol_rel)}) {
     if (!status) return status;
   }
   std::string opposite = options.accept_opposite ? "accept" : "reject";
@@ -101,6 +124,11 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
                                 table.where("opposite"), table.path("opposite"), opposite);
   }
   options.accept_opposite = opposite == "accept";
+  if (table.contains("ground")) {
+    auto ground = table.table("ground");
+    if (!ground.ok()) return ground.error();
+    if (auto s = load_options(*ground, options.ground); !s) return s;
+  }
   auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
     if (ok) return {};
     return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
@@ -123,7 +151,10 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
         check(options.sequence_tol_rel >= 0, "sequence_tol_rel", "a ratio >= 0"),
         check(options.consistency_window_m >= 0, "consistency_window_m", "a distance >= 0"),
         check(options.consistency_yaw_deg >= 0 && options.consistency_yaw_deg <= 180, "consistency_yaw_deg",
-              "an angle 0..180 degrees")}) {
+              "an angle 0..180 degrees"),
+        check(options.odometry_window_m >= 0, "odometry_window_m", "a distance >= 0"),
+        check(options.odometry_tol_abs_m >= 0, "odometry_tol_abs_m", "a distance >= 0"),
+        check(options.odometry_tol_rel >= 0, "odometry_tol_rel", "a ratio >= 0")}) {
     if (!s) return s;
   }
   return {};
@@ -131,28 +162,33 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
 
 std::string describe(const VerificationOptions& o) {
   return fmt::format(
-      "verification: enabled={} features={} candidates={} min_inliers={} max_reprojection_px={} ratio={} "
-      "max_hamming={} stereo_max_row_px={} depth={}..{} m sequence_min_m={} sequence_max_gap_m={} "
-      "sequence_min_matches={} sequence_tol_abs_m={} sequence_tol_rel={} opposite={} consistency={} m / {} "
-      "deg",
-      o.enabled, o.features, o.candidates, o.min_inliers, o.max_reprojection_px, o.ratio, o.max_hamming,
-      o.stereo_max_row_px, o.min_depth_m, o.max_depth_m, o.sequence_min_m, o.sequence_max_gap_m,
-      o.sequence_min_matches, o.sequence_tol_abs_m, o.sequence_tol_rel,
-      o.accept_opposite ? "accept" : "reject", o.consistency_window_m, o.consistency_yaw_deg);
+             "verification: enabled={} features={} candidates={} min_inliers={} max_reprojection_px={} "
+             "ratio={} "
+             "max_hamming={} stereo_max_row_px={} depth={}..{} m sequence_min_m={} sequence_max_gap_m={} "
+             "sequence_min_matches={} sequence_tol_abs_m={} sequence_tol_rel={} opposite={} consistency={} m "
+             "/ {} "
+             "deg odometry={} m, {} m + {}",
+             o.enabled, o.features, o.candidates, o.min_inliers, o.max_reprojection_px, o.ratio,
+             o.max_hamming, o.stereo_max_row_px, o.min_depth_m, o.max_depth_m, o.sequence_min_m,
+             o.sequence_max_gap_m, o.sequence_min_matches, o.sequence_tol_abs_m, o.sequence_tol_rel,
+             o.accept_opposite ? "accept" : "reject", o.consistency_window_m, o.consistency_yaw_deg,
+             o.odometry_window_m, o.odometry_tol_abs_m, o.odometry_tol_rel) +
+         "; " + describe(o.ground);
 }
 
 std::size_t KeyframeGeometry::bytes() const {
   return pixels.capacity() * sizeof(cv::Point2f) + points.capacity() * sizeof(cv::Point3f) +
-         descriptors.total() * descriptors.elemSize();
+         descriptors.total() * descriptors.elemSize() + ground.bytes();
 }
 
 namespace {
 constexpr char kGeometryMagic[4] = {'R', 'G', 'E', 'O'};
 constexpr std::uint32_t kGeometryMagicWord = 0x4F454752;  // "RGEO" little-endian
-constexpr std::uint32_t kGeometryVersion = 1;
+constexpr std::uint32_t kGeometryVersion = 2;             // 1: without the road-surface features
 constexpr std::size_t kGeometryHeader = 12;
 constexpr std::size_t kDescriptorBytes = 32;
 constexpr std::size_t kFeatureBytes = 5 * sizeof(float) + kDescriptorBytes;
+constexpr std::size_t kGroundFeatureBytes = 2 * sizeof(float) + kDescriptorBytes;
 
 void put_u32(std::vector<std::uint8_t>& out, std::uint32_t v) {
   for (int i = 0; i < 4; ++i) out.push_back(static_cast<std::uint8_t>(v >> (8 * i)));
@@ -177,7 +213,8 @@ float get_float(const std::uint8_t* p) {
 std::vector<std::uint8_t> serialise(const KeyframeGeometry& g) {
   std::vector<std::uint8_t> out;
   if (g.empty()) return out;
-  out.reserve(kGeometryHeader + g.pixels.size() * kFeatureBytes);
+  out.reserve(kGeometryHeader + g.pixels.size() * kFeatureBytes + 4 +
+              g.ground.points.size() * kGroundFeatureBytes);
   put_u32(out, kGeometryMagicWord);
   put_u32(out, kGeometryVersion);
   put_u32(out, static_cast<std::uint32_t>(g.pixels.size()));
@@ -185,6 +222,13 @@ std::vector<std::uint8_t> serialise(const KeyframeGeometry& g) {
     for (float f : {g.pixels[i].x, g.pixels[i].y, g.points[i].x, g.points[i].y, g.points[i].z})
       put_float(out, f);
     const std::uint8_t* d = g.descriptors.ptr<std::uint8_t>(static_cast<int>(i));
+    for (std::size_t k = 0; k < kDescriptorBytes; ++k) out.push_back(d[k]);
+  }
+  put_u32(out, static_cast<std::uint32_t>(g.ground.points.size()));
+  for (std::size_t i = 0; i < g.ground.points.size(); ++i) {
+    put_float(out, g.ground.points[i].x);
+    put_float(out, g.ground.points[i].y);
+    const std::uint8_t* d = g.ground.descriptors.ptr<std::uint8_t>(static_cast<int>(i));
     for (std::size_t k = 0; k < kDescriptorBytes; ++k) out.push_back(d[k]);
   }
   return out;
@@ -198,14 +242,31 @@ platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> 
                                 bytes.size());
   }
   const std::uint32_t version = get_u32(bytes.data() + 4);
-  if (version != kGeometryVersion) {
-    return platform::make_error("keyframe geometry: version {} is not supported (expected {})", version,
+  if (version != 1 && version != kGeometryVersion) {
+    return platform::make_error("keyframe geometry: version {} is not supported (expected 1 or {})", version,
                                 kGeometryVersion);
   }
   const std::uint64_t count = get_u32(bytes.data() + 8);
-  if (bytes.size() != kGeometryHeader + count * kFeatureBytes) {
-    return platform::make_error("keyframe geometry: {} features need {} bytes, the blob has {}", count,
-                                kGeometryHeader + count * kFeatureBytes, bytes.size());
+  const std::uint64_t features_end = kGeometryHeader + count * kFeatureBytes;
+  std::uint64_t ground_count = 0;
+  if (version == 1) {
+    if (bytes.size() != features_end) {
+      return platform::make_error("keyframe geometry: {} features need {} bytes, the blob has {}", count,
+                                  features_end, bytes.size());
+    }
+  } else {
+    if (bytes.size() < features_end + 4) {
+      return platform::make_error(
+          "keyframe geometry: {} features and the road-surface count need {} bytes, the blob has {}", count,
+          features_end + 4, bytes.size());
+    }
+    ground_count = get_u32(bytes.data() + features_end);
+    const std::uint64_t expected = features_end + 4 + ground_count * kGroundFeatureBytes;
+    if (bytes.size() != expected) {
+      return platform::make_error(
+          "keyframe geometry: {} features and {} road-surface features need {} bytes, the blob has {}", count,
+          ground_count, expected, bytes.size());
+    }
   }
   g.pixels.reserve(count);
   g.points.reserve(count);
@@ -223,6 +284,19 @@ platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> 
     g.points.emplace_back(v[2], v[3], v[4]);
     if (v[4] > 0) ++g.with_depth;
     std::memcpy(g.descriptors.ptr<std::uint8_t>(static_cast<int>(i)), p + 20, kDescriptorBytes);
+  }
+  if (ground_count == 0) return g;
+  p += 4;
+  g.ground.points.reserve(ground_count);
+  g.ground.descriptors.create(static_cast<int>(ground_count), static_cast<int>(kDescriptorBytes), CV_8U);
+  for (std::uint64_t i = 0; i < ground_count; ++i, p += kGroundFeatureBytes) {
+    const float x = get_float(p);
+    const float y = get_float(p + 4);
+    if (!std::isfinite(x) || !std::isfinite(y)) {
+      return platform::make_error("keyframe geometry: road-surface feature {}: a value is not finite", i);
+    }
+    g.ground.points.emplace_back(x, y);
+    std::memcpy(g.ground.descriptors.ptr<std::uint8_t>(static_cast<int>(i)), p + 8, kDescriptorBytes);
   }
   return g;
 }

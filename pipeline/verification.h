@@ -18,6 +18,7 @@
 #include <opencv2/core/mat.hpp>
 
 #include "pipeline/confidence_sharing.h"
+#include "pipeline/ground_check.h"
 #include "platform/config.h"
 #include "platform/geometry.h"
 #include "platform/result.h"
@@ -78,6 +79,17 @@ struct VerificationOptions {
   // is right to a degree. 10 deg is the pose rule's own rotation tolerance. 0 turns it off.
   double consistency_window_m = 10.0;
   double consistency_yaw_deg = 10.0;
+  // Position consistency with odometry (docs/verification.md): within a session and within
+  // odometry_window_m of travel between the two keyframes, dead reckoning knows where the query
+  // vehicle is relative to the match vehicle to a few per cent of that travel; a verified pose that
+  // puts it farther from there than odometry_tol_abs_m + odometry_tol_rel x travel is not accepted.
+  // A PnP solution on a far-away look-alike (40 m of travel, "1 m apart") fails this. 0: off.
+  double odometry_window_m = 80.0;
+  double odometry_tol_abs_m = 2.0;
+  double odometry_tol_rel = 0.1;
+  // The road-surface check of candidates that PnP cannot verify, opposite views above all
+  // ([verification.ground], ground_check.h).
+  GroundCheckOptions ground;
 };
 
 platform::Status load_options(const platform::ConfigTable& table, VerificationOptions& options);
@@ -90,15 +102,18 @@ struct KeyframeGeometry {
   cv::Mat descriptors;              // CV_8U, one 32-byte ORB row per pixel
   std::vector<cv::Point3f> points;  // parallel to pixels; z = 0 where there is no depth
   int with_depth = 0;
+  GroundFeatures ground;  // the road-surface check's (empty: none)
 
-  bool empty() const { return pixels.empty(); }
+  bool empty() const { return pixels.empty() && ground.empty(); }
   // Heap bytes this keyframe's geometry holds (the memory figures count it per keyframe).
   std::size_t bytes() const;
 };
 
-// The geometry as bytes, for the map (docs/map-format.md): "RGEO", a little-endian u32 version (1)
+// The geometry as bytes, for the map (docs/map-format.md): "RGEO", a little-endian u32 version (2)
 // and feature count, then per feature 5 float32 (pixel x, y; point x, y, z) and its 32-byte
-// descriptor. parse_geometry() checks every length and value and says what is wrong.
+// descriptor; then a u32 count of road-surface features and per feature 2 float32 (ground x, y)
+// and its descriptor. Version 1 (no road-surface part) still parses. parse_geometry() checks every
+// length and value and says what is wrong.
 std::vector<std::uint8_t> serialise(const KeyframeGeometry& geometry);
 platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> bytes);
 

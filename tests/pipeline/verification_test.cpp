@@ -250,12 +250,12 @@ std::vector<RigCamera> front_and_rear() {
           {kRear, camera(), mounted(M_PI, {-1.2, 0.0, 2.4})}};
 }
 
-MatchStage rig_stage(std::size_t dim) {
+MatchStage rig_stage(std::size_t dim, const VerificationOptions& verification = {}) {
   MatchOptions match;
   match.min_database = 1;
   match.exclude_recent_m = 10;
   const PinholeCamera cam = camera();
-  MatchStage stage(match, ConfidenceOptions{}, static_cast<int>(dim), 1, VerificationOptions{}, &cam);
+  MatchStage stage(match, ConfidenceOptions{}, static_cast<int>(dim), 1, verification, &cam);
   stage.set_rig(front_and_rear());
   return stage;
 }
@@ -337,8 +337,11 @@ TEST(RigMatchStage, AFrontViewWithDepthVerifiesAgainstAMonocularRearViewInTheDat
 
 TEST(RigMatchStage, AVerifiedPoseWhoseHeadingOdometryContradictsIsNotAccepted) {
   constexpr std::size_t kDim = 16;
-  MatchStage stage = rig_stage(kDim);
-  const VerificationOptions options;
+  // The heading check alone: this odometry drives straight on, which the position check (the next
+  // test) would hold against every closure here.
+  VerificationOptions options;
+  options.odometry_window_m = 0;
+  MatchStage stage = rig_stage(kDim, options);
   const cv::Mat place_a = texture(51);
   const cv::Mat place_b = texture(52);
   auto with_yaw = [](EncodedKeyframe k, double yaw_rad) {
@@ -375,6 +378,39 @@ TEST(RigMatchStage, AVerifiedPoseWhoseHeadingOdometryContradictsIsNotAccepted) {
       with_yaw(keyframe(5, 60.0, one_hot(kDim, 1), extract_geometry(again_b, {}, rig(), options)), 2.0));
   ASSERT_EQ(later.closures.size(), 1u);
   EXPECT_TRUE(later.closures[0].accepted) << later.closures[0].reason;
+}
+
+TEST(RigMatchStage, AVerifiedPoseThatDeadReckoningContradictsIsNotAccepted) {
+  constexpr std::size_t kDim = 16;
+  const VerificationOptions options;  // odometry check: 80 m window, 2 m + 10 %
+  auto with_yaw = [](EncodedKeyframe k, double yaw_rad) {
+    k.ref.odometry_yaw_rad = yaw_rad;
+    return k;
+  };
+  const cv::Mat place = texture(61);
+  const cv::Mat again = view_from(place, known_pose());  // 1.2 m from where the keyframe was taken
+  // Straight on for 40 m: back at the place, says PnP; 40 m from it, says odometry.
+  MatchStage straight = rig_stage(kDim);
+  straight.process(with_yaw(
+      keyframe(0, 0.0, one_hot(kDim, 0), extract_geometry(place, right_of(place), rig(), options)), 0.0));
+  MatchedKeyframe contradicted = straight.process(
+      with_yaw(keyframe(1, 40.0, one_hot(kDim, 0), extract_geometry(again, {}, rig(), options)), 0.0));
+  ASSERT_EQ(contradicted.closures.size(), 1u);
+  EXPECT_FALSE(contradicted.closures[0].accepted);
+  EXPECT_NE(contradicted.closures[0].reason.find("dead reckoning"), std::string::npos)
+      << contradicted.closures[0].reason;
+  // Round a 40 m circle instead (keyframes every 2 m, turning 18 deg each): odometry agrees.
+  MatchStage circle = rig_stage(kDim);
+  circle.process(with_yaw(
+      keyframe(0, 0.0, one_hot(kDim, 0), extract_geometry(place, right_of(place), rig(), options)), 0.0));
+  for (std::uint64_t k = 1; k < 20; ++k) {
+    circle.process(with_yaw(keyframe(k, 2.0 * static_cast<double>(k), one_hot(kDim, 1 + k % 15), {}),
+                            2 * M_PI * static_cast<double>(k) / 20.0));
+  }
+  MatchedKeyframe closed = circle.process(
+      with_yaw(keyframe(20, 40.0, one_hot(kDim, 0), extract_geometry(again, {}, rig(), options)), 2 * M_PI));
+  ASSERT_EQ(closed.closures.size(), 1u);
+  EXPECT_TRUE(closed.closures[0].accepted) << closed.closures[0].reason;
 }
 
 TEST(RigMatchStage, EveryViewIsARowAndCountsInTheMemoryPerKeyframe) {

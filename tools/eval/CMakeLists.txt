@@ -14,7 +14,7 @@ target_link_libraries(retrace_closure_truth PUBLIC retrace_mine retrace_drivers 
 add_library(retrace_eval metrics.cpp place_eval.cpp eval_command.cpp
   eval_output.cpp pose_eval.cpp pose_command.cpp loop_eval.cpp loop_command.cpp drift_command.cpp
   report.cpp report_command.cpp)
-target_link_libraries(retrace_eval PUBLIC retrace_closure_truth retrace_mine retrace_models retrace_drivers retrace_platform CLI11::CLI11
+target_link_libraries(retrace_eval PUBLIC retrace_closure_truth retrace_mine retrace_pipeline retrace_models retrace_drivers retrace_platform CLI11::CLI11
   retrace_mined_dataset retrace_drift  # pipeline/events.h is used for its types only, header-only
   PRIVATE nlohmann_json::nlohmann_json)
 target_compile_definitions(retrace_eval PRIVATE RETRACE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -7,6 +7,7 @@
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
+#include "pipeline/pipeline_config.h"
 #include "platform/log.h"
 #include "tools/eval/eval_commands.h"
 #include "tools/eval/eval_output.h"
@@ -22,6 +23,8 @@ void add_eval_pose_command(CLI::App& eval_app, int& exit_code) {
     models::EngineOptions engine;
     std::string out = "pose_eval";
     bool plot = true;
+    bool ground = false;
+    std::string config;
   };
   auto args = std::make_shared<Args>();
   auto* cmd = eval_app.add_subcommand(
@@ -34,6 +37,13 @@ void add_eval_pose_command(CLI::App& eval_app, int& exit_code) {
   cmd->add_option("--threads", args->engine.threads, "Engine threads (0: all cores)")->capture_default_str();
   cmd->add_option("--out", args->out, "Output folder")->capture_default_str();
   cmd->add_flag("!--no-plot", args->plot, "Do not draw pose_errors.png");
+  cmd->add_flag(
+      "--ground", args->ground,
+      "Score opposite-view pairs as the pipeline publishes them: the road-surface check's pose where it "
+      "verifies the pair, the regressor's elsewhere (docs/verification.md)");
+  cmd->add_option(
+      "--config", args->config,
+      "Pipeline config whose [verification.ground] table sets the road-surface check (default: built-in)");
   cmd->callback([args, &exit_code] {
     auto log = platform::logger("eval");
     auto fail = [&](const std::string& message) {
@@ -47,7 +57,15 @@ void add_eval_pose_command(CLI::App& eval_app, int& exit_code) {
       if (!dataset) return fail(dataset.message());
       datasets.push_back(std::move(*dataset));
     }
-    auto index = eval::index_sequences(datasets);
+    pipeline::GroundCheckOptions ground_options;
+    if (!args->config.empty()) {
+      auto config = pipeline::load_pipeline_config(args->config);
+      if (!config) return fail(config.message());
+      ground_options = config->verification.ground;
+    }
+    const pipeline::GroundCheckOptions* ground = args->ground ? &ground_options : nullptr;
+    if (ground != nullptr) fmt::print("eval pose: {}\n", pipeline::describe(ground_options));
+    auto index = eval::index_sequences(datasets, ground);
     if (!index) return fail(index.message());
     const auto& sequences = index->sequences;
     fmt::print(
@@ -66,13 +84,30 @@ void add_eval_pose_command(CLI::App& eval_app, int& exit_code) {
       if (!model) return fail(model.message());
       std::vector<eval::PairError> errors;
       for (std::size_t d = 0; d < datasets.size(); ++d) {
-        auto e = eval::evaluate_pairs(*model, args->engine, datasets[d], index->dataset_to_sequence[d], args->every,
-                                      index->sequences);
+        auto e = eval::evaluate_pairs(*model, args->engine, datasets[d], index->dataset_to_sequence[d],
+                                      args->every, index->sequences, ground);
         if (!e) return fail(e.message());
         errors.insert(errors.end(), e->begin(), e->end());
       }
       const std::string label = std::filesystem::path(path).stem().string();
       labels.push_back(label);
+      if (ground != nullptr) {
+        // How often the check carried a backward pair, and how good each source's poses are.
+        std::vector<eval::PoseError> by_ground;
+        std::vector<eval::PoseError> by_regressor;
+        for (const auto& e : errors) {
+          if (e.backward) (e.ground ? by_ground : by_regressor).push_back(e.error);
+        }
+        const auto g = eval::error_stats(by_ground);
+        const auto r = eval::error_stats(by_regressor);
+        fmt::print(
+            "{}: road-surface check verified {} of {} backward pairs: {:.2f}m, {:.2f}° ({:.2f}m, {:.2f}°); "
+            "the "
+            "regressor's {}: {:.2f}m, {:.2f}° ({:.2f}m, {:.2f}°)\n",
+            label, g.samples, g.samples + r.samples, g.mean_translation_m, g.mean_rotation_deg,
+            g.median_translation_m, g.median_rotation_deg, r.samples, r.mean_translation_m,
+            r.mean_rotation_deg, r.median_translation_m, r.median_rotation_deg);
+      }
       tables.push_back(eval::pose_table(errors, sequences.size()));
       nlohmann::json m = {{"model", path}, {"label", label}, {"rows", nlohmann::json::array()}};
       for (const eval::PoseTableRow& r : tables.back()) {
@@ -98,7 +133,8 @@ void add_eval_pose_command(CLI::App& eval_app, int& exit_code) {
       // Every pair's errors, for the distribution figure: [sequence, backward, translation_m, rotation_deg].
       m["pair_errors"] = nlohmann::json::array();
       for (const auto& e : errors) {
-        m["pair_errors"].push_back({e.sequence, e.backward, e.error.translation_m, e.error.rotation_deg});
+        m["pair_errors"].push_back(
+            {e.sequence, e.backward, e.error.translation_m, e.error.rotation_deg, e.ground});
       }
       j["models"].push_back(std::move(m));
     }

@@ -6,6 +6,8 @@
 #include <filesystem>
 #include <limits>
 
+#include <opencv2/imgcodecs.hpp>
+
 #include "drivers/recording/recording.h"
 #include "models/pose_scaling.h"
 #include "tools/eval/eval_output.h"
@@ -39,7 +41,8 @@ std::pair<double, double> ground_extent(const platform::Trajectory& trajectory) 
   return {hi.x() - lo.x(), hi.y() - lo.y()};
 }
 
-platform::Result<SequenceIndex> index_sequences(const std::vector<train::Dataset>& datasets) {
+platform::Result<SequenceIndex> index_sequences(const std::vector<train::Dataset>& datasets,
+                                                const pipeline::GroundCheckOptions* ground) {
   SequenceIndex index;
   for (const train::Dataset& dataset : datasets) {
     std::vector<int> map;
@@ -55,8 +58,16 @@ platform::Result<SequenceIndex> index_sequences(const std::vector<train::Dataset
         const auto [x, y] = ground_extent(recording->groundtruth());
         const auto& info = recording->info();
         const int camera = std::max(0, recording->camera_index(info.groundtruth_frame));
+        const auto& cam = info.cameras[static_cast<std::size_t>(camera)];
+        std::shared_ptr<const pipeline::GroundProjector> projector;
+        if (ground != nullptr) {
+          projector = std::make_shared<pipeline::GroundProjector>(
+              pipeline::PinholeCamera{cam.fx, cam.fy, cam.cx, cam.cy, cam.distortion}, cam.T_vehicle_cam,
+              cam.width, cam.height, *ground);
+        }
         index.sequences.push_back({path, std::filesystem::path(path).filename().string(), x, y,
-                                   models::up_in_camera(info.cameras[static_cast<std::size_t>(camera)].T_vehicle_cam)});
+                                   models::up_in_camera(cam.T_vehicle_cam), std::move(projector),
+                                   cam.T_vehicle_cam});
         it = std::prev(index.sequences.end());
       }
       map.push_back(static_cast<int>(it - index.sequences.begin()));
@@ -70,7 +81,8 @@ platform::Result<std::vector<PairError>> evaluate_pairs(const models::ModelFile&
                                                         const models::EngineOptions& engine_options,
                                                         const train::Dataset& dataset,
                                                         const std::vector<int>& to_sequence, int every,
-                                                        const std::vector<Sequence>& sequences) {
+                                                        const std::vector<Sequence>& sequences,
+                                                        const pipeline::GroundCheckOptions* ground) {
   if (every < 1) return platform::make_error("--every: expected >= 1, got {}", every);
   const auto& scaling = model.metadata().pose_scaling;
   if (!scaling) {
@@ -95,6 +107,18 @@ platform::Result<std::vector<PairError>> evaluate_pairs(const models::ModelFile&
     return &branches.emplace(ref, std::move(*vector)).first->second;
   };
 
+  // Road-surface features per full-resolution image, for --ground.
+  std::map<train::ImageRef, pipeline::GroundFeatures> ground_features;
+  auto ground_of =
+      [&](const train::ImageRef& ref,
+          const pipeline::GroundProjector& projector) -> platform::Result<const pipeline::GroundFeatures*> {
+    if (auto it = ground_features.find(ref); it != ground_features.end()) return &it->second;
+    const std::string path = dataset.recordings[static_cast<std::size_t>(ref.recording)] + "/" + ref.file;
+    const cv::Mat image = cv::imread(path, cv::IMREAD_GRAYSCALE);
+    if (image.empty()) return platform::make_error("{}: cannot read the image", path);
+    return &ground_features.emplace(ref, projector.extract(image)).first->second;
+  };
+
   std::vector<PairError> out;
   for (std::size_t i = 0; i < dataset.pairs.size(); i += static_cast<std::size_t>(every)) {
     const train::DatasetPair& pair = dataset.pairs[i];
@@ -115,8 +139,23 @@ platform::Result<std::vector<PairError>> evaluate_pairs(const models::ModelFile&
                                      : -Eigen::Vector3d::UnitY();
       predicted = models::opposite_view_pose(*predicted, up);
     }
-    out.push_back({sequence, pair.backward,
-                   pose_error(*predicted, pair.T_query_positive)});
+    bool from_ground = false;
+    const Sequence* seq = static_cast<std::size_t>(sequence) < sequences.size()
+                              ? &sequences[static_cast<std::size_t>(sequence)]
+                              : nullptr;
+    if (ground != nullptr && pair.backward && seq != nullptr && seq->ground) {
+      auto q = ground_of(pair.query, *seq->ground);
+      if (!q) return q.error();
+      auto p = ground_of(pair.positive, *seq->ground);
+      if (!p) return p.error();
+      // T_query_positive: the positive's vehicle pose in the query vehicle's frame, then cameras.
+      const pipeline::GroundResult g = pipeline::register_ground(**p, **q, *ground);
+      if (g.verified) {
+        predicted = seq->T_vehicle_cam.inverse() * g.T_match_query_vehicle * seq->T_vehicle_cam;
+        from_ground = true;
+      }
+    }
+    out.push_back({sequence, pair.backward, pose_error(*predicted, pair.T_query_positive), from_ground});
   }
   return out;
 }

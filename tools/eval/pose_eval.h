@@ -5,12 +5,15 @@
 
 #include <cstddef>
 #include <map>
+#include <memory>
 #include <span>
 #include <string>
 #include <vector>
 
 #include "models/engine.h"
 #include "models/model_file.h"
+#include "pipeline/ground_check.h"
+#include "pipeline/verification.h"
 #include "platform/geometry.h"
 #include "platform/result.h"
 #include "tools/train/dataset.h"
@@ -28,6 +31,7 @@ struct PairError {
   int sequence = 0;
   bool backward = false;
   PoseError error;
+  bool ground = false;  // the published pose is the road-surface check's (--ground), not the regressor's
 };
 
 struct PoseErrorStats {
@@ -49,6 +53,9 @@ struct Sequence {
   // The vehicle's up axis in the recording camera's coordinates: the axis of the half turn that
   // opposite-view poses are published with (models::opposite_view_pose).
   Eigen::Vector3d up_cam = -Eigen::Vector3d::UnitY();
+  // The recording camera's bird's-eye view, for the road-surface check (null: not asked for).
+  std::shared_ptr<const pipeline::GroundProjector> ground;
+  platform::Pose T_vehicle_cam;
 };
 // Bounding box (x by y, metres) of the camera positions of a trajectory; 0 x 0 if empty.
 std::pair<double, double> ground_extent(const platform::Trajectory& trajectory);
@@ -59,16 +66,21 @@ struct SequenceIndex {
   std::vector<Sequence> sequences;
   std::vector<std::vector<int>> dataset_to_sequence;
 };
-platform::Result<SequenceIndex> index_sequences(const std::vector<train::Dataset>& datasets);
+// With `ground`, each sequence gets its camera's bird's-eye view for the road-surface check.
+platform::Result<SequenceIndex> index_sequences(const std::vector<train::Dataset>& datasets,
+                                                const pipeline::GroundCheckOptions* ground = nullptr);
 
 // Runs the pose regressor on every `every`-th pair of `dataset` (images through the model's
 // preprocessing, one branch vector per image, regress(query, positive) = T_query_positive,
-// restored with the model's PoseScaling) and compares with the pairs' ground truth.
+// restored with the model's PoseScaling) and compares with the pairs' ground truth. With `ground`
+// (and the sequences' projectors), an opposite-view pair that the road-surface check verifies is
+// scored by the check's pose instead, as the pipeline publishes it (docs/verification.md).
 platform::Result<std::vector<PairError>> evaluate_pairs(const models::ModelFile& model,
                                                         const models::EngineOptions& engine,
                                                         const train::Dataset& dataset,
                                                         const std::vector<int>& to_sequence, int every,
-                                                        const std::vector<Sequence>& sequences = {});
+                                                        const std::vector<Sequence>& sequences = {},
+                                                        const pipeline::GroundCheckOptions* ground = nullptr);
 
 // One row of the table: a sequence (or -1: all sequences pooled, "Combined") and a case.
 struct PoseTableRow {
