@@ -66,6 +66,24 @@ CREATE INDEX loop_closures_by_query ON loop_closures (query_session);
 ALTER TABLE keyframes ADD COLUMN geometry BLOB NOT NULL DEFAULT x'';
 ALTER TABLE loop_closures ADD COLUMN pose_source TEXT NOT NULL DEFAULT '';
 )sql",
+    // 2 -> 3: camera rigs (docs/rigs.md). Which camera took a keyframe, the further views of a rig's
+    // keyframe (their descriptors and geometry, one row each), and the cameras of a closure's two
+    // views. Rows of older versions are the keyframe camera 0's, with no further views.
+    R"sql(
+ALTER TABLE keyframes ADD COLUMN camera INTEGER NOT NULL DEFAULT 0;
+CREATE TABLE keyframe_views (
+  session INTEGER NOT NULL,
+  keyframe INTEGER NOT NULL,
+  camera INTEGER NOT NULL,
+  descriptor BLOB NOT NULL,
+  scale REAL NOT NULL,
+  geometry BLOB NOT NULL,
+  PRIMARY KEY (session, keyframe, camera),
+  FOREIGN KEY (session, keyframe) REFERENCES keyframes (session, keyframe)
+);
+ALTER TABLE loop_closures ADD COLUMN query_camera INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE loop_closures ADD COLUMN match_camera INTEGER NOT NULL DEFAULT 0;
+)sql",
 };
 constexpr int kMigrationCount = static_cast<int>(std::size(kMigrations));
 static_assert(kMigrationCount == MapStore::kSchemaVersion, "one migration per schema version");
@@ -102,12 +120,13 @@ struct MapState {
   std::string path;
   bool in_batch = false;
   // Prepared once at open: the real-time path only binds and steps.
-  StatementPtr insert_session, insert_keyframe, insert_loop_closure, begin, commit, rollback;
+  StatementPtr insert_session, insert_keyframe, insert_view, insert_loop_closure, begin, commit, rollback;
 
   ~MapState() {
     // Statements first: sqlite3_close refuses a connection with live statements.
     insert_session.reset();
     insert_keyframe.reset();
+    insert_view.reset();
     insert_loop_closure.reset();
     begin.reset();
     commit.reset();
@@ -261,15 +280,20 @@ Result<MapStore> MapStore::open(const std::string& path) {
        "INSERT INTO sessions (started_unix_ns, name, config_hash, notes) VALUES (?1, ?2, ?3, ?4)",
        "preparing the session insert"},
       {&state->insert_keyframe,
-       "INSERT INTO keyframes (session, keyframe, t_ns, s_m, descriptor, scale, branch, thumbnail, geometry) "
-       "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+       "INSERT INTO keyframes (session, keyframe, t_ns, s_m, descriptor, scale, branch, thumbnail, geometry, "
+       "camera) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
        "preparing the keyframe insert"},
+      {&state->insert_view,
+       "INSERT INTO keyframe_views (session, keyframe, camera, descriptor, scale, geometry) "
+       "VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+       "preparing the keyframe-view insert"},
       {&state->insert_loop_closure,
        "INSERT INTO loop_closures (query_session, query_keyframe, query_t_ns, query_s_m, match_session, "
        "match_keyframe, match_t_ns, match_s_m, score, direction, accepted, reason, tx, ty, tz, qw, qx, qy, "
-       "qz, "
-       "pose_source) "
-       "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19, ?20)",
+       "qz, pose_source, query_camera, match_camera) "
+       "VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19, ?20, "
+       "?21, "
+       "?22)",
        "preparing the loop-closure insert"},
       {&state->begin, "BEGIN IMMEDIATE", "preparing BEGIN"},
       {&state->commit, "COMMIT", "preparing COMMIT"},
@@ -307,22 +331,58 @@ Result<std::uint32_t> MapStore::begin_session(const std::string& name, const std
 }
 
 Status MapStore::add_keyframe(const KeyframeRecord& record) {
-  sqlite3_stmt* s = state_->insert_keyframe.get();
   const KeyframeInfo& info = record.info;
-  // OR of the codes: every bind returns SQLITE_OK (0) or an error code, and which one failed is in
-  // sqlite3_errmsg.
-  const int rc =
-      sqlite3_bind_int64(s, 1, info.session) | sqlite3_bind_int64(s, 2, static_cast<sqlite3_int64>(info.id)) |
-      sqlite3_bind_int64(s, 3, info.t_ns) | sqlite3_bind_double(s, 4, info.s_m) |
-      bind_blob(s, 5, record.codes) | sqlite3_bind_double(s, 6, record.scale) |
-      bind_blob(s, 7, record.branch) | bind_blob(s, 8, record.thumbnail) | bind_blob(s, 9, record.geometry);
-  if (auto b = bind_ok(*state_, rc, fmt::format("binding keyframe {} of session {}", info.id, info.session)); !b) {
-    sqlite3_clear_bindings(s);
-    return b;
+  auto insert_keyframe = [&]() -> Status {
+    sqlite3_stmt* s = state_->insert_keyframe.get();
+    // OR of the codes: every bind returns SQLITE_OK (0) or an error code, and which one failed is in
+    // sqlite3_errmsg.
+    const int rc = sqlite3_bind_int64(s, 1, info.session) |
+                   sqlite3_bind_int64(s, 2, static_cast<sqlite3_int64>(info.id)) |
+                   sqlite3_bind_int64(s, 3, info.t_ns) | sqlite3_bind_double(s, 4, info.s_m) |
+                   bind_blob(s, 5, record.codes) | sqlite3_bind_double(s, 6, record.scale) |
+                   bind_blob(s, 7, record.branch) | bind_blob(s, 8, record.thumbnail) |
+                   bind_blob(s, 9, record.geometry) | sqlite3_bind_int(s, 10, info.camera);
+    if (auto b =
+            bind_ok(*state_, rc, fmt::format("binding keyframe {} of session {}", info.id, info.session));
+        !b) {
+      sqlite3_clear_bindings(s);
+      return b;
+    }
+    return state_->run(s, fmt::format("inserting keyframe {} of session {}", info.id, info.session));
+  };
+  auto insert_view = [&](const ViewRecord& view) -> Status {
+    sqlite3_stmt* s = state_->insert_view.get();
+    const int rc = sqlite3_bind_int64(s, 1, info.session) |
+                   sqlite3_bind_int64(s, 2, static_cast<sqlite3_int64>(info.id)) |
+                   sqlite3_bind_int(s, 3, view.camera) | bind_blob(s, 4, view.codes) |
+                   sqlite3_bind_double(s, 5, view.scale) | bind_blob(s, 6, view.geometry);
+    const std::string what = fmt::format("inserting camera {}'s view of keyframe {} of session {}",
+                                         view.camera, info.id, info.session);
+    if (auto b = bind_ok(*state_, rc, what); !b) {
+      sqlite3_clear_bindings(s);
+      return b;
+    }
+    return state_->run(s, what);
+  };
+  // Outside a batch a lone INSERT is its own transaction: sqlite3_step returns after the commit and
+  // the fsync of the log (synchronous=FULL), which is the acknowledgement. A keyframe with views is
+  // one transaction of its own, so it is stored whole or not at all.
+  if (record.views.empty()) return insert_keyframe();
+  const bool own_transaction = !state_->in_batch;
+  if (own_transaction) {
+    if (auto s = state_->run(state_->begin.get(), "beginning a keyframe's transaction"); !s) return s;
   }
-  // Outside a batch the INSERT is its own transaction: sqlite3_step returns after the commit and
-  // the fsync of the log (synchronous=FULL), which is the acknowledgement.
-  return state_->run(s, fmt::format("inserting keyframe {} of session {}", info.id, info.session));
+  Status status = insert_keyframe();
+  for (const ViewRecord& view : record.views) {
+    if (status) status = insert_view(view);
+  }
+  if (!own_transaction) return status;
+  if (!status) {
+    (void)state_->run(state_->rollback.get(), "rolling back a keyframe's transaction");
+    return status;
+  }
+  return state_->run(state_->commit.get(),
+                     fmt::format("committing keyframe {} of session {}", info.id, info.session));
 }
 
 Status MapStore::add_loop_closure(const LoopClosureEvent& e) {
@@ -339,7 +399,8 @@ Status MapStore::add_loop_closure(const LoopClosureEvent& e) {
       sqlite3_bind_text(s, 10, direction.data(), static_cast<int>(direction.size()), SQLITE_STATIC) |
       sqlite3_bind_int(s, 11, e.accepted ? 1 : 0) |
       sqlite3_bind_text(s, 12, e.reason.data(), static_cast<int>(e.reason.size()), SQLITE_STATIC) |
-      sqlite3_bind_text(s, 20, e.pose_source.data(), static_cast<int>(e.pose_source.size()), SQLITE_STATIC);
+      sqlite3_bind_text(s, 20, e.pose_source.data(), static_cast<int>(e.pose_source.size()), SQLITE_STATIC) |
+      sqlite3_bind_int(s, 21, e.query.camera) | sqlite3_bind_int(s, 22, e.match.camera);
   if (e.relative_pose) {
     const platform::Pose& p = *e.relative_pose;
     const double values[] = {p.t.x(), p.t.y(), p.t.z(), p.q.w(), p.q.x(), p.q.y(), p.q.z()};
@@ -384,14 +445,49 @@ Result<MapLoadSummary> MapStore::load_keyframes(KeyframeDatabase& database, cons
                                                 std::vector<std::vector<float>>* branches,
                                                 std::vector<KeyframeGeometry>* geometries) {
   auto statement = state_->prepare(
-      "SELECT session, keyframe, t_ns, s_m, descriptor, scale, branch, geometry FROM keyframes "
+      "SELECT session, keyframe, t_ns, s_m, descriptor, scale, branch, geometry, camera FROM keyframes "
       "WHERE ?1 = 0 OR session < ?1 ORDER BY session, keyframe",
       "preparing the keyframe load");
   if (!statement) return statement.error();
+  // A rig's further views, in the same order: each goes in after its keyframe's row.
+  auto views = state_->prepare(
+      "SELECT session, keyframe, camera, descriptor, scale, geometry FROM keyframe_views "
+      "WHERE ?1 = 0 OR session < ?1 ORDER BY session, keyframe, camera",
+      "preparing the keyframe-view load");
+  if (!views) return views.error();
   sqlite3_stmt* s = statement->get();
+  sqlite3_stmt* v = views->get();
   sqlite3_bind_int64(s, 1, filter.before_session);
+  sqlite3_bind_int64(v, 1, filter.before_session);
   MapLoadSummary summary;
   const auto dimension = static_cast<std::size_t>(database.dimension());
+  // One row of either table into the database: the codes at `codes_column` and the scale after them,
+  // the geometry at `geometry_column`, the branch at `branch_column` (-1: none, a view).
+  auto add_row = [&](sqlite3_stmt* st, const KeyframeInfo& info, int codes_column, int geometry_column,
+                     int branch_column) -> Status {
+    const auto* codes = static_cast<const std::int8_t*>(sqlite3_column_blob(st, codes_column));
+    const auto length = static_cast<std::size_t>(sqlite3_column_bytes(st, codes_column));
+    if (length != dimension) {
+      return make_error(
+          "{}: keyframe {} of session {} (camera {}) has a {}-byte descriptor, the database expects {}",
+          state_->path, info.id, info.session, info.camera, length, dimension);
+    }
+    database.add_quantised(info, std::span<const std::int8_t>(codes, length),
+                           static_cast<float>(sqlite3_column_double(st, codes_column + 1)));
+    if (branches != nullptr) {
+      branches->push_back(branch_column >= 0 ? column_blob<float>(st, branch_column) : std::vector<float>{});
+    }
+    if (geometries != nullptr) {
+      auto geometry = parse_geometry(column_blob<std::uint8_t>(st, geometry_column));
+      if (!geometry) {
+        return make_error("{}: keyframe {} of session {} (camera {}): {}", state_->path, info.id,
+                          info.session, info.camera, geometry.message());
+      }
+      geometries->push_back(std::move(*geometry));
+    }
+    return {};
+  };
+  int view_rc = sqlite3_step(v);
   int rc = SQLITE_ROW;
   while ((rc = sqlite3_step(s)) == SQLITE_ROW) {
     KeyframeInfo info;
@@ -399,28 +495,21 @@ Result<MapLoadSummary> MapStore::load_keyframes(KeyframeDatabase& database, cons
     info.id = static_cast<std::uint64_t>(sqlite3_column_int64(s, 1));
     info.t_ns = sqlite3_column_int64(s, 2);
     info.s_m = sqlite3_column_double(s, 3);
-    const auto* codes = static_cast<const std::int8_t*>(sqlite3_column_blob(s, 4));
-    const auto length = static_cast<std::size_t>(sqlite3_column_bytes(s, 4));
-    if (length != dimension) {
-      return make_error("{}: keyframe {} of session {} has a {}-byte descriptor, the database expects {}",
-                        state_->path, info.id, info.session, length, dimension);
-    }
-    database.add_quantised(info, std::span<const std::int8_t>(codes, length),
-                           static_cast<float>(sqlite3_column_double(s, 5)));
-    if (branches != nullptr) branches->push_back(column_blob<float>(s, 6));
-    if (geometries != nullptr) {
-      const auto bytes = column_blob<std::uint8_t>(s, 7);
-      auto geometry = parse_geometry(bytes);
-      if (!geometry) {
-        return make_error("{}: keyframe {} of session {}: {}", state_->path, info.id, info.session,
-                          geometry.message());
-      }
-      geometries->push_back(std::move(*geometry));
+    info.camera = sqlite3_column_int(s, 8);
+    if (auto status = add_row(s, info, 4, 7, 6); !status) return status.error();
+    while (view_rc == SQLITE_ROW && static_cast<std::uint32_t>(sqlite3_column_int64(v, 0)) == info.session &&
+           static_cast<std::uint64_t>(sqlite3_column_int64(v, 1)) == info.id) {
+      KeyframeInfo view = info;
+      view.camera = sqlite3_column_int(v, 2);
+      if (auto status = add_row(v, view, 3, 5, -1); !status) return status.error();
+      ++summary.views;
+      view_rc = sqlite3_step(v);
     }
     ++summary.keyframes_per_session[info.session];
     ++summary.total;
   }
   if (rc != SQLITE_DONE) return state_->error("loading keyframes");
+  if (view_rc != SQLITE_DONE && view_rc != SQLITE_ROW) return state_->error("loading keyframe views");
   return summary;
 }
 
@@ -446,9 +535,9 @@ Result<std::vector<SessionInfo>> MapStore::sessions() {
 
 Result<std::optional<StoredKeyframe>> MapStore::read_keyframe(std::uint32_t session, std::uint64_t id) {
   auto statement = state_->prepare(
-      "SELECT t_ns, s_m, descriptor, scale, branch, thumbnail, geometry FROM keyframes WHERE session = ?1 "
-      "AND "
-      "keyframe = ?2",
+      "SELECT t_ns, s_m, descriptor, scale, branch, thumbnail, geometry, camera FROM keyframes WHERE session "
+      "= ?1 "
+      "AND keyframe = ?2",
       "preparing the keyframe read");
   if (!statement) return statement.error();
   sqlite3_stmt* s = statement->get();
@@ -464,6 +553,23 @@ Result<std::optional<StoredKeyframe>> MapStore::read_keyframe(std::uint32_t sess
   k.branch = column_blob<float>(s, 4);
   k.thumbnail = column_blob<std::uint8_t>(s, 5);
   k.geometry = column_blob<std::uint8_t>(s, 6);
+  k.info.camera = sqlite3_column_int(s, 7);
+  auto views = state_->prepare(
+      "SELECT camera, descriptor, scale, geometry FROM keyframe_views WHERE session = ?1 AND keyframe = ?2 "
+      "ORDER BY camera",
+      "preparing the keyframe-view read");
+  if (!views) return views.error();
+  sqlite3_stmt* v = views->get();
+  sqlite3_bind_int64(v, 1, session);
+  sqlite3_bind_int64(v, 2, static_cast<sqlite3_int64>(id));
+  int view_rc = SQLITE_ROW;
+  while ((view_rc = sqlite3_step(v)) == SQLITE_ROW) {
+    k.views.push_back({sqlite3_column_int(v, 0), column_blob<std::int8_t>(v, 1),
+                       static_cast<float>(sqlite3_column_double(v, 2)), column_blob<std::uint8_t>(v, 3)});
+  }
+  if (view_rc != SQLITE_DONE) {
+    return state_->error(fmt::format("reading the views of keyframe {} of session {}", id, session));
+  }
   return std::optional<StoredKeyframe>(std::move(k));
 }
 
@@ -471,8 +577,8 @@ Result<std::vector<LoopClosureEvent>> MapStore::loop_closures(std::uint32_t sess
   auto statement = state_->prepare(
       "SELECT query_session, query_keyframe, query_t_ns, query_s_m, match_session, match_keyframe, "
       "match_t_ns, "
-      "match_s_m, score, direction, accepted, reason, tx, ty, tz, qw, qx, qy, qz, pose_source FROM "
-      "loop_closures "
+      "match_s_m, score, direction, accepted, reason, tx, ty, tz, qw, qx, qy, qz, pose_source, query_camera, "
+      "match_camera FROM loop_closures "
       "WHERE query_session = ?1 ORDER BY id",
       "preparing the loop-closure read");
   if (!statement) return statement.error();
@@ -500,6 +606,8 @@ Result<std::vector<LoopClosureEvent>> MapStore::loop_closures(std::uint32_t sess
       e.relative_pose = p;
     }
     e.pose_source = column_text(s, 19);
+    e.query.camera = sqlite3_column_int(s, 20);
+    e.match.camera = sqlite3_column_int(s, 21);
     events.push_back(std::move(e));
   }
   if (rc != SQLITE_DONE) return state_->error("reading loop closures");

@@ -8,7 +8,7 @@
 // process and a power cut; one that was not is either entirely present or entirely absent, and the
 // file is never corrupt (tests/pipeline/map_store_kill_test.cpp kills a writer at random moments).
 //
-// Layout (schema version 1, docs/map-format.md):
+// Layout (schema version 3, docs/map-format.md):
 //   descriptor  int8 codes, exactly `dimension` bytes, plus the REAL `scale` — the same quantisation
 //               as KeyframeDatabase (quantise_int8), so loading needs no float round trip and search
 //               results equal those of the in-memory database that saw the float descriptors.
@@ -39,14 +39,30 @@
 
 namespace retrace::pipeline {
 
+// A rig's further view of a keyframe (docs/rigs.md): another camera's descriptor and geometry.
+struct ViewRecord {
+  int camera = 0;
+  std::span<const std::int8_t> codes;  // descriptor codes, `dimension` of them
+  float scale = 0;
+  std::span<const std::uint8_t> geometry;  // serialise(KeyframeGeometry) (may be empty)
+};
+
 // What add_keyframe() stores; the spans are borrowed for the call only.
 struct KeyframeRecord {
-  KeyframeInfo info;                       // id, session, s_m, t_ns
+  KeyframeInfo info;                       // id, session, s_m, t_ns, the keyframe camera
   std::span<const std::int8_t> codes;      // descriptor codes, `dimension` of them
   float scale = 0;                         // quantisation scale of the codes
   std::span<const float> branch;           // regressor branch vector (may be empty)
   std::span<const std::uint8_t> thumbnail; // JPEG bytes (may be empty)
   std::span<const std::uint8_t> geometry;  // serialise(KeyframeGeometry) (may be empty)
+  std::span<const ViewRecord> views{};     // the rig's other cameras' views (none: one camera)
+};
+
+struct StoredView {
+  int camera = 0;
+  std::vector<std::int8_t> codes;
+  float scale = 0;
+  std::vector<std::uint8_t> geometry;
 };
 
 // One keyframe as read back from the file.
@@ -57,8 +73,8 @@ struct StoredKeyframe {
   std::vector<float> branch;
   std::vector<std::uint8_t> thumbnail;
   std::vector<std::uint8_t> geometry;  // serialised KeyframeGeometry (may be empty)
-
-  // A record borrowing this keyframe's data, e.g. to copy it into another map.
+  std::vector<StoredView> views;       // the rig's further views, by camera
+  // A record borrowing this keyframe's data, without its views, e.g. to copy it into another map.
   KeyframeRecord record() const { return {info, codes, scale, branch, thumbnail, geometry}; }
 };
 
@@ -80,6 +96,7 @@ struct MapLoadFilter {
 struct MapLoadSummary {
   std::map<std::uint32_t, std::uint64_t> keyframes_per_session;
   std::uint64_t total = 0;
+  std::uint64_t views = 0;  // further views of a rig's keyframes, a database row each beside `total`
 };
 
 struct MapState;  // the connection and its cached prepared statements (map_store.cpp)
@@ -104,7 +121,7 @@ class MapBatch {
 
 class MapStore {
  public:
-  static constexpr int kSchemaVersion = 2;
+  static constexpr int kSchemaVersion = 3;
   // PRAGMA application_id of a Retrace map ("RTRC"): tells our file from any other SQLite file.
   static constexpr std::int32_t kApplicationId = 0x52545243;
 

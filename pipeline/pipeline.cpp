@@ -357,17 +357,23 @@ class Run {
   // from the sink side.
   void attach_map(MapStore& map) {
     map_.attach(map);
-    match_.on_keyframe_added(
-        [this](const EncodedKeyframe& kf, std::span<const std::int8_t> codes, float scale) {
-          const std::vector<std::uint8_t> geometry = serialise(kf.geometry);
-          KeyframeRecord record{{kf.ref.keyframe, kf.ref.session, kf.ref.s_m, kf.ref.t_ns},
-                                codes,
-                                scale,
-                                kf.branch,
-                                kf.thumbnail_jpeg,
-                                geometry};
-          map_.add_keyframe(record);
-        });
+    match_.on_keyframe_added([this](const EncodedKeyframe& kf, std::span<const MatchStage::AddedRow> rows) {
+      // rows[0] is the keyframe camera's; the rest are a rig's further views (docs/rigs.md).
+      std::vector<std::vector<std::uint8_t>> geometry;
+      for (const auto& row : rows) geometry.push_back(serialise(*row.geometry));
+      std::vector<ViewRecord> views;
+      for (std::size_t i = 1; i < rows.size(); ++i) {
+        views.push_back({rows[i].camera, rows[i].codes, rows[i].scale, geometry[i]});
+      }
+      KeyframeRecord record{{kf.ref.keyframe, kf.ref.session, kf.ref.s_m, kf.ref.t_ns, kf.ref.camera},
+                            rows[0].codes,
+                            rows[0].scale,
+                            kf.branch,
+                            kf.thumbnail_jpeg,
+                            geometry[0],
+                            views};
+      map_.add_keyframe(record);
+    });
   }
 
   RunSummary& summary() { return summary_; }
@@ -818,6 +824,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   KeyframeDatabase earlier(static_cast<int>(impl_->place.engine->network().output_size()));
   std::vector<std::vector<float>> earlier_branches;
   std::vector<KeyframeGeometry> earlier_geometry;
+  std::size_t preloaded_keyframes = 0;  // keyframes, not rows: a rig's keyframe has a row per view
   if (!options_.map.empty()) {
     auto opened = MapStore::open(options_.map);
     if (!opened) return opened.error();
@@ -827,6 +834,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
     session = *id;
     auto loaded = map->load_keyframes(earlier, {session}, &earlier_branches, &earlier_geometry);
     if (!loaded) return platform::make_error("map {}: {}", options_.map, loaded.message());
+    preloaded_keyframes = loaded->total;
     platform::logger("pipeline")->info("map {}: session {}, {} keyframes of {} earlier session(s) loaded",
                                        options_.map, session, loaded->total, loaded->keyframes_per_session.size());
   }
@@ -855,7 +863,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
           pose_file != nullptr ? pose_file->metadata().pose_scaling : std::nullopt, impl_->sinks, session,
           trace.get(), progress_, rig, inputs.up_cam);
   run.keep_records(inputs.keep_records);
-  run.summary().preloaded_keyframes = earlier.size();
+  run.summary().preloaded_keyframes = preloaded_keyframes;
   run.match_stage().preload(earlier, std::move(earlier_branches), std::move(earlier_geometry));
   if (map) run.attach_map(*map);
   // Replaying fast, a synced camera's frame is always there to read; live, it arrives within a few ms.
@@ -872,13 +880,6 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
     const int index = options_.cameras[i];
     views.emplace_back(inputs.cameras[static_cast<std::size_t>(index)], index, inputs.stereo_max_skew_ns,
                        synced_wait, report);
-  }
-  if (!views.empty() && map) {
-    platform::logger("pipeline")
-        ->warn(
-            "map {}: the map stores the keyframe camera's view of each keyframe only (docs/rigs.md); "
-            "the views of cameras {} are matched in this session but not kept",
-            options_.map, fmt::join(options_.cameras.begin() + 1, options_.cameras.end(), ", "));
   }
   run.match_stage().set_rig(inputs.rig);
   run.encode_stage().set_rig(inputs.rig);

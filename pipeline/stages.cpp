@@ -453,17 +453,20 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   }
   keyframe.stamps.verify_end = platform::now_ns();
 
-  add_row(keyframe.ref, keyframe.descriptor, keyframe.branch, {});
-  if (on_added_) {
-    // Before the geometry moves into the row: the map stores it too.
-    const std::size_t row = database_.size() - 1;
-    on_added_(keyframe, database_.codes(row), database_.scale(row));
-  }
-  rows_.back().geometry = std::move(keyframe.geometry);
+  const std::size_t first_row = database_.size();
+  add_row(keyframe.ref, keyframe.descriptor, keyframe.branch, std::move(keyframe.geometry));
   for (auto& v : keyframe.views) {
     KeyframeRef ref = keyframe.ref;
     ref.camera = v.camera;
     add_row(ref, v.descriptor, {}, std::move(v.geometry));
+  }
+  if (on_added_) {
+    std::vector<AddedRow> added;
+    for (std::size_t row = first_row; row < database_.size(); ++row) {
+      added.push_back(
+          {rows_[row].ref.camera, database_.codes(row), database_.scale(row), &rows_[row].geometry});
+    }
+    on_added_(keyframe, added);
   }
 
   std::vector<Decision> decisions;

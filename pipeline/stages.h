@@ -147,11 +147,19 @@ class MatchStage {
   void preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches,
                std::vector<KeyframeGeometry> geometry = {});
 
-  // Called after the keyframe is in the database (with its int8 codes and scale as stored there),
-  // before its events go downstream: the map store commits it here, so a keyframe event means the
-  // keyframe is durable. A failure is the callback owner's to report; matching goes on.
-  using AddedCallback =
-      std::function<void(const EncodedKeyframe&, std::span<const std::int8_t> codes, float scale)>;
+  // One database row of the keyframe just added: the keyframe camera's first, then each further
+  // view's, with the int8 codes and scale as stored there and the row's geometry.
+  struct AddedRow {
+    int camera = 0;
+    std::span<const std::int8_t> codes;
+    float scale = 0;
+    const KeyframeGeometry* geometry = nullptr;
+  };
+  // Called after the keyframe and its views are in the database, before its events go downstream:
+  // the map store commits it here, so a keyframe event means the keyframe is durable. A failure is
+  // the callback owner's to report; matching goes on. `kf`'s geometry and views' geometry have
+  // moved into the rows by then (read them from `rows`).
+  using AddedCallback = std::function<void(const EncodedKeyframe& kf, std::span<const AddedRow> rows)>;
   void on_keyframe_added(AddedCallback callback) { on_added_ = std::move(callback); }
 
   MatchedKeyframe process(EncodedKeyframe keyframe);

@@ -85,6 +85,9 @@ TEST(MapStore, KeyframeGeometryRoundTripsAndAVersionOneMapIsMigrated) {
     ASSERT_TRUE(store.add_keyframe(synthetic_keyframe(7, *session, 0).record()));
   }
   raw_sql(old_path,
+          "ALTER TABLE keyframes DROP COLUMN camera; DROP TABLE keyframe_views; "
+          "ALTER TABLE loop_closures DROP COLUMN query_camera; ALTER TABLE loop_closures DROP COLUMN "
+          "match_camera; "
           "ALTER TABLE keyframes DROP COLUMN geometry; ALTER TABLE loop_closures DROP COLUMN pose_source; "
           "UPDATE schema_version SET version = 1");
   {
@@ -95,6 +98,109 @@ TEST(MapStore, KeyframeGeometryRoundTripsAndAVersionOneMapIsMigrated) {
     ASSERT_TRUE(summary) << summary.message();
     ASSERT_EQ(loaded.size(), 1u);
     EXPECT_TRUE(loaded[0].empty());
+  }
+}
+
+TEST(MapStore, ARigsViewsAndClosureCamerasRoundTripAndAVersionTwoMapKeepsItsRows) {
+  testing::ScratchDir dir("map_views");
+  const std::string path = dir.file("map.db");
+  const int dim = 64;
+  KeyframeGeometry rear_geometry;
+  rear_geometry.pixels = {{1.5F, 2.5F}};
+  rear_geometry.points = {{0, 0, 0}};
+  rear_geometry.descriptors = cv::Mat(1, 32, CV_8U, cv::Scalar(0x3C));
+  const auto rear_blob = serialise(rear_geometry);
+  const StoredKeyframe front = synthetic_keyframe(9, 1, 0, dim);
+  const StoredKeyframe rear = synthetic_keyframe(9, 1, 100, dim);  // another descriptor for the rear view
+  {
+    MapStore store = open_or_die(path);
+    auto session = store.begin_session("rig", "", "");
+    ASSERT_TRUE(session) << session.message();
+    const ViewRecord views[] = {{2, rear.codes, rear.scale, rear_blob}};
+    KeyframeRecord record = front.record();
+    record.info.session = *session;
+    record.views = views;
+    ASSERT_TRUE(store.add_keyframe(record));
+    const StoredKeyframe second = synthetic_keyframe(9, 1, 1, dim);
+    KeyframeRecord plain = second.record();
+    plain.info.session = *session;
+    ASSERT_TRUE(store.add_keyframe(plain));
+    // A view whose keyframe is a duplicate: the whole keyframe is refused and nothing of it stays.
+    KeyframeRecord again = record;
+    EXPECT_FALSE(store.add_keyframe(again));
+    LoopClosureEvent e;
+    e.query = {1, 1, 0.75, *session, 2};
+    e.match = {0, 0, 0.25, *session, 0};
+    e.accepted = true;
+    ASSERT_TRUE(store.add_loop_closure(e));
+  }
+  {
+    MapStore store = open_or_die(path);
+    KeyframeDatabase database(dim);
+    std::vector<KeyframeGeometry> loaded;
+    std::vector<std::vector<float>> branches;
+    auto summary = store.load_keyframes(database, {}, &branches, &loaded);
+    ASSERT_TRUE(summary) << summary.message();
+    EXPECT_EQ(summary->total, 2u);
+    EXPECT_EQ(summary->views, 1u);
+    // Keyframe 0's front row, its rear view, keyframe 1.
+    ASSERT_EQ(database.size(), 3u);
+    EXPECT_EQ(database.info(0).camera, 0);
+    EXPECT_EQ(database.info(1).camera, 2);
+    EXPECT_EQ(database.info(1).id, 0u);
+    EXPECT_EQ(database.info(2).id, 1u);
+    EXPECT_EQ(std::vector<std::int8_t>(database.codes(1).begin(), database.codes(1).end()), rear.codes);
+    EXPECT_EQ(loaded[1].pixels, rear_geometry.pixels);
+    EXPECT_TRUE(branches[1].empty()) << "a view has no branch vector";
+    EXPECT_EQ(branches[0], front.branch);
+    EXPECT_EQ(std::vector<std::int8_t>(database.codes(0).begin(), database.codes(0).end()), front.codes);
+    auto read = store.read_keyframe(1, 0);
+    ASSERT_TRUE(read && *read);
+    ASSERT_EQ((*read)->views.size(), 1u);
+    EXPECT_EQ((*read)->views[0].camera, 2);
+    EXPECT_EQ((*read)->views[0].geometry, rear_blob);
+    auto closures = store.loop_closures(1);
+    ASSERT_TRUE(closures);
+    ASSERT_EQ(closures->size(), 1u);
+    EXPECT_EQ((*closures)[0].query.camera, 2);
+    EXPECT_EQ((*closures)[0].match.camera, 0);
+  }
+  // A version-2 map (one camera, no views table): it migrates, keeps its keyframes and closures,
+  // and they read as camera 0's.
+  const std::string v2 = dir.file("v2.db");
+  {
+    MapStore store = open_or_die(v2);
+    auto session = store.begin_session("old", "", "");
+    ASSERT_TRUE(session);
+    const StoredKeyframe only = synthetic_keyframe(9, 1, 0, dim);
+    KeyframeRecord record = only.record();
+    record.info.session = *session;
+    ASSERT_TRUE(store.add_keyframe(record));
+    LoopClosureEvent e;
+    e.query = {0, 0, 0.25, *session};
+    e.match = {0, 0, 0.25, *session};
+    ASSERT_TRUE(store.add_loop_closure(e));
+  }
+  raw_sql(v2,
+          "ALTER TABLE keyframes DROP COLUMN camera; DROP TABLE keyframe_views; "
+          "ALTER TABLE loop_closures DROP COLUMN query_camera; ALTER TABLE loop_closures DROP COLUMN "
+          "match_camera; "
+          "UPDATE schema_version SET version = 2");
+  {
+    MapStore store = open_or_die(v2);
+    KeyframeDatabase database(dim);
+    auto summary = store.load_keyframes(database, {});
+    ASSERT_TRUE(summary) << summary.message();
+    ASSERT_EQ(database.size(), 1u);
+    EXPECT_EQ(database.info(0).camera, 0);
+    EXPECT_EQ(std::vector<std::int8_t>(database.codes(0).begin(), database.codes(0).end()),
+              synthetic_keyframe(9, 1, 0, dim).codes);
+    auto closures = store.loop_closures(1);
+    ASSERT_TRUE(closures);
+    EXPECT_EQ(closures->size(), 1u);
+    auto integrity = store.integrity_check();
+    ASSERT_TRUE(integrity);
+    EXPECT_EQ(*integrity, "ok");
   }
 }
 
