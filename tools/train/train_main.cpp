@@ -32,6 +32,11 @@ void add_common(CLI::App* cmd, retrace::tools::train::TrainOptions& o) {
       ->capture_default_str();
   cmd->add_option("--threads", o.threads, "CPU threads for libtorch")->capture_default_str();
   cmd->add_option("--seed", o.seed, "Seed for initialisation and sampling")->capture_default_str();
+  cmd->add_option("--checkpoint", o.checkpoint, "Where each epoch's state goes (default: OUT.checkpoint)");
+  cmd->add_flag(
+      "--resume", o.resume,
+      "Continue from the checkpoint where an earlier run stopped, to --epochs in all (same data, network and "
+      "options)");
 }
 
 retrace::platform::Status run_sweep(retrace::tools::train::WindowSweepOptions sweep,

@@ -5,7 +5,9 @@
 #include <cmath>
 #include <ctime>
 #include <fstream>
+#include <numeric>
 #include <random>
+#include <sstream>
 
 #include <fmt/format.h>
 
@@ -13,6 +15,7 @@
 #include "models/pose_scaling.h"
 #include "models/random_model.h"
 #include "platform/clock.h"
+#include "platform/file_io.h"
 #include "platform/log.h"
 #include "tools/train/dataset.h"
 #include "tools/train/torch_network.h"
@@ -232,6 +235,16 @@ class EpochSchedule {
     }
     return true;
   }
+  // What a checkpoint keeps of the schedule, and restores.
+  int stale() const { return stale_; }
+  void restore(double lr, double best_loss, int stale, std::map<std::string, torch::Tensor> best) {
+    lr_ = lr;
+    best_loss_ = best_loss;
+    stale_ = stale;
+    best_ = std::move(best);
+    for (auto& group : optimizer_.param_groups())
+      static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr_);
+  }
   // Checked between steps too, so an epoch longer than the budget ends (and is validated) in time.
   bool out_of_time() const { return options_.max_minutes > 0 && minutes_since(start_) > options_.max_minutes; }
   double minutes() const { return minutes_since(start_); }
@@ -247,6 +260,101 @@ class EpochSchedule {
   Clock::time_point start_ = Clock::now();
 };
 
+// A run's state after an epoch (docs/training.md, "Checkpoints and --resume"): the weights, Adam's
+// moments, the schedule (learning rate, best loss and weights, epochs without improvement), the
+// sampling generator and the sample order, so the next epoch is the one the uninterrupted run would
+// have had. Written atomically; a torch archive.
+std::string checkpoint_path(const TrainOptions& options) {
+  return options.checkpoint.empty() ? options.out + ".checkpoint" : options.checkpoint;
+}
+
+platform::Status write_checkpoint(const TrainOptions& options, TorchNetwork& net,
+                                  torch::optim::Adam& optimizer, const EpochSchedule& schedule, int epoch,
+                                  const std::mt19937_64& rng, const std::vector<std::int64_t>& order) {
+  torch::serialize::OutputArchive archive;
+  torch::serialize::OutputArchive weights;
+  for (const auto& [name, tensor] : net->named_tensors()) weights.write(name, tensor.detach());
+  archive.write("weights", weights);
+  torch::serialize::OutputArchive best;
+  for (const auto& [name, tensor] : schedule.best()) best.write(name, tensor);
+  archive.write("best", best);
+  torch::serialize::OutputArchive adam;
+  optimizer.save(adam);
+  archive.write("adam", adam);
+  std::ostringstream generator;
+  generator << rng;
+  archive.write("generator", c10::IValue(generator.str()));
+  archive.write("order", torch::tensor(order, torch::kInt64));
+  archive.write("epoch", c10::IValue(static_cast<int64_t>(epoch)));
+  archive.write("lr", c10::IValue(schedule.lr()));
+  archive.write("best_loss", c10::IValue(schedule.best_loss()));
+  archive.write("stale", c10::IValue(static_cast<int64_t>(schedule.stale())));
+  archive.write("network", c10::IValue(options.network));
+  std::ostringstream bytes;
+  archive.save_to(bytes);
+  return platform::write_file_atomically(checkpoint_path(options), bytes.str());
+}
+
+// Restores what write_checkpoint() wrote into a freshly prepared run; returns the epochs it had done.
+platform::Result<int> read_checkpoint(const TrainOptions& options, TorchNetwork& net,
+                                      torch::optim::Adam& optimizer, EpochSchedule& schedule,
+                                      std::mt19937_64& rng, std::vector<std::int64_t>& order) {
+  const std::string path = checkpoint_path(options);
+  try {
+    torch::serialize::InputArchive archive;
+    archive.load_from(path);
+    c10::IValue value;
+    archive.read("network", value);
+    if (value.toStringRef() != options.network) {
+      return make_error("{}: a checkpoint of network {}, not --network {}", path, value.toStringRef(),
+                        options.network);
+    }
+    torch::serialize::InputArchive weights;
+    archive.read("weights", weights);
+    {
+      torch::NoGradGuard no_grad;
+      for (const auto& [name, tensor] : net->named_tensors()) {
+        torch::Tensor stored;
+        weights.read(name, stored);
+        torch::Tensor target = tensor;  // a handle on the network's own storage
+        target.copy_(stored);
+      }
+    }
+    torch::serialize::InputArchive best_archive;
+    archive.read("best", best_archive);
+    std::map<std::string, torch::Tensor> best;
+    for (const auto& [name, tensor] : net->named_tensors()) {
+      torch::Tensor stored;
+      best_archive.read(name, stored);
+      best[name] = stored;
+    }
+    torch::serialize::InputArchive adam;
+    archive.read("adam", adam);
+    optimizer.load(adam);
+    archive.read("generator", value);
+    std::istringstream generator(value.toStringRef());
+    generator >> rng;
+    torch::Tensor stored_order;
+    archive.read("order", stored_order);
+    if (stored_order.numel() != static_cast<int64_t>(order.size())) {
+      return make_error("{}: a checkpoint of {} training samples, the dataset has {}", path,
+                        stored_order.numel(), order.size());
+    }
+    for (std::size_t i = 0; i < order.size(); ++i)
+      order[i] = stored_order[static_cast<int64_t>(i)].item<int64_t>();
+    archive.read("epoch", value);
+    const int epoch = static_cast<int>(value.toInt());
+    c10::IValue lr, best_loss, stale;
+    archive.read("lr", lr);
+    archive.read("best_loss", best_loss);
+    archive.read("stale", stale);
+    schedule.restore(lr.toDouble(), best_loss.toDouble(), static_cast<int>(stale.toInt()), std::move(best));
+    return epoch;
+  } catch (const c10::Error& e) {
+    return make_error("{}: not a readable training checkpoint: {}", path, e.what_without_backtrace());
+  }
+}
+
 }  // namespace
 
 platform::Status train_place(const TrainOptions& options) {
@@ -261,29 +369,38 @@ platform::Status train_place(const TrainOptions& options) {
     return make_error("{}: no triplets to train or validate on", p.train.triplets.empty() ? options.data : options.val);
   }
   std::mt19937_64 rng(options.seed);
-  if (p.network.netvlad() != nullptr) {
+  if (p.network.netvlad() != nullptr && !options.resume) {
     auto features = sample_local_features(p, rng);
     if (!features) return features.error();
     p.net->init_netvlad_from_features(*features, options.seed);
     log->info("NetVLAD centroids initialised by k-means over {} local features", features->size(0));
   }
   torch::optim::Adam optimizer(trainable_parameters(p.net, options.freeze_backbone), torch::optim::AdamOptions(options.lr));
-  const std::string metrics_path = options.metrics.empty() ? options.out + ".metrics.csv" : options.metrics;
-  std::ofstream metrics(metrics_path);
-  metrics << "epoch,train_loss,val_loss,val_triplet_accuracy,lr,minutes\n";
-
-  std::vector<const DatasetTriplet*> order;
-  for (const auto& t : p.train.triplets) order.push_back(&t);
+  std::vector<std::int64_t> order(p.train.triplets.size());
+  std::iota(order.begin(), order.end(), 0);
   EpochSchedule schedule(options, p.net, optimizer);
-  for (int epoch = 1; epoch <= options.epochs; ++epoch) {
+  int first_epoch = 1;
+  if (options.resume) {
+    auto done = read_checkpoint(options, p.net, optimizer, schedule, rng, order);
+    if (!done) return done.error();
+    first_epoch = *done + 1;
+    log->info("resumed from {} after epoch {}", checkpoint_path(options), *done);
+  }
+  const std::string metrics_path = options.metrics.empty() ? options.out + ".metrics.csv" : options.metrics;
+  std::ofstream metrics(metrics_path, options.resume ? std::ios::app : std::ios::trunc);
+  if (!options.resume) metrics << "epoch,train_loss,val_loss,val_triplet_accuracy,lr,minutes\n";
+
+  for (int epoch = first_epoch; epoch <= options.epochs; ++epoch) {
     std::shuffle(order.begin(), order.end(), rng);
     const std::size_t steps = schedule.steps(order.size());
     p.net->train();
     double sum = 0;
     std::size_t done = 0;  // steps taken: fewer than `steps` when the time budget ends the epoch early
     for (std::size_t s = 0; s < steps && !schedule.out_of_time(); ++s, ++done) {
-      std::vector<const DatasetTriplet*> batch(order.begin() + s * options.batch,
-                                               order.begin() + std::min(order.size(), (s + 1) * options.batch));
+      std::vector<const DatasetTriplet*> batch;
+      for (std::size_t i = s * options.batch; i < std::min(order.size(), (s + 1) * options.batch); ++i) {
+        batch.push_back(&p.train.triplets[static_cast<std::size_t>(order[i])]);
+      }
       auto score = triplet_step(p, p.train, batch, options.margin, &optimizer);
       if (!score) return score.error();
       sum += score->loss;
@@ -310,7 +427,9 @@ platform::Status train_place(const TrainOptions& options) {
     metrics << fmt::format("{},{:.6f},{:.6f},{:.4f},{:.3e},{:.2f}\n", epoch, train_loss, val.loss, val.accuracy,
                            schedule.lr(), schedule.minutes());
     metrics.flush();
-    if (!schedule.end_epoch(val.loss)) break;
+    const bool go_on = schedule.end_epoch(val.loss);
+    if (auto s = write_checkpoint(options, p.net, optimizer, schedule, epoch, rng, order); !s) return s;
+    if (!go_on) break;
   }
   if (auto s = save(options, p, std::nullopt, schedule.best()); !s) return s;
   log->info("wrote {} (best validation loss {:.4f}); metrics in {}", options.out, schedule.best_loss(), metrics_path);
@@ -364,20 +483,29 @@ platform::Status train_pose(const TrainOptions& options) {
   std::mt19937_64 rng(options.seed);
   torch::optim::Adam optimizer(trainable_parameters(p.net, options.freeze_backbone), torch::optim::AdamOptions(options.lr));
   const std::string metrics_path = options.metrics.empty() ? options.out + ".metrics.csv" : options.metrics;
-  std::ofstream metrics(metrics_path);
-  metrics << "epoch,train_mse,val_mse,val_translation_m,val_rotation_deg,lr,minutes\n";
-  std::vector<std::size_t> order(p.train.pairs.size());
+  std::vector<std::int64_t> order(p.train.pairs.size());
   std::iota(order.begin(), order.end(), 0);
   EpochSchedule schedule(options, p.net, optimizer);
-  for (int epoch = 1; epoch <= options.epochs; ++epoch) {
+  int first_epoch = 1;
+  if (options.resume) {
+    auto done = read_checkpoint(options, p.net, optimizer, schedule, rng, order);
+    if (!done) return done.error();
+    first_epoch = *done + 1;
+    log->info("resumed from {} after epoch {}", checkpoint_path(options), *done);
+  }
+  std::ofstream metrics(metrics_path, options.resume ? std::ios::app : std::ios::trunc);
+  if (!options.resume) metrics << "epoch,train_mse,val_mse,val_translation_m,val_rotation_deg,lr,minutes\n";
+  for (int epoch = first_epoch; epoch <= options.epochs; ++epoch) {
     std::shuffle(order.begin(), order.end(), rng);
     const std::size_t steps = schedule.steps(order.size());
     p.net->train();
     double sum = 0;
     std::size_t done = 0;  // steps taken: fewer than `steps` when the time budget ends the epoch early
     for (std::size_t s = 0; s < steps && !schedule.out_of_time(); ++s, ++done) {
-      std::vector<std::size_t> idx(order.begin() + s * options.batch,
-                                   order.begin() + std::min(order.size(), (s + 1) * options.batch));
+      std::vector<std::size_t> idx;
+      for (std::size_t i = s * options.batch; i < std::min(order.size(), (s + 1) * options.batch); ++i) {
+        idx.push_back(static_cast<std::size_t>(order[i]));
+      }
       auto predicted = forward(p.train, idx);
       if (!predicted) return predicted.error();
       torch::Tensor loss = torch::mse_loss(*predicted, targets(p.train, idx));  // paper Eq. 7
@@ -416,7 +544,9 @@ platform::Status train_pose(const TrainOptions& options) {
     metrics << fmt::format("{},{:.6f},{:.6f},{:.4f},{:.4f},{:.3e},{:.2f}\n", epoch, train_mse, val_mse, t_err / n,
                            r_err / n, schedule.lr(), schedule.minutes());
     metrics.flush();
-    if (!schedule.end_epoch(val_mse)) break;
+    const bool go_on = schedule.end_epoch(val_mse);
+    if (auto s = write_checkpoint(options, p.net, optimizer, schedule, epoch, rng, order); !s) return s;
+    if (!go_on) break;
   }
   if (auto s = save(options, p, scaling, schedule.best()); !s) return s;
   log->info("wrote {} (best validation MSE {:.5f}); metrics in {}", options.out, schedule.best_loss(), metrics_path);

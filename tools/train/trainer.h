@@ -29,6 +29,11 @@ struct TrainOptions {
   int threads = 2;
   std::uint64_t seed = 1;
   std::string command_line;         // recorded in the model's provenance
+  // After every epoch the run's state goes to `checkpoint` (default: <out>.checkpoint); `resume`
+  // starts from it instead of from the initialisation, appending to the metrics file, and trains on
+  // to `epochs` (docs/training.md).
+  std::string checkpoint;
+  bool resume = false;
 };
 
 platform::Status train_place(const TrainOptions& options);

@@ -202,6 +202,62 @@ TEST(Training, AShortPlaceRunLowersTheLoss) {
   EXPECT_TRUE(models::reference::ReferenceEngine::create(*model).ok());
 }
 
+// Metrics rows without their last column (minutes, which differs between runs).
+std::vector<std::string> metrics_rows(const std::string& path) {
+  auto text = platform::read_file(path);
+  EXPECT_TRUE(text.has_value()) << path;
+  std::vector<std::string> rows;
+  if (!text) return rows;
+  platform::LineReader lines(*text);
+  std::string_view line;
+  while (lines.next(line)) rows.emplace_back(line.substr(0, line.rfind(',')));
+  return rows;
+}
+
+TEST(Training, AResumedRunContinuesExactlyWhereItsCheckpointLeftIt) {
+  testing::ScratchDir dir("train_resume");
+  TrainOptions options = texture_run(dir, 44, 16, 8);
+  options.batch = 4;
+  options.lr = 1e-3;
+  options.lr_decay = 0.5;
+  options.patience = 10;
+  options.threads = 1;  // one thread: libtorch's reductions are then deterministic
+  options.epochs = 3;
+  ASSERT_TRUE(train_place(options).ok());
+  const std::vector<std::string> whole = metrics_rows(options.out + ".metrics.csv");
+  ASSERT_EQ(whole.size(), 4u);  // header and three epochs
+
+  TrainOptions first = options;
+  first.out = dir.file("interrupted.safetensors");
+  first.epochs = 2;
+  ASSERT_TRUE(train_place(first).ok());
+  TrainOptions rest = first;
+  rest.epochs = 3;
+  rest.resume = true;
+  ASSERT_TRUE(train_place(rest).ok());
+  // The same three epochs, to the last digit: weights, Adam's moments, learning rate, sample order
+  // and generator all came back.
+  EXPECT_EQ(metrics_rows(first.out + ".metrics.csv"), whole);
+  auto a = models::ModelFile::open(options.out);
+  auto b = models::ModelFile::open(first.out);
+  ASSERT_TRUE(a.ok() && b.ok());
+  ASSERT_EQ(a->tensors().size(), b->tensors().size());
+  for (const auto& entry : a->tensors()) {
+    const auto* other = b->find(entry.name);
+    ASSERT_NE(other, nullptr) << entry.name;
+    const auto x = a->data(entry);
+    const auto y = b->data(*other);
+    EXPECT_TRUE(std::equal(x.begin(), x.end(), y.begin(), y.end())) << entry.name;
+  }
+
+  // A checkpoint of another network is refused, naming both.
+  TrainOptions other = rest;
+  other.network = "netvlad:vgg16-w1/4@32";
+  const auto refused = train_place(other);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_NE(refused.message().find("vgg16-w1/8@32"), std::string::npos) << refused.message();
+}
+
 TEST(Training, StartsFromTorchvisionsVggInitialisation) {
   // libtorch's default initialisation leaves deep features dominated by the biases (every image
   // gets almost the same descriptor); training must start from Kaiming-normal convs with zero
