@@ -355,6 +355,17 @@ platform::Result<int> read_checkpoint(const TrainOptions& options, TorchNetwork&
   }
 }
 
+// 1, or with --resume the epoch after the checkpoint's (the run's state restored from it).
+platform::Result<int> first_epoch(const TrainOptions& options, TorchNetwork& net,
+                                  torch::optim::Adam& optimizer, EpochSchedule& schedule,
+                                  std::mt19937_64& rng, std::vector<std::int64_t>& order) {
+  if (!options.resume) return 1;
+  auto done = read_checkpoint(options, net, optimizer, schedule, rng, order);
+  if (!done) return done.error();
+  platform::logger("train")->info("resumed from {} after epoch {}", checkpoint_path(options), *done);
+  return *done + 1;
+}
+
 }  // namespace
 
 platform::Status train_place(const TrainOptions& options) {
@@ -379,13 +390,9 @@ platform::Status train_place(const TrainOptions& options) {
   std::vector<std::int64_t> order(p.train.triplets.size());
   std::iota(order.begin(), order.end(), 0);
   EpochSchedule schedule(options, p.net, optimizer);
-  int first_epoch = 1;
-  if (options.resume) {
-    auto done = read_checkpoint(options, p.net, optimizer, schedule, rng, order);
-    if (!done) return done.error();
-    first_epoch = *done + 1;
-    log->info("resumed from {} after epoch {}", checkpoint_path(options), *done);
-  }
+  auto first = first_epoch(options, p.net, optimizer, schedule, rng, order);
+  if (!first) return first.error();
+  const int first_epoch = *first;
   const std::string metrics_path = options.metrics.empty() ? options.out + ".metrics.csv" : options.metrics;
   std::ofstream metrics(metrics_path, options.resume ? std::ios::app : std::ios::trunc);
   if (!options.resume) metrics << "epoch,train_loss,val_loss,val_triplet_accuracy,lr,minutes\n";
@@ -486,13 +493,9 @@ platform::Status train_pose(const TrainOptions& options) {
   std::vector<std::int64_t> order(p.train.pairs.size());
   std::iota(order.begin(), order.end(), 0);
   EpochSchedule schedule(options, p.net, optimizer);
-  int first_epoch = 1;
-  if (options.resume) {
-    auto done = read_checkpoint(options, p.net, optimizer, schedule, rng, order);
-    if (!done) return done.error();
-    first_epoch = *done + 1;
-    log->info("resumed from {} after epoch {}", checkpoint_path(options), *done);
-  }
+  auto first = first_epoch(options, p.net, optimizer, schedule, rng, order);
+  if (!first) return first.error();
+  const int first_epoch = *first;
   std::ofstream metrics(metrics_path, options.resume ? std::ios::app : std::ios::trunc);
   if (!options.resume) metrics << "epoch,train_mse,val_mse,val_translation_m,val_rotation_deg,lr,minutes\n";
   for (int epoch = first_epoch; epoch <= options.epochs; ++epoch) {
