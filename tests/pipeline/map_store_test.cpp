@@ -4,6 +4,7 @@
 #include <fstream>
 #include <numeric>
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 #include <sqlite3.h>
 
@@ -296,7 +297,8 @@ TEST(MapStore, NewSessionIdsAreAboveEveryEarlierOneEvenAfterDeletion) {
   {
     MapStore store = open_or_die(path);
     for (int i = 0; i < 3; ++i) {
-      auto s = store.begin_session("s" + std::to_string(i));
+      // fmt, not "s" + std::to_string(i): GCC 12 warns falsely (-Wrestrict) on that operator+ inlined here.
+      auto s = store.begin_session(fmt::format("s{}", i));
       ASSERT_TRUE(s) << s.message();
       EXPECT_GT(*s, last);
       last = *s;
@@ -425,7 +427,7 @@ TEST(MapStore, LoadedDatabaseSearchesExactlyLikeTheInMemoryOne) {
   std::vector<std::uint32_t> sessions;
   std::vector<std::vector<float>> branches_written;
   for (int s = 0; s < 3; ++s) {
-    const std::uint32_t session = store.begin_session("s" + std::to_string(s)).value();
+    const std::uint32_t session = store.begin_session(fmt::format("s{}", s)).value();
     sessions.push_back(session);
     auto batch = store.begin_batch();
     ASSERT_TRUE(batch);
