@@ -63,6 +63,7 @@ void add_eval_pose_command(CLI::App& eval_app, int& exit_code) {
       if (!config) return fail(config.message());
       ground_options = config->verification.ground;
     }
+    ground_options.enabled = args->ground;  // --ground decides, whatever the config's `enabled`
     const pipeline::GroundCheckOptions* ground = args->ground ? &ground_options : nullptr;
     if (ground != nullptr) fmt::print("eval pose: {}\n", pipeline::describe(ground_options));
     auto index = eval::index_sequences(datasets, ground);

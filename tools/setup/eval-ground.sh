@@ -10,12 +10,7 @@
 # About 15 minutes on 2 cores. RETRACE_BIN=path/to/retrace uses an existing build.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-if [ -z "${RETRACE_BIN:-}" ]; then
-  bash tools/setup/install-deps.sh
-  bash tools/setup/build.sh release retrace retrace_random_model
-fi
-bin=${RETRACE_BIN:-build/release/tools/retrace/retrace}
-random_model_bin=$(dirname "$bin")/../../models/retrace_random_model
+source tools/setup/retrace-bin.sh
 out=out/ground
 mkdir -p "$out"
 

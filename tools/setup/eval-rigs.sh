@@ -11,12 +11,7 @@
 # the forest-rig preset, seed 3. Writes out/rigs/. RETRACE_BIN=path/to/retrace uses an existing build.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-if [ -z "${RETRACE_BIN:-}" ]; then
-  bash tools/setup/install-deps.sh
-  bash tools/setup/build.sh release retrace retrace_random_model
-fi
-bin=${RETRACE_BIN:-build/release/tools/retrace/retrace}
-random_model_bin=$(dirname "$bin")/../../models/retrace_random_model
+source tools/setup/retrace-bin.sh
 out=out/rigs
 mkdir -p "$out"
 [ -f "$out/random-place.safetensors" ] || "$random_model_bin" --network "netvlad-p0:mobilenetv2" --seed 1 --out "$out/random-place.safetensors"
