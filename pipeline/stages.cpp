@@ -353,8 +353,7 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
         pose_vehicle = m->T_vehicle_cam * result->T_match_query * q->T_vehicle_cam.inverse();
         KeyframeRef query_view = keyframe.ref;
         query_view.camera = view.camera;
-        std::string conflict = odometry_conflict(query_view, row.ref, *pose_vehicle);
-        if (conflict.empty()) conflict = heading_conflict(query_view, row.ref, *pose_vehicle);
+        std::string conflict = odometry_disagrees(query_view, row.ref, *pose_vehicle);
         if (!conflict.empty()) {
           result->verified = false;
           result->reason = std::move(conflict);
@@ -425,8 +424,7 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
       if (ground->result.verified) {
         KeyframeRef query_view = keyframe.ref;
         query_view.camera = view.camera;
-        std::string conflict = odometry_conflict(query_view, row.ref, *pose_vehicle);
-        if (conflict.empty()) conflict = heading_conflict(query_view, row.ref, *pose_vehicle);
+        std::string conflict = odometry_disagrees(query_view, row.ref, *pose_vehicle);
         if (!conflict.empty()) {
           ground->result.verified = false;
           ground->result.reason = std::move(conflict);
@@ -491,6 +489,12 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   out.stamps = keyframe.stamps;
   out.stamps.match_end = platform::now_ns();
   return out;
+}
+
+std::string MatchStage::odometry_disagrees(const KeyframeRef& query, const KeyframeRef& match,
+                                           const platform::Pose& pose_vehicle) const {
+  std::string conflict = odometry_conflict(query, match, pose_vehicle);
+  return conflict.empty() ? heading_conflict(query, match, pose_vehicle) : conflict;
 }
 
 std::string MatchStage::odometry_conflict(const KeyframeRef& query, const KeyframeRef& match,

@@ -206,6 +206,10 @@ class MatchStage {
   const RigCamera* rig_camera(int camera) const;
   // Why a verified pose T_vehicle(match)⁻¹·T_vehicle(query) disagrees with the last verified closure
   // and odometry on heading (VerificationOptions::consistency_yaw_deg), or "".
+  // Why a verified pose (between the two vehicles) disagrees with odometry: its position within a
+  // session, else its heading since the last verified closure ("" if neither says so).
+  std::string odometry_disagrees(const KeyframeRef& query, const KeyframeRef& match,
+                                 const platform::Pose& pose_vehicle) const;
   // Why a verified pose disagrees with where dead reckoning puts the query vehicle relative to the
   // match vehicle, within a session and odometry_window_m of travel ("" if it agrees or is not known).
   std::string odometry_conflict(const KeyframeRef& query, const KeyframeRef& match,
