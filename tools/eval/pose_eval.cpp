@@ -10,6 +10,7 @@
 
 #include "drivers/recording/recording.h"
 #include "models/pose_scaling.h"
+#include "pipeline/verification.h"
 #include "tools/eval/eval_output.h"
 
 namespace retrace::tools::eval {

@@ -13,7 +13,6 @@
 #include "models/engine.h"
 #include "models/model_file.h"
 #include "pipeline/ground_check.h"
-#include "pipeline/verification.h"
 #include "platform/geometry.h"
 #include "platform/result.h"
 #include "tools/train/dataset.h"
