@@ -20,11 +20,12 @@ add_library(retrace_drivers
   device/open_devices.cpp
   device/device_kinds.cpp
   camera/convert.cpp
+  camera/undistortion.cpp
   camera/live_options.cpp
   camera/v4l2/v4l2_camera.cpp
 )
 target_link_libraries(retrace_drivers PUBLIC retrace_platform opencv_core opencv_imgcodecs PRIVATE yaml-cpp)
-target_link_libraries(retrace_drivers PRIVATE opencv_imgproc)
+target_link_libraries(retrace_drivers PRIVATE opencv_imgproc opencv_calib3d)
 
 # Optional camera libraries of the live drivers: RETRACE_WITH_<LIB> = AUTO (use if found), ON (fail
 # if missing) or OFF. Each found one compiles its driver in and defines RETRACE_<LIB>_ENABLED.

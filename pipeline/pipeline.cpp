@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <functional>
 #include <mutex>
+#include <numbers>
 #include <optional>
 #include <thread>
 #include <variant>
@@ -11,6 +12,7 @@
 #include <fmt/ranges.h>
 #include <opencv2/core.hpp>
 
+#include "drivers/camera/undistortion.h"
 #include "models/engine.h"
 #include "models/pose_scaling.h"
 #include "models/preprocess.h"
@@ -675,18 +677,43 @@ Progress Pipeline::progress() const {
           progress_.keyframes_done.load() + progress_.keyframes_dropped.load(), progress_.device_gaps.load()};
 }
 
+platform::Status undistort_fisheye_cameras(const drivers::UndistortOptions& lens,
+                                           drivers::recording::RecordingInfo& info, RunInputs& inputs) {
+  if (lens.mode == "none") return {};
+  for (std::size_t i = 0; i < info.cameras.size() && i < inputs.cameras.size(); ++i) {
+    if (!drivers::is_fisheye(info.cameras[i])) continue;
+    auto undistorter = drivers::Undistorter::create(info.cameras[i], lens);
+    if (!undistorter) return undistorter.error();
+    platform::logger("pipeline")
+        ->info("camera '{}': fisheye {:.0f} deg undistorted to a {}x{} pinhole of {:.0f} deg ([lens])",
+               info.cameras[i].name, drivers::horizontal_fov_rad(info.cameras[i]) * 180.0 / std::numbers::pi,
+               undistorter->pinhole().width, undistorter->pinhole().height, lens.hfov_deg);
+    info.cameras[i] = undistorter->pinhole();
+    auto wrapper = std::make_shared<drivers::UndistortedCamera>(*inputs.cameras[i], std::move(*undistorter));
+    inputs.cameras[i] = wrapper.get();
+    inputs.undistorted.push_back(std::move(wrapper));
+  }
+  return {};
+}
+
 std::string use_recording_rig(const drivers::recording::RecordingInfo& info, int camera, RunInputs& inputs) {
   if (camera < 0 || camera >= static_cast<int>(info.cameras.size())) return "no such camera";
   const auto& left = info.cameras[static_cast<std::size_t>(camera)];
-  inputs.camera_model = PinholeCamera{left.fx, left.fy, left.cx, left.cy, left.distortion};
-  inputs.up_cam = models::up_in_camera(left.T_vehicle_cam);
   inputs.rig.clear();
   for (std::size_t i = 0; i < info.cameras.size(); ++i) {
     const auto& c = info.cameras[i];
+    if (drivers::is_fisheye(c)) continue;
     inputs.rig.push_back(
         {static_cast<int>(i), PinholeCamera{c.fx, c.fy, c.cx, c.cy, c.distortion}, c.T_vehicle_cam});
   }
+  inputs.up_cam = models::up_in_camera(left.T_vehicle_cam);
   inputs.stereo_partner = -1;
+  if (drivers::is_fisheye(left)) {
+    inputs.camera_model.reset();
+    return fmt::format("camera '{}' is a fisheye used without undistortion ([lens] undistort = \"none\")",
+                       left.name);
+  }
+  inputs.camera_model = PinholeCamera{left.fx, left.fy, left.cx, left.cy, left.distortion};
   for (const auto& pair : info.stereo) {
     if (pair.left != left.name) continue;
     int right_index = -1;
@@ -717,7 +744,8 @@ std::string use_recording_rig(const drivers::recording::RecordingInfo& info, int
 }
 
 platform::Result<std::string> use_rig_file(const std::string& path, const std::vector<std::string>& names,
-                                           int camera, RunInputs& inputs) {
+                                           int camera, const drivers::UndistortOptions& lens,
+                                           RunInputs& inputs) {
   const auto text = platform::read_file(path);
   if (!text) return platform::make_error("{}: cannot read the rig calibration", path);
   auto info = drivers::recording::parse_recording_yaml(*text, path);
@@ -735,6 +763,7 @@ platform::Result<std::string> use_rig_file(const std::string& path, const std::v
     }
     live.cameras.push_back(*found);
   }
+  if (auto s = undistort_fisheye_cameras(lens, live, inputs); !s) return s.error();
   return use_recording_rig(live, camera, inputs);
 }
 

@@ -61,20 +61,34 @@ struct RunInputs {
   double stereo_baseline_m = 0;
   // A partner frame pairs with a keyframe when their sensor times differ by at most this.
   platform::TimeNs stereo_max_skew_ns = 2 * platform::kNsPerMs;
+  // The undistortion wrappers that undistort_fisheye_cameras() put in `cameras` (they borrow the
+  // cameras they wrap, which must outlive them).
+  std::vector<std::shared_ptr<drivers::Camera>> undistorted;
 };
+
+// Puts the undistortion step (drivers/camera/undistortion.h) between each fisheye camera and the
+// pipeline. With lens.mode "pinhole", inputs.cameras[i] becomes an UndistortedCamera and
+// info.cameras[i] its virtual pinhole calibration, so what follows (use_recording_rig, the models,
+// verification) sees a pinhole camera; with "none" both stay as they are. `info.cameras` is indexed
+// like inputs.cameras. Logs each camera it changes.
+platform::Status undistort_fisheye_cameras(const drivers::UndistortOptions& lens,
+                                           drivers::recording::RecordingInfo& info, RunInputs& inputs);
 
 // Fills RunInputs' camera model and stereo partner from a recording's calibration: the keyframe
 // camera `camera` and the partner its stereo pair names, when the pair is rectified (the same
-// intrinsics, no distortion, the partner displaced along x only). Returns why there is no partner,
-// or "" when there is one.
+// intrinsics, no distortion, the partner displaced along x only). Fisheye cameras (left as they
+// are by undistort_fisheye_cameras) have no camera model: their views are not verified. Returns
+// why there is no partner, or "" when there is one.
 std::string use_recording_rig(const drivers::recording::RecordingInfo& info, int camera, RunInputs& inputs);
 
 // The same for a live run from a rig calibration file in recording.yaml's format
 // (PipelineOptions::rig): `names` are the live cameras' names, in RunInputs::cameras order, and
 // each must have an entry in the file (matched by name). Errors name the file and what is wrong.
 // Returns why there is no stereo partner, or "".
+// Fisheye cameras go through undistort_fisheye_cameras(lens) first.
 platform::Result<std::string> use_rig_file(const std::string& path, const std::vector<std::string>& names,
-                                           int camera, RunInputs& inputs);
+                                           int camera, const drivers::UndistortOptions& lens,
+                                           RunInputs& inputs);
 
 enum class RunMode { kThreaded, kStepped };
 

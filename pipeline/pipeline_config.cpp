@@ -124,10 +124,32 @@ Status load_events(const ConfigTable& t, EventOptions& o) {
   return expect(t, o.stats_interval_s >= 0, "stats_interval_s", "a time >= 0 in seconds");
 }
 
+Status load_lens(const ConfigTable& t, drivers::UndistortOptions& o) {
+  if (auto s = t.reject_unknown({"undistort", "hfov_deg", "width", "height"}); !s) return s;
+  for (auto s : {t.get("undistort", o.mode), t.get("hfov_deg", o.hfov_deg), t.get("width", o.width),
+                 t.get("height", o.height)}) {
+    if (!s) return s;
+  }
+  if (auto s = expect(t, o.mode == "pinhole" || o.mode == "none", "undistort", "\"pinhole\" or \"none\"");
+      !s) {
+    return s;
+  }
+  if (auto s = expect(t, o.hfov_deg >= 10 && o.hfov_deg <= 170, "hfov_deg",
+                      "10..170 degrees (a pinhole camera cannot see 180)");
+      !s) {
+    return s;
+  }
+  if (auto s = expect(t, o.width >= 0 && o.width <= 8192, "width", "0 (the fisheye image's) .. 8192 pixels");
+      !s) {
+    return s;
+  }
+  return expect(t, o.height >= 0 && o.height <= 8192, "height", "0 (the fisheye image's) .. 8192 pixels");
+}
+
 Status load_all(const ConfigTable& root, PipelineOptions& o) {
   // [cameras] and [can] are the vehicle's devices, read by drivers/device/open_devices.h.
   if (auto s = root.reject_unknown({"pipeline", "keyframes", "match", "confidence", "verification", "models",
-                                    "events", "odometry", "cameras", "can"});
+                                    "events", "odometry", "lens", "cameras", "can"});
       !s) {
     return s;
   }
@@ -150,6 +172,7 @@ Status load_all(const ConfigTable& root, PipelineOptions& o) {
   }
   if (auto s = section("models", [&](const ConfigTable& t) { return load_models(t, o.models); }); !s) return s;
   if (auto s = section("events", [&](const ConfigTable& t) { return load_events(t, o.events); }); !s) return s;
+  if (auto s = section("lens", [&](const ConfigTable& t) { return load_lens(t, o.lens); }); !s) return s;
   return section("odometry",
                  [&](const ConfigTable& t) { return drivers::odometry::load_options(t, o.odometry); });
 }
@@ -201,13 +224,15 @@ std::string describe(const PipelineOptions& o) {
       "{}\n"
       "models: place='{}' pose='{}' engine={} threads={}\n"
       "events: file='{}' stdout={} udp='{}' stats_interval_s={}\n"
-      "odometry: stale_timeout_ms={} signals={}",
+      "odometry: stale_timeout_ms={} signals={}\n"
+      "lens: undistort={} hfov_deg={} size={}x{} (fisheye cameras only; 0: the fisheye's)",
       o.camera, o.latency_budget_ms, o.queue_capacity, o.map, o.keyframes.spacing_m, o.match.exclude_recent_m,
       o.match.min_database, pipeline::describe(o.confidence), pipeline::describe(o.verification),
       o.models.place, o.models.pose, o.models.engine.kind, o.models.engine.threads, o.events.file,
       o.events.to_stdout, o.events.udp, o.events.stats_interval_s,
       platform::ns_to_ms(o.odometry.options.stale_timeout_ns),
-      o.odometry.signals.empty() ? "from the recording" : std::to_string(o.odometry.signals.size()));
+      o.odometry.signals.empty() ? "from the recording" : std::to_string(o.odometry.signals.size()),
+      o.lens.mode, o.lens.hfov_deg, o.lens.width, o.lens.height);
 }
 
 }  // namespace retrace::pipeline

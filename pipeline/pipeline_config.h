@@ -7,6 +7,7 @@
 #include <optional>
 #include <string>
 
+#include "drivers/camera/undistortion.h"
 #include "drivers/can/odometry/signals.h"
 #include "models/engine.h"
 #include "pipeline/confidence_sharing.h"
@@ -57,6 +58,9 @@ struct PipelineOptions {
   // as the [cameras.<name>] sections. Verification needs it (docs/verification.md); "" = none.
   // A replay takes the recording's own calibration.
   std::string rig;
+
+  // [lens]: the undistortion step between fisheye cameras and the pipeline (drivers/camera/undistortion.h).
+  drivers::UndistortOptions lens;
 
   KeyframeOptions keyframes;
   MatchOptions match;

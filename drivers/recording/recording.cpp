@@ -244,11 +244,14 @@ Result<CameraCalibration> read_camera(const std::string& source, const YAML::Nod
   camera.cy = cy_result.value();
   RETRACE_TRY_ASSIGN(model, map.string("distortion_model", false, "radtan"));
   camera.distortion_model = model_result.value();
-  if (camera.distortion_model != "radtan") {
-    return map.expected("distortion_model", *map.find("distortion_model"), "'radtan' (the only model of v1)");
+  const bool fisheye = camera.distortion_model == "equidistant";
+  if (camera.distortion_model != "radtan" && !fisheye) {
+    return map.expected("distortion_model", *map.find("distortion_model"),
+                        "'radtan' (plumb-bob) or 'equidistant' (fisheye)");
   }
+  camera.distortion.assign(fisheye ? 4 : 5, 0.0);
   if (map.has("distortion")) {
-    RETRACE_TRY_ASSIGN(distortion, map.numbers("distortion", 5));
+    RETRACE_TRY_ASSIGN(distortion, map.numbers("distortion", fisheye ? 4 : 5));
     camera.distortion = distortion_result.value();
   }
   RETRACE_TRY_ASSIGN(pose, read_pose(map, "T_vehicle_cam"));

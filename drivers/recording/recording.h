@@ -38,7 +38,10 @@ struct CameraCalibration {
   int width = 0;
   int height = 0;
   double fx = 0, fy = 0, cx = 0, cy = 0;  // pixels; (0,0) is the centre of the top-left pixel
-  std::string distortion_model = "radtan";  // OpenCV plumb-bob: k1 k2 p1 p2 k3
+  // "radtan": OpenCV's plumb-bob, distortion = k1 k2 p1 p2 k3 (cv::projectPoints).
+  // "equidistant": a fisheye lens as cv::fisheye models it, distortion = k1 k2 k3 k4 with
+  // theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8) and r = fx * theta_d.
+  std::string distortion_model = "radtan";
   std::vector<double> distortion = {0, 0, 0, 0, 0};
   platform::Pose T_vehicle_cam;     // camera frame: x right, y down, z forward (OpenCV)
 };

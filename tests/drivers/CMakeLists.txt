@@ -2,6 +2,7 @@
 retrace_test(drivers_test
   SOURCES candump_test.cpp j1939_test.cpp odometry_test.cpp recording_test.cpp replay_test.cpp
   LIBS retrace_drivers)
+retrace_test(undistortion_test SOURCES undistortion_test.cpp LIBS retrace_drivers opencv_imgproc opencv_calib3d)
 retrace_test(vehicle_can_test
   SOURCES vehicle/socketcan_test.cpp vehicle/slcan_test.cpp vehicle/dbc_test.cpp vehicle/odometry_signals_test.cpp
   LIBS retrace_drivers)

@@ -252,6 +252,12 @@ INSTANTIATE_TEST_SUITE_P(
                  "recording.yaml:13: field 'cameras[1].width'", "integer"},
         YamlCase{"distortion: [0, 0, 0, 0, 0]", "distortion: [0, 0, 0]",
                  "recording.yaml:19: field 'cameras[1].distortion'", "list of 5 numbers"},
+        YamlCase{"distortion: [0, 0, 0, 0, 0]",
+                 "distortion_model: equidistant\n    distortion: [0, 0, 0, 0, 0]",
+                 "recording.yaml:20: field 'cameras[1].distortion'", "list of 4 numbers"},
+        YamlCase{"distortion: [0, 0, 0, 0, 0]", "distortion_model: kannala\n    distortion: [0, 0, 0, 0]",
+                 "recording.yaml:19: field 'cameras[1].distortion_model'",
+                 "'radtan' (plumb-bob) or 'equidistant'"},
         YamlCase{"[0, 0, 0, 2]", "[0, 0, 0, 0]",
                  "recording.yaml:22: field 'cameras[1].T_vehicle_cam.quaternion_xyzw'", "non-zero norm"},
         YamlCase{"  - name: right", "  - name: left", "recording.yaml:12: field 'cameras[1].name'",
@@ -266,6 +272,29 @@ INSTANTIATE_TEST_SUITE_P(
                  "recording.yaml:27: field 'can.signals[0].source_address'", "[0, 253]"},
         YamlCase{"name: hand", "name: hand\ngroundtruth: {frame: centre}",
                  "recording.yaml:3: field 'groundtruth.frame'", "name of a camera"}));
+
+// A fisheye's calibration in cv::fisheye's form: distortion_model equidistant with k1..k4, which
+// round-trips through the writer; without coefficients they default to four zeros.
+TEST(RecordingYaml, AnEquidistantFisheyeRoundTripsWithItsFourCoefficients) {
+  std::string text = kHandWritten;
+  text.replace(text.find("    distortion: [0, 0, 0, 0, 0]\n"), 32,
+               "    distortion_model: equidistant\n    distortion: [0.01, -0.002, 0.0003, -0.00004]\n");
+  auto info = parse_recording_yaml(text, "recording.yaml");
+  ASSERT_TRUE(info) << info.message();
+  EXPECT_EQ(info->cameras[1].distortion_model, "equidistant");
+  EXPECT_EQ(info->cameras[1].distortion, (std::vector<double>{0.01, -0.002, 0.0003, -0.00004}));
+  auto again = parse_recording_yaml(format_recording_yaml(*info), "again.yaml");
+  ASSERT_TRUE(again) << again.message();
+  EXPECT_EQ(again->cameras[1].distortion_model, "equidistant");
+  EXPECT_EQ(again->cameras[1].distortion, info->cameras[1].distortion);
+  EXPECT_EQ(again->cameras[0].distortion_model, "radtan");
+
+  std::string bare = kHandWritten;
+  bare.replace(bare.find("    distortion: [0, 0, 0, 0, 0]\n"), 32, "    distortion_model: equidistant\n");
+  auto defaults = parse_recording_yaml(bare, "recording.yaml");
+  ASSERT_TRUE(defaults) << defaults.message();
+  EXPECT_EQ(defaults->cameras[1].distortion, (std::vector<double>{0, 0, 0, 0}));
+}
 
 TEST(RecordingYaml, HandWrittenParsesWithDefaults) {
   auto info = parse_recording_yaml(kHandWritten, "recording.yaml");

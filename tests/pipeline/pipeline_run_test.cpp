@@ -68,20 +68,22 @@ TEST(PipelineConfig, ErrorsNameFileLineAndKey) {
   EXPECT_NE(engine.message().find("models.engine"), std::string::npos) << engine.message();
 }
 
+drivers::recording::CameraCalibration camera_640x480(const char* name, double f) {
+  drivers::recording::CameraCalibration c;
+  c.name = name;
+  c.width = 640;
+  c.height = 480;
+  c.fx = c.fy = f;
+  c.cx = 319.5;
+  c.cy = 239.5;
+  return c;
+}
+
 TEST(PipelineConfig, ALiveRigFileGivesVerificationItsCalibrationByCameraName) {
   ScratchDir dir("rig-file");
   drivers::recording::RecordingInfo info;
   info.name = "rig";
-  for (const char* name : {"left", "right", "rear"}) {
-    drivers::recording::CameraCalibration c;
-    c.name = name;
-    c.width = 640;
-    c.height = 480;
-    c.fx = c.fy = 400;
-    c.cx = 319.5;
-    c.cy = 239.5;
-    info.cameras.push_back(c);
-  }
+  for (const char* name : {"left", "right", "rear"}) info.cameras.push_back(camera_640x480(name, 400));
   info.cameras[1].T_vehicle_cam.t = Eigen::Vector3d(0, -0.3, 0);  // 0.3 m to the right of "left"
   for (auto& c : info.cameras) {
     // Cameras looking forward along vehicle x: camera z = vehicle x, camera x = -vehicle y.
@@ -94,7 +96,7 @@ TEST(PipelineConfig, ALiveRigFileGivesVerificationItsCalibrationByCameraName) {
 
   // The live cameras come in another order than the file's.
   RunInputs inputs;
-  auto why = use_rig_file(path, {"rear", "right", "left"}, 2, inputs);
+  auto why = use_rig_file(path, {"rear", "right", "left"}, 2, {}, inputs);
   ASSERT_TRUE(why) << why.message();
   EXPECT_EQ(*why, "");
   ASSERT_TRUE(inputs.camera_model);
@@ -103,13 +105,13 @@ TEST(PipelineConfig, ALiveRigFileGivesVerificationItsCalibrationByCameraName) {
   EXPECT_NEAR(inputs.stereo_baseline_m, 0.3, 1e-9);
 
   RunInputs rear;
-  auto mono = use_rig_file(path, {"rear", "right", "left"}, 0, rear);
+  auto mono = use_rig_file(path, {"rear", "right", "left"}, 0, {}, rear);
   ASSERT_TRUE(mono) << mono.message();
   EXPECT_NE(mono->find("no stereo partner"), std::string::npos) << *mono;
   EXPECT_EQ(rear.stereo_partner, -1);
 
   RunInputs missing;
-  auto unknown = use_rig_file(path, {"left", "roof"}, 0, missing);
+  auto unknown = use_rig_file(path, {"left", "roof"}, 0, {}, missing);
   ASSERT_FALSE(unknown);
   EXPECT_NE(unknown.message().find("roof"), std::string::npos) << unknown.message();
   EXPECT_NE(unknown.message().find(path), std::string::npos) << unknown.message();
@@ -118,6 +120,73 @@ TEST(PipelineConfig, ALiveRigFileGivesVerificationItsCalibrationByCameraName) {
                                        "/etc/retrace");
   ASSERT_TRUE(options) << options.message();
   EXPECT_EQ(options->rig, "/etc/retrace/rig.yaml");
+}
+
+// A camera that is never read: what undistort_fisheye_cameras wraps.
+class IdleCamera final : public drivers::Camera {
+ public:
+  std::string name() const override { return "idle"; }
+  int width() const override { return 640; }
+  int height() const override { return 480; }
+  drivers::PixelFormat format() const override { return drivers::PixelFormat::kBgr8; }
+  drivers::ReadResult read(drivers::Frame&, platform::TimeNs) override {
+    return {drivers::ReadStatus::kEndOfStream, {}};
+  }
+};
+
+// A fisheye stereo pair and a pinhole rear camera: with [lens] undistort = "pinhole" (the default)
+// the pair becomes a rectified pinhole pair of the configured field of view that verification can
+// use; with "none" nothing changes and the fisheye keyframe camera gets no camera model.
+TEST(PipelineConfig, FisheyeCamerasGoThroughTheUndistortionStepTheLensSectionChooses) {
+  drivers::recording::RecordingInfo info;
+  for (const char* name : {"left", "right"}) {
+    info.cameras.push_back(camera_640x480(name, 203.7));
+    info.cameras.back().distortion_model = "equidistant";
+    info.cameras.back().distortion = {0, 0, 0, 0};
+  }
+  info.cameras.push_back(camera_640x480("rear", 400));
+  info.cameras[1].T_vehicle_cam.t = Eigen::Vector3d(0.3, 0, 0);  // along the left camera's x
+  info.stereo.push_back({"left", "right", 0.3});
+  IdleCamera left, right, rear;
+
+  auto options = parse_pipeline_config("[lens]\nhfov_deg = 100\nwidth = 500\n", "v.toml", ".");
+  ASSERT_TRUE(options) << options.message();
+  RunInputs inputs;
+  inputs.cameras = {&left, &right, &rear};
+  auto undistorted = info;
+  ASSERT_TRUE(undistort_fisheye_cameras(options->lens, undistorted, inputs).ok());
+  EXPECT_EQ(inputs.undistorted.size(), 2u);
+  EXPECT_NE(inputs.cameras[0], &left);
+  EXPECT_EQ(inputs.cameras[0]->width(), 500);
+  EXPECT_EQ(inputs.cameras[2], &rear) << "a pinhole camera is left as it is";
+  EXPECT_EQ(undistorted.cameras[0].distortion_model, "radtan");
+  EXPECT_NEAR(undistorted.cameras[0].fx, 250 / std::tan(50 * M_PI / 180), 1e-9);
+  EXPECT_EQ(use_recording_rig(undistorted, 0, inputs), "") << "the undistorted pair is rectified";
+  ASSERT_TRUE(inputs.camera_model);
+  EXPECT_NEAR(inputs.camera_model->fx, undistorted.cameras[0].fx, 1e-12);
+  EXPECT_EQ(inputs.stereo_partner, 1);
+  EXPECT_EQ(inputs.rig.size(), 3u);
+
+  auto none = parse_pipeline_config("[lens]\nundistort = \"none\"\n", "v.toml", ".");
+  ASSERT_TRUE(none) << none.message();
+  RunInputs raw;
+  raw.cameras = {&left, &right, &rear};
+  auto kept = info;
+  ASSERT_TRUE(undistort_fisheye_cameras(none->lens, kept, raw).ok());
+  EXPECT_TRUE(raw.undistorted.empty());
+  EXPECT_EQ(raw.cameras[0], &left);
+  EXPECT_NE(use_recording_rig(kept, 0, raw).find("fisheye used without undistortion"), std::string::npos);
+  EXPECT_FALSE(raw.camera_model) << "no verification of raw fisheye views";
+  ASSERT_EQ(raw.rig.size(), 1u);
+  EXPECT_EQ(raw.rig[0].camera, 2) << "only the pinhole camera is in the rig";
+
+  for (const char* bad :
+       {"[lens]\nundistort = \"cylinder\"\n", "[lens]\nhfov_deg = 180\n", "[lens]\nfov = 90\n"}) {
+    auto refused = parse_pipeline_config(bad, "v.toml", ".");
+    ASSERT_FALSE(refused) << bad;
+    EXPECT_NE(refused.message().find("v.toml:2"), std::string::npos) << refused.message();
+    EXPECT_NE(refused.message().find("lens."), std::string::npos) << refused.message();
+  }
 }
 
 TEST(PipelineConfig, QueuePolicyFollowsTheMode) {

@@ -7,6 +7,8 @@
 
 #include <fmt/format.h>
 
+#include "drivers/camera/undistortion.h"
+
 namespace retrace::tools::eval {
 
 namespace {
@@ -156,9 +158,9 @@ ClosureTruth judge_closure(const pipeline::LoopClosureEvent& e, const platform::
 platform::Result<double> groundtruth_hfov(const drivers::recording::RecordingInfo& info) {
   if (info.cameras.empty())
     return platform::make_error("recording.yaml: field 'cameras': expected at least one camera");
-  if (info.groundtruth_frame.empty()) return mine::horizontal_fov(info.cameras.front());
+  if (info.groundtruth_frame.empty()) return drivers::horizontal_fov_rad(info.cameras.front());
   for (const auto& c : info.cameras) {
-    if (c.name == info.groundtruth_frame) return mine::horizontal_fov(c);
+    if (c.name == info.groundtruth_frame) return drivers::horizontal_fov_rad(c);
   }
   return platform::make_error("recording.yaml: field 'groundtruth.frame': camera '{}' is not listed",
                               info.groundtruth_frame);

@@ -13,6 +13,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 
+#include "drivers/camera/undistortion.h"
 #include "platform/log.h"
 #include "tools/eval/eval_commands.h"
 #include "tools/eval/eval_output.h"
@@ -124,6 +125,7 @@ void add_eval_command(CLI::App& app, int& exit_code) {
     std::string out = "place_eval";
     bool plot = true;
     eval::PlaceEvalOptions options;
+    drivers::UndistortOptions lens;
   };
   auto args = std::make_shared<Args>();
   auto* eval_cmd = app.add_subcommand("eval", "Evaluate models on recordings with ground truth");
@@ -161,6 +163,15 @@ void add_eval_command(CLI::App& app, int& exit_code) {
       ->capture_default_str();
   cmd->add_option("--every", args->options.every, "Use every Nth left frame of each recording")
       ->capture_default_str();
+  cmd->add_option(
+         "--undistort", args->lens.mode,
+         "Fisheye recordings: 'pinhole' remaps each image to a pinhole of --undistort-hfov-deg, as the "
+         "pipeline's [lens] step does; 'none' gives the models the fisheye image")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"pinhole", "none"}));
+  cmd->add_option("--undistort-hfov-deg", args->lens.hfov_deg, "The pinhole's horizontal field of view")
+      ->capture_default_str()
+      ->check(CLI::Range(10.0, 170.0));
   cmd->add_option("--out", args->out, "Output folder")->capture_default_str();
   cmd->add_flag("!--no-plot", args->plot, "Do not draw pr.png");
   cmd->callback([args, &exit_code] {
@@ -189,6 +200,7 @@ void add_eval_command(CLI::App& app, int& exit_code) {
     std::optional<drivers::recording::Recording> query_recording;
     std::vector<eval::EvalSample> db_samples;
     std::vector<eval::EvalSample> query_samples;
+    std::optional<drivers::Undistorter> db_undistorter, query_undistorter;
     std::optional<eval::ImageSet> image_set;
     if (!args->images.empty()) {
       auto set = eval::load_image_set(args->images, args->pairs);
@@ -236,7 +248,7 @@ void add_eval_command(CLI::App& app, int& exit_code) {
       const int left = info.stereo.empty() ? -1 : query.camera_index(info.stereo[0].left);
       if (left < 0)
         return fail(fmt::format("{}/recording.yaml: field 'stereo': expected a stereo pair", args->query));
-      args->options.hfov_rad = mine::horizontal_fov(info.cameras[static_cast<std::size_t>(left)]);
+      args->options.hfov_rad = drivers::horizontal_fov_rad(info.cameras[static_cast<std::size_t>(left)]);
       fmt::print("{}\n", eval::describe(options, same_images));
       auto dbs = eval::select_samples(*db_recording, options.every);
       if (!dbs) return fail(dbs.message());
@@ -244,6 +256,29 @@ void add_eval_command(CLI::App& app, int& exit_code) {
       if (!qs) return fail(qs.message());
       db_samples = std::move(*dbs);
       query_samples = std::move(*qs);
+      // The models see what the pipeline would give them: a fisheye left camera through [lens].
+      auto undistorter_of = [&](const drivers::recording::Recording& r)
+          -> platform::Result<std::optional<drivers::Undistorter>> {
+        const auto& cameras = r.info().cameras;
+        const int index = r.info().stereo.empty() ? -1 : r.camera_index(r.info().stereo[0].left);
+        if (index < 0 || !drivers::is_fisheye(cameras[static_cast<std::size_t>(index)]) ||
+            args->lens.mode == "none") {
+          return std::optional<drivers::Undistorter>{};
+        }
+        auto u = drivers::Undistorter::create(cameras[static_cast<std::size_t>(index)], args->lens);
+        if (!u) return u.error();
+        fmt::print("{}: fisheye camera '{}' undistorted to a {:.0f}-degree pinhole (--undistort)\n",
+                   r.directory(), u->pinhole().name, args->lens.hfov_deg);
+        return std::optional<drivers::Undistorter>(std::move(*u));
+      };
+      auto db_lens = undistorter_of(*db_recording);
+      if (!db_lens) return fail(db_lens.message());
+      db_undistorter = std::move(*db_lens);
+      if (!same_images) {
+        auto query_lens = undistorter_of(*query_recording);
+        if (!query_lens) return fail(query_lens.message());
+        query_undistorter = std::move(*query_lens);
+      }
       relations = eval::ground_truth(query_samples, db_samples, same_images, options);
       n_db = db_samples.size();
       n_query = query_samples.size();
@@ -257,13 +292,15 @@ void add_eval_command(CLI::App& app, int& exit_code) {
                  n_query, forward_queries, backward_queries);
       describe_all = [&](eval::PlaceDescriber& describer) -> platform::Result<DescriptorSets> {
         DescriptorSets sets;
-        auto d = eval::compute_descriptors(describer, *db_recording, db_samples);
+        auto d = eval::compute_descriptors(describer, *db_recording, db_samples,
+                                           db_undistorter ? &*db_undistorter : nullptr);
         if (!d) return d.error();
         sets.db = std::move(*d);
         if (same_images) {
           sets.query = sets.db;  // the same frames: encode them once
         } else {
-          auto q = eval::compute_descriptors(describer, *query_recording, query_samples);
+          auto q = eval::compute_descriptors(describer, *query_recording, query_samples,
+                                             query_undistorter ? &*query_undistorter : nullptr);
           if (!q) return q.error();
           sets.query = std::move(*q);
         }
@@ -273,6 +310,12 @@ void add_eval_command(CLI::App& app, int& exit_code) {
                                      fmt::format("{}", options.positive_radius_m), "--heading-tol-deg",
                                      fmt::format("{}", options.heading_tol_deg), "--every",
                                      std::to_string(options.every)});
+      if (db_undistorter || query_undistorter) {
+        command.insert(command.end(), {"--undistort", args->lens.mode, "--undistort-hfov-deg",
+                                       fmt::format("{}", args->lens.hfov_deg)});
+      } else if (args->lens.mode == "none") {
+        command.insert(command.end(), {"--undistort", "none"});
+      }
     }
 
     std::vector<ModelResult> results;

@@ -167,14 +167,16 @@ platform::Result<std::vector<float>> PlaceDescriber::describe(const cv::Mat& ima
 
 platform::Result<std::vector<std::vector<float>>> compute_descriptors(
     PlaceDescriber& describer, const drivers::recording::Recording& recording,
-    const std::vector<EvalSample>& samples) {
+    const std::vector<EvalSample>& samples, const drivers::Undistorter* undistort) {
   std::vector<std::vector<float>> descriptors;
   descriptors.reserve(samples.size());
+  cv::Mat undistorted;
   for (const EvalSample& s : samples) {
     const auto& entry = recording.frames()[s.frame];
     auto image = recording.load_image(entry);
     if (!image) return image.error();
-    auto descriptor = describer.describe(*image);
+    if (undistort != nullptr) undistort->apply(*image, undistorted);
+    auto descriptor = describer.describe(undistort != nullptr ? undistorted : *image);
     if (!descriptor) return platform::make_error("{}/{}: {}", recording.directory(), entry.file, descriptor.message());
     descriptors.push_back(std::move(*descriptor));
   }

@@ -11,6 +11,7 @@
 
 #include <opencv2/core.hpp>
 
+#include "drivers/camera/undistortion.h"
 #include "drivers/recording/recording.h"
 #include "models/model_file.h"
 #include "platform/geometry.h"
@@ -84,10 +85,11 @@ class PlaceDescriber {
   std::unique_ptr<Impl> impl_;
 };
 
-// The descriptor of each sample's image.
+// The descriptor of each sample's image, undistorted first when `undistort` is given (a fisheye
+// recording through the pipeline's undistortion step, drivers/camera/undistortion.h).
 platform::Result<std::vector<std::vector<float>>> compute_descriptors(
     PlaceDescriber& describer, const drivers::recording::Recording& recording,
-    const std::vector<EvalSample>& samples);
+    const std::vector<EvalSample>& samples, const drivers::Undistorter* undistort = nullptr);
 
 // A folder of real images with ground-truth loop pairs and no poses (tests/data/rtabmap_loop_samples):
 // the images in the numeric order of their file names ("1.jpg", "2.jpg", ...), and a CSV with the

@@ -1,7 +1,5 @@
 #include "tools/mine/mining.h"
 
-#include "platform/log.h"
-
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
@@ -12,6 +10,9 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/video/tracking.hpp>
+
+#include "drivers/camera/undistortion.h"
+#include "platform/log.h"
 
 namespace retrace::tools::mine {
 namespace {
@@ -42,8 +43,6 @@ double heading_difference(const Pose& a, const Pose& b) {
   const double dot = std::clamp(ground_heading(a).dot(ground_heading(b)), -1.0, 1.0);
   return std::acos(dot);
 }
-
-double horizontal_fov(const CameraCalibration& c) { return 2.0 * std::atan(c.width / (2.0 * c.fx)); }
 
 std::string_view to_string(Case c) { return c == Case::kForward ? "forward" : "backward"; }
 
@@ -261,8 +260,14 @@ platform::Result<Dataset> mine(const Recording& recording, const MineOptions& op
   const auto& samples = dataset.samples;
   const auto& info = recording.info();
   const CameraCalibration& cal = info.cameras[recording.camera_index(info.stereo[0].left)];
+  if (drivers::is_fisheye(cal)) {
+    return platform::make_error(
+        "{}: camera '{}' is a fisheye (distortion_model 'equidistant'): the forward case's stereo check "
+        "needs a pinhole pair (docs/mining.md)",
+        recording.directory(), cal.name);
+  }
   const double baseline = info.stereo[0].baseline_m;
-  const double hfov = horizontal_fov(cal);
+  const double hfov = drivers::horizontal_fov_rad(cal);
   std::mt19937_64 rng(options.seed);
 
   double next_query_s = 0;
@@ -395,7 +400,7 @@ nlohmann::json selection_json(const Recording& recording, const Dataset& dataset
     if (dataset.pairs[t.pair].query == query) out["negatives"].push_back(pose2d(t.negative));
   }
   const auto& info = recording.info();
-  const double hfov = horizontal_fov(info.cameras[recording.camera_index(info.stereo[0].left)]);
+  const double hfov = drivers::horizontal_fov_rad(info.cameras[recording.camera_index(info.stereo[0].left)]);
   const Pose& T_wq = dataset.samples[query].T_world_cam;
   for (std::size_t j = 0; j < dataset.samples.size(); ++j) {
     const double d = (dataset.samples[j].T_world_cam.t - T_wq.t).norm();

@@ -107,9 +107,6 @@ std::string closure_rejection(const platform::Pose& T_world_query, const platfor
                               ClosureDirection direction, double hfov_rad, const MineOptions& options,
                               double radius_m = 5.0);
 
-// The horizontal field of view of a camera, in radians.
-double horizontal_fov(const drivers::recording::CameraCalibration& calibration);
-
 // Stereo validation of one forward pair (images BGR or gray). T_query_positive from ground truth.
 struct Validation {
   bool accepted = false;

@@ -201,7 +201,9 @@ platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording:
   for (auto& camera : devices.cameras()) inputs.cameras.push_back(camera.get());
   for (auto& bus : devices.buses()) inputs.buses.emplace_back(bus.interface, bus.bus.get());
   inputs.signals = recording.info().can_signals;
-  if (auto why = pipeline::use_recording_rig(recording.info(), options->camera, inputs); !why.empty()) {
+  auto calibration = recording.info();
+  if (auto s = pipeline::undistort_fisheye_cameras(options->lens, calibration, inputs); !s) return s.error();
+  if (auto why = pipeline::use_recording_rig(calibration, options->camera, inputs); !why.empty()) {
     platform::logger("replay")->info("no stereo depth for verification: {}", why);
   }
   inputs.as_fast_as_possible = args.fast;

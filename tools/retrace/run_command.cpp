@@ -123,7 +123,7 @@ int run_live(const RunArgs& args) {
   if (!options->rig.empty()) {
     std::vector<std::string> names;
     for (auto& camera : (*devices)->cameras()) names.push_back(camera.name);
-    auto why = pipeline::use_rig_file(options->rig, names, options->camera, inputs);
+    auto why = pipeline::use_rig_file(options->rig, names, options->camera, options->lens, inputs);
     if (!why) return fail(why.message());
     if (!why->empty()) platform::logger("run")->warn("no stereo depth for verification: {}", *why);
   }

@@ -12,6 +12,7 @@ add_custom_command(
 add_library(retrace_synth
   meshes.cpp
   noise.cpp
+  fisheye.cpp
   renderer.cpp
   roads.cpp
   route.cpp

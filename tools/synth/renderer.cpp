@@ -200,6 +200,7 @@ struct GlRenderer::Impl {
   EGLContext context = EGL_NO_CONTEXT;
   int width = 0, height = 0;
   GLuint fbo[2] = {0, 0}, color_rb[2] = {0, 0}, depth_rb[2] = {0, 0};
+  int drawn_width[2] = {0, 0}, drawn_height[2] = {0, 0};  // the last view drawn into each, <= width x height
   Program scene, ground, sky;
   GLuint textures = 0, shadow_tex = 0, cloud_tex = 0;
   GLuint mesh_vbo = 0, mesh_ibo = 0, mesh_vao = 0, instance_vbo = 0;
@@ -607,9 +608,10 @@ Status GlRenderer::render_pair(const Pose& T_world_left, const Pose& T_world_rig
 Status GlRenderer::read(int framebuffer, std::vector<std::uint8_t>& rgba) {
   Impl& m = *impl_;
   glBindFramebuffer(GL_FRAMEBUFFER, m.fbo[framebuffer]);
-  rgba.resize(static_cast<std::size_t>(m.width) * m.height * 4);
+  const int width = m.drawn_width[framebuffer], height = m.drawn_height[framebuffer];
+  rgba.resize(static_cast<std::size_t>(width) * height * 4);
   glPixelStorei(GL_PACK_ALIGNMENT, 1);
-  glReadPixels(0, 0, m.width, m.height, GL_RGBA, GL_UNSIGNED_BYTE, rgba.data());
+  glReadPixels(0, 0, width, height, GL_RGBA, GL_UNSIGNED_BYTE, rgba.data());
   const GLenum error = glGetError();
   if (error != GL_NO_ERROR) return make_error("synth renderer: GL error 0x{:x} while reading back", error);
   return {};
@@ -617,10 +619,12 @@ Status GlRenderer::read(int framebuffer, std::vector<std::uint8_t>& rgba) {
 
 Status GlRenderer::draw(const Pose& T_world_cam, const PinholeCamera& camera, int framebuffer) {
   Impl& m = *impl_;
-  if (camera.width != m.width || camera.height != m.height) {
-    return make_error("synth renderer: camera is {}x{} but the framebuffer {}x{}", camera.width, camera.height, m.width,
-                      m.height);
+  if (camera.width > m.width || camera.height > m.height) {
+    return make_error("synth renderer: camera is {}x{}, larger than the framebuffer's {}x{}", camera.width,
+                      camera.height, m.width, m.height);
   }
+  m.drawn_width[framebuffer] = camera.width;
+  m.drawn_height[framebuffer] = camera.height;
   const Eigen::Matrix4d P = projection_from_intrinsics(camera, kNear, m.far_m);
   const Eigen::Matrix4d V = view_from_pose(T_world_cam);
   const Eigen::Matrix4f vp = (P * V).cast<float>();
@@ -628,7 +632,7 @@ Status GlRenderer::draw(const Pose& T_world_cam, const PinholeCamera& camera, in
   int draw_calls = 0;
 
   glBindFramebuffer(GL_FRAMEBUFFER, m.fbo[framebuffer]);
-  glViewport(0, 0, m.width, m.height);
+  glViewport(0, 0, camera.width, camera.height);
   glEnable(GL_DEPTH_TEST);
   glDepthFunc(GL_LESS);
   glDepthMask(GL_TRUE);

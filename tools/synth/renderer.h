@@ -51,6 +51,7 @@ struct RenderStats {
 
 class GlRenderer {
  public:
+  // Framebuffers of width x height: the largest view it will render (smaller ones use a corner).
   static platform::Result<std::unique_ptr<GlRenderer>> create(int width, int height);
   ~GlRenderer();
   GlRenderer(const GlRenderer&) = delete;

@@ -16,11 +16,14 @@ constexpr double kPi = std::numbers::pi;
 
 namespace {
 
-PinholeCamera pinhole(int width, int height, double hfov_deg) {
+// The intrinsics of either lens: a pinhole's fx = (w/2) / tan(hfov/2); an equidistant fisheye's
+// r = f * theta reaches the image's side edges at theta = hfov/2, so f = (w/2) / (hfov/2).
+PinholeCamera intrinsics(const std::string& lens, int width, int height, double hfov_deg) {
   PinholeCamera c;
   c.width = width;
   c.height = height;
-  c.fx = 0.5 * width / std::tan(0.5 * hfov_deg * kPi / 180.0);
+  const double half_fov = 0.5 * hfov_deg * kPi / 180.0;
+  c.fx = lens == "fisheye" ? 0.5 * width / half_fov : 0.5 * width / std::tan(half_fov);
   c.fy = c.fx;  // square pixels
   c.cx = 0.5 * (width - 1);
   c.cy = 0.5 * (height - 1);
@@ -48,7 +51,8 @@ Eigen::Quaterniond camera_orientation(double yaw_deg, double pitch_deg) {
 
 StereoRig make_rig(const CameraParams& params, const std::vector<ExtraCameraParams>& extra) {
   StereoRig rig;
-  rig.intrinsics = pinhole(params.width, params.height, params.hfov_deg);
+  rig.intrinsics = intrinsics(params.lens, params.width, params.height, params.hfov_deg);
+  rig.fisheye = params.lens == "fisheye";
   rig.baseline_m = params.baseline_m;
   rig.T_vehicle_left.q = camera_orientation(0.0, params.pitch_deg);
   rig.T_vehicle_left.t = Eigen::Vector3d(params.forward_m, 0.5 * params.baseline_m, params.height_m);
@@ -57,7 +61,8 @@ StereoRig make_rig(const CameraParams& params, const std::vector<ExtraCameraPara
   for (const auto& c : extra) {
     RigCamera camera;
     camera.name = c.name;
-    camera.intrinsics = pinhole(params.width, params.height, c.hfov_deg);
+    camera.intrinsics = intrinsics(c.lens, params.width, params.height, c.hfov_deg);
+    camera.fisheye = c.lens == "fisheye";
     camera.T_vehicle_cam.q = camera_orientation(c.yaw_deg, c.pitch_deg);
     camera.T_vehicle_cam.t = Eigen::Vector3d(c.forward_m, c.lateral_m, c.height_m);
     camera.T_left_cam = rig.T_vehicle_left.inverse() * camera.T_vehicle_cam;
@@ -67,7 +72,7 @@ StereoRig make_rig(const CameraParams& params, const std::vector<ExtraCameraPara
 }
 
 std::vector<drivers::recording::CameraCalibration> calibrations(const StereoRig& rig) {
-  auto calibration = [](const std::string& name, const PinholeCamera& intrinsics,
+  auto calibration = [](const std::string& name, const PinholeCamera& intrinsics, bool fisheye,
                         const platform::Pose& T_vehicle_cam) {
     drivers::recording::CameraCalibration c;
     c.name = name;
@@ -77,15 +82,17 @@ std::vector<drivers::recording::CameraCalibration> calibrations(const StereoRig&
     c.fy = intrinsics.fy;
     c.cx = intrinsics.cx;
     c.cy = intrinsics.cy;
-    c.distortion_model = "radtan";
-    c.distortion = {0, 0, 0, 0, 0};
+    // An ideal lens of either model: cv::fisheye's equidistant with k1..k4 = 0, or a plain pinhole.
+    c.distortion_model = fisheye ? "equidistant" : "radtan";
+    c.distortion.assign(fisheye ? 4 : 5, 0.0);
     c.T_vehicle_cam = T_vehicle_cam;
     return c;
   };
   std::vector<drivers::recording::CameraCalibration> out;
-  out.push_back(calibration("left", rig.intrinsics, rig.T_vehicle_left));
-  out.push_back(calibration("right", rig.intrinsics, rig.T_vehicle_right));
-  for (const auto& c : rig.extra) out.push_back(calibration(c.name, c.intrinsics, c.T_vehicle_cam));
+  out.push_back(calibration("left", rig.intrinsics, rig.fisheye, rig.T_vehicle_left));
+  out.push_back(calibration("right", rig.intrinsics, rig.fisheye, rig.T_vehicle_right));
+  for (const auto& c : rig.extra)
+    out.push_back(calibration(c.name, c.intrinsics, c.fisheye, c.T_vehicle_cam));
   return out;
 }
 

@@ -1,4 +1,4 @@
-// The synthetic vehicle's sensors: a calibrated front stereo pair (pinhole, zero distortion) on a
+// The synthetic vehicle's sensors: a calibrated front stereo pair (ideal pinhole or fisheye lenses) on a
 // mount that vibrates, and wheel odometry on CAN as a J1939 machine sends it: CCVS wheel-based speed
 // with noise, occasional wheel slip and a scale error, VDC2 yaw rate with gyro noise and bias.
 #pragma once
@@ -21,13 +21,15 @@ namespace retrace::tools::synth {
 // ground truth of the left camera gives every camera's.
 struct RigCamera {
   std::string name;
-  PinholeCamera intrinsics;
+  PinholeCamera intrinsics;  // of a fisheye: its K (equidistant, r = fx * theta)
+  bool fisheye = false;
   platform::Pose T_vehicle_cam;
   platform::Pose T_left_cam;
 };
 
 struct StereoRig {
-  PinholeCamera intrinsics;           // the same for both cameras (rectified pair)
+  PinholeCamera intrinsics;           // the same for both cameras (rectified pair); a fisheye's K
+  bool fisheye = false;               // equidistant lenses, rendered through a cube map (fisheye.h)
   platform::Pose T_vehicle_left;      // camera frame: x right, y down, z forward (OpenCV)
   platform::Pose T_vehicle_right;
   platform::Pose T_left_right;        // the right camera in the left camera's frame: +baseline along x

@@ -8,6 +8,7 @@
 
 #include "platform/bounded_queue.h"
 #include "platform/log.h"
+#include "tools/synth/fisheye.h"
 #include "tools/synth/meshes.h"
 #include "tools/synth/renderer.h"
 #include "tools/synth/sensors.h"
@@ -160,9 +161,24 @@ Result<SynthReport> run_synth(const SynthOptions& options) {
   const int last = first + frames - 1;
   const double end_s = static_cast<double>(frame_time(last)) * 1e-9;
 
+  // Fisheye lenses are drawn through cube faces (fisheye.h); the framebuffers fit the largest view.
+  std::optional<CubeFisheye> stereo_fisheye;
+  if (rig.fisheye) stereo_fisheye.emplace(rig.intrinsics);
+  std::vector<std::optional<CubeFisheye>> extra_fisheye(rig.extra.size());
+  int max_width = rig.intrinsics.width, max_height = rig.intrinsics.height;
+  auto fit = [&](const PinholeCamera& c) {
+    max_width = std::max(max_width, c.width);
+    max_height = std::max(max_height, c.height);
+  };
+  if (stereo_fisheye) fit(stereo_fisheye->face_camera());
+  for (std::size_t i = 0; i < rig.extra.size(); ++i) {
+    fit(rig.extra[i].intrinsics);
+    if (rig.extra[i].fisheye) fit(extra_fisheye[i].emplace(rig.extra[i].intrinsics).face_camera());
+  }
+
   const MeshLibrary meshes = build_meshes(options.seed);
   const TextureSet textures = generate_textures(options.seed);
-  auto renderer = GlRenderer::create(rig.intrinsics.width, rig.intrinsics.height);
+  auto renderer = GlRenderer::create(max_width, max_height);
   if (!renderer.ok()) return renderer.error();
   if (auto s = (*renderer)->load(*world, meshes, textures); !s.ok()) return s.error();
   report.renderer = (*renderer)->description();
@@ -183,6 +199,20 @@ Result<SynthReport> run_synth(const SynthOptions& options) {
   report.setup_seconds = seconds_since(start);
   log->info("setup {:.1f} s; rendering {} stereo frames at {} fps ({:.0f} s of driving)", report.setup_seconds, frames, fps, end_s);
 
+  std::vector<std::vector<std::uint8_t>> face_images;
+  // One fisheye view: each face culled and drawn on its own, then sampled into the lens's image.
+  auto render_fisheye = [&](const platform::Pose& T_world_cam, const CubeFisheye& lens,
+                            std::vector<std::uint8_t>& rgba) -> Status {
+    face_images.resize(lens.faces().size());
+    for (std::size_t f = 0; f < lens.faces().size(); ++f) {
+      const platform::Pose T_world_face = T_world_cam * lens.faces()[f].T_cam_face;
+      (*renderer)->prepare(T_world_face, lens.face_camera(), 0.0);
+      if (auto s = (*renderer)->render(T_world_face, lens.face_camera(), face_images[f]); !s.ok()) return s;
+    }
+    lens.compose(face_images, rgba);
+    return {};
+  };
+
   const auto loop_start = std::chrono::steady_clock::now();
   std::vector<std::uint8_t> scratch_left, scratch_right;
   std::vector<std::vector<std::uint8_t>> scratch_extra(rig.extra.size());
@@ -195,21 +225,31 @@ Result<SynthReport> run_synth(const SynthOptions& options) {
     job.T_world_left = state.T_world_vehicle * rig.T_vehicle_left * jitter.at(t, state.speed);
     const platform::Pose T_world_right = job.T_world_left * rig.T_left_right;
     (*renderer)->set_environment(world->environment_at(t));
-    (*renderer)->prepare(job.T_world_left, rig.intrinsics, rig.baseline_m);
     if (writer) {
       job.left = writer->buffer();
       job.right = writer->buffer();
     }
     std::vector<std::uint8_t>& left = writer ? job.left : scratch_left;
     std::vector<std::uint8_t>& right = writer ? job.right : scratch_right;
-    if (auto s = (*renderer)->render_pair(job.T_world_left, T_world_right, rig.intrinsics, left, right); !s.ok()) {
-      return s.error();
+    if (stereo_fisheye) {
+      if (auto s = render_fisheye(job.T_world_left, *stereo_fisheye, left); !s.ok()) return s.error();
+      if (auto s = render_fisheye(T_world_right, *stereo_fisheye, right); !s.ok()) return s.error();
+    } else {
+      (*renderer)->prepare(job.T_world_left, rig.intrinsics, rig.baseline_m);
+      if (auto s = (*renderer)->render_pair(job.T_world_left, T_world_right, rig.intrinsics, left, right);
+          !s.ok()) {
+        return s.error();
+      }
     }
     if (writer) job.extra.resize(rig.extra.size());
     for (std::size_t i = 0; i < rig.extra.size(); ++i) {
       const platform::Pose T_world_cam = job.T_world_left * rig.extra[i].T_left_cam;
       if (writer) job.extra[i] = writer->buffer();
       std::vector<std::uint8_t>& image = writer ? job.extra[i] : scratch_extra[i];
+      if (extra_fisheye[i]) {
+        if (auto s = render_fisheye(T_world_cam, *extra_fisheye[i], image); !s.ok()) return s.error();
+        continue;
+      }
       (*renderer)->prepare(T_world_cam, rig.extra[i].intrinsics, 0.0);
       if (auto s = (*renderer)->render(T_world_cam, rig.extra[i].intrinsics, image); !s.ok())
         return s.error();

@@ -41,6 +41,18 @@ Status integer(const ConfigTable& t, std::string_view key, int& out, int lo, int
   return {};
 }
 
+// A camera's lens and its field of view across the image width: "pinhole" up to 150 degrees, or
+// "fisheye" (equidistant, rendered through a cube map: docs/synth.md) from 60 to 240 degrees.
+Status lens(const ConfigTable& t, std::string& kind, double& hfov_deg) {
+  SYNTH_TRY(t.get("lens", kind));
+  if (kind != "pinhole" && kind != "fisheye") {
+    return make_error("{}: key '{}': expected \"pinhole\" or \"fisheye\", got '{}'", t.where("lens"),
+                      t.path("lens"), kind);
+  }
+  return kind == "fisheye" ? number(t, "hfov_deg", hfov_deg, 60.0, 240.0)
+                           : number(t, "hfov_deg", hfov_deg, 20.0, 150.0);
+}
+
 // A [min, max] pair inside [lo, hi].
 Status range(const ConfigTable& t, std::string_view key, std::vector<double>& out, double lo, double hi) {
   SYNTH_TRY(t.get(key, out));
@@ -169,12 +181,13 @@ Status parse_route(const ConfigTable& root, RouteParams& p, const RoadParams& ro
 }
 
 Status parse_camera(const ConfigTable& root, CameraParams& p) {
-  auto t = section(root, "camera", {"width", "height", "hfov_deg", "fps", "baseline_m", "height_m", "forward_m",
-                                    "pitch_deg", "jitter_deg", "jitter_m", "max_frames"});
+  auto t = section(root, "camera",
+                   {"width", "height", "lens", "hfov_deg", "fps", "baseline_m", "height_m", "forward_m",
+                    "pitch_deg", "jitter_deg", "jitter_m", "max_frames"});
   if (!t.ok()) return t.error();
   SYNTH_TRY(integer(*t, "width", p.width, 32, 4096));
   SYNTH_TRY(integer(*t, "height", p.height, 32, 4096));
-  SYNTH_TRY(number(*t, "hfov_deg", p.hfov_deg, 20.0, 150.0));
+  SYNTH_TRY(lens(*t, p.lens, p.hfov_deg));
   SYNTH_TRY(number(*t, "fps", p.fps, 0.5, 120.0));
   SYNTH_TRY(number(*t, "baseline_m", p.baseline_m, 0.01, 3.0));
   SYNTH_TRY(number(*t, "height_m", p.height_m, 0.3, 10.0));
@@ -190,8 +203,8 @@ Status parse_extra_cameras(const ConfigTable& root, std::vector<ExtraCameraParam
   auto tables = root.tables("cameras");
   if (!tables.ok()) return tables.error();
   for (const ConfigTable& t : *tables) {
-    SYNTH_TRY(
-        t.reject_unknown({"name", "hfov_deg", "forward_m", "lateral_m", "height_m", "yaw_deg", "pitch_deg"}));
+    SYNTH_TRY(t.reject_unknown(
+        {"name", "lens", "hfov_deg", "forward_m", "lateral_m", "height_m", "yaw_deg", "pitch_deg"}));
     ExtraCameraParams p;
     SYNTH_TRY(t.get("name", p.name));
     const bool taken = p.name == "left" || p.name == "right" ||
@@ -202,7 +215,7 @@ Status parse_extra_cameras(const ConfigTable& root, std::vector<ExtraCameraParam
           "[[cameras]], got '{}'",
           t.where("name"), t.path("name"), p.name);
     }
-    SYNTH_TRY(number(t, "hfov_deg", p.hfov_deg, 20.0, 150.0));
+    SYNTH_TRY(lens(t, p.lens, p.hfov_deg));
     SYNTH_TRY(number(t, "forward_m", p.forward_m, -10.0, 10.0));
     SYNTH_TRY(number(t, "lateral_m", p.lateral_m, -3.0, 3.0));
     SYNTH_TRY(number(t, "height_m", p.height_m, 0.3, 10.0));
@@ -347,6 +360,7 @@ std::string describe(const WorldParams& w) {
   line("route.lateral_wander_m", w.route.lateral_wander_m);
   line("camera.size", fmt::format("{}x{}", w.camera.width, w.camera.height));
   line("camera.hfov_deg", w.camera.hfov_deg);
+  if (w.camera.lens != "pinhole") line("camera.lens", w.camera.lens);
   line("camera.fps", w.camera.fps);
   line("camera.baseline_m", w.camera.baseline_m);
   line("camera.height_m", w.camera.height_m);
@@ -355,9 +369,9 @@ std::string describe(const WorldParams& w) {
   line("camera.jitter", fmt::format("{} deg, {} m", w.camera.jitter_deg, w.camera.jitter_m));
   line("camera.max_frames", w.camera.max_frames);
   for (const auto& c : w.extra_cameras) {
-    line("cameras." + c.name,
-         fmt::format("hfov {} deg, at ({}, {}, {}) m, yaw {} deg, pitch {} deg", c.hfov_deg, c.forward_m,
-                     c.lateral_m, c.height_m, c.yaw_deg, c.pitch_deg));
+    line("cameras." + c.name, fmt::format("{} {} deg, at ({}, {}, {}) m, yaw {} deg, pitch {} deg",
+                                          c.lens == "pinhole" ? "hfov" : c.lens, c.hfov_deg, c.forward_m,
+                                          c.lateral_m, c.height_m, c.yaw_deg, c.pitch_deg));
   }
   line("environment.sun_elevation_deg", fmt::format("[{}]", fmt::join(w.environment.sun_elevation_deg, ", ")));
   line("environment.sun_azimuth_deg", fmt::format("[{}]", fmt::join(w.environment.sun_azimuth_deg, ", ")));

@@ -71,7 +71,8 @@ struct RouteParams {
 struct CameraParams {
   int width = 640;
   int height = 480;
-  double hfov_deg = 90.0;
+  std::string lens = "pinhole";  // or "fisheye": equidistant, r = f * theta (docs/synth.md)
+  double hfov_deg = 90.0;        // across the image width
   double fps = 10.0;
   double baseline_m = 0.3;
   double height_m = 2.5;        // above the ground under the vehicle origin
@@ -87,6 +88,7 @@ struct CameraParams {
 // the front camera saw it on the way out (docs/rigs.md). Vehicle frame: x forward, y left, z up.
 struct ExtraCameraParams {
   std::string name;
+  std::string lens = "pinhole";  // or "fisheye", as CameraParams::lens
   double hfov_deg = 90.0;
   double forward_m = -1.0;  // ahead of the vehicle origin (negative: behind)
   double lateral_m = 0.0;   // to the left of the vehicle's centre line

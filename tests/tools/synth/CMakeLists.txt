@@ -1,3 +1,3 @@
 retrace_test(synth_world_test SOURCES synth_world_test.cpp LIBS retrace_synth)
 retrace_test(synth_render_test SOURCES synth_render_test.cpp LIBS retrace_synth opencv_imgproc)
-retrace_test(synth_cli_test SOURCES synth_cli_test.cpp LIBS retrace_synth opencv_imgproc)
+retrace_test(synth_cli_test SOURCES synth_cli_test.cpp LIBS retrace_synth opencv_imgproc opencv_calib3d)

@@ -4,11 +4,14 @@
 // errors that name the file, line and key.
 #include <filesystem>
 #include <fstream>
+#include <numeric>
 #include <sstream>
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <opencv2/calib3d.hpp>
 
+#include "drivers/camera/undistortion.h"
 #include "drivers/can/odometry/j1939.h"
 #include "drivers/recording/recording.h"
 #include "tests/support/test_support.h"
@@ -176,6 +179,120 @@ TEST(SynthCli, GroundTruthAgreesWithTheImagesInBothCameras) {
   }
   ASSERT_GE(measured, 30);
   EXPECT_LT(sum / measured, 0.3);
+}
+
+// The marker world through a 180-degree equidistant fisheye front pair.
+std::string fisheye_marker_world() {
+  std::string world = kMarkerWorld;
+  world.replace(world.find("[camera]\n"), 9, "[camera]\nlens = \"fisheye\"\nhfov_deg = 180\n");
+  return world;
+}
+
+// Every marker whose image lies inside the frame and is not hidden: the distance from its blob's
+// centre to where `project` puts it. `project` returns false for a marker it cannot place.
+template <typename Project>
+std::vector<double> marker_errors(const cv::Mat& image, const std::vector<Eigen::Vector3d>& markers_cam,
+                                  double radius_m, Project project) {
+  const auto blobs = testing::find_magenta_blobs(image);
+  std::vector<double> errors;
+  for (const Eigen::Vector3d& m : markers_cam) {
+    Eigen::Vector2d centre;
+    double radius_px = 0;
+    if (!project(m, radius_m, centre, radius_px) || radius_px < 3) continue;
+    const double margin = radius_px + 3;
+    if (centre.x() < margin || centre.y() < margin || centre.x() > image.cols - margin ||
+        centre.y() > image.rows - margin) {
+      continue;
+    }
+    const testing::Blob* best = nullptr;
+    for (const auto& b : blobs) {
+      if (best == nullptr || (b.centre - centre).norm() < (best->centre - centre).norm()) best = &b;
+    }
+    if (best == nullptr || best->area < 0.6 * 3.14159 * radius_px * radius_px || best->touches_border)
+      continue;
+    const double e = (best->centre - centre).norm();
+    if (e < radius_px) errors.push_back(e);  // farther: another marker, or this one hidden
+  }
+  return errors;
+}
+
+// A fisheye rig's calibration goes through recording.yaml in cv::fisheye's form (K and k1..k4), and
+// cv::fisheye::projectPoints with it puts every marker on its image; the undistortion step
+// (drivers/camera/undistortion.h) then gives a pinhole image whose calibration does the same.
+TEST(SynthCli, FisheyeCalibrationRoundTripsThroughRecordingYamlAndUndistorts) {
+  retrace::testing::ScratchDir dir("synth-fisheye");
+  retrace::testing::write_text(dir.path() / "markers.toml", fisheye_marker_world());
+  std::string out;
+  SYNTH_OR_SKIP("--world " + dir.file("markers.toml") + " --seed 5 --frames 6 --out " + dir.file("rec"),
+                &out);
+  auto rec = drivers::recording::Recording::open(dir.file("rec"));
+  ASSERT_TRUE(rec.ok()) << rec.message();
+  const auto& cams = rec->info().cameras;
+  ASSERT_EQ(cams[0].distortion_model, "equidistant");
+  ASSERT_EQ(cams[0].distortion, (std::vector<double>{0, 0, 0, 0}));
+  EXPECT_NEAR(drivers::horizontal_fov_rad(cams[0]) * 180 / M_PI, 180.0, 1e-9);
+  auto params = load_world_file(dir.file("markers.toml"));
+  ASSERT_TRUE(params.ok()) << params.message();
+  auto world = World::generate(*params, 5);
+  ASSERT_TRUE(world.ok()) << world.message();
+
+  drivers::UndistortOptions lens;
+  lens.hfov_deg = 100;
+  auto undistorter = drivers::Undistorter::create(cams[0], lens);
+  ASSERT_TRUE(undistorter.ok()) << undistorter.message();
+  const auto& pinhole = undistorter->pinhole();
+  EXPECT_EQ(pinhole.distortion_model, "radtan");
+  EXPECT_NEAR(drivers::horizontal_fov_rad(pinhole) * 180 / M_PI, 100.0, 1e-9);
+
+  const cv::Matx33d K(cams[0].fx, 0, cams[0].cx, 0, cams[0].fy, cams[0].cy, 0, 0, 1);
+  const cv::Vec4d D(cams[0].distortion[0], cams[0].distortion[1], cams[0].distortion[2],
+                    cams[0].distortion[3]);
+  auto fisheye_projection = [&](const Eigen::Vector3d& p, double radius, Eigen::Vector2d& centre,
+                                double& radius_px) {
+    if (p.norm() <= radius || std::acos(p.z() / p.norm()) > 0.5 * M_PI * 1.2) return false;
+    std::vector<cv::Point3d> in{{p.x(), p.y(), p.z()}};
+    std::vector<cv::Point2d> image;
+    cv::fisheye::projectPoints(in, image, cv::Vec3d(0, 0, 0), cv::Vec3d(0, 0, 0), K, D);
+    centre = {image[0].x, image[0].y};
+    radius_px = cams[0].fx * std::asin(radius / p.norm());  // equidistant: angle times f
+    return true;
+  };
+  auto pinhole_projection = [&](const Eigen::Vector3d& p, double radius, Eigen::Vector2d& centre,
+                                double& radius_px) {
+    const auto s = testing::project_sphere(p, radius, pinhole.fx, pinhole.fy, pinhole.cx, pinhole.cy);
+    centre = s.centre;
+    radius_px = s.radius_px;
+    return s.in_front;
+  };
+  std::vector<double> fisheye_errors, pinhole_errors;
+  int wide = 0;  // markers seen more than 60 degrees off the axis: only a fisheye sees them
+  for (const auto& entry : rec->frames()) {
+    if (entry.camera != 0) continue;
+    auto image = rec->load_image(entry);
+    ASSERT_TRUE(image.ok()) << image.message();
+    auto T_world_cam = rec->groundtruth().at(entry.t_ns);
+    ASSERT_TRUE(T_world_cam.ok()) << T_world_cam.message();
+    std::vector<Eigen::Vector3d> markers_cam;
+    for (const Eigen::Vector3d& m : world->markers) markers_cam.push_back(T_world_cam->inverse() * m);
+    const auto f = marker_errors(*image, markers_cam, params->markers.radius_m, fisheye_projection);
+    fisheye_errors.insert(fisheye_errors.end(), f.begin(), f.end());
+    for (const auto& p : markers_cam) wide += std::acos(p.z() / p.norm()) > M_PI / 3 ? 1 : 0;
+    cv::Mat undistorted;
+    undistorter->apply(*image, undistorted);
+    ASSERT_EQ(undistorted.cols, pinhole.width);
+    const auto u = marker_errors(undistorted, markers_cam, params->markers.radius_m, pinhole_projection);
+    pinhole_errors.insert(pinhole_errors.end(), u.begin(), u.end());
+  }
+  ASSERT_GE(fisheye_errors.size(), 15u);
+  ASSERT_GE(pinhole_errors.size(), 10u);
+  EXPECT_GT(wide, 0);
+  auto mean = [](const std::vector<double>& v) {
+    return std::accumulate(v.begin(), v.end(), 0.0) / v.size();
+  };
+  EXPECT_LT(*std::max_element(fisheye_errors.begin(), fisheye_errors.end()), 1.5);
+  EXPECT_LT(mean(fisheye_errors), 0.5);
+  EXPECT_LT(*std::max_element(pinhole_errors.begin(), pinhole_errors.end()), 1.5);
+  EXPECT_LT(mean(pinhole_errors), 0.5);
 }
 
 TEST(SynthCli, BadWorldFileNamesFileLineAndKey) {

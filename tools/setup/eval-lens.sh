@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# Reproduces docs/results.md's lens study: opposite-direction place recognition with the front
+# camera alone against its lens, on one held-out world rendered three ways (the same world, drive
+# and seed 3): config/worlds/held-out-birch-curvy.toml (90-degree pinhole), -wide (120-degree
+# pinhole) and -fisheye (180-degree equidistant fisheye). The fisheye run is scored twice: the raw
+# fisheye image (--undistort none) and through the pipeline's undistortion step to a 120-degree
+# pinhole (--undistort pinhole, the [lens] default). Descriptors: the shipped place model
+# (MobileNetV2-NetVLAD, pretrained), the same network with random weights, the paper's trained
+# VGG16-NetVLAD (place-vgg16), its random weights, and ORB-VLAD (64 words learnt from the mined
+# forest-small training runs, out/train/mined-fs, which tools/setup/train-shipped-models.sh makes).
+# `retrace eval place --every 2` prints the chance level of each case beside it.
+# Writes out/lens/. RETRACE_BIN=path/to/retrace uses an existing build.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+source tools/setup/retrace-bin.sh
+out=out/lens
+mkdir -p "$out"
+[ -f "$out/random-place.safetensors" ] || "$random_model_bin" --network "netvlad-p0:mobilenetv2" --seed 1 --out "$out/random-place.safetensors"
+[ -f "$out/random-vgg16.safetensors" ] || "$random_model_bin" --network "netvlad:vgg16-w1/8@112" --seed 1 --out "$out/random-vgg16.safetensors"
+if [ ! -f "$out/orb-vlad.safetensors" ]; then
+  [ -f out/train/mined-fs/manifest.json ] || { echo "eval-lens: run tools/setup/train-shipped-models.sh first (out/train/mined-fs)" >&2; exit 1; }
+  "$bin" --log-level warn train baseline orb-vlad --data out/train/mined-fs --seed 1 --out "$out/orb-vlad.safetensors"
+fi
+models=(models/shipped/place.safetensors "$out/random-place.safetensors" models/shipped/place-vgg16.safetensors
+        "$out/random-vgg16.safetensors" "$out/orb-vlad.safetensors")
+for world in held-out-birch-curvy held-out-birch-curvy-wide held-out-birch-curvy-fisheye; do
+  run=$out/${world#held-out-}
+  [ -f "$run/recording.yaml" ] || "$bin" --log-level warn synth --world "config/worlds/$world.toml" --seed 3 --out "$run"
+done
+score() {  # NAME RUN [eval place options...]
+  local name=$1 run=$2
+  shift 2
+  "$bin" --log-level warn eval place --db "$run" --query "$run" --every 2 --model "${models[@]}" "$@" \
+    --out "$out/$name" > "$out/$name.txt"
+  echo "== $name"
+  grep -E '^(model|place|random|orb)' "$out/$name.txt"
+}
+score pinhole-90 "$out/birch-curvy"
+score pinhole-120 "$out/birch-curvy-wide"
+score fisheye-180-raw "$out/birch-curvy-fisheye" --undistort none
+score fisheye-180-to-120 "$out/birch-curvy-fisheye" --undistort pinhole --undistort-hfov-deg 120
