@@ -1,6 +1,7 @@
 #include "platform/config.h"
 
 #include <algorithm>
+#include <cmath>
 #include <fstream>
 #include <sstream>
 
@@ -199,5 +200,30 @@ Result<Config> Config::load_file(const std::string& path) {
 }
 
 ConfigTable Config::root() const { return ConfigTable(source_, table_.get(), ""); }
+
+Result<Config> Config::with_numbers(const std::vector<std::pair<std::string, double>>& values) const {
+  Config copy;
+  copy.source_ = source_;
+  copy.table_ = std::make_unique<toml::table>(*table_);
+  for (const auto& [dotted, value] : values) {
+    toml::table* table = copy.table_.get();
+    std::string_view rest = dotted;
+    for (auto dot = rest.find('.'); dot != std::string_view::npos; dot = rest.find('.')) {
+      const std::string part(rest.substr(0, dot));
+      auto [it, inserted] = table->emplace(part, toml::table{});
+      table = it->second.as_table();
+      if (table == nullptr)
+        return make_error("{}: '{}' is not a table, so '{}' cannot be set", *source_, part, dotted);
+      rest.remove_prefix(dot + 1);
+    }
+    const std::string key(rest);
+    if (std::isfinite(value) && value == std::floor(value) && std::abs(value) < 9.0e15) {
+      table->insert_or_assign(key, static_cast<std::int64_t>(value));
+    } else {
+      table->insert_or_assign(key, value);
+    }
+  }
+  return copy;
+}
 
 }  // namespace retrace::platform

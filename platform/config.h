@@ -73,6 +73,11 @@ class Config {
 
   ConfigTable root() const;
 
+  // A copy with each dotted key ("section.key") set to a number, for variants generated from a
+  // file (retrace synth's [randomize]). Missing tables on the way are created; an integral value is
+  // stored as an integer, so integer keys take it too. Fails if a part of the path is not a table.
+  Result<Config> with_numbers(const std::vector<std::pair<std::string, double>>& values) const;
+
   Config(Config&&) noexcept;
   Config& operator=(Config&&) noexcept;
   ~Config();

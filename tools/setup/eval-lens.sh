@@ -39,3 +39,23 @@ score pinhole-90 "$out/birch-curvy"
 score pinhole-120 "$out/birch-curvy-wide"
 score fisheye-180-raw "$out/birch-curvy-fisheye" --undistort none
 score fisheye-180-to-120 "$out/birch-curvy-fisheye" --undistort pinhole --undistort-hfov-deg 120
+
+# The pipeline through the undistortion step: the fisheye pair replayed with config/replay.toml
+# ([lens] at its default, a 120-degree pinhole) beside the 90-degree pinhole run, and a rig whose
+# rear camera is a 180-degree fisheye (config/worlds/held-out-rig-birch-curvy-fisheye.toml) with
+# config/replay-rig.toml; each scored by retrace eval loop (and eval drift for the rig).
+rig_run=$out/rig-birch-curvy-fisheye
+[ -f "$rig_run/recording.yaml" ] || "$bin" --log-level warn synth --world config/worlds/held-out-rig-birch-curvy-fisheye.toml --seed 3 --out "$rig_run"
+replay() {  # NAME RUN CONFIG
+  rm -f "$out/$1.events.jsonl"
+  "$bin" --log-level warn replay "$2" --config "$3" --fast --events "$out/$1.events.jsonl" > "$out/$1.replay.txt"
+  "$bin" --log-level warn eval loop "$out/$1.events.jsonl" "$2" --out "$out/$1.loop" > "$out/$1.loop.txt"
+  echo "== replay $1"
+  sed -n '/^direction accepted/,/^all/p;/^chance/p' "$out/$1.loop.txt"
+}
+replay pinhole "$out/birch-curvy" config/replay.toml
+replay fisheye "$out/birch-curvy-fisheye" config/replay.toml
+replay rig-fisheye-120 "$rig_run" config/replay-rig.toml
+replay rig-fisheye "$rig_run" config/replay-rig-fisheye.toml
+"$bin" --log-level warn eval drift "$out/rig-fisheye.events.jsonl" "$rig_run" --out "$out/rig-fisheye.drift" > "$out/rig-fisheye.drift.txt" || true
+grep 'ATE RMSE:' "$out/rig-fisheye.drift.txt" || true

@@ -83,6 +83,8 @@ enum Stream : std::uint64_t {
   kStreamTextures,
   kStreamMeshes,
   kStreamMarkers,
+  kStreamRandomize,
+  kStreamAppearance,
 };
 
 }  // namespace retrace::tools::synth

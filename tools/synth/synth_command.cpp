@@ -3,6 +3,7 @@
 #include <filesystem>
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 
 #include "platform/log.h"
 #include "tools/retrace/commands.h"
@@ -55,7 +56,12 @@ int run(const SynthArgs& a) {
     fmt::print(stderr, "retrace synth: --out DIR is required (or --bench to render without writing)\n");
     return 2;
   }
-  auto world = a.preset.empty() ? synth::load_world_file(a.world_file) : synth::load_preset(a.preset);
+  auto loaded = a.preset.empty() ? synth::load_world_file(a.world_file) : synth::load_preset(a.preset);
+  if (!loaded.ok()) {
+    fmt::print(stderr, "retrace synth: {}\n", loaded.message());
+    return 1;
+  }
+  auto world = synth::draw_world(*loaded, a.seed);
   if (!world.ok()) {
     fmt::print(stderr, "retrace synth: {}\n", world.message());
     return 1;
@@ -74,7 +80,14 @@ int run(const SynthArgs& a) {
   options.encoding = a.jpeg ? drivers::recording::ImageEncoding::kJpeg : drivers::recording::ImageEncoding::kPng;
   options.jpeg_quality = a.jpeg_quality;
   options.render_only = a.bench;
+  // The drawn values go into recording.yaml: with them (or with the same file and seed) the run can
+  // be made again.
   options.created_by = command_line(a);
+  if (!options.world.drawn.empty()) {
+    std::vector<std::string> drawn;
+    for (const auto& [key, value] : options.world.drawn) drawn.push_back(fmt::format("{} = {}", key, value));
+    options.created_by += fmt::format("; randomize drew {}", fmt::join(drawn, ", "));
+  }
   auto report = synth::run_synth(options);
   if (!report.ok()) {
     fmt::print(stderr, "retrace synth: {}\n", report.message());

@@ -8,6 +8,7 @@
 #include <fmt/ranges.h>
 
 #include "tools/synth/embedded_presets.h"
+#include "tools/synth/random.h"
 
 namespace retrace::tools::synth {
 
@@ -271,11 +272,47 @@ Status parse_markers(const ConfigTable& root, MarkerParams& p) {
   return {};
 }
 
+// [randomize]: a table per section, each key either [min, max] or { values = [...] }.
+Status parse_randomize(const ConfigTable& root, std::vector<RandomizedKey>& out) {
+  auto t = root.table("randomize");
+  if (!t.ok()) return t.error();
+  for (const std::string& section : t->keys()) {
+    auto keys = t->table(section);
+    if (!keys.ok()) {
+      return make_error(
+          "{}: key '{}': expected a table of world keys, e.g. [randomize.{}] or {}.relief_m = [2, 16]",
+          t->where(section), t->path(section), section, section);
+    }
+    for (const std::string& key : keys->keys()) {
+      RandomizedKey r;
+      r.key = section + "." + key;
+      r.where = keys->where(key);
+      const bool ranged = keys->get(key, r.range).ok();
+      if (ranged && r.range.size() == 2 && std::isfinite(r.range[0]) && std::isfinite(r.range[1]) &&
+          r.range[0] <= r.range[1]) {
+        out.push_back(std::move(r));
+        continue;
+      }
+      r.range.clear();
+      auto choice = keys->table(key);
+      if (!ranged && choice.ok() && choice->reject_unknown({"values"}).ok() &&
+          choice->get("values", r.values).ok() && !r.values.empty() &&
+          std::ranges::all_of(r.values, [](double v) { return std::isfinite(v); })) {
+        out.push_back(std::move(r));
+        continue;
+      }
+      return make_error("{}: key '{}': expected [min, max] with min <= max, or {{ values = [a, b, ...] }}",
+                        r.where, keys->path(key));
+    }
+  }
+  return {};
+}
+
 }  // namespace
 
 Result<WorldParams> parse_world(const ConfigTable& root) {
   SYNTH_TRY(root.reject_unknown({"name", "terrain", "road", "forest", "route", "camera", "cameras",
-                                 "environment", "odometry", "markers"}));
+                                 "environment", "odometry", "markers", "randomize"}));
   WorldParams world;
   world.source = root.source();
   SYNTH_TRY(root.get("name", world.name));
@@ -288,19 +325,74 @@ Result<WorldParams> parse_world(const ConfigTable& root) {
   SYNTH_TRY(parse_environment(root, world.environment));
   SYNTH_TRY(parse_odometry(root, world.odometry));
   SYNTH_TRY(parse_markers(root, world.markers));
+  SYNTH_TRY(parse_randomize(root, world.randomize));
   return world;
 }
 
-Result<WorldParams> parse_world_text(std::string_view text, const std::string& source) {
-  auto config = platform::Config::parse(text, source);
+namespace {
+
+Result<WorldParams> with_values(const platform::Config& config,
+                                const std::vector<std::pair<std::string, double>>& values) {
+  auto varied = config.with_numbers(values);
+  if (!varied.ok()) return varied.error();
+  return parse_world(varied->root());
+}
+
+}  // namespace
+
+Result<WorldParams> draw_world(const WorldParams& world, std::uint64_t seed) {
+  if (world.randomize.empty()) return world;
+  if (!world.config) return make_error("{}: [randomize] needs the parsed world file", world.source);
+  for (const RandomizedKey& r : world.randomize) {
+    for (double end : r.range.empty() ? r.values : r.range) {
+      if (auto checked = with_values(*world.config, {{r.key, end}}); !checked.ok()) {
+        return make_error("{}: key 'randomize.{}': {} gives a world the file's keys refuse: {}", r.where,
+                          r.key, end, checked.message());
+      }
+    }
+  }
+  Rng rng(seed, kStreamRandomize);
+  std::string last_error;
+  for (int attempt = 0; attempt < 100; ++attempt) {
+    std::vector<std::pair<std::string, double>> drawn;
+    for (const RandomizedKey& r : world.randomize) {
+      const double v =
+          r.range.empty()
+              ? r.values[static_cast<std::size_t>(rng.uniform_int(0, static_cast<int>(r.values.size()) - 1))]
+              : rng.uniform(r.range[0], r.range[1]);
+      drawn.emplace_back(r.key, v);
+    }
+    auto drawn_world = with_values(*world.config, drawn);
+    if (drawn_world.ok()) {
+      drawn_world->drawn = std::move(drawn);
+      drawn_world->config = world.config;
+      drawn_world->source = world.source;
+      return drawn_world;
+    }
+    last_error = drawn_world.message();
+  }
+  return make_error("{}: [randomize]: no valid world in 100 draws with seed {}; the last: {}", world.source,
+                    seed, last_error);
+}
+
+namespace {
+
+Result<WorldParams> keeping_config(Result<platform::Config> config) {
   if (!config.ok()) return config.error();
-  return parse_world(config->root());
+  auto shared = std::make_shared<const platform::Config>(std::move(*config));
+  auto world = parse_world(shared->root());
+  if (world.ok()) world->config = std::move(shared);
+  return world;
+}
+
+}  // namespace
+
+Result<WorldParams> parse_world_text(std::string_view text, const std::string& source) {
+  return keeping_config(platform::Config::parse(text, source));
 }
 
 Result<WorldParams> load_world_file(const std::string& path) {
-  auto config = platform::Config::load_file(path);
-  if (!config.ok()) return config.error();
-  return parse_world(config->root());
+  return keeping_config(platform::Config::load_file(path));
 }
 
 std::vector<std::string> preset_names() {
@@ -328,6 +420,7 @@ std::string describe(const WorldParams& w) {
   std::string out;
   auto line = [&out](std::string_view key, const auto& value) { out += fmt::format("  {} = {}\n", key, value); };
   line("name", w.name);
+  for (const auto& [key, value] : w.drawn) line(fmt::format("{} (drawn)", key), value);
   line("source", w.source);
   line("terrain.relief_m", w.terrain.relief_m);
   line("terrain.hill_wavelength_m", w.terrain.hill_wavelength_m);

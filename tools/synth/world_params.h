@@ -7,8 +7,11 @@
 // documents each key.
 #pragma once
 
+#include <cstdint>
+#include <memory>
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include "platform/config.h"
@@ -130,6 +133,14 @@ struct MarkerParams {
   double height_max_m = 3.0;
 };
 
+// One key of [randomize]: a world parameter drawn with the seed (docs/synth.md, "Randomised worlds").
+struct RandomizedKey {
+  std::string key;             // the dotted world-file key, e.g. "terrain.relief_m"
+  std::vector<double> range;   // [min, max]: uniform; or empty, and then
+  std::vector<double> values;  // one of these, equally likely
+  std::string where;           // "file:line", for messages
+};
+
 struct WorldParams {
   std::string name = "custom";
   std::string source;            // file name or "preset:NAME", for messages and created_by
@@ -142,6 +153,10 @@ struct WorldParams {
   EnvironmentParams environment;
   OdometryParams odometry;
   MarkerParams markers;
+  std::vector<RandomizedKey> randomize;  // [randomize]; applied by draw_world()
+  // What draw_world() drew, in [randomize]'s order: "key = value" reproduces the world.
+  std::vector<std::pair<std::string, double>> drawn;
+  std::shared_ptr<const platform::Config> config;  // the parsed file, which draw_world() varies
 };
 
 // Reads a world from a parsed TOML document; every key is optional.
@@ -154,6 +169,13 @@ std::vector<std::string> preset_names();
 platform::Result<WorldParams> load_preset(std::string_view name);
 // The preset's TOML text, or empty if there is none by that name.
 std::string_view preset_text(std::string_view name);
+
+// The world with its [randomize] keys drawn with `seed`: each key is set in the parsed file and the
+// file parsed again, so every bound and cross-check of a world file applies to the drawn values;
+// a draw that breaks a cross-check (say tree_height_min_m above tree_height_max_m) is drawn again,
+// up to 100 times. Each range's two ends are checked first, and an end out of a key's bounds is an
+// error naming the [randomize] key. A world without [randomize] is returned as it is.
+platform::Result<WorldParams> draw_world(const WorldParams& world, std::uint64_t seed);
 
 // Every parameter, one per line, for the log at start.
 std::string describe(const WorldParams& world);

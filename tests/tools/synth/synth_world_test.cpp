@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstring>
 #include <numbers>
+#include <set>
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
@@ -97,6 +98,86 @@ TEST(SynthWorldFile, SyntaxErrorNamesLine) {
   auto w = parse_world_text("[road\nmain_length_m = 3\n", "w.toml");
   ASSERT_FALSE(w.ok());
   EXPECT_THAT(w.message(), HasSubstr("w.toml:1"));
+}
+
+// ------------------------------------------------------------------------------ randomised worlds
+
+constexpr const char* kRandomized = R"(name = "drawn"
+[road]
+main_length_m = 60
+[randomize]
+terrain.relief_m = [2, 16]
+road.curviness = [0.2, 0.9]
+forest.birch = { values = [0.1, 0.5, 0.9] }
+forest.tree_height_min_m = [6, 14]
+forest.tree_height_max_m = [12, 26]
+camera.height_m = [2.0, 3.2]
+)";
+
+double drawn_value(const WorldParams& w, const std::string& key) {
+  for (const auto& [k, v] : w.drawn) {
+    if (k == key) return v;
+  }
+  ADD_FAILURE() << "nothing drawn for " << key;
+  return NAN;
+}
+
+TEST(SynthRandomize, DrawsAreDeterministicPerSeedInsideTheirRangesAndPassTheFilesChecks) {
+  auto base = parse_world_text(kRandomized, "r.toml");
+  ASSERT_TRUE(base.ok()) << base.message();
+  ASSERT_EQ(base->randomize.size(), 6u);
+  auto a = draw_world(*base, 7);
+  auto again = draw_world(*base, 7);
+  auto other = draw_world(*base, 8);
+  ASSERT_TRUE(a.ok() && again.ok() && other.ok()) << a.message() << again.message() << other.message();
+  EXPECT_EQ(a->drawn, again->drawn);
+  EXPECT_EQ(describe(*a), describe(*again));
+  EXPECT_NE(a->drawn, other->drawn);
+  std::set<double> birch;
+  for (std::uint64_t seed = 1; seed <= 60; ++seed) {
+    auto w = draw_world(*base, seed);
+    ASSERT_TRUE(w.ok()) << w.message();
+    ASSERT_EQ(w->drawn.size(), 6u);
+    EXPECT_GE(w->terrain.relief_m, 2.0);
+    EXPECT_LE(w->terrain.relief_m, 16.0);
+    EXPECT_EQ(w->terrain.relief_m, drawn_value(*w, "terrain.relief_m")) << "the drawn value is the world's";
+    EXPECT_GE(w->road.curviness, 0.2);
+    EXPECT_LE(w->road.curviness, 0.9);
+    EXPECT_GE(w->camera.height_m, 2.0);
+    EXPECT_LE(w->camera.height_m, 3.2);
+    EXPECT_LE(w->forest.tree_height_min_m, w->forest.tree_height_max_m)
+        << "a draw breaking the check is redrawn";
+    birch.insert(w->forest.birch);
+    EXPECT_DOUBLE_EQ(w->road.main_length_m, 60.0) << "keys not in [randomize] keep the file's value";
+  }
+  EXPECT_EQ(birch, (std::set<double>{0.1, 0.5, 0.9}));
+
+  auto plain = parse_world_text("[road]\nmain_length_m = 60\n", "p.toml");
+  ASSERT_TRUE(plain.ok());
+  auto same = draw_world(*plain, 7);
+  ASSERT_TRUE(same.ok());
+  EXPECT_TRUE(same->drawn.empty());
+  EXPECT_EQ(describe(*same), describe(*plain));
+}
+
+TEST(SynthRandomize, BadRangesAndKeysAreNamed) {
+  struct Case {
+    const char* line;
+    const char* expected;
+  };
+  for (const Case& c :
+       {Case{"camera.hfov_deg = [60, 200]", "randomize.camera.hfov_deg': 200"},
+        Case{"terrain.relif_m = [1, 2]", "relif_m"}, Case{"terrain.relief_m = [3]", "expected [min, max]"},
+        Case{"terrain.relief_m = [5, 2]", "min <= max"},
+        Case{"terrain.relief_m = { values = [] }", "values = [a, b, ...]"},
+        Case{"relief_m = [1, 2]", "expected a table of world keys"}}) {
+    const std::string text = std::string("[randomize]\n") + c.line + "\n";
+    auto parsed = parse_world_text(text, "bad.toml");
+    platform::Result<WorldParams> drawn = parsed.ok() ? draw_world(*parsed, 1) : parsed;
+    ASSERT_FALSE(drawn.ok()) << c.line;
+    EXPECT_THAT(drawn.message(), HasSubstr(c.expected)) << c.line;
+    EXPECT_THAT(drawn.message(), HasSubstr("bad.toml:2")) << c.line;
+  }
 }
 
 TEST(SynthPresets, AllParseAndUnknownIsAnError) {
