@@ -85,6 +85,7 @@ enum Stream : std::uint64_t {
   kStreamMarkers,
   kStreamRandomize,
   kStreamAppearance,
+  kStreamSensor,
 };
 
 }  // namespace retrace::tools::synth

@@ -84,6 +84,7 @@ struct Program {
         fog_density = -1, far_plane = -1, shadow_map = -1, fog_color = -1, exposure = -1;
   GLint eye_to_world = -1, projection = -1, zenith = -1, cloud_cover = -1, cloud_offset = -1;
   GLint ground_detail = -1;
+  GLint look = -1;
 };
 
 Result<GLuint> compile(GLenum type, const std::string& source) {
@@ -140,6 +141,7 @@ Result<Program> link(const char* vertex, const char* fragment, const std::string
   p.cloud_cover = loc("u_cloud_cover");
   p.cloud_offset = loc("u_cloud_offset");
   p.ground_detail = loc("u_ground_detail");
+  p.look = loc("u_look");
   glUseProgram(p.id);
   glUniform1i(loc("u_textures"), 0);
   glUniform1i(loc("u_shadow"), 1);
@@ -279,6 +281,10 @@ struct GlRenderer::Impl {
     glUniform4fv(p.shadow_map, 1, shadow_xform.data());
     glUniform3fv(p.fog_color, 1, sky_colors.horizon.data());
     glUniform1f(p.exposure, static_cast<float>(env.exposure));
+    if (p.look >= 0) {
+      glUniform3f(p.look, static_cast<float>(env.wetness), static_cast<float>(env.snow),
+                  static_cast<float>(env.autumn));
+    }
     if (p.ground_detail >= 0 && world != nullptr) {
       glUniform1f(p.ground_detail, static_cast<float>(world->params.terrain.ground_detail));
     }

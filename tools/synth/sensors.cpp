@@ -4,6 +4,9 @@
 #include <cmath>
 #include <numbers>
 
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
 #include "drivers/can/odometry/j1939.h"
 
 namespace retrace::tools::synth {
@@ -178,6 +181,28 @@ std::vector<drivers::CanFrame> simulate_odometry(const Route& route, const Odome
     }
   }
   return frames;
+}
+
+void apply_sensor_effects(const SensorParams& sensor, double speed_mps, std::uint64_t seed, int frame,
+                          int camera, cv::Mat& bgr) {
+  const double sigma = sensor.blur_px_per_mps * speed_mps;
+  if (sigma > 0.05) cv::GaussianBlur(bgr, bgr, cv::Size(0, 0), sigma);
+  if (sensor.noise_sigma > 0) {
+    Rng rng(seed ^ (static_cast<std::uint64_t>(frame) << 8) ^ static_cast<std::uint64_t>(camera),
+            kStreamSensor);
+    cv::RNG cv_rng(rng.next_u64());
+    cv::Mat noise(bgr.size(), CV_32FC3);
+    cv_rng.fill(noise, cv::RNG::NORMAL, 0.0, sensor.noise_sigma);
+    cv::Mat sum;
+    bgr.convertTo(sum, CV_32FC3);
+    sum += noise;
+    sum.convertTo(bgr, CV_8UC3);  // rounds and saturates
+  }
+  if (sensor.jpeg_quality > 0) {
+    std::vector<std::uint8_t> jpeg;
+    cv::imencode(".jpg", bgr, jpeg, {cv::IMWRITE_JPEG_QUALITY, sensor.jpeg_quality});
+    bgr = cv::imdecode(jpeg, cv::IMREAD_COLOR);
+  }
 }
 
 }  // namespace retrace::tools::synth

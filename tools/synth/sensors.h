@@ -58,6 +58,13 @@ class Jitter {
   double rotation_rad_ = 0, translation_m_ = 0;
 };
 
+// The [sensor] effects on one recorded image, in the order a camera applies them: blur growing with
+// speed (isotropic, a stand-in for motion blur), Gaussian noise, then JPEG compression. The noise is
+// a pure function of (seed, frame, camera), so the output stays byte-identical per seed. With
+// every effect off the image is untouched.
+void apply_sensor_effects(const SensorParams& sensor, double speed_mps, std::uint64_t seed, int frame,
+                          int camera, cv::Mat& bgr);
+
 // CCVS and VDC2 frames at odometry.rate_hz each (VDC2 offset by half a period), time-ordered,
 // for t in [0, duration_s].
 std::vector<drivers::CanFrame> simulate_odometry(const Route& route, const OdometryParams& params, double duration_s,

@@ -28,6 +28,7 @@ uniform float u_fog_density;
 uniform float u_far;
 uniform vec4 u_shadow_map;  // origin xy, 1 / size xy
 uniform highp sampler2D u_shadow;
+uniform vec3 u_look;  // the pass's wetness, snow, autumn (0 each: untouched)
 // Few varyings: llvmpipe interpolates each one for every fragment. Fog is folded in here:
 // colour = texture * light + fog_add.
 out vec3 v_uvl;
@@ -48,6 +49,9 @@ void main() {
   n = normalize(vec3(c * n.x - s * n.y, s * n.x + c * n.y, n.z));
   gl_Position = u_view_proj * vec4(wp, 1.0);
   vec3 albedo = a_color.rgb * i_tint.rgb * 4.0;
+#ifndef GROUND
+  if (u_look.y > 0.0) albedo = mix(albedo, vec3(1.6), u_look.y * smoothstep(0.2, 0.8, n.z));  // snow on top
+#endif
   v_uvl = vec3(a_uv, abs(a_material.x));
   float wrap = a_material.y;
   float direct = clamp((dot(n, u_sun_dir) + wrap) / (1.0 + wrap), 0.0, 1.0);
@@ -83,6 +87,7 @@ uniform highp sampler2D u_clouds;  // tiling fbm noise, reused as the ground's d
 uniform vec4 u_shadow_map;
 uniform float u_ground_detail;
 #endif
+uniform vec3 u_look;  // the pass's wetness, snow, autumn
 in vec3 v_uvl;
 in vec3 v_fog_add;
 #ifdef GROUND
@@ -96,18 +101,30 @@ out vec4 o_color;
 void main() {
   vec3 albedo = texture(u_textures, v_uvl).rgb;
 #ifdef GROUND
+  // World position from the shadow-map coordinate.
+  vec2 wp = v_shadow_uv / u_shadow_map.zw + u_shadow_map.xy;
   if (u_ground_detail > 0.0) {
-    // World position from the shadow-map coordinate. Two samples of the noise, 9.7 m and 2.3 m per
-    // tile, the second turned by 37 deg: their sum never repeats over a run (the road texture's tile
-    // is 8 m), so no two stretches of road look the same.
-    vec2 wp = v_shadow_uv / u_shadow_map.zw + u_shadow_map.xy;
+    // Two samples of the noise, 9.7 m and 2.3 m per tile, the second turned by 37 deg: their sum
+    // never repeats over a run (the road texture's tile is 8 m), so no two stretches of road look
+    // the same.
     float coarse = texture(u_clouds, wp * (1.0 / 9.7)).r;
     float fine = texture(u_clouds, mat2(0.7986, 0.6018, -0.6018, 0.7986) * wp * (1.0 / 2.3) + 0.31).r;
     float n = 1.6 * (coarse - 0.5) + 0.9 * (fine - 0.5);
     albedo *= 1.0 + u_ground_detail * clamp(n, -0.6, 0.6);
   }
+  if (u_look.x > 0.0) albedo *= 1.0 - 0.45 * u_look.x;  // wet gravel and soil are darker
+  if (u_look.y > 0.0) {
+    // Snow in patches (6.1 m noise tiles) that grow with the pass's snow until they cover it all.
+    float n = texture(u_clouds, wp * (1.0 / 6.1) + 0.57).r;
+    albedo = mix(albedo, vec3(0.92, 0.94, 0.97), smoothstep(1.0 - u_look.y - 0.08, 1.0 - u_look.y + 0.08, n));
+  }
   vec3 color = albedo * (v_ambient + v_sun * texture(u_shadow, v_shadow_uv).r) + v_fog_add;
 #else
+  if (u_look.z > 0.0) {
+    // Autumn: green foliage turns yellow-orange, the more the greener it was.
+    float green = clamp((albedo.g - max(albedo.r, albedo.b)) * 6.0, 0.0, 1.0);
+    albedo = mix(albedo, vec3(albedo.g * 1.35, albedo.g * 0.85, albedo.b * 0.4), u_look.z * green);
+  }
   vec3 color = albedo * v_light + v_fog_add;
 #endif
   // A soft shoulder: sunlit birch bark and bright sky saturate gently instead of clipping.

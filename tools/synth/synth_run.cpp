@@ -32,6 +32,8 @@ double seconds_since(std::chrono::steady_clock::time_point start) {
 
 struct FrameJob {
   TimeNs t_ns = 0;
+  int frame = 0;
+  double speed_mps = 0;
   platform::Pose T_world_left;
   std::vector<std::uint8_t> left, right;  // RGBA, bottom row first
   std::vector<std::vector<std::uint8_t>> extra;  // the rig's extra cameras, in StereoRig::extra order
@@ -40,9 +42,16 @@ struct FrameJob {
 // Owns the RecordingWriter; every write happens on its thread, in the order jobs arrive.
 class WriterThread {
  public:
-  WriterThread(RecordingWriter writer, std::vector<drivers::CanFrame> can, int width, int height)
-      : writer_(std::move(writer)), can_(std::move(can)), width_(width), height_(height),
-        jobs_(4, platform::QueuePolicy::kBlock), spare_(8, platform::QueuePolicy::kDropOldest),
+  WriterThread(RecordingWriter writer, std::vector<drivers::CanFrame> can, int width, int height,
+               SensorParams sensor, std::uint64_t seed)
+      : writer_(std::move(writer)),
+        can_(std::move(can)),
+        width_(width),
+        height_(height),
+        sensor_(sensor),
+        seed_(seed),
+        jobs_(4, platform::QueuePolicy::kBlock),
+        spare_(8, platform::QueuePolicy::kDropOldest),
         thread_([this] { run(); }) {}
 
   ~WriterThread() {
@@ -79,15 +88,20 @@ class WriterThread {
     }
   }
 
+  // The camera's image as the sensor delivers it ([sensor] effects, none by default).
+  cv::Mat image(const std::vector<std::uint8_t>& rgba, const FrameJob& job, int camera) const {
+    cv::Mat bgr = rgba_bottom_up_to_bgr(rgba.data(), width_, height_);
+    apply_sensor_effects(sensor_, job.speed_mps, seed_, job.frame, camera, bgr);
+    return bgr;
+  }
+
   Status write(const FrameJob& job) {
     if (auto s = write_can_until(job.t_ns); !s.ok()) return s;
-    const cv::Mat left = rgba_bottom_up_to_bgr(job.left.data(), width_, height_);
-    if (auto s = writer_.add_frame(0, job.t_ns, left); !s.ok()) return s;
-    const cv::Mat right = rgba_bottom_up_to_bgr(job.right.data(), width_, height_);
-    if (auto s = writer_.add_frame(1, job.t_ns, right); !s.ok()) return s;
+    if (auto s = writer_.add_frame(0, job.t_ns, image(job.left, job, 0)); !s.ok()) return s;
+    if (auto s = writer_.add_frame(1, job.t_ns, image(job.right, job, 1)); !s.ok()) return s;
     for (std::size_t i = 0; i < job.extra.size(); ++i) {
-      const cv::Mat image = rgba_bottom_up_to_bgr(job.extra[i].data(), width_, height_);
-      if (auto s = writer_.add_frame(static_cast<int>(2 + i), job.t_ns, image); !s.ok()) return s;
+      const int camera = static_cast<int>(2 + i);
+      if (auto s = writer_.add_frame(camera, job.t_ns, image(job.extra[i], job, camera)); !s.ok()) return s;
     }
     return writer_.add_groundtruth(job.t_ns, job.T_world_left);
   }
@@ -104,6 +118,8 @@ class WriterThread {
   std::vector<drivers::CanFrame> can_;
   std::size_t next_can_ = 0;
   int width_, height_;
+  SensorParams sensor_;
+  std::uint64_t seed_;
   Status status_;
   platform::BoundedQueue<FrameJob> jobs_;
   platform::BoundedQueue<std::vector<std::uint8_t>> spare_;
@@ -193,7 +209,8 @@ Result<SynthReport> run_synth(const SynthOptions& options) {
     // same frames as in the full recording.
     auto can = simulate_odometry(route, params.odometry, end_s, Rng(options.seed, kStreamOdometry));
     std::erase_if(can, [&](const drivers::CanFrame& f) { return f.t_ns < frame_time(first); });
-    writer.emplace(std::move(*created), std::move(can), rig.intrinsics.width, rig.intrinsics.height);
+    writer.emplace(std::move(*created), std::move(can), rig.intrinsics.width, rig.intrinsics.height,
+                   params.sensor, options.seed);
   }
   const Jitter jitter(params.camera, Rng(options.seed, kStreamJitter));
   report.setup_seconds = seconds_since(start);
@@ -222,6 +239,8 @@ Result<SynthReport> run_synth(const SynthOptions& options) {
     const VehicleState state = route.state_at(t);
     FrameJob job;
     job.t_ns = t_ns;
+    job.frame = k;
+    job.speed_mps = state.speed;
     job.T_world_left = state.T_world_vehicle * rig.T_vehicle_left * jitter.at(t, state.speed);
     const platform::Pose T_world_right = job.T_world_left * rig.T_left_right;
     (*renderer)->set_environment(world->environment_at(t));

@@ -370,6 +370,9 @@ Environment World::environment_at(double t) const {
     env.fog_density = prev.fog_density + a * (env.fog_density - prev.fog_density);
     env.exposure = prev.exposure + a * (env.exposure - prev.exposure);
     env.cloud_cover = prev.cloud_cover + a * (env.cloud_cover - prev.cloud_cover);
+    env.wetness = prev.wetness + a * (env.wetness - prev.wetness);
+    env.snow = prev.snow + a * (env.snow - prev.snow);
+    env.autumn = prev.autumn + a * (env.autumn - prev.autumn);
   }
   return env;
 }
@@ -431,6 +434,12 @@ Result<World> World::generate(const WorldParams& params, std::uint64_t seed) {
     env.exposure = env_rng.uniform(e.exposure[0], e.exposure[1]);
     env.cloud_cover = env_rng.uniform(0.15, 0.75);
     w.environments.push_back(env);
+  }
+  Rng look_rng(seed, kStreamAppearance);
+  for (Environment& env : w.environments) {
+    env.wetness = look_rng.uniform(e.wetness[0], e.wetness[1]);
+    env.snow = look_rng.uniform(e.snow[0], e.snow[1]);
+    env.autumn = look_rng.uniform(e.autumn[0], e.autumn[1]);
   }
   return w;
 }

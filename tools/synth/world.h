@@ -45,6 +45,7 @@ struct Environment {
   double fog_density = 0.006;
   double exposure = 1.0;
   double cloud_cover = 0.4;
+  double wetness = 0, snow = 0, autumn = 0;  // EnvironmentParams' appearance draws
   Eigen::Vector3d sun_direction() const;  // unit vector towards the sun, world frame
 };
 

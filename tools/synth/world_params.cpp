@@ -228,8 +228,9 @@ Status parse_extra_cameras(const ConfigTable& root, std::vector<ExtraCameraParam
 }
 
 Status parse_environment(const ConfigTable& root, EnvironmentParams& p) {
-  auto t = section(root, "environment", {"sun_elevation_deg", "sun_azimuth_deg", "fog_density", "exposure",
-                                         "transition_s", "view_distance_m"});
+  auto t = section(root, "environment",
+                   {"sun_elevation_deg", "sun_azimuth_deg", "fog_density", "exposure", "transition_s",
+                    "view_distance_m", "wetness", "snow", "autumn"});
   if (!t.ok()) return t.error();
   SYNTH_TRY(range(*t, "sun_elevation_deg", p.sun_elevation_deg, 5.0, 90.0));
   SYNTH_TRY(range(*t, "sun_azimuth_deg", p.sun_azimuth_deg, -360.0, 720.0));
@@ -237,6 +238,18 @@ Status parse_environment(const ConfigTable& root, EnvironmentParams& p) {
   SYNTH_TRY(range(*t, "exposure", p.exposure, 0.2, 4.0));
   SYNTH_TRY(number(*t, "transition_s", p.transition_s, 0.0, 120.0));
   SYNTH_TRY(number(*t, "view_distance_m", p.view_distance_m, 20.0, 2000.0));
+  SYNTH_TRY(range(*t, "wetness", p.wetness, 0.0, 1.0));
+  SYNTH_TRY(range(*t, "snow", p.snow, 0.0, 1.0));
+  SYNTH_TRY(range(*t, "autumn", p.autumn, 0.0, 1.0));
+  return {};
+}
+
+Status parse_sensor(const ConfigTable& root, SensorParams& p) {
+  auto t = section(root, "sensor", {"noise_sigma", "blur_px_per_mps", "jpeg_quality"});
+  if (!t.ok()) return t.error();
+  SYNTH_TRY(number(*t, "noise_sigma", p.noise_sigma, 0.0, 40.0));
+  SYNTH_TRY(number(*t, "blur_px_per_mps", p.blur_px_per_mps, 0.0, 5.0));
+  SYNTH_TRY(integer(*t, "jpeg_quality", p.jpeg_quality, 0, 100));
   return {};
 }
 
@@ -312,7 +325,7 @@ Status parse_randomize(const ConfigTable& root, std::vector<RandomizedKey>& out)
 
 Result<WorldParams> parse_world(const ConfigTable& root) {
   SYNTH_TRY(root.reject_unknown({"name", "terrain", "road", "forest", "route", "camera", "cameras",
-                                 "environment", "odometry", "markers", "randomize"}));
+                                 "environment", "sensor", "odometry", "markers", "randomize"}));
   WorldParams world;
   world.source = root.source();
   SYNTH_TRY(root.get("name", world.name));
@@ -323,6 +336,7 @@ Result<WorldParams> parse_world(const ConfigTable& root) {
   SYNTH_TRY(parse_camera(root, world.camera));
   SYNTH_TRY(parse_extra_cameras(root, world.extra_cameras));
   SYNTH_TRY(parse_environment(root, world.environment));
+  SYNTH_TRY(parse_sensor(root, world.sensor));
   SYNTH_TRY(parse_odometry(root, world.odometry));
   SYNTH_TRY(parse_markers(root, world.markers));
   SYNTH_TRY(parse_randomize(root, world.randomize));
@@ -470,6 +484,11 @@ std::string describe(const WorldParams& w) {
   line("environment.sun_azimuth_deg", fmt::format("[{}]", fmt::join(w.environment.sun_azimuth_deg, ", ")));
   line("environment.fog_density", fmt::format("[{}]", fmt::join(w.environment.fog_density, ", ")));
   line("environment.exposure", fmt::format("[{}]", fmt::join(w.environment.exposure, ", ")));
+  line("environment.wetness", fmt::format("[{}]", fmt::join(w.environment.wetness, ", ")));
+  line("environment.snow", fmt::format("[{}]", fmt::join(w.environment.snow, ", ")));
+  line("environment.autumn", fmt::format("[{}]", fmt::join(w.environment.autumn, ", ")));
+  line("sensor", fmt::format("noise_sigma {}, blur_px_per_mps {}, jpeg_quality {}", w.sensor.noise_sigma,
+                             w.sensor.blur_px_per_mps, w.sensor.jpeg_quality));
   line("environment.transition_s", w.environment.transition_s);
   line("environment.view_distance_m", w.environment.view_distance_m);
   line("odometry.rate_hz", w.odometry.rate_hz);

@@ -108,6 +108,19 @@ struct EnvironmentParams {
   std::vector<double> exposure = {0.8, 1.2};
   double transition_s = 6.0;        // fog and exposure blend over this long at a pass start
   double view_distance_m = 160.0;
+  // Revisits that differ (docs/synth.md): each pass draws these from [min, max] too, from a stream
+  // of their own, so the draws above stay as they were. All 0 by default: the frames are exactly
+  // what they were before the keys existed.
+  std::vector<double> wetness = {0.0, 0.0};  // 0 dry .. 1 soaked: the road and ground darken
+  std::vector<double> snow = {0.0, 0.0};     // share of the ground under snow, and snow on the tops of things
+  std::vector<double> autumn = {0.0, 0.0};   // 0 summer green .. 1 yellow-orange foliage
+};
+
+// Sensor effects on every recorded image, drawn per frame from the seed (0: off, the default).
+struct SensorParams {
+  double noise_sigma = 0.0;      // Gaussian pixel noise, standard deviation in 8-bit levels
+  double blur_px_per_mps = 0.0;  // blur with speed: Gaussian sigma in pixels per m/s of vehicle speed
+  int jpeg_quality = 0;          // 1..100: every image goes through a JPEG of this quality; 0: none
 };
 
 struct OdometryParams {
@@ -151,6 +164,7 @@ struct WorldParams {
   CameraParams camera;
   std::vector<ExtraCameraParams> extra_cameras;  // [[cameras]]: recorded after "left" and "right"
   EnvironmentParams environment;
+  SensorParams sensor;
   OdometryParams odometry;
   MarkerParams markers;
   std::vector<RandomizedKey> randomize;  // [randomize]; applied by draw_world()

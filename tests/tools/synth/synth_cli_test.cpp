@@ -10,6 +10,7 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
 
 #include "drivers/camera/undistortion.h"
 #include "drivers/can/odometry/j1939.h"
@@ -293,6 +294,53 @@ TEST(SynthCli, FisheyeCalibrationRoundTripsThroughRecordingYamlAndUndistorts) {
   EXPECT_LT(mean(fisheye_errors), 0.5);
   EXPECT_LT(*std::max_element(pinhole_errors.begin(), pinhole_errors.end()), 1.5);
   EXPECT_LT(mean(pinhole_errors), 0.5);
+}
+
+// Revisits that differ: the [environment] appearance draws and the [sensor] effects change the
+// images, the same seed gives the same bytes with them on, and at 0 they change nothing (which
+// keeps every fixture byte-identical). Ground truth and CAN do not depend on them.
+TEST(SynthCli, AppearanceAndSensorEffectsChangeTheImagesDeterministicallyAndAreOffAtZero) {
+  retrace::testing::ScratchDir dir("synth-appearance");
+  const std::string base = "name = \"look\"\n[road]\nmain_length_m = 40\n";
+  retrace::testing::write_text(dir.path() / "plain.toml", base);
+  retrace::testing::write_text(dir.path() / "zero.toml",
+                               base +
+                                   "[environment]\nsnow = [0, 0]\nautumn = [0, 0]\nwetness = [0, 0]\n"
+                                   "[sensor]\nnoise_sigma = 0\nblur_px_per_mps = 0\njpeg_quality = 0\n");
+  retrace::testing::write_text(
+      dir.path() / "look.toml",
+      base +
+          "[environment]\nsnow = [0.3, 0.6]\nautumn = [0.5, 1]\nwetness = [0.4, 0.8]\n"
+          "[sensor]\nnoise_sigma = 3\nblur_px_per_mps = 0.4\njpeg_quality = 60\n");
+  std::string out;
+  const std::string common = " --seed 5 --first-frame 40 --frames 3 --out ";
+  for (const char* name : {"plain", "zero", "look"}) {
+    SYNTH_OR_SKIP("--world " + dir.file(std::string(name) + ".toml") + common + dir.file(name), &out);
+  }
+  SYNTH_OR_SKIP("--world " + dir.file("look.toml") + common + dir.file("look-again"), &out);
+  const auto files = files_of(dir.path() / "plain");
+  int images = 0;
+  double changed = 0;
+  for (const auto& f : files) {
+    const std::string plain = read_bytes(dir.path() / "plain" / f);
+    const std::string look = read_bytes(dir.path() / "look" / f);
+    if (f.extension() == ".png") {
+      EXPECT_EQ(plain, read_bytes(dir.path() / "zero" / f)) << f << ": zero must be off";
+      EXPECT_EQ(look, read_bytes(dir.path() / "look-again" / f))
+          << f << ": the same seed must give the same image";
+      const cv::Mat a = cv::imread((dir.path() / "plain" / f).string()),
+                    b = cv::imread((dir.path() / "look" / f).string());
+      ASSERT_FALSE(a.empty() || b.empty()) << f;
+      cv::Mat diff;
+      cv::absdiff(a, b, diff);
+      changed += cv::mean(diff)[0];
+      ++images;
+    } else if (f == "groundtruth.tum" || f == "can.log") {
+      EXPECT_EQ(plain, look) << f << " must not depend on appearance";
+    }
+  }
+  EXPECT_EQ(images, 6);
+  EXPECT_GT(changed / images, 10.0) << "snow, autumn and wet roads must change the images clearly";
 }
 
 TEST(SynthCli, BadWorldFileNamesFileLineAndKey) {
