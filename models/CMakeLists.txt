@@ -12,7 +12,7 @@ add_library(retrace_models
   preprocess.cpp
   reference/ops.cpp
   reference/reference_engine.cpp
-  quantisation.cpp
+  quantization.cpp
   int8/int8_engine.cpp
   int8/quantize.cpp
   orb_vlad/orb_vlad.cpp

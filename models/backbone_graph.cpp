@@ -146,7 +146,7 @@ std::vector<int> BackboneGraph::last_readers() const {
   return last;
 }
 
-std::string BackboneGraph::quantised_source(int index) const {
+std::string BackboneGraph::quantized_source(int index) const {
   while (index >= 0 && layers[static_cast<std::size_t>(index)].op == LayerOp::max_pool)
     index = layers[static_cast<std::size_t>(index)].input;
   return index < 0 ? "input" : layers[static_cast<std::size_t>(index)].name;

@@ -1,5 +1,5 @@
 // The backbone as a small typed graph: the one form of a backbone that every consumer walks (the
-// fp32 and int8 reference engines, the oneDNN engines, the quantiser, ONNX export and import, the
+// fp32 and int8 reference engines, the oneDNN engines, the quantizer, ONNX export and import, the
 // libtorch network, the benchmarks). A BackboneSpec (network.h) is the compact description stored
 // in a model file; lower() turns it into layers with every shape resolved, so no consumer knows
 // which family a backbone belongs to. docs/model-format.md lists the families and their names.
@@ -68,10 +68,10 @@ struct BackboneGraph {
   // For each layer, the index of the last layer that reads its output (as input or residual);
   // -1 for the output layer and for outputs nobody reads. Engines free or reuse buffers after it.
   std::vector<int> last_readers() const;
-  // The name of the tensor whose quantisation parameters layer `index`'s output carries: a
+  // The name of the tensor whose quantization parameters layer `index`'s output carries: a
   // max-pool keeps its input's scale, so it names the conv or add that produced the values
   // ("input" for the network input).
-  std::string quantised_source(int index) const;
+  std::string quantized_source(int index) const;
 };
 
 // The graph of a backbone. `spec` must be valid (validate() in network.h); the result is empty

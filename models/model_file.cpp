@@ -17,7 +17,7 @@
 #include <unistd.h>
 
 #include "models/json_util.h"
-#include "models/quantisation.h"
+#include "models/quantization.h"
 #include "platform/file_io.h"
 
 // Tensors are stored little-endian and copied without byte swapping.
@@ -361,7 +361,7 @@ std::map<std::string, std::string> metadata_to_strings(const ModelMetadata& m) {
   out["network"] = to_json(m.network);
   out["preprocessing"] = to_json(m.preprocessing);
   if (m.pose_scaling) out["pose_scaling"] = to_json(*m.pose_scaling);
-  out["quantisation"] = m.quantisation;
+  out[std::string(kQuantizationKey)] = m.quantization;
   out["provenance"] = provenance_to_json(m.provenance);
   return out;
 }
@@ -427,19 +427,31 @@ platform::Result<ModelMetadata> metadata_from_strings(const std::map<std::string
     m.pose_scaling = *s;
   }
 
-  if (const std::string* q = field("quantisation")) {
-    auto parsed = detail::parse_json(*q, 8, "quantisation");
-    if (!parsed) return make_error("{}: metadata \"quantisation\": {}", label, parsed.message());
-    if (!parsed->is_object())
-      return make_error("{}: metadata \"quantisation\": expected a JSON object", label);
+  // The int8 parameters, under "quantization" or, in files written before the project settled on
+  // that spelling (the shipped models among them), "quantisation". A file with both is refused:
+  // which one holds would be a guess.
+  std::string_view q_key = kQuantizationKey;
+  const std::string* q = field(kQuantizationKey);
+  if (const std::string* legacy = field(kLegacyQuantizationKey)) {
+    if (q != nullptr) {
+      return make_error("{}: metadata has both \"{}\" and \"{}\": keep one", label, kQuantizationKey,
+                        kLegacyQuantizationKey);
+    }
+    q_key = kLegacyQuantizationKey;
+    q = legacy;
+  }
+  if (q != nullptr) {
+    auto parsed = detail::parse_json(*q, 8, "quantization");
+    if (!parsed) return make_error("{}: metadata \"{}\": {}", label, q_key, parsed.message());
+    if (!parsed->is_object()) return make_error("{}: metadata \"{}\": expected a JSON object", label, q_key);
     if (parsed->empty()) {
-      m.quantisation = "{}";  // however it was spelt, an empty object means fp32
+      m.quantization = "{}";  // an empty object, however written, means fp32
     } else {
       // An int8 model: every scale and zero point the network needs, checked here so a broken
       // file is refused at load, naming the tensor.
-      auto params = quantisation_from_json(*q, m.network);
-      if (!params) return make_error("{}: metadata \"quantisation\": {}", label, params.message());
-      m.quantisation = *q;
+      auto params = quantization_from_json(*q, m.network);
+      if (!params) return make_error("{}: metadata \"{}\": {}", label, q_key, params.message());
+      m.quantization = *q;
     }
   }
   if (const std::string* prov = field("provenance")) {
@@ -449,7 +461,7 @@ platform::Result<ModelMetadata> metadata_from_strings(const std::map<std::string
   }
   for (const auto& [k, v] : strings) {
     if (k != kFormatKey && k != "network" && k != "preprocessing" && k != "pose_scaling" &&
-        k != "quantisation" && k != "provenance") {
+        k != kQuantizationKey && k != kLegacyQuantizationKey && k != "provenance") {
       m.extra.emplace(k, v);
     }
   }

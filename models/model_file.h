@@ -1,5 +1,5 @@
 // The Retrace model file: safetensors (https://github.com/huggingface/safetensors format) with the
-// network description, preprocessing, pose scaling, quantisation and provenance in the header's
+// network description, preprocessing, pose scaling, quantization and provenance in the header's
 // "__metadata__". Layout, metadata keys and tensor names: docs/model-format.md.
 //
 // Two layers, so each can be tested and fuzzed alone:
@@ -35,6 +35,10 @@ inline constexpr std::string_view kFormatVersion = "1";
 // Set by files in this container that hold something other than a network (models/orb_vlad/:
 // "orb_vlad"); a network model has no such key.
 inline constexpr std::string_view kModelKindKey = "retrace_model_kind";
+// The int8 parameters' metadata key. Files written before the project spelt it this way have
+// "quantisation"; the loader reads either (docs/model-format.md), the writer writes this one.
+inline constexpr std::string_view kQuantizationKey = "quantization";
+inline constexpr std::string_view kLegacyQuantizationKey = "quantisation";
 
 // The dtypes a Retrace model may hold (safetensors names: "F32", "F16", "I32", "I8", "U8").
 enum class DType { f32, f16, i32, i8, u8 };
@@ -109,14 +113,14 @@ struct ModelMetadata {
   Preprocessing preprocessing;
   std::optional<PoseScaling> pose_scaling;  // required for pose regressors, refused otherwise
   // "{}" for an fp32 model; for an int8 model the scales and zero points as JSON
-  // (models/quantisation.h: to_json / quantisation_from_json), checked against the network at load.
-  std::string quantisation = "{}";
+  // (models/quantization.h: to_json / quantization_from_json), checked against the network at load.
+  std::string quantization = "{}";
   Provenance provenance;
   // Metadata keys this version does not interpret (e.g. "format": "pt" from torch's writer);
   // kept, and written back, so a round trip loses nothing.
   std::map<std::string, std::string> extra;
 
-  bool is_int8() const { return quantisation != "{}"; }
+  bool is_int8() const { return quantization != "{}"; }
 };
 
 // Metadata as the header's string -> string map, and back. The parser checks the format version
@@ -128,7 +132,7 @@ platform::Result<ModelMetadata> metadata_from_strings(const std::map<std::string
 
 // Checks that `tensors` are exactly the ones `network` requires, with exact shapes, and all F32
 // (`require_f32`, an fp32 model) or each of the dtype the int8 layout gives it (int8_dtype() in
-// models/quantisation.h: I8 weights, I32 biases, F32 centroids).
+// models/quantization.h: I8 weights, I32 biases, F32 centroids).
 platform::Status check_tensors(const NetworkDescription& network, const std::vector<TensorEntry>& tensors,
                                bool require_f32, std::string_view label = "<memory>");
 

@@ -132,7 +132,7 @@ RETRACE_TARGET_DOTPROD std::int32_t dot_int8_neon_dotprod(const std::int8_t* a, 
 
 std::string_view KeyframeDatabase::kernel_name() { return kDot.name; }
 
-float quantise_int8(std::span<const float> values, std::span<std::int8_t> codes) {
+float quantize_int8(std::span<const float> values, std::span<std::int8_t> codes) {
   assert(codes.size() >= values.size());
   float max_abs = 0;
   for (float v : values) max_abs = std::max(max_abs, std::abs(v));
@@ -160,11 +160,12 @@ void KeyframeDatabase::reserve(std::size_t rows) {
 void KeyframeDatabase::add(const KeyframeInfo& info, std::span<const float> descriptor) {
   assert(static_cast<int>(descriptor.size()) == dimension_);
   std::vector<std::int8_t> row(stride_);
-  const float scale = quantise_int8(descriptor, row);
-  add_quantised(info, std::span<const std::int8_t>(row.data(), static_cast<std::size_t>(dimension_)), scale);
+  const float scale = quantize_int8(descriptor, row);
+  add_quantized(info, std::span<const std::int8_t>(row.data(), static_cast<std::size_t>(dimension_)), scale);
 }
 
-void KeyframeDatabase::add_quantised(const KeyframeInfo& info, std::span<const std::int8_t> codes, float scale) {
+void KeyframeDatabase::add_quantized(const KeyframeInfo& info, std::span<const std::int8_t> codes,
+                                     float scale) {
   assert(static_cast<int>(codes.size()) == dimension_);
   const std::size_t offset = codes_.size();
   codes_.resize(offset + stride_, 0);
@@ -185,7 +186,7 @@ std::vector<SearchHit> KeyframeDatabase::search(std::span<const float> query, in
   std::vector<SearchHit> hits;
   if (top_n <= 0 || infos_.empty()) return hits;
   std::vector<std::int8_t> q(stride_);
-  const float q_scale = quantise_int8(query, q);
+  const float q_scale = quantize_int8(query, q);
   const float q_norm_sq = q_scale * q_scale * static_cast<float>(dot_int8_scalar(q.data(), q.data(), stride_));
 
   // A heap of the best top_n so far, ordered by `nearer`, so the farthest kept hit is on top.
@@ -218,7 +219,7 @@ std::vector<SearchHit> KeyframeDatabase::search(std::span<const float> query, in
 SearchHit KeyframeDatabase::score_row(std::span<const float> query, std::size_t row) const {
   assert(static_cast<int>(query.size()) == dimension_ && row < infos_.size());
   std::vector<std::int8_t> q(stride_);
-  const float q_scale = quantise_int8(query, q);
+  const float q_scale = quantize_int8(query, q);
   const float q_norm_sq =
       q_scale * q_scale * static_cast<float>(dot_int8_scalar(q.data(), q.data(), stride_));
   const std::int32_t dot = kDot.kernel(q.data(), codes_.data() + row * stride_, stride_);

@@ -4,9 +4,9 @@
 // Storage: int8 codes with one scale per descriptor (symmetric, scale = max|x| / 127), rows padded
 // to 64 bytes in one contiguous array: 4096-d costs 4 KiB a keyframe instead of 16 KiB in fp32, and
 // the distance is an integer dot product (AVX2 on x86 and NEON on aarch64 when the CPU has them, a
-// scalar reference otherwise; all give the same integers). The query is quantised the same way, so
+// scalar reference otherwise; all give the same integers). The query is quantized the same way, so
 //   d²(q, x) = |q̂|² + |x̂|² - 2 s_q s_x <c_q, c_x>
-// is the exact distance between the dequantised vectors q̂, x̂. What the quantisation costs in
+// is the exact distance between the dequantized vectors q̂, x̂. What the quantization costs in
 // recall is measured by `retrace eval` (docs/results.md).
 //
 // Thread-safety: none; the match stage owns it. add() may reallocate, so no hit outlives an add().
@@ -55,10 +55,10 @@ class KeyframeDatabase {
   // What one more row costs: its padded codes, scale, norm and info (vector slack aside).
   std::size_t bytes_per_row() const { return stride_ + 2 * sizeof(float) + sizeof(KeyframeInfo); }
 
-  // Quantises and stores a descriptor (dimension() floats).
+  // Quantizes and stores a descriptor (dimension() floats).
   void add(const KeyframeInfo& info, std::span<const float> descriptor);
-  // Stores an already quantised row (as loaded from the map): codes.size() == dimension().
-  void add_quantised(const KeyframeInfo& info, std::span<const std::int8_t> codes, float scale);
+  // Stores an already quantized row (as loaded from the map): codes.size() == dimension().
+  void add_quantized(const KeyframeInfo& info, std::span<const std::int8_t> codes, float scale);
 
   // The top_n nearest rows, nearest first; ties broken by row order (deterministic).
   std::vector<SearchHit> search(std::span<const float> query, int top_n, const SearchFilter& filter) const;
@@ -77,12 +77,12 @@ class KeyframeDatabase {
   std::size_t stride_;              // dimension rounded up to 64 bytes
   std::vector<std::int8_t> codes_;  // size() * stride_, padding zero
   std::vector<float> scales_;
-  std::vector<float> norms_sq_;     // |x̂|² of each dequantised row
+  std::vector<float> norms_sq_;  // |x̂|² of each dequantized row
   std::vector<KeyframeInfo> infos_;
 };
 
-// Symmetric int8 quantisation of one vector; returns the scale (0 for an all-zero vector).
-float quantise_int8(std::span<const float> values, std::span<std::int8_t> codes);
+// Symmetric int8 quantization of one vector; returns the scale (0 for an all-zero vector).
+float quantize_int8(std::span<const float> values, std::span<std::int8_t> codes);
 
 // Integer dot product of two int8 vectors of equal length (a multiple of 64). The scalar reference
 // builds everywhere; each SIMD kernel only on its architecture, and may be called only when its

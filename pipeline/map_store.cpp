@@ -472,7 +472,7 @@ Result<MapLoadSummary> MapStore::load_keyframes(KeyframeDatabase& database, cons
           "{}: keyframe {} of session {} (camera {}) has a {}-byte descriptor, the database expects {}",
           state_->path, info.id, info.session, info.camera, length, dimension);
     }
-    database.add_quantised(info, std::span<const std::int8_t>(codes, length),
+    database.add_quantized(info, std::span<const std::int8_t>(codes, length),
                            static_cast<float>(sqlite3_column_double(st, codes_column + 1)));
     if (branches != nullptr) {
       branches->push_back(branch_column >= 0 ? column_blob<float>(st, branch_column) : std::vector<float>{});

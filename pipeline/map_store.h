@@ -9,8 +9,8 @@
 // file is never corrupt (tests/pipeline/map_store_kill_test.cpp kills a writer at random moments).
 //
 // Layout (schema version 3, docs/map-format.md):
-//   descriptor  int8 codes, exactly `dimension` bytes, plus the REAL `scale` — the same quantisation
-//               as KeyframeDatabase (quantise_int8), so loading needs no float round trip and search
+//   descriptor  int8 codes, exactly `dimension` bytes, plus the REAL `scale` — the same quantization
+//               as KeyframeDatabase (quantize_int8), so loading needs no float round trip and search
 //               results equal those of the in-memory database that saw the float descriptors.
 //   branch      the siamese regressor's keyframe branch vector as little-endian fp32: kept exact,
 //               so a pose regressed from the map equals one regressed in the session that made it.
@@ -51,7 +51,7 @@ struct ViewRecord {
 struct KeyframeRecord {
   KeyframeInfo info;                       // id, session, s_m, t_ns, the keyframe camera
   std::span<const std::int8_t> codes;      // descriptor codes, `dimension` of them
-  float scale = 0;                         // quantisation scale of the codes
+  float scale = 0;                         // quantization scale of the codes
   std::span<const float> branch;           // regressor branch vector (may be empty)
   std::span<const std::uint8_t> thumbnail; // JPEG bytes (may be empty)
   std::span<const std::uint8_t> geometry;  // serialise(KeyframeGeometry) (may be empty)

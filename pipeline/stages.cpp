@@ -156,7 +156,7 @@ MatchStage::MatchStage(const MatchOptions& match, const ConfidenceOptions& confi
 
 void MatchStage::preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
                          std::vector<float> branch, KeyframeGeometry geometry) {
-  database_.add_quantised({ref.keyframe, ref.session, ref.s_m, ref.t_ns, ref.camera}, codes, scale);
+  database_.add_quantized({ref.keyframe, ref.session, ref.s_m, ref.t_ns, ref.camera}, codes, scale);
   row_of_[key(ref.session, ref.keyframe, ref.camera)] = rows_.size();
   rows_.push_back({ref, to_half(branch), std::move(geometry)});
 }

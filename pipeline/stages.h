@@ -177,7 +177,7 @@ class MatchStage {
     KeyframeRef ref;
     // The pose regressor's branch vector in fp16: it is most of what a keyframe costs in memory
     // (VGG16 conv5 at 224², 25 088 values: 49 KiB instead of 98), and the regressor head sees it
-    // quantised to int8 anyway. docs/benchmarks.md measures what it changes in the poses.
+    // quantized to int8 anyway. docs/benchmarks.md measures what it changes in the poses.
     std::vector<Half> branch;
     KeyframeGeometry geometry;  // empty for keyframes preloaded from the map
   };

@@ -1,4 +1,4 @@
-// Fixed-point requantisation of the int8 engines, exactly gemmlowp's (fixedpoint/fixedpoint.h) and
+// Fixed-point requantization of the int8 engines, exactly gemmlowp's (fixedpoint/fixedpoint.h) and
 // TFLite's (MultiplyByQuantizedMultiplier): a real multiplier m > 0 is held as a Q31 integer
 // M0 in [2^30, 2^31) and a power of two, m = M0 * 2^(shift - 31), and an int32 accumulator is
 // scaled by it with integer operations only. These functions define the int8 reference's
@@ -64,7 +64,7 @@ inline std::int32_t multiply_by_quantized_multiplier(std::int32_t x, QuantizedMu
 }
 
 // round(x / scale) + zero_point clamped to [qmin, qmax], ties away from zero (std::lround): how
-// a float becomes a quantised value at the fp32 boundaries (the input image, NetVLAD's tensors).
+// a float becomes a quantized value at the fp32 boundaries (the input image, NetVLAD's tensors).
 inline int quantize_value(float x, float scale, int zero_point, int qmin, int qmax) {
   const float scaled = x / scale;
   // Clamped in float first so lround never sees a value outside long's range (or NaN).
@@ -73,13 +73,13 @@ inline int quantize_value(float x, float scale, int zero_point, int qmin, int qm
   return static_cast<int>(q < qmin ? qmin : (q > qmax ? qmax : q));
 }
 
-// The quantised residual add (TFLite's ADD): both inputs are brought to a common scale of
-// 2 * max(s_a, s_b) / 2^20 by multipliers below one, summed in int32 and requantised to the
+// The quantized residual add (TFLite's ADD): both inputs are brought to a common scale of
+// 2 * max(s_a, s_b) / 2^20 by multipliers below one, summed in int32 and requantized to the
 // output's scale. 20 bits of headroom keep the rounding of each rescale below 2^-12 LSB of the
 // output, so the sum is within 1 LSB of round((s_a (q_a - z_a) + s_b (q_b - z_b)) / s_out) + z_out.
 inline constexpr int kAddLeftShift = 20;
 
-struct AddRequantisation {
+struct AddRequantization {
   QuantizedMultiplier a;
   QuantizedMultiplier b;
   QuantizedMultiplier out;
@@ -91,10 +91,10 @@ struct AddRequantisation {
 };
 
 // The multipliers of an add with input scales s_a, s_b and output scale s_out (all > 0).
-inline AddRequantisation add_requantisation(float s_a, int zero_a, float s_b, int zero_b, float s_out,
+inline AddRequantization add_requantization(float s_a, int zero_a, float s_b, int zero_b, float s_out,
                                             int zero_out, int qmin, int qmax) {
   const double twice_max = 2.0 * std::fmax(static_cast<double>(s_a), static_cast<double>(s_b));
-  AddRequantisation r;
+  AddRequantization r;
   r.a = quantize_multiplier(static_cast<double>(s_a) / twice_max);
   r.b = quantize_multiplier(static_cast<double>(s_b) / twice_max);
   r.out = quantize_multiplier(twice_max / (static_cast<double>(std::int64_t{1} << kAddLeftShift) * s_out));
@@ -107,7 +107,7 @@ inline AddRequantisation add_requantisation(float s_a, int zero_a, float s_b, in
 }
 
 // One element of the add: exact integer arithmetic, the int8 reference's definition.
-inline int add_quantised(int q_a, int q_b, const AddRequantisation& r) {
+inline int add_quantized(int q_a, int q_b, const AddRequantization& r) {
   const std::int32_t a = multiply_by_quantized_multiplier((q_a - r.zero_a) * (1 << kAddLeftShift), r.a);
   const std::int32_t b = multiply_by_quantized_multiplier((q_b - r.zero_b) * (1 << kAddLeftShift), r.b);
   const int v = r.zero_out + multiply_by_quantized_multiplier(a + b, r.out);

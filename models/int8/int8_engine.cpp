@@ -86,7 +86,7 @@ QTensor conv(const QTensor& in, const Layer& layer) {
   return out;
 }
 
-// Max-pool on quantised values: the map q -> scale * (q - zp) is increasing, so the maximum is the
+// Max-pool on quantized values: the map q -> scale * (q - zp) is increasing, so the maximum is the
 // same element and the scale is kept. `layer`'s kernel and stride, no padding, its output shape
 // (floor: an odd last row or column is dropped).
 QTensor max_pool(const QTensor& in, const BackboneLayer& layer) {
@@ -110,17 +110,17 @@ QTensor max_pool(const QTensor& in, const BackboneLayer& layer) {
 }
 
 // The residual add, element by element as fixed_point.h defines it.
-QTensor add(const QTensor& a, const QTensor& b, const AddRequantisation& r, const ActivationQuant& output) {
+QTensor add(const QTensor& a, const QTensor& b, const AddRequantization& r, const ActivationQuant& output) {
   QTensor out{a.channels, a.height, a.width, output, std::vector<std::int32_t>(a.data.size())};
-  for (std::size_t i = 0; i < a.data.size(); ++i) out.data[i] = add_quantised(a.data[i], b.data[i], r);
+  for (std::size_t i = 0; i < a.data.size(); ++i) out.data[i] = add_quantized(a.data[i], b.data[i], r);
   return out;
 }
 
-// Global average on quantised values, the scale kept (mean_quantised).
+// Global average on quantized values, the scale kept (mean_quantized).
 QTensor global_average(const QTensor& in) {
   QTensor out{in.channels, 1, 1, in.q, std::vector<std::int32_t>(static_cast<std::size_t>(in.channels))};
   const auto n = static_cast<std::int64_t>(in.height) * in.width;
-  for (int c = 0; c < in.channels; ++c) out.data[c] = mean_quantised(in.data.data() + c * n, n, in.q);
+  for (int c = 0; c < in.channels; ++c) out.data[c] = mean_quantized(in.data.data() + c * n, n, in.q);
   return out;
 }
 
@@ -131,15 +131,15 @@ IntMatrix centred_column(const QTensor& x) {
   return v;
 }
 
-// A dense layer on a vector: the requantised tensor, or (last layer) the dequantised floats.
-QTensor dense_quantised(const QTensor& x, const Layer& layer) {
+// A dense layer on a vector: the requantized tensor, or (last layer) the dequantized floats.
+QTensor dense_quantized(const QTensor& x, const Layer& layer) {
   const IntMatrix acc = accumulate(layer, centred_column(x));
   QTensor out{layer.out, 1, 1, layer.output, std::vector<std::int32_t>(static_cast<std::size_t>(layer.out))};
   for (int o = 0; o < layer.out; ++o) out.data[o] = requantize(acc(o, 0), layer, o);
   return out;
 }
 
-std::vector<float> dense_dequantised(const QTensor& x, const Layer& layer) {
+std::vector<float> dense_dequantized(const QTensor& x, const Layer& layer) {
   const IntMatrix acc = accumulate(layer, centred_column(x));
   std::vector<float> out(static_cast<std::size_t>(layer.out));
   for (int o = 0; o < layer.out; ++o) out[o] = dequantize_accumulator(acc(o, 0), layer, o);
@@ -153,8 +153,8 @@ std::vector<std::int32_t> widen(const std::vector<T>& v) {
 
 }  // namespace
 
-// int32 accumulator of output channel o -> the output tensor's quantised value, activation fused:
-// ReLU clamps at the zero point, ReLU6 also at the quantised 6 (TFLite's fused activation range),
+// int32 accumulator of output channel o -> the output tensor's quantized value, activation fused:
+// ReLU clamps at the zero point, ReLU6 also at the quantized 6 (TFLite's fused activation range),
 // leaky ReLU uses the multiplier scaled by the slope below zero.
 int requantize(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o) {
   const bool negative_side = acc < 0 && layer.activation == Activation::leaky_relu;
@@ -172,7 +172,7 @@ int requantize(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o)
   return clamp_to(q.zero_point + multiply_by_quantized_multiplier(acc, m), lo, hi);
 }
 
-// The dequantised value of a last layer's accumulator, activation in fp32.
+// The dequantized value of a last layer's accumulator, activation in fp32.
 float dequantize_accumulator(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o) {
   float v = static_cast<float>(acc) * (layer.input.scale * layer.weight_scales[o]);
   if (layer.activation == Activation::relu) v = std::max(v, 0.0F);
@@ -204,8 +204,8 @@ QTensor quantize(const FeatureMap& m, const ActivationQuant& q) {
 }
 
 Int8ReferenceEngine::Int8ReferenceEngine(NetworkDescription network, std::map<std::string, Layer> layers,
-                                         std::map<std::string, AddRequantisation> adds,
-                                         QuantisationParams params, std::vector<float> centroids)
+                                         std::map<std::string, AddRequantization> adds,
+                                         QuantizationParams params, std::vector<float> centroids)
     : network_(std::move(network)),
       graph_(lower(network_.backbone)),
       layers_(std::move(layers)),
@@ -217,12 +217,12 @@ platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model) {
   const NetworkDescription& network = model.network();
   if (!model.metadata().is_int8()) {
     return make_error(
-        "{}: int8 engine: this is an fp32 model (empty \"quantisation\"); quantise it with "
+        "{}: int8 engine: this is an fp32 model (empty \"quantization\"); quantize it with "
         "`retrace quantize` first",
         model.label());
   }
-  auto params = quantisation_from_json(model.metadata().quantisation, network);
-  if (!params) return make_error("{}: metadata \"quantisation\": {}", model.label(), params.message());
+  auto params = quantization_from_json(model.metadata().quantization, network);
+  if (!params) return make_error("{}: metadata \"quantization\": {}", model.label(), params.message());
 
   // Activation, slope and output of every dense layer, by layer name.
   std::map<std::string, const DenseLayer*> dense;
@@ -246,15 +246,15 @@ platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model) {
   }
 
   Int8LayerPlan plan;
-  for (const QuantisedLayer& spec : quantised_layers(network)) {
+  for (const QuantizedLayer& spec : quantized_layers(network)) {
     Layer layer;
     layer.name = spec.weight.substr(0, spec.weight.size() - std::string_view(".weight").size());
     layer.out = spec.out_channels;
     layer.in = static_cast<int>(row_length.at(spec.weight));
     layer.weight_scales = params->weights.at(spec.weight);
     layer.input = params->activations.at(spec.input);
-    layer.requantised = !spec.output.empty();
-    if (layer.requantised) layer.output = params->activations.at(spec.output);
+    layer.requantized = !spec.output.empty();
+    if (layer.requantized) layer.output = params->activations.at(spec.output);
     if (const auto c = convs.find(layer.name); c != convs.end()) {
       const BackboneLayer& l = *c->second;
       layer.activation = l.activation;
@@ -271,7 +271,7 @@ platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model) {
         layer.negative_slope = it->second->negative_slope;
       }
     }
-    for (int o = 0; layer.requantised && o < layer.out; ++o) {
+    for (int o = 0; layer.requantized && o < layer.out; ++o) {
       // In double from the stored float scales, so every engine derives the same multipliers.
       const double m = static_cast<double>(layer.input.scale) * layer.weight_scales[o] / layer.output.scale;
       layer.multiplier.push_back(quantize_multiplier(m));
@@ -283,10 +283,10 @@ platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model) {
   for (std::size_t i = 0; i < graph.layers.size(); ++i) {
     const BackboneLayer& l = graph.layers[i];
     if (l.op != LayerOp::add) continue;
-    const ActivationQuant& a = params->activations.at(graph.quantised_source(l.input));
-    const ActivationQuant& b = params->activations.at(graph.quantised_source(l.residual));
+    const ActivationQuant& a = params->activations.at(graph.quantized_source(l.input));
+    const ActivationQuant& b = params->activations.at(graph.quantized_source(l.residual));
     const ActivationQuant& out = params->activations.at(l.name);
-    plan.adds.emplace(l.name, add_requantisation(a.scale, a.zero_point, b.scale, b.zero_point, out.scale,
+    plan.adds.emplace(l.name, add_requantization(a.scale, a.zero_point, b.scale, b.zero_point, out.scale,
                                                  out.zero_point, out.qmin(), out.qmax()));
   }
   plan.params = std::move(*params);
@@ -364,21 +364,21 @@ std::vector<float> Int8ReferenceEngine::run_dense(QTensor x, std::string_view pr
                                                   const Trace& trace) const {
   for (std::size_t i = 0; i + 1 < layers.size(); ++i) {
     const std::string name = fmt::format("{}.fc{}", prefix, i + 1);
-    x = dense_quantised(x, layer(name));
+    x = dense_quantized(x, layer(name));
     trace.take(name, x);
   }
   const std::string last = fmt::format("{}.fc{}", prefix, layers.size());
-  std::vector<float> y = dense_dequantised(x, layer(last));
+  std::vector<float> y = dense_dequantized(x, layer(last));
   if (trace.fp != nullptr) (*trace.fp)[last] = FeatureMap::vector(y);
   return y;
 }
 
 platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMap& input,
                                                                  Intermediates* intermediates,
-                                                                 QIntermediates* quantised,
+                                                                 QIntermediates* quantized,
                                                                  const QIntermediates* feed) const {
   if (auto s = check_call(kName, network_, EngineCall::encode); !s) return s.error();
-  const Trace trace{intermediates, quantised, feed};
+  const Trace trace{intermediates, quantized, feed};
   auto x = run_backbone(input, trace);
   if (!x) return x.error();
   std::vector<float> out;
@@ -397,10 +397,10 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
       }
       assign_input = quantize(features, params_.activations.at("netvlad.input"));
       // int8 only, as before: no fp32 tensor of this name.
-      const Trace assign_trace{nullptr, quantised, feed};
+      const Trace assign_trace{nullptr, quantized, feed};
       assign_trace.take("netvlad.input", assign_input);
     }
-    // Soft assignment: int8 1x1 conv to int32 logits, dequantised, softmax over k in fp32.
+    // Soft assignment: int8 1x1 conv to int32 logits, dequantized, softmax over k in fp32.
     const Layer& assign = layer("netvlad.assign");
     IntMatrix centred(d, n);
     for (int c = 0; c < d; ++c)
@@ -419,7 +419,7 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
       std::copy(a.data(), a.data() + a.size(), sa.data.begin());
       (*intermediates)["netvlad.soft_assign"] = std::move(sa);
     }
-    // Aggregation and normalisations in fp32 on the (normalised) dequantised features.
+    // Aggregation and normalisations in fp32 on the (normalised) dequantized features.
     const Eigen::Map<const Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>> xf(
         features.data.data(), d, n);
     Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> v = a * xf.transpose();
@@ -434,9 +434,9 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
     if (intermediates != nullptr) (*intermediates)["netvlad.vlad"] = FeatureMap::vector(out);
     if (h->output_dim > 0) {
       QTensor qv = quantize_vector(out, params_.activations.at("netvlad.vlad"));
-      const Trace vlad_trace{nullptr, quantised, feed};  // the fp32 "netvlad.vlad" is the unquantised vector
+      const Trace vlad_trace{nullptr, quantized, feed};  // the fp32 "netvlad.vlad" is the unquantized vector
       vlad_trace.take("netvlad.vlad", qv);
-      out = dense_dequantised(qv, layer("projection"));
+      out = dense_dequantized(qv, layer("projection"));
       if (intermediates != nullptr) (*intermediates)["projection"] = FeatureMap::vector(out);
       reference::l2_normalize(out);
     }
@@ -451,11 +451,11 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
 
 platform::Result<std::vector<float>> Int8ReferenceEngine::branch_vector(const FeatureMap& input,
                                                                         Intermediates* intermediates,
-                                                                        QIntermediates* quantised,
+                                                                        QIntermediates* quantized,
                                                                         const QIntermediates* feed) const {
   if (auto s = check_call(kName, network_, EngineCall::branch_vector); !s) return s.error();
   const PoseRegressorHead* p = network_.pose_regressor();
-  auto x = run_backbone(input, {intermediates, quantised, feed});
+  auto x = run_backbone(input, {intermediates, quantized, feed});
   if (!x) return x.error();
   return dequantize(p->vectorisation == Vectorisation::flatten ? *x : global_average(*x)).data;
 }
@@ -463,16 +463,16 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::branch_vector(const Fe
 platform::Result<std::array<float, 7>> Int8ReferenceEngine::regress(const std::vector<float>& branch_a,
                                                                     const std::vector<float>& branch_b,
                                                                     Intermediates* intermediates,
-                                                                    QIntermediates* quantised,
+                                                                    QIntermediates* quantized,
                                                                     const QIntermediates* feed) const {
   if (auto s = check_branches(kName, network_, branch_a, branch_b); !s) return s.error();
   const PoseRegressorHead* p = network_.pose_regressor();
   std::vector<float> joined = branch_a;
   joined.insert(joined.end(), branch_b.begin(), branch_b.end());
-  // Both branches carry the backbone output's scale, so this re-quantisation is exact (and the
-  // dequantised "regressor.input" is the joined vector itself).
+  // Both branches carry the backbone output's scale, so this re-quantization is exact (and the
+  // dequantized "regressor.input" is the joined vector itself).
   QTensor x = quantize_vector(joined, layer("regressor.fc1").input);
-  const Trace trace{intermediates, quantised, feed};
+  const Trace trace{intermediates, quantized, feed};
   trace.take("regressor.input", x);
   const std::vector<float> y = run_dense(std::move(x), "regressor", p->layers, trace);
   std::array<float, 7> out{};

@@ -1,10 +1,10 @@
-// The int8 reference engine: runs an int8 model file (models/quantisation.h, written by
+// The int8 reference engine: runs an int8 model file (models/quantization.h, written by
 // `retrace quantize`) in portable C++. It defines the int8 results, as the fp32 reference defines
 // the fp32 ones: it walks the backbone graph (models/backbone_graph.h); every convolution and dense
-// layer accumulates exactly in int32 and is requantised with gemmlowp's fixed-point rounding, and
-// a residual add is add_quantised() (models/int8/fixed_point.h); only NetVLAD's normalisations,
-// softmax and aggregation, and the dequantisation of a head's last layer, are fp32
-// (docs/quantization.md). Faster int8 engines must match it within 1 LSB per quantised element.
+// layer accumulates exactly in int32 and is requantized with gemmlowp's fixed-point rounding, and
+// a residual add is add_quantized() (models/int8/fixed_point.h); only NetVLAD's normalisations,
+// softmax and aggregation, and the dequantization of a head's last layer, are fp32
+// (docs/quantization.md). Faster int8 engines must match it within 1 LSB per quantized element.
 //
 // Like the fp32 reference it allocates per call and is single-threaded: for tests, calibration
 // checks and offline tools. Thread safety: immutable after create(); the const methods may be
@@ -24,12 +24,12 @@
 #include "models/int8/fixed_point.h"
 #include "models/model_file.h"
 #include "models/network.h"
-#include "models/quantisation.h"
+#include "models/quantization.h"
 #include "platform/result.h"
 
 namespace retrace::models::int8 {
 
-// A quantised activation: real value = q.scale * (data[i] - q.zero_point), CHW order.
+// A quantized activation: real value = q.scale * (data[i] - q.zero_point), CHW order.
 struct QTensor {
   int channels = 0;
   int height = 0;
@@ -37,7 +37,7 @@ struct QTensor {
   ActivationQuant q;
   std::vector<std::int32_t> data;
 };
-// Quantised intermediates by the fp32 reference's names, for parity tests of faster engines.
+// Quantized intermediates by the fp32 reference's names, for parity tests of faster engines.
 using QIntermediates = std::map<std::string, QTensor>;
 
 FeatureMap dequantize(const QTensor& t);
@@ -47,7 +47,7 @@ QTensor quantize_vector(std::span<const float> v, const ActivationQuant& q);
 // round(sum(q - zp) / n) + zp, ties away from zero, clamped: the int8 global average of one
 // channel of n values (the scale is kept). A template so engines average their own buffers.
 template <typename T>
-int mean_quantised(const T* values, std::int64_t n, const ActivationQuant& q) {
+int mean_quantized(const T* values, std::int64_t n, const ActivationQuant& q) {
   std::int64_t sum = 0;
   for (std::int64_t i = 0; i < n; ++i) sum += static_cast<std::int64_t>(values[i]) - q.zero_point;
   const std::int64_t mean = sum >= 0 ? (sum + n / 2) / n : -((-sum + n / 2) / n);
@@ -74,15 +74,15 @@ class Int8Traced {
 
 class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
  public:
-  // Reads the I8 / I32 / F32 tensors and the quantisation metadata of an int8 model file (which
+  // Reads the I8 / I32 / F32 tensors and the quantization metadata of an int8 model file (which
   // the loader already checked) and precomputes every layer's fixed-point multipliers.
   static platform::Result<Int8ReferenceEngine> create(const ModelFile& model);
 
   const NetworkDescription& network() const override { return network_; }
   std::string describe() const override { return "int8-reference (portable C++, gemmlowp rounding)"; }
 
-  // As the fp32 reference's methods; `intermediates` receives the dequantised tensors under the
-  // same names, `quantised` the int8 tensors themselves. With `feed`, each int8 tensor is recorded
+  // As the fp32 reference's methods; `intermediates` receives the dequantized tensors under the
+  // same names, `quantized` the int8 tensors themselves. With `feed`, each int8 tensor is recorded
   // and then replaced by feed's tensor of that name, if any, before the run continues: given a
   // faster engine's intermediates, every recorded tensor is then the reference's layer applied to
   // the faster engine's input of that layer, so parity tests bound each layer's own rounding
@@ -91,15 +91,15 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
     return encode(input, nullptr);
   }
   platform::Result<std::vector<float>> encode(const FeatureMap& input, Intermediates* intermediates,
-                                              QIntermediates* quantised = nullptr,
+                                              QIntermediates* quantized = nullptr,
                                               const QIntermediates* feed = nullptr) const;
-  // The branch vector is dequantised (each value is exactly scale * (q - zero_point)), so regress()
-  // re-quantises it losslessly.
+  // The branch vector is dequantized (each value is exactly scale * (q - zero_point)), so regress()
+  // re-quantizes it losslessly.
   platform::Result<std::vector<float>> branch_vector(const FeatureMap& input) override {
     return branch_vector(input, nullptr);
   }
   platform::Result<std::vector<float>> branch_vector(const FeatureMap& input, Intermediates* intermediates,
-                                                     QIntermediates* quantised = nullptr,
+                                                     QIntermediates* quantized = nullptr,
                                                      const QIntermediates* feed = nullptr) const;
   platform::Result<std::array<float, 7>> regress(const std::vector<float>& branch_a,
                                                  const std::vector<float>& branch_b) override {
@@ -108,7 +108,7 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
   platform::Result<std::array<float, 7>> regress(const std::vector<float>& branch_a,
                                                  const std::vector<float>& branch_b,
                                                  Intermediates* intermediates,
-                                                 QIntermediates* quantised = nullptr,
+                                                 QIntermediates* quantized = nullptr,
                                                  const QIntermediates* feed = nullptr) const;
 
   platform::Result<std::vector<float>> encode_traced(const FeatureMap& input, QIntermediates& out) override {
@@ -139,9 +139,9 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
     std::vector<std::int32_t> bias;
     std::vector<float> weight_scales;
     ActivationQuant input;
-    bool requantised = true;  // false: the last layer, dequantised from int32 to fp32
+    bool requantized = true;  // false: the last layer, dequantized from int32 to fp32
     ActivationQuant output;
-    // relu and relu6 fused into the requantisation (requantize() below), leaky ReLU by
+    // relu and relu6 fused into the requantization (requantize() below), leaky ReLU by
     // negative_multiplier; a backbone conv's comes from its graph layer.
     Activation activation = Activation::none;
     float negative_slope = 0.0F;
@@ -165,7 +165,7 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
   };
 
   Int8ReferenceEngine(NetworkDescription network, std::map<std::string, Layer> layers,
-                      std::map<std::string, AddRequantisation> adds, QuantisationParams params,
+                      std::map<std::string, AddRequantization> adds, QuantizationParams params,
                       std::vector<float> centroids);
   platform::Result<QTensor> run_backbone(const FeatureMap& input, const Trace& trace) const;
   std::vector<float> run_dense(QTensor x, std::string_view prefix, const std::vector<DenseLayer>& layers,
@@ -175,28 +175,28 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
   NetworkDescription network_;
   BackboneGraph graph_;                            // lower(network_.backbone), what run_backbone walks
   std::map<std::string, Layer> layers_;            // by weight tensor name without ".weight"
-  std::map<std::string, AddRequantisation> adds_;  // by add layer name
-  QuantisationParams params_;
+  std::map<std::string, AddRequantization> adds_;  // by add layer name
+  QuantizationParams params_;
   std::vector<float> centroids_;  // NetVLAD only, [K, D]
 };
 
 // What every int8 engine derives from a model file before touching weights: the validated
-// quantisation metadata and each layer's constants (Layer without weight and bias), by layer name.
+// quantization metadata and each layer's constants (Layer without weight and bias), by layer name.
 // The one place an int8 file is refused for a missing or bad scale (the message names the tensor).
 struct Int8LayerPlan {
-  QuantisationParams params;
+  QuantizationParams params;
   std::map<std::string, Int8ReferenceEngine::Layer> layers;
   // Every residual add of the backbone graph by its layer name ("backbone.block_2_add"):
-  // add_requantisation() (fixed_point.h) of the activations of quantised_source(add.input) and
-  // quantised_source(add.residual) and of the add's own activation (I8); every element is then
-  // add_quantised(q_input, q_residual, adds.at(name)). Empty for VGG.
-  std::map<std::string, AddRequantisation> adds;
+  // add_requantization() (fixed_point.h) of the activations of quantized_source(add.input) and
+  // quantized_source(add.residual) and of the add's own activation (I8); every element is then
+  // add_quantized(q_input, q_residual, adds.at(name)). Empty for VGG.
+  std::map<std::string, AddRequantization> adds;
 };
 platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model);
 
-// An int32 accumulator of output channel o -> the output's quantised value, activation fused, with
+// An int32 accumulator of output channel o -> the output's quantized value, activation fused, with
 // gemmlowp rounding: ReLU clamps below at max(qmin, zp), ReLU6 also above at
-// min(qmax, zp + round(6 / scale)); and the dequantised value of a last layer's accumulator.
+// min(qmax, zp + round(6 / scale)); and the dequantized value of a last layer's accumulator.
 int requantize(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o);
 float dequantize_accumulator(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o);
 

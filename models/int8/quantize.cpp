@@ -125,9 +125,9 @@ ActivationQuant activation_params(TensorRange range, bool post_relu) {
   return q;
 }
 
-QuantisedWeights quantize_weights(std::span<const float> weights, int out_channels, int weight_bits) {
+QuantizedWeights quantize_weights(std::span<const float> weights, int out_channels, int weight_bits) {
   const int limit = weight_max(weight_bits);
-  QuantisedWeights q;
+  QuantizedWeights q;
   const std::size_t row = weights.size() / static_cast<std::size_t>(out_channels);
   q.values.resize(weights.size());
   q.scales.resize(static_cast<std::size_t>(out_channels));
@@ -167,7 +167,7 @@ TensorData tensor_of(std::string name, DType dtype, std::vector<std::int64_t> sh
 
 }  // namespace
 
-platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
+platform::Result<QuantizedModel> quantize_model(const ModelMetadata& metadata,
                                                 const std::map<std::string, std::vector<float>>& weights,
                                                 const std::map<std::string, TensorRange>& ranges,
                                                 const CalibrationInfo& calibration, int weight_bits) {
@@ -175,7 +175,7 @@ platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
   if (metadata.is_int8()) return make_error("quantize: the model is already int8");
   if (weight_bits != 7 && weight_bits != 8)
     return make_error("quantize: weight bits must be 7 or 8, not {}", weight_bits);
-  QuantisationParams params;
+  QuantizationParams params;
   params.weight_bits = weight_bits;
   params.calibration = calibration;
   for (const ActivationSpec& spec : required_activations(network)) {
@@ -185,20 +185,20 @@ platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
     params.activations.emplace(spec.name, activation_params(it->second, spec.post_relu));
   }
   std::map<std::string, TensorData> by_name;
-  for (const QuantisedLayer& layer : quantised_layers(network)) {
+  for (const QuantizedLayer& layer : quantized_layers(network)) {
     const auto w = weights.find(layer.weight);
     const auto b = weights.find(layer.bias);
     if (w == weights.end() || b == weights.end()) {
       return make_error("quantize: tensor \"{}\" missing", w == weights.end() ? layer.weight : layer.bias);
     }
-    QuantisedWeights q = quantize_weights(w->second, layer.out_channels, weight_bits);
+    QuantizedWeights q = quantize_weights(w->second, layer.out_channels, weight_bits);
     const float input_scale = params.activations.at(layer.input).scale;
     by_name.emplace(layer.bias, tensor_of(layer.bias, DType::i32, {layer.out_channels},
                                           quantize_bias(b->second, input_scale, q.scales)));
     params.weights.emplace(layer.weight, q.scales);
     by_name.emplace(layer.weight, tensor_of(layer.weight, DType::i8, {}, q.values));
   }
-  QuantisedModel out;
+  QuantizedModel out;
   for (const TensorSpec& spec : expected_tensors(network)) {
     if (const auto it = by_name.find(spec.name); it != by_name.end()) {
       it->second.shape = spec.shape;
@@ -211,11 +211,11 @@ platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
   }
   if (auto s = validate(params, network); !s) return make_error("quantize: {}", s.message());
   out.metadata = metadata;
-  out.metadata.quantisation = to_json(params);
+  out.metadata.quantization = to_json(params);
   return out;
 }
 
-platform::Result<QuantisedModel> quantize_model(const ModelFile& model,
+platform::Result<QuantizedModel> quantize_model(const ModelFile& model,
                                                 const std::map<std::string, TensorRange>& ranges,
                                                 const CalibrationInfo& calibration, int weight_bits) {
   std::map<std::string, std::vector<float>> weights;

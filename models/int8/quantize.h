@@ -1,6 +1,6 @@
-// Post-training quantisation (docs/quantization.md): calibrate activation ranges by running the
+// Post-training quantization (docs/quantization.md): calibrate activation ranges by running the
 // fp32 reference over sample frames, then turn an fp32 model into an int8 model file: per-channel
-// symmetric I8 weights, I32 biases, and every scale and zero point in the "quantisation" metadata.
+// symmetric I8 weights, I32 biases, and every scale and zero point in the "quantization" metadata.
 // Offline code (allocates freely); nothing here throws.
 #pragma once
 
@@ -12,7 +12,7 @@
 #include "models/feature_map.h"
 #include "models/model_file.h"
 #include "models/network.h"
-#include "models/quantisation.h"
+#include "models/quantization.h"
 #include "models/reference/reference_engine.h"
 #include "platform/result.h"
 
@@ -80,29 +80,29 @@ ActivationQuant activation_params(TensorRange range, bool post_relu);
 // q = round(w / scale) in [-M, M], M = weight_max(weight_bits): 127 for 8 bits, 63 for 7.
 // `weights` is [out, rest] row-major; a depthwise conv's [C, 1, k, k] is one channel per row, so it
 // gets per-channel scales as any conv.
-struct QuantisedWeights {
+struct QuantizedWeights {
   std::vector<std::int8_t> values;
   std::vector<float> scales;
 };
-QuantisedWeights quantize_weights(std::span<const float> weights, int out_channels, int weight_bits);
+QuantizedWeights quantize_weights(std::span<const float> weights, int out_channels, int weight_bits);
 // bias[o] / (input_scale * weight_scale[o]), rounded, saturated to int32.
 std::vector<std::int32_t> quantize_bias(std::span<const float> bias, float input_scale,
                                         std::span<const float> weight_scales);
 
-struct QuantisedModel {
+struct QuantizedModel {
   ModelMetadata metadata;
   std::vector<TensorData> tensors;  // in expected_tensors() order
 };
 // The int8 model of fp32 `weights` (by tensor name) with `metadata` (of the fp32 model: network,
 // preprocessing, pose scaling and provenance are kept) and calibrated `ranges`. 7 weight bits (the
-// default) run exactly on every x86 int8 kernel; 8 only on VNNI CPUs (models/quantisation.h).
-platform::Result<QuantisedModel> quantize_model(const ModelMetadata& metadata,
+// default) run exactly on every x86 int8 kernel; 8 only on VNNI CPUs (models/quantization.h).
+platform::Result<QuantizedModel> quantize_model(const ModelMetadata& metadata,
                                                 const std::map<std::string, std::vector<float>>& weights,
                                                 const std::map<std::string, TensorRange>& ranges,
                                                 const CalibrationInfo& calibration,
                                                 int weight_bits = kPortableWeightBits);
 // The same from a loaded fp32 model file.
-platform::Result<QuantisedModel> quantize_model(const ModelFile& model,
+platform::Result<QuantizedModel> quantize_model(const ModelFile& model,
                                                 const std::map<std::string, TensorRange>& ranges,
                                                 const CalibrationInfo& calibration,
                                                 int weight_bits = kPortableWeightBits);

@@ -39,12 +39,12 @@ DataType dtype_of(const ActivationQuant& q) { return q.is_unsigned ? DataType::u
 // int8::quantize_value (fixed_point.h) as stored here (to_u8), without its call to lround, for
 // the image and NetVLAD's tensors (at 224x224 the image's 150 528 values cost more than all of
 // MobileNetV2's adds). Bit-identical: rounding is monotonic, so clamping x / scale to one step
-// beyond the quantised range first changes no result (a NaN still ends at qmax, as fmin / fmax
+// beyond the quantized range first changes no result (a NaN still ends at qmax, as fmin / fmax
 // send it there in both), and on that small range a truncating conversion plus a half step away
 // from zero is exactly lround, in a form the compiler vectorises.
-class U8Quantiser {
+class U8Quantizer {
  public:
-  explicit U8Quantiser(const ActivationQuant& q)
+  explicit U8Quantizer(const ActivationQuant& q)
       : scale_(q.scale),
         lo_(static_cast<float>(q.qmin() - q.zero_point - 1)),
         hi_(static_cast<float>(q.qmax() - q.zero_point + 1)),
@@ -53,7 +53,7 @@ class U8Quantiser {
         qmax_(q.qmax()),
         offset_(q.is_unsigned ? 0 : 128) {}
 
-  int quantised(float x) const {
+  int quantized(float x) const {
     // std::fmin / std::fmax as comparisons (no libm calls): a NaN fails `<=` and becomes hi_.
     const float scaled = x / scale_;
     const float upper = scaled <= hi_ ? scaled : hi_;
@@ -63,8 +63,7 @@ class U8Quantiser {
     const int rounded = t + (frac >= 0.5F ? 1 : 0) - (frac <= -0.5F ? 1 : 0);
     return std::clamp(rounded + zero_, qmin_, qmax_);
   }
-  std::uint8_t operator()(float x) const { return static_cast<std::uint8_t>(quantised(x) + offset_); }
-
+  std::uint8_t operator()(float x) const { return static_cast<std::uint8_t>(quantized(x) + offset_); }
 
  private:
   float scale_;
@@ -81,14 +80,14 @@ class U8Quantiser {
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
 __attribute__((target_clones("avx512f", "avx2", "default")))
 #endif
-void quantise_row(const U8Quantiser& q, const float* in, std::size_t n, std::uint8_t* out) {
+void quantize_row(const U8Quantizer& q, const float* in, std::size_t n, std::uint8_t* out) {
   for (std::size_t i = 0; i < n; ++i) out[i] = q(in[i]);
 }
 
 std::uint8_t* u8_data(const memory& m) { return static_cast<std::uint8_t*>(m.get_data_handle()); }
 float* f32_data(const memory& m) { return static_cast<float*>(m.get_data_handle()); }
 
-// Calls f with a typed pointer to a buffer that holds quantised values directly (u8 or s8).
+// Calls f with a typed pointer to a buffer that holds quantized values directly (u8 or s8).
 template <typename F>
 auto with_values(const memory& m, F&& f) {
   const void* p = m.get_data_handle();
@@ -122,12 +121,12 @@ const char* isa_name(dnnl::cpu_isa isa) {
   }
 }
 
-// Per output channel: s_in * s_w[o] / s_out for a requantised layer (in double, as the reference's
-// multipliers), s_in * s_w[o] for a dequantised last layer (in float, as dequantize_accumulator).
+// Per output channel: s_in * s_w[o] / s_out for a requantized layer (in double, as the reference's
+// multipliers), s_in * s_w[o] for a dequantized last layer (in float, as dequantize_accumulator).
 std::vector<float> output_scales(const Layer& layer) {
   std::vector<float> scales(static_cast<std::size_t>(layer.out));
   for (int o = 0; o < layer.out; ++o) {
-    scales[o] = layer.requantised ? static_cast<float>(static_cast<double>(layer.input.scale) *
+    scales[o] = layer.requantized ? static_cast<float>(static_cast<double>(layer.input.scale) *
                                                        layer.weight_scales[o] / layer.output.scale)
                                   : layer.input.scale * layer.weight_scales[o];
   }
@@ -135,7 +134,7 @@ std::vector<float> output_scales(const Layer& layer) {
 }
 
 // One dense layer of an fc head or the regressor: oneDNN computes the int32 accumulators, the
-// reference's fixed-point code requantises them into the next stage's u8 source.
+// reference's fixed-point code requantizes them into the next stage's u8 source.
 struct DenseStage {
   const Layer* layer = nullptr;
   memory src;  // u8 [1, in]
@@ -181,7 +180,7 @@ class Int8Engine final : public InferenceEngine, public int8::Int8Traced {
   }
 
  private:
-  // A backbone tensor as stored: the quantised value plus `offset` (128 for an I8 tensor that a
+  // A backbone tensor as stored: the quantized value plus `offset` (128 for an I8 tensor that a
   // conv or add reads, stored as u8; else 0), in `data`'s type and layout. The traced runs read
   // these back by their reference names.
   struct Stored {
@@ -220,11 +219,11 @@ class Int8Engine final : public InferenceEngine, public int8::Int8Traced {
   dnnl::stream stream_{engine_};
   detail::KernelLog kernels_;
 
-  // Backbone: the image quantised into an explicitly padded u8 nhwc buffer (the first conv's
+  // Backbone: the image quantized into an explicitly padded u8 nhwc buffer (the first conv's
   // padding, top / left at `stem_pad_`) whose border holds the input zero point, the graph's
   // primitives, its output as nchw (CHW order) u8 or s8.
   ActivationQuant input_q_;
-  std::vector<std::uint8_t> row_;  // one quantised image row
+  std::vector<std::uint8_t> row_;  // one quantized image row
   Padding stem_pad_;
   memory padded_;
   std::vector<Step> backbone_;
@@ -232,7 +231,7 @@ class Int8Engine final : public InferenceEngine, public int8::Int8Traced {
   memory features_;
   ActivationQuant features_q_;
 
-  // NetVLAD: local descriptors [N, D] in fp32 (dequantised, normalised), the assignment conv's u8
+  // NetVLAD: local descriptors [N, D] in fp32 (dequantized, normalised), the assignment conv's u8
   // nhwc source and fp32 logits [N, K], the aggregation V [K, D], the projection's u8 source and
   // fp32 output.
   std::vector<float> local_;
@@ -347,10 +346,10 @@ memory Int8Engine::add_pool(const memory& src, const BackboneLayer& layer) {
 
 // The residual add: one binary primitive computing, in float, s_a / s_out * a + s_b / s_out * b
 // plus the constant that folds the three stored zero points in, rounded to nearest and saturated
-// by oneDNN. The exact sum lies within 2^-12 LSB of what add_quantised (models/int8/fixed_point.h)
+// by oneDNN. The exact sum lies within 2^-12 LSB of what add_quantized (models/int8/fixed_point.h)
 // rounds, and float's error here is below 1e-4 LSB, so the two differ by at most 1 LSB, only near a
 // rounding tie. A separate primitive rather than a sum post-op on the project conv: the project's
-// own requantised output is a traced tensor the reference rounds on its own, and the add reads it.
+// own requantized output is a traced tensor the reference rounds on its own, and the add reads it.
 platform::Result<memory> Int8Engine::add_sum(const Stored& a, const Stored& b, const Stored& out) {
   if (a.data.get_desc().data_type() != DataType::u8 || b.data.get_desc().data_type() != DataType::u8)
     return make_error("int8-onednn: {} reads {} and {}, which are not stored as u8", out.name, a.name,
@@ -390,7 +389,7 @@ platform::Status Int8Engine::build() {
     if (l.input < 0 || (l.op == LayerOp::add && l.residual < 0))
       return make_error("int8-onednn: {} reads the network input; only the first convolution may", l.name);
   }
-  // The first conv reads the image quantised into a buffer with that conv's padding around it,
+  // The first conv reads the image quantized into a buffer with that conv's padding around it,
   // filled with the input zero point (a real 0): its zero point then folds into the bias exactly,
   // for any stride and asymmetric padding (MobileNetV2's stem: TensorFlow "same", stride 2).
   const BackboneLayer& stem = graph.layers.front();
@@ -571,7 +570,7 @@ platform::Status Int8Engine::run_backbone(const FeatureMap& input, int8::QInterm
   if (auto s = check_input(kInt8Kind, network_, input); !s) return s;
   // OpenMP's thread count is per calling thread, so it is set on every call, not once.
   omp_set_num_threads(threads_);
-  // The image quantised as the reference does, into the interior of the padded nhwc buffer.
+  // The image quantized as the reference does, into the interior of the padded nhwc buffer.
   const int c_count = input.channels;
   const int h = input.height;
   const int w = input.width;
@@ -580,7 +579,7 @@ platform::Status Int8Engine::run_backbone(const FeatureMap& input, int8::QInterm
   const auto top = static_cast<std::size_t>(stem_pad_.top);
   const auto left = static_cast<std::size_t>(stem_pad_.left);
   const auto row_pixels = static_cast<std::size_t>(padded_.get_desc().dims()[3]);
-  const U8Quantiser quantise(q);
+  const U8Quantizer quantize(q);
   row_.resize(static_cast<std::size_t>(w));  // no-op after the first call
   // Locals: a u8 store may alias anything, so members would be reloaded on every element.
   std::uint8_t* const row = row_.data();
@@ -588,8 +587,8 @@ platform::Status Int8Engine::run_backbone(const FeatureMap& input, int8::QInterm
   const auto stride = static_cast<std::size_t>(c_count);
   for (int c = 0; c < c_count; ++c) {
     for (int y = 0; y < h; ++y) {
-      // Quantised contiguously (vectorised), then interleaved into the nhwc buffer.
-      quantise_row(quantise, input.data.data() + (static_cast<std::size_t>(c) * h + y) * w, width, row);
+      // Quantized contiguously (vectorised), then interleaved into the nhwc buffer.
+      quantize_row(quantize, input.data.data() + (static_cast<std::size_t>(c) * h + y) * w, width, row);
       std::uint8_t* dst = p + ((static_cast<std::size_t>(y) + top) * row_pixels + left) * stride + c;
       for (std::size_t x = 0; x < width; ++x) dst[x * stride] = row[x];
     }
@@ -613,14 +612,14 @@ void Int8Engine::netvlad_head(std::span<float> out, int8::QIntermediates* trace)
   const auto d = static_cast<std::size_t>(dims[1]);
   const auto n = static_cast<std::size_t>(dims[2] * dims[3]);
   const auto k = static_cast<std::size_t>(head.clusters);
-  // conv5_3 dequantised as the reference, location-major for the per-location maths below.
+  // conv5_3 dequantized as the reference, location-major for the per-location maths below.
   const ActivationQuant& fq = features_q_;
   with_values(features_, [&](const auto* f) {
     for (std::size_t c = 0; c < d; ++c)
       for (std::size_t i = 0; i < n; ++i) local_[i * d + c] = fq.scale * static_cast<float>(f[c * n + i] - fq.zero_point);
   });
   const ActivationQuant& aq = assign_layer_->input;
-  const U8Quantiser quantise_assign(aq);
+  const U8Quantizer quantize_assign(aq);
   std::uint8_t* src = u8_data(assign_src_);
   if (head.normalize_input) {
     for (std::size_t i = 0; i < n; ++i) {
@@ -630,7 +629,7 @@ void Int8Engine::netvlad_head(std::span<float> out, int8::QIntermediates* trace)
       const float inv = 1.0F / std::max(static_cast<float>(std::sqrt(sum)), reference::kNormEpsilon);
       for (std::size_t c = 0; c < d; ++c) {
         x[c] *= inv;
-        src[i * d + c] = quantise_assign(x[c]);
+        src[i * d + c] = quantize_assign(x[c]);
       }
     }
     if (trace != nullptr) {
@@ -663,7 +662,7 @@ void Int8Engine::netvlad_head(std::span<float> out, int8::QIntermediates* trace)
   }
   const ActivationQuant& vq = projection_layer_->input;
   std::uint8_t* vs = u8_data(vlad_src_);
-  quantise_row(U8Quantiser(vq), v.data(), v.size(), vs);
+  quantize_row(U8Quantizer(vq), v.data(), v.size(), vs);
   if (trace != nullptr) {
     int8::QTensor t{static_cast<int>(v.size()), 1, 1, vq, std::vector<std::int32_t>(v.size())};
     for (std::size_t j = 0; j < v.size(); ++j) t.data[j] = vs[j] - u8_offset(vq);
@@ -686,7 +685,8 @@ void Int8Engine::vectorise_into_dense(Vectorisation how) {
       return;
     }
     for (std::size_t c = 0; c < channels; ++c)
-      dst[c] = to_u8(int8::mean_quantised(f + c * plane, static_cast<std::int64_t>(plane), features_q_), features_q_);
+      dst[c] = to_u8(int8::mean_quantized(f + c * plane, static_cast<std::int64_t>(plane), features_q_),
+                     features_q_);
   });
 }
 
@@ -701,7 +701,7 @@ void Int8Engine::run_dense(std::span<float> out, int8::QIntermediates* trace) {
       for (int o = 0; o < layer.out; ++o) out[o] = int8::dequantize_accumulator(acc[o], layer, o);
       return;
     }
-    // The reference's own requantisation, into the next layer's u8 source.
+    // The reference's own requantization, into the next layer's u8 source.
     std::uint8_t* next = u8_data(dense_[i + 1].src);
     int8::QTensor* t = nullptr;
     if (trace != nullptr) {
@@ -739,20 +739,20 @@ platform::Result<std::vector<float>> Int8Engine::branch_impl(const FeatureMap& i
   const PoseRegressorHead* pose = network_.pose_regressor();
   try {
     if (auto s = run_backbone(input, trace); !s) return s.error();
-    // Dequantised as the reference, so regress() re-quantises it losslessly.
+    // Dequantized as the reference, so regress() re-quantizes it losslessly.
     const memory::dims dims = features_.get_desc().dims();
     const auto channels = static_cast<std::size_t>(dims[1]);
     const auto plane = static_cast<std::size_t>(dims[2] * dims[3]);
     const ActivationQuant& q = features_q_;
     std::vector<float> out(static_cast<std::size_t>(network_.branch_vector_size()));
     with_values(features_, [&](const auto* f) {
-      const auto dequantised = [&q](int v) { return q.scale * static_cast<float>(v - q.zero_point); };
+      const auto dequantized = [&q](int v) { return q.scale * static_cast<float>(v - q.zero_point); };
       if (pose->vectorisation == Vectorisation::flatten) {
-        for (std::size_t i = 0; i < channels * plane; ++i) out[i] = dequantised(f[i]);
+        for (std::size_t i = 0; i < channels * plane; ++i) out[i] = dequantized(f[i]);
         return;
       }
       for (std::size_t c = 0; c < channels; ++c)
-        out[c] = dequantised(int8::mean_quantised(f + c * plane, static_cast<std::int64_t>(plane), q));
+        out[c] = dequantized(int8::mean_quantized(f + c * plane, static_cast<std::int64_t>(plane), q));
     });
     return out;
   } catch (const dnnl::error& e) {
@@ -774,7 +774,7 @@ platform::Result<std::array<float, 7>> Int8Engine::regress_impl(const std::vecto
       t = &((*trace)["regressor.input"] =
                 int8::QTensor{static_cast<int>(2 * expected), 1, 1, q, std::vector<std::int32_t>(2 * expected)});
     }
-    // Both branches carry the backbone output's scale, so this re-quantisation is exact.
+    // Both branches carry the backbone output's scale, so this re-quantization is exact.
     for (std::size_t j = 0; j < 2 * expected; ++j) {
       const float v = j < expected ? branch_a[j] : branch_b[j - expected];
       const int qv = int8::quantize_value(v, q.scale, q.zero_point, q.qmin(), q.qmax());
@@ -805,7 +805,7 @@ std::string int8_unsupported_reason(int weight_bits) {
     if (weight_bits <= kPortableWeightBits) return {};
     return fmt::format(
         "oneDNN runs this CPU as {}, without VNNI: its int8 kernels sum u8 x s8 pairs in int16, "
-        "which {}-bit weights can saturate (breaking parity with int8-reference); quantise with "
+        "which {}-bit weights can saturate (breaking parity with int8-reference); quantize with "
         "`retrace quantize --weight-bits {}` for this CPU",
         isa_name(isa), weight_bits, kPortableWeightBits);
   }
@@ -816,7 +816,7 @@ std::string int8_unsupported_reason(int weight_bits) {
 }
 
 std::string int8_unsupported_reason(const ModelFile& model) {
-  auto params = quantisation_from_json(model.metadata().quantisation, model.network());
+  auto params = quantization_from_json(model.metadata().quantization, model.network());
   // A broken file is refused by make_int8_engine with the parser's message.
   return int8_unsupported_reason(params ? params->weight_bits : kPortableWeightBits);
 }

@@ -2,8 +2,8 @@
 // models/backbone_graph.h: VGG and MobileNetV2 of any width and input size; NetVLAD, fc / fcnorm,
 // the pose regressor's branch and dense layers),
 // computed with oneDNN 2.6 u8 x s8 primitives. It may differ from the reference by at most 1 LSB
-// per element of every quantised tensor (tests/models/onednn_int8_engine_test.cpp): oneDNN
-// requantises in float with round-half-even where the reference uses gemmlowp's fixed point, so
+// per element of every quantized tensor (tests/models/onednn_int8_engine_test.cpp): oneDNN
+// requantizes in float with round-half-even where the reference uses gemmlowp's fixed point, so
 // the two differ only where the exact value lies within float error of a rounding tie.
 //
 // How the scheme (docs/quantization.md) maps onto oneDNN:
@@ -13,7 +13,7 @@
 //   activations kept in them across layers (u8, or s8 for a backbone output without ReLU);
 //   per-channel output scales s_in * s_w[o] / s_out, the output zero point as oneDNN's dst zero
 //   point, ReLU and ReLU6 fused as post-ops, max-pool as a u8 pooling (the scale kept), the
-//   shortcut add as a binary add with scales (within 1 LSB of int8::add_quantised).
+//   shortcut add as a binary add with scales (within 1 LSB of int8::add_quantized).
 // - oneDNN's int8 kernels read u8 sources: an I8 tensor that a conv or add reads is stored shifted
 //   by +128 (oneDNN writes it so, through the dst zero point), and every input zero point z is
 //   folded into the bias, bias - (z + 128 * signed) * sum_i w[o, i]; exact, since
@@ -22,8 +22,8 @@
 //   explicitly padded image (its own padding, any stride, TensorFlow's asymmetric "same"
 //   included) whose border holds the input zero point (a real 0), so the fold stays exact at the
 //   edges.
-// - Dense layers (fc heads, the regressor) produce int32 accumulators that are requantised with the
-//   reference's own fixed-point code; the NetVLAD assignment and the projection are dequantised to
+// - Dense layers (fc heads, the regressor) produce int32 accumulators that are requantized with the
+//   reference's own fixed-point code; the NetVLAD assignment and the projection are dequantized to
 //   fp32 by oneDNN's output scales; NetVLAD's normalisation, softmax, aggregation and L2 in fp32
 //   as the reference.
 // - Without VNNI (AVX2, AVX-512 core, SSE4.1) oneDNN multiplies with vpmaddubsw, whose u8 x s8

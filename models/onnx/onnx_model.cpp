@@ -249,7 +249,7 @@ platform::Result<std::string> export_onnx(const ModelMetadata& metadata, const W
                                           const ExportOptions& options) {
   const NetworkDescription& network = metadata.network;
   if (auto s = validate(network); !s) return s.error();
-  if (metadata.quantisation != "{}" && !metadata.quantisation.empty()) {
+  if (metadata.quantization != "{}" && !metadata.quantization.empty()) {
     return make_error("export-onnx: {} is an int8 model; only fp32 models are exported", network.name);
   }
   for (const TensorSpec& spec : expected_tensors(network)) {

@@ -17,7 +17,7 @@ namespace {
 using nlohmann::json;
 using platform::make_error;
 
-// IEEE 754 binary16 -> float (TF.js' float16 weight quantisation).
+// IEEE 754 binary16 -> float (TF.js' float16 weight quantization).
 float half_to_float(std::uint16_t h) {
   const std::uint32_t sign = (h >> 15) & 1U;
   const std::uint32_t exponent = (h >> 10) & 0x1FU;
@@ -38,7 +38,7 @@ struct StoredWeight {
   std::vector<float> values;
 };
 
-// The weightsManifest's tensors, dequantised, by name. Each group's files are one byte stream.
+// The weightsManifest's tensors, dequantized, by name. Each group's files are one byte stream.
 platform::Result<std::map<std::string, StoredWeight>> read_weights(const json& manifest,
                                                                    const std::filesystem::path& folder,
                                                                    const std::string& label,

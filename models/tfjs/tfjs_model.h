@@ -25,7 +25,7 @@ struct ImportedBackbone {
 // Reads `model_json` (and its weight files, beside it) and returns the weights of `backbone`,
 // which must be family mobilenetv2 with tf_same padding (Keras'); its width and input channels
 // must match the file's, its depth may be anything up to the file's (blocks after it are not
-// read). Weights stored quantised (uint8/uint16 with min and scale, or float16) are dequantised.
+// read). Weights stored quantized (uint8/uint16 with min and scale, or float16) are dequantized.
 // Errors name the file, layer or weight and what was expected.
 platform::Result<ImportedBackbone> import_mobilenetv2(const std::string& model_json,
                                                       const BackboneSpec& backbone);

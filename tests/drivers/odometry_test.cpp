@@ -86,7 +86,7 @@ TEST(Odometry, YawIsDeadReckonedFromFirstYawFrame) {
   const OdometryDecoder decoder = ramp_decoder(10.0);
   auto yaw = decoder.yaw_at(kNsPerMs + 5 * kNsPerSecond);
   ASSERT_TRUE(yaw) << yaw.message();
-  // 0.1 rad/s quantised to 1/8192 rad/s.
+  // 0.1 rad/s quantized to 1/8192 rad/s.
   EXPECT_NEAR(*yaw, 0.5, 5 * 1.3e-4);
   auto sample = decoder.at(5 * kNsPerSecond);
   ASSERT_TRUE(sample);

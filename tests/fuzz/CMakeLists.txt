@@ -27,7 +27,7 @@ add_library(retrace_fuzz_model_loader STATIC
   ${PROJECT_SOURCE_DIR}/models/network.cpp
   ${PROJECT_SOURCE_DIR}/models/pose_scaling.cpp
   ${PROJECT_SOURCE_DIR}/models/model_file.cpp
-  ${PROJECT_SOURCE_DIR}/models/quantisation.cpp
+  ${PROJECT_SOURCE_DIR}/models/quantization.cpp
 )
 target_compile_options(retrace_fuzz_model_loader PRIVATE -fsanitize=fuzzer-no-link,address,undefined)
 target_link_libraries(retrace_fuzz_model_loader PUBLIC retrace_platform Eigen3::Eigen nlohmann_json::nlohmann_json)

@@ -24,7 +24,7 @@ if(RETRACE_DNNL_ENABLED)
     endforeach()
   endif()
 endif()
-# The int8 path (docs/quantization.md): fixed point, quantisation, the int8 reference, broken files.
+# The int8 path (docs/quantization.md): fixed point, quantization, the int8 reference, broken files.
 retrace_test(int8_test SOURCES int8_test.cpp LIBS retrace_models opencv_core nlohmann_json::nlohmann_json)
 retrace_test(quantize_command_test SOURCES quantize_command_test.cpp
   LIBS retrace_models nlohmann_json::nlohmann_json FOREST_SMALL)

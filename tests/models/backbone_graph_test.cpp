@@ -106,8 +106,8 @@ TEST(BackboneGraph, WidthAndSymmetricPaddingAndPoolSources) {
   EXPECT_EQ(g.layers[0].pad, (Padding{1, 1, 1, 1}));
   EXPECT_EQ(g.output(), (TensorShape{48, 10, 10}));
   const BackboneGraph vgg = graph_of("vgg16-w1/4");
-  EXPECT_EQ(vgg.quantised_source(2), "backbone.conv1_2");  // pool1 keeps conv1_2's scale
-  EXPECT_EQ(vgg.quantised_source(-1), "input");
+  EXPECT_EQ(vgg.quantized_source(2), "backbone.conv1_2");  // pool1 keeps conv1_2's scale
+  EXPECT_EQ(vgg.quantized_source(-1), "input");
 }
 
 TEST(BackboneGraph, BadPresetsNameWhatIsExpected) {

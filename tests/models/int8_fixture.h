@@ -26,13 +26,13 @@ inline std::vector<FeatureMap> random_inputs(std::mt19937_64& rng, const Network
   return inputs;
 }
 
-struct Quantised {
+struct Quantized {
   reference::ReferenceEngine fp32;
   ModelFile int8;
 };
 
 // An int8 model file image of `network` with random weights, calibrated on `calibration` inputs.
-inline Quantised make_quantised(const NetworkDescription& network, const std::vector<FeatureMap>& calibration,
+inline Quantized make_quantized(const NetworkDescription& network, const std::vector<FeatureMap>& calibration,
                                 int8::RangeMethod method = int8::RangeMethod::minmax,
                                 int weight_bits = kPortableWeightBits) {
   auto weights = random_weights(network, {.seed = 3, .random_biases = true});

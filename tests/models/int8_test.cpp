@@ -1,7 +1,7 @@
 // The int8 path: gemmlowp fixed-point primitives on hand-computed cases, the residual add against
-// its real-valued definition, ReLU6's clamp, quantise/dequantise round trips, the int8 reference
+// its real-valued definition, ReLU6's clamp, quantize/dequantize round trips, the int8 reference
 // against naive integer convolutions and adds (exact, VGG and MobileNetV2) and against the fp32
-// reference (close), quantised MobileNetV2 files, and the loader's refusal of broken int8 files.
+// reference (close), quantized MobileNetV2 files, and the loader's refusal of broken int8 files.
 #include <cmath>
 #include <map>
 #include <random>
@@ -17,7 +17,7 @@
 #include "models/int8/int8_engine.h"
 #include "models/int8/quantize.h"
 #include "models/model_file.h"
-#include "models/quantisation.h"
+#include "models/quantization.h"
 #include "models/random_model.h"
 #include "models/reference/reference_engine.h"
 #include "tests/models/int8_fixture.h"
@@ -113,25 +113,25 @@ TEST(FixedPoint, QuantizeValueRoundsHalfAwayAndClamps) {
 
 // --- The residual add --------------------------------------------------------------------------
 
-TEST(FixedPoint, AddQuantisedOnHandComputedCases) {
+TEST(FixedPoint, AddQuantizedOnHandComputedCases) {
   // Equal unit scales, zero points 0: the plain integer sum, clamped to I8.
-  const AddRequantisation unit = add_requantisation(1.0F, 0, 1.0F, 0, 1.0F, 0, -128, 127);
-  EXPECT_EQ(add_quantised(3, 4, unit), 7);
-  EXPECT_EQ(add_quantised(-3, 4, unit), 1);
-  EXPECT_EQ(add_quantised(100, 100, unit), 127);
-  EXPECT_EQ(add_quantised(-100, -100, unit), -128);
+  const AddRequantization unit = add_requantization(1.0F, 0, 1.0F, 0, 1.0F, 0, -128, 127);
+  EXPECT_EQ(add_quantized(3, 4, unit), 7);
+  EXPECT_EQ(add_quantized(-3, 4, unit), 1);
+  EXPECT_EQ(add_quantized(100, 100, unit), 127);
+  EXPECT_EQ(add_quantized(-100, -100, unit), -128);
   // Zero points are removed from the inputs and added to the output: 0.5 (10 - 2) + 0.25 (-4 - 4)
   // = 2, / 0.5 = 4, + 3.
-  const AddRequantisation r = add_requantisation(0.5F, 2, 0.25F, 4, 0.5F, 3, -128, 127);
-  EXPECT_EQ(add_quantised(10, -4, r), 7);
+  const AddRequantization r = add_requantization(0.5F, 2, 0.25F, 4, 0.5F, 3, -128, 127);
+  EXPECT_EQ(add_quantized(10, -4, r), 7);
   // The real zero (q = zero point) of both inputs is the output's zero point.
-  EXPECT_EQ(add_quantised(2, 4, r), 3);
+  EXPECT_EQ(add_quantized(2, 4, r), 3);
 }
 
 // The definition in fixed_point.h against the real-valued sum it implements,
 // round((s_a (q_a - z_a) + s_b (q_b - z_b)) / s_out) + z_out clamped, over random scales (ratios up
 // to 50 between the inputs, or powers of two), zero points, U8 and I8 inputs and values.
-TEST(FixedPoint, AddQuantisedIsWithinOneLsbOfTheRealSumAndAlmostAlwaysExact) {
+TEST(FixedPoint, AddQuantizedIsWithinOneLsbOfTheRealSumAndAlmostAlwaysExact) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(12);
   std::uniform_real_distribution<double> log_scale(std::log(1e-3), std::log(1.0));
   std::uniform_real_distribution<double> log_ratio(std::log(1.0 / 50.0), std::log(50.0));
@@ -155,13 +155,13 @@ TEST(FixedPoint, AddQuantisedIsWithinOneLsbOfTheRealSumAndAlmostAlwaysExact) {
     const int z_a = a_unsigned ? 0 : i8(rng);
     const int z_b = b_unsigned ? 0 : i8(rng);
     const int z_out = i8(rng);
-    const AddRequantisation r = add_requantisation(s_a, z_a, s_b, z_b, s_out, z_out, -128, 127);
+    const AddRequantization r = add_requantization(s_a, z_a, s_b, z_b, s_out, z_out, -128, 127);
     for (int i = 0; i < 50; ++i) {
       const int q_a = a_unsigned ? u8(rng) : i8(rng);
       const int q_b = b_unsigned ? u8(rng) : i8(rng);
       const double real = static_cast<double>(s_a) * (q_a - z_a) + static_cast<double>(s_b) * (q_b - z_b);
       const double expected = std::clamp(std::round(real / s_out) + z_out, -128.0, 127.0);
-      const int got = add_quantised(q_a, q_b, r);
+      const int got = add_quantized(q_a, q_b, r);
       const int error = std::abs(got - static_cast<int>(expected));
       worst = std::max(worst, error);
       ASSERT_LE(error, 1) << "s_a " << s_a << " z_a " << z_a << " q_a " << q_a << ", s_b " << s_b << " z_b "
@@ -178,7 +178,7 @@ TEST(FixedPoint, AddQuantisedIsWithinOneLsbOfTheRealSumAndAlmostAlwaysExact) {
 
 // --- ReLU6 -------------------------------------------------------------------------------------
 
-TEST(Requantize, ReluSixClampsAtTheQuantisedSix) {
+TEST(Requantize, ReluSixClampsAtTheQuantizedSix) {
   Int8ReferenceEngine::Layer layer;
   layer.out = 1;
   layer.activation = Activation::relu6;
@@ -205,7 +205,7 @@ TEST(Requantize, ReluSixClampsAtTheQuantisedSix) {
   EXPECT_EQ(requantize(100000, layer, 0), 125);
 }
 
-TEST(QuantiseRoundTrip, ActivationsMapZeroExactlyAndStayWithinHalfAStep) {
+TEST(QuantizeRoundTrip, ActivationsMapZeroExactlyAndStayWithinHalfAStep) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(5);
   const ActivationQuant relu = activation_params({0.0F, 6.0F}, true);
   EXPECT_TRUE(relu.is_unsigned);
@@ -227,7 +227,7 @@ TEST(QuantiseRoundTrip, ActivationsMapZeroExactlyAndStayWithinHalfAStep) {
     EXPECT_EQ(back.data[0], 0.0F);
     for (std::size_t i = 0; i < m.data.size(); ++i)
       EXPECT_LE(std::fabs(back.data[i] - m.data[i]), q.scale * 0.5001F);
-    // Dequantised values are fixed points of the round trip.
+    // Dequantized values are fixed points of the round trip.
     EXPECT_EQ(quantize(back, q).data, t.data);
   }
   // A range that does not contain 0 is widened to it.
@@ -236,12 +236,12 @@ TEST(QuantiseRoundTrip, ActivationsMapZeroExactlyAndStayWithinHalfAStep) {
   EXPECT_EQ(positive.zero_point, -128);
 }
 
-TEST(QuantiseRoundTrip, WeightsPerOutputChannelSymmetric) {
+TEST(QuantizeRoundTrip, WeightsPerOutputChannelSymmetric) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(6);
   std::vector<float> w = naive::random_values(rng, 4 * 10);
   for (int i = 10; i < 20; ++i) w[i] *= 100.0F;  // channel 1 much larger: its own scale
   for (int i = 20; i < 30; ++i) w[i] = 0.0F;     // an all-zero channel
-  const QuantisedWeights q = quantize_weights(w, 4, 8);
+  const QuantizedWeights q = quantize_weights(w, 4, 8);
   ASSERT_EQ(q.scales.size(), 4U);
   EXPECT_GT(q.scales[1], 50.0F * q.scales[0]);
   EXPECT_EQ(q.scales[2], 1.0F);
@@ -255,7 +255,7 @@ TEST(QuantiseRoundTrip, WeightsPerOutputChannelSymmetric) {
     EXPECT_EQ(max_abs, o == 2 ? 0 : 127) << "channel " << o;
   }
   // 7 bits: the same channels on [-63, 63], each with twice the step.
-  const QuantisedWeights q7 = quantize_weights(w, 4, 7);
+  const QuantizedWeights q7 = quantize_weights(w, 4, 7);
   for (int o = 0; o < 4; ++o) {
     int max_abs = 0;
     for (int i = 0; i < 10; ++i)
@@ -275,21 +275,21 @@ TEST(QuantiseRoundTrip, WeightsPerOutputChannelSymmetric) {
 // --- Whole networks -------------------------------------------------------------------------
 
 using testing::cosine;
-using testing::make_quantised;
-using testing::Quantised;
+using testing::make_quantized;
+using testing::Quantized;
 using testing::random_inputs;
 
 TEST(Int8Reference, FirstConvolutionEqualsANaiveIntegerConvolution) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(21);
   const NetworkDescription network = testing::tiny_netvlad();
-  Quantised q = make_quantised(network, random_inputs(rng, network, 4));
+  Quantized q = make_quantized(network, random_inputs(rng, network, 4));
   auto engine = Int8ReferenceEngine::create(q.int8);
   ASSERT_TRUE(engine) << engine.message();
-  QIntermediates quantised;
-  ASSERT_TRUE(engine->encode(random_inputs(rng, network, 1)[0], nullptr, &quantised));
-  const QTensor& in = quantised.at("input");
-  const QTensor& out = quantised.at("backbone.conv1_1");
-  auto params = quantisation_from_json(q.int8.metadata().quantisation, network);
+  QIntermediates quantized;
+  ASSERT_TRUE(engine->encode(random_inputs(rng, network, 1)[0], nullptr, &quantized));
+  const QTensor& in = quantized.at("input");
+  const QTensor& out = quantized.at("backbone.conv1_1");
+  auto params = quantization_from_json(q.int8.metadata().quantization, network);
   ASSERT_TRUE(params);
   const auto w = *q.int8.read_i8("backbone.conv1_1.weight");
   const auto b = *q.int8.read_i32("backbone.conv1_1.bias");
@@ -326,7 +326,7 @@ TEST(Int8Reference, PlaceDescriptorsCloseToFp32OnASmallRandomNetwork) {
   auto network = network_preset("netvlad:vgg16-w1/16@32");
   ASSERT_TRUE(network) << network.message();
   for (const RangeMethod method : {RangeMethod::minmax, RangeMethod::percentile}) {
-    Quantised q = make_quantised(*network, random_inputs(rng, *network, 8), method);
+    Quantized q = make_quantized(*network, random_inputs(rng, *network, 8), method);
     auto engine = make_engine(q.int8, {.kind = "int8-reference"});
     ASSERT_TRUE(engine) << engine.message();
     EXPECT_NE((*engine)->describe().find("int8-reference"), std::string::npos);
@@ -344,7 +344,7 @@ TEST(Int8Reference, PlaceDescriptorsCloseToFp32OnASmallRandomNetwork) {
 
 // Deeper than the tiny one: blocks 0-6, three stride-2 stages and three residual adds (block_2,
 // block_4 and block_5, the last two in a row). With random weights the NetVLAD descriptor hardly
-// depends on the input, so every backbone layer's output is compared too (dequantised int8 against
+// depends on the input, so every backbone layer's output is compared too (dequantized int8 against
 // the fp32 intermediate of the same name).
 TEST(Int8Reference, PlaceDescriptorsAndEveryLayerCloseToFp32OnAMobileNetV2Preset) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(30);
@@ -353,7 +353,7 @@ TEST(Int8Reference, PlaceDescriptorsAndEveryLayerCloseToFp32OnAMobileNetV2Preset
   const BackboneGraph graph = lower(network->backbone);
   for (const RangeMethod method : {RangeMethod::minmax, RangeMethod::percentile}) {
     SCOPED_TRACE(method == RangeMethod::minmax ? "minmax" : "percentile");
-    Quantised q = make_quantised(*network, random_inputs(rng, *network, 8), method);
+    Quantized q = make_quantized(*network, random_inputs(rng, *network, 8), method);
     auto engine = Int8ReferenceEngine::create(q.int8);
     ASSERT_TRUE(engine) << engine.message();
     double worst = 1.0;
@@ -375,7 +375,7 @@ TEST(Int8Reference, PlaceDescriptorsAndEveryLayerCloseToFp32OnAMobileNetV2Preset
 // A pose regressor through the int8 engine against the fp32 reference on two inputs: both branch
 // vectors and the head's outputs within cosine 0.98.
 template <typename Int8Engine>
-void expect_pose_close(Quantised& q, Int8Engine& int8, const FeatureMap& first, const FeatureMap& second) {
+void expect_pose_close(Quantized& q, Int8Engine& int8, const FeatureMap& first, const FeatureMap& second) {
   auto a32 = q.fp32.branch_vector(first);
   auto b32 = q.fp32.branch_vector(second);
   auto a8 = int8.branch_vector(first);
@@ -396,7 +396,7 @@ TEST(Int8Reference, FcAndPoseHeadsCloseToFp32) {
   for (const char* preset : {"fcnorm:vgg16-w1/16@32", "fc:vgg16-w1/16@32"}) {
     auto network = network_preset(preset);
     ASSERT_TRUE(network) << network.message();
-    Quantised q = make_quantised(*network, random_inputs(rng, *network, 8));
+    Quantized q = make_quantized(*network, random_inputs(rng, *network, 8));
     auto engine = Int8ReferenceEngine::create(q.int8);
     ASSERT_TRUE(engine) << engine.message();
     for (const FeatureMap& input : random_inputs(rng, *network, 3)) {
@@ -408,7 +408,7 @@ TEST(Int8Reference, FcAndPoseHeadsCloseToFp32) {
   }
   auto pose = network_preset("pose_regressor:vgg16-w1/16@32");
   ASSERT_TRUE(pose) << pose.message();
-  Quantised q = make_quantised(*pose, random_inputs(rng, *pose, 8));
+  Quantized q = make_quantized(*pose, random_inputs(rng, *pose, 8));
   auto engine = Int8ReferenceEngine::create(q.int8);
   ASSERT_TRUE(engine) << engine.message();
   const auto inputs = random_inputs(rng, *pose, 2);
@@ -425,7 +425,7 @@ TEST(Int8Reference, TinyMobileNetV2NetworksCloseToFp32) {
     if (!n.network.backbone.is_mobilenetv2()) continue;
     SCOPED_TRACE(n.label);
     ++mobilenets;
-    Quantised q = make_quantised(n.network, random_inputs(rng, n.network, 8));
+    Quantized q = make_quantized(n.network, random_inputs(rng, n.network, 8));
     auto engine = Int8ReferenceEngine::create(q.int8);
     ASSERT_TRUE(engine) << engine.message();
     const auto inputs = random_inputs(rng, n.network, 3);
@@ -510,21 +510,21 @@ TEST(Int8Reference, MobileNetV2LayersEqualNaiveIntegerLayers) {
   auto ranges = calibrator.ranges();
   ASSERT_TRUE(ranges) << ranges.message();
   ranges->at("backbone.conv1") = {0.0F, 15.0F};
-  auto quantised_model = quantize_model(default_metadata(network), weights, *ranges, {});
-  ASSERT_TRUE(quantised_model) << quantised_model.message();
+  auto quantized_model = quantize_model(default_metadata(network), weights, *ranges, {});
+  ASSERT_TRUE(quantized_model) << quantized_model.message();
   auto bytes =
-      serialise_safetensors(quantised_model->tensors, metadata_to_strings(quantised_model->metadata));
+      serialise_safetensors(quantized_model->tensors, metadata_to_strings(quantized_model->metadata));
   ASSERT_TRUE(bytes) << bytes.message();
   auto file = ModelFile::from_bytes(std::move(*bytes), "mobilenet-int8.safetensors");
   ASSERT_TRUE(file) << file.message();
   auto engine = Int8ReferenceEngine::create(*file);
   ASSERT_TRUE(engine) << engine.message();
-  auto params = quantisation_from_json(file->metadata().quantisation, network);
+  auto params = quantization_from_json(file->metadata().quantization, network);
   ASSERT_TRUE(params) << params.message();
 
   QIntermediates trace;
-  Intermediates dequantised;
-  ASSERT_TRUE(engine->encode(random_inputs(rng, network, 1)[0], &dequantised, &trace));
+  Intermediates dequantized;
+  ASSERT_TRUE(engine->encode(random_inputs(rng, network, 1)[0], &dequantized, &trace));
   const BackboneGraph graph = lower(network.backbone);
   const auto traced = [&](int index) -> const QTensor& {
     return trace.at(index < 0 ? "input" : graph.layers[index].name);
@@ -539,7 +539,7 @@ TEST(Int8Reference, MobileNetV2LayersEqualNaiveIntegerLayers) {
     ASSERT_EQ(out.channels, l.out.channels);
     ASSERT_EQ(out.height, l.out.height);
     ASSERT_EQ(out.width, l.out.width);
-    ASSERT_EQ(out.q, params->activations.at(graph.quantised_source(static_cast<int>(i))));
+    ASSERT_EQ(out.q, params->activations.at(graph.quantized_source(static_cast<int>(i))));
     if (l.op == LayerOp::conv) {
       int above_six = 0;
       const std::vector<std::int32_t> expected = naive_int8_conv(
@@ -552,17 +552,17 @@ TEST(Int8Reference, MobileNetV2LayersEqualNaiveIntegerLayers) {
         ASSERT_EQ(l.activation, Activation::relu6);
         EXPECT_GT(above_six, 0);
         EXPECT_EQ(*std::max_element(out.data.begin(), out.data.end()), 102);
-        for (const float v : dequantised.at(l.name).data) EXPECT_LE(v, 6.0F + out.q.scale / 2);
+        for (const float v : dequantized.at(l.name).data) EXPECT_LE(v, 6.0F + out.q.scale / 2);
       }
     } else if (l.op == LayerOp::add) {
       const QTensor& a = traced(l.input);
       const QTensor& b = traced(l.residual);
-      const AddRequantisation r =
-          add_requantisation(a.q.scale, a.q.zero_point, b.q.scale, b.q.zero_point, out.q.scale,
+      const AddRequantization r =
+          add_requantization(a.q.scale, a.q.zero_point, b.q.scale, b.q.zero_point, out.q.scale,
                              out.q.zero_point, out.q.qmin(), out.q.qmax());
       ASSERT_FALSE(out.q.is_unsigned);
       for (std::size_t e = 0; e < out.data.size(); ++e)
-        ASSERT_EQ(out.data[e], add_quantised(a.data[e], b.data[e], r)) << "element " << e;
+        ASSERT_EQ(out.data[e], add_quantized(a.data[e], b.data[e], r)) << "element " << e;
       ++adds;
     }
   }
@@ -571,15 +571,15 @@ TEST(Int8Reference, MobileNetV2LayersEqualNaiveIntegerLayers) {
   EXPECT_EQ(adds, 1);
 }
 
-// A quantised MobileNetV2 model file: depthwise weights are I8 [C, 1, 3, 3] with one scale per
+// A quantized MobileNetV2 model file: depthwise weights are I8 [C, 1, 3, 3] with one scale per
 // channel, ReLU6 outputs U8 with zero point 0, project and add outputs I8; written and read back it
 // gives the same file, the same plan (each conv's geometry from the graph, the add's multipliers)
 // and the same outputs.
-TEST(Int8ModelFile, QuantisedMobileNetV2RoundTrips) {
+TEST(Int8ModelFile, QuantizedMobileNetV2RoundTrips) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(28);
   const NetworkDescription network = testing::tiny_mobilenet_netvlad();
-  Quantised q = make_quantised(network, random_inputs(rng, network, 4));
-  auto params = quantisation_from_json(q.int8.metadata().quantisation, network);
+  Quantized q = make_quantized(network, random_inputs(rng, network, 4));
+  auto params = quantization_from_json(q.int8.metadata().quantization, network);
   ASSERT_TRUE(params) << params.message();
   const BackboneGraph graph = lower(network.backbone);
   for (const BackboneLayer& l : graph.layers) {
@@ -608,7 +608,7 @@ TEST(Int8ModelFile, QuantisedMobileNetV2RoundTrips) {
   ASSERT_TRUE(bytes) << bytes.message();
   auto again = ModelFile::from_bytes(std::move(*bytes), "again.safetensors");
   ASSERT_TRUE(again) << again.message();
-  EXPECT_EQ(again->metadata().quantisation, q.int8.metadata().quantisation);
+  EXPECT_EQ(again->metadata().quantization, q.int8.metadata().quantization);
   ASSERT_EQ(again->tensors().size(), q.int8.tensors().size());
   for (const TensorEntry& t : q.int8.tensors()) {
     const TensorEntry* u = again->find(t.name);
@@ -632,12 +632,12 @@ TEST(Int8ModelFile, QuantisedMobileNetV2RoundTrips) {
       EXPECT_EQ(p.activation, l.activation);
       EXPECT_EQ(p.output, params->activations.at(l.name));
     } else if (l.op == LayerOp::add) {
-      const ActivationQuant& a = params->activations.at(graph.quantised_source(l.input));
-      const ActivationQuant& b = params->activations.at(graph.quantised_source(l.residual));
+      const ActivationQuant& a = params->activations.at(graph.quantized_source(l.input));
+      const ActivationQuant& b = params->activations.at(graph.quantized_source(l.residual));
       const ActivationQuant& out = params->activations.at(l.name);
-      const AddRequantisation want = add_requantisation(a.scale, a.zero_point, b.scale, b.zero_point,
+      const AddRequantization want = add_requantization(a.scale, a.zero_point, b.scale, b.zero_point,
                                                         out.scale, out.zero_point, out.qmin(), out.qmax());
-      const AddRequantisation& got = plan->adds.at(l.name);
+      const AddRequantization& got = plan->adds.at(l.name);
       EXPECT_EQ(got.a.multiplier, want.a.multiplier);
       EXPECT_EQ(got.a.shift, want.a.shift);
       EXPECT_EQ(got.b.multiplier, want.b.multiplier);
@@ -673,7 +673,7 @@ TEST(Int8ModelFile, QuantisedMobileNetV2RoundTrips) {
 TEST(Int8LayerPlanTest, VggConvsAreThreeByThreeSameWithOneGroup) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(29);
   const NetworkDescription network = testing::tiny_netvlad();
-  Quantised q = make_quantised(network, random_inputs(rng, network, 2));
+  Quantized q = make_quantized(network, random_inputs(rng, network, 2));
   auto plan = plan_int8_layers(q.int8);
   ASSERT_TRUE(plan) << plan.message();
   EXPECT_TRUE(plan->adds.empty());
@@ -700,7 +700,7 @@ TEST(Int8LayerPlanTest, VggConvsAreThreeByThreeSameWithOneGroup) {
 TEST(Int8Engine, FactoryRefusesMismatchedKinds) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(24);
   const NetworkDescription network = testing::tiny_fc(false);
-  Quantised q = make_quantised(network, random_inputs(rng, network, 2));
+  Quantized q = make_quantized(network, random_inputs(rng, network, 2));
   auto fp32_bytes = serialise_safetensors(to_tensor_data(network, random_weights(network)),
                                           metadata_to_strings(default_metadata(network)));
   ASSERT_TRUE(fp32_bytes);
@@ -725,17 +725,17 @@ class BrokenInt8File : public ::testing::Test {
   void SetUp() override {
     std::mt19937_64 rng = retrace::testing::seeded_rng(25);
     network_ = testing::tiny_netvlad();
-    Quantised q = make_quantised(network_, random_inputs(rng, network_, 2));
+    Quantized q = make_quantized(network_, random_inputs(rng, network_, 2));
     metadata_ = q.int8.metadata();
     for (const TensorEntry& t : q.int8.tensors()) {
       const auto bytes = q.int8.data(t);
       tensors_.push_back({t.name, t.dtype, t.shape, {bytes.begin(), bytes.end()}});
     }
-    quantisation_ = nlohmann::json::parse(metadata_.quantisation);
+    quantization_ = nlohmann::json::parse(metadata_.quantization);
   }
-  // The loader's message for the file with `quantisation_` (as edited) and `tensors_`.
+  // The loader's message for the file with `quantization_` (as edited) and `tensors_`.
   std::string load_error() {
-    metadata_.quantisation = quantisation_.dump();
+    metadata_.quantization = quantization_.dump();
     auto bytes = serialise_safetensors(tensors_, metadata_to_strings(metadata_));
     EXPECT_TRUE(bytes) << bytes.message();
     auto parsed = parse_model(*bytes, "q.safetensors");
@@ -743,7 +743,7 @@ class BrokenInt8File : public ::testing::Test {
   }
   // The int8 reference engine's message for that file ("" when it loads).
   std::string engine_error() {
-    metadata_.quantisation = quantisation_.dump();
+    metadata_.quantization = quantization_.dump();
     auto bytes = serialise_safetensors(tensors_, metadata_to_strings(metadata_));
     EXPECT_TRUE(bytes) << bytes.message();
     auto file = ModelFile::from_bytes(std::move(*bytes), "q.safetensors");
@@ -755,64 +755,64 @@ class BrokenInt8File : public ::testing::Test {
   NetworkDescription network_;
   ModelMetadata metadata_;
   std::vector<TensorData> tensors_;
-  nlohmann::json quantisation_;
+  nlohmann::json quantization_;
 };
 
 TEST_F(BrokenInt8File, TheUnbrokenFileLoads) { EXPECT_EQ(load_error(), ""); }
 
 TEST_F(BrokenInt8File, MissingActivationScaleNamesTheTensor) {
-  quantisation_["activations"].erase("backbone.conv2_1");
+  quantization_["activations"].erase("backbone.conv2_1");
   const std::string e = load_error();
   EXPECT_NE(e.find("q.safetensors"), std::string::npos) << e;
   EXPECT_NE(e.find("\"backbone.conv2_1\" missing"), std::string::npos) << e;
 }
 
 TEST_F(BrokenInt8File, WrongNumberOfChannelScalesNamesTheWeight) {
-  quantisation_["weights"]["backbone.conv1_1.weight"].erase(0);
+  quantization_["weights"]["backbone.conv1_1.weight"].erase(0);
   const std::string e = load_error();
   EXPECT_NE(e.find("backbone.conv1_1.weight"), std::string::npos) << e;
   EXPECT_NE(e.find("expected 4 per-channel scales, found 3"), std::string::npos) << e;
 }
 
 TEST_F(BrokenInt8File, MissingWeightScalesNameTheWeight) {
-  quantisation_["weights"].erase("projection.weight");
+  quantization_["weights"].erase("projection.weight");
   const std::string e = load_error();
   EXPECT_NE(e.find("\"projection.weight\" missing"), std::string::npos) << e;
 }
 
 TEST_F(BrokenInt8File, PostReluTensorMustBeU8WithZeroPointZero) {
-  quantisation_["activations"]["backbone.conv1_1"]["dtype"] = "I8";
+  quantization_["activations"]["backbone.conv1_1"]["dtype"] = "I8";
   const std::string e = load_error();
   EXPECT_NE(e.find("backbone.conv1_1"), std::string::npos) << e;
   EXPECT_NE(e.find("must be U8 with zero point 0"), std::string::npos) << e;
 }
 
 TEST_F(BrokenInt8File, BadScaleAndZeroPointAreRefused) {
-  quantisation_["activations"]["input"]["scale"] = -1.0;
-  EXPECT_NE(load_error().find("quantisation.activations.\"input\".scale"), std::string::npos);
-  quantisation_["activations"]["input"]["scale"] = 0.1;
-  quantisation_["activations"]["input"]["zero_point"] = 200;  // I8 needs -128..127
+  quantization_["activations"]["input"]["scale"] = -1.0;
+  EXPECT_NE(load_error().find("quantization.activations.\"input\".scale"), std::string::npos);
+  quantization_["activations"]["input"]["scale"] = 0.1;
+  quantization_["activations"]["input"]["zero_point"] = 200;  // I8 needs -128..127
   EXPECT_NE(load_error().find("zero_point: expected -128..127"), std::string::npos) << load_error();
 }
 
 TEST_F(BrokenInt8File, UnknownSchemeAndUnknownActivationAreRefused) {
-  quantisation_["activations"]["backbone.conv9_9"] = quantisation_["activations"]["input"];
+  quantization_["activations"]["backbone.conv9_9"] = quantization_["activations"]["input"];
   EXPECT_NE(load_error().find("\"backbone.conv9_9\" is not an activation"), std::string::npos)
       << load_error();
-  quantisation_["activations"].erase("backbone.conv9_9");
-  quantisation_["scheme"] = "int4";
-  EXPECT_NE(load_error().find("quantisation.scheme: expected \"int8-per-channel-v1\""), std::string::npos)
+  quantization_["activations"].erase("backbone.conv9_9");
+  quantization_["scheme"] = "int4";
+  EXPECT_NE(load_error().find("quantization.scheme: expected \"int8-per-channel-v1\""), std::string::npos)
       << load_error();
 }
 
 TEST_F(BrokenInt8File, WeightBitsAreSevenByDefaultAndOnlySevenOrEight) {
-  EXPECT_EQ(quantisation_["weight_bits"], 7);
-  quantisation_["weight_bits"] = 6;
+  EXPECT_EQ(quantization_["weight_bits"], 7);
+  quantization_["weight_bits"] = 6;
   EXPECT_NE(load_error().find("weight_bits"), std::string::npos) << load_error();
   // Files written before the field existed hold 8-bit weights.
-  quantisation_.erase("weight_bits");
+  quantization_.erase("weight_bits");
   EXPECT_EQ(load_error(), "");
-  auto params = quantisation_from_json(quantisation_.dump(), network_);
+  auto params = quantization_from_json(quantization_.dump(), network_);
   ASSERT_TRUE(params) << params.message();
   EXPECT_EQ(params->weight_bits, 8);
 }
@@ -827,8 +827,47 @@ TEST_F(BrokenInt8File, WeightsBeyondTheDeclaredBitsNameTheTensor) {
   const std::string e = engine_error();
   EXPECT_NE(e.find("tensor \"backbone.conv2_1.weight\"[5]: 100 is outside [-63, 63]"), std::string::npos)
       << e;
-  quantisation_["weight_bits"] = 8;  // the same value is fine in an 8-bit file
+  quantization_["weight_bits"] = 8;  // the same value is fine in an 8-bit file
   EXPECT_EQ(engine_error(), "");
+}
+
+// The writer spells the metadata key "quantization"; files written before that have
+// "quantisation" and still load (models/model_file.h, docs/model-format.md); both at once is refused.
+TEST_F(BrokenInt8File, TheMetadataKeyIsReadInEitherSpelling) {
+  std::map<std::string, std::string> strings = metadata_to_strings(metadata_);
+  ASSERT_EQ(strings.count("quantization"), 1U);
+  EXPECT_EQ(strings.count("quantisation"), 0U);
+  const auto load = [&](const std::map<std::string, std::string>& metadata) {
+    auto bytes = serialise_safetensors(tensors_, metadata);
+    EXPECT_TRUE(bytes) << bytes.message();
+    return ModelFile::from_bytes(std::move(*bytes), "q.safetensors");
+  };
+  auto current = load(strings);
+  ASSERT_TRUE(current) << current.message();
+  EXPECT_TRUE(current->metadata().is_int8());
+
+  std::map<std::string, std::string> legacy = strings;
+  legacy["quantisation"] = legacy.at("quantization");
+  legacy.erase("quantization");
+  auto old = load(legacy);
+  ASSERT_TRUE(old) << old.message();
+  EXPECT_TRUE(old->metadata().is_int8());
+  EXPECT_EQ(old->metadata().quantization, current->metadata().quantization);
+  EXPECT_TRUE(old->metadata().extra.empty());  // the old key is the parameters, not an extra
+  auto engine = Int8ReferenceEngine::create(*old);
+  EXPECT_TRUE(engine) << engine.message();
+  // Broken parameters under the old key are refused naming that key.
+  legacy["quantisation"] = R"({"scheme":"int4"})";
+  auto broken = load(legacy);
+  ASSERT_FALSE(broken);
+  EXPECT_NE(broken.message().find("metadata \"quantisation\""), std::string::npos) << broken.message();
+
+  std::map<std::string, std::string> both = strings;
+  both["quantisation"] = both.at("quantization");
+  auto ambiguous = load(both);
+  ASSERT_FALSE(ambiguous);
+  EXPECT_NE(ambiguous.message().find("both \"quantization\" and \"quantisation\""), std::string::npos)
+      << ambiguous.message();
 }
 
 TEST_F(BrokenInt8File, Fp32WeightInAnInt8FileNamesTheTensor) {

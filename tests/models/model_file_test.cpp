@@ -90,7 +90,7 @@ TEST(ModelFileTest, WriteReadRoundTripIsBitExact) {
     EXPECT_EQ(m.preprocessing, f.metadata.preprocessing);
     EXPECT_EQ(m.pose_scaling, f.metadata.pose_scaling);  // doubles bit-exact through JSON
     EXPECT_EQ(m.provenance, f.metadata.provenance);
-    EXPECT_EQ(m.quantisation, "{}");
+    EXPECT_EQ(m.quantization, "{}");
     EXPECT_EQ(m.extra, f.metadata.extra);
     EXPECT_EQ(model->raw_metadata(), metadata_to_strings(f.metadata));
     // Data section starts 8-byte aligned, as safetensors' own writer does.

@@ -36,7 +36,7 @@ using testing::preset;
 // pose branch at 64x64 ends at cosine 0.99988 (8-bit weights: above 0.9999). The per-layer bound
 // is the contract; this one catches a layer that drifts systematically.
 constexpr double kCosine = 0.9998;
-// int8 against fp32 on random weights: the quantisation error itself (0.99998 measured, printed);
+// int8 against fp32 on random weights: the quantization error itself (0.99998 measured, printed);
 // a misplaced stride, padding or add drops it far lower.
 constexpr double kFp32Cosine = 0.999;
 
@@ -57,7 +57,7 @@ std::vector<Case> cases() {
 }
 
 // Every tensor the reference traced is traced by the fast engine too, with the same shape and
-// quantisation, and no element is more than 1 LSB away. Returns how many elements differ.
+// quantization, and no element is more than 1 LSB away. Returns how many elements differ.
 std::size_t expect_within_one_lsb(const QIntermediates& fast, const QIntermediates& reference) {
   std::size_t differing = 0;
   EXPECT_EQ(fast.size(), reference.size());
@@ -192,7 +192,7 @@ TEST(OnednnInt8EngineTest, WithinOneLsbOfTheReferenceOnRandomInputs) {
   const std::uint64_t seed = retrace::testing::seeded_rng(411)();
   for (const Case& c : cases()) {
     auto rng = case_rng(seed, c.label);
-    testing::Quantised q = testing::make_quantised(c.network, testing::random_inputs(rng, c.network, 4));
+    testing::Quantized q = testing::make_quantized(c.network, testing::random_inputs(rng, c.network, 4));
     compare(c, q.int8, testing::random_inputs(rng, c.network, 3));
   }
 }
@@ -218,7 +218,7 @@ TEST(OnednnInt8EngineTest, WithinOneLsbOfTheReferenceOnRecordedFrames) {
       }
       return out;
     };
-    testing::Quantised q = testing::make_quantised(c.network, frames({0, 20, 40, 60}));
+    testing::Quantized q = testing::make_quantized(c.network, frames({0, 20, 40, 60}));
     compare(c, q.int8, frames({10, 50, 90}));
   }
 }
@@ -232,7 +232,7 @@ TEST(OnednnInt8EngineTest, MobileNetV2StaysCloseToTheFp32Reference) {
   for (const char* spec : {"netvlad:mobilenetv2-w0.5@96"}) {
     SCOPED_TRACE(spec);
     const NetworkDescription network = preset(spec);
-    testing::Quantised q = testing::make_quantised(network, testing::random_inputs(rng, network, 4));
+    testing::Quantized q = testing::make_quantized(network, testing::random_inputs(rng, network, 4));
     auto engine = make_int8_engine(q.int8, 1);
     ASSERT_TRUE(engine) << engine.message();
     EXPECT_THAT((*engine)->describe(), HasSubstr("dw conv: "));
@@ -252,7 +252,7 @@ TEST(OnednnInt8EngineTest, AutoPicksItForInt8FilesAndTheReferenceStaysSelectable
   SKIP_WITHOUT_VNNI();
   auto rng = retrace::testing::seeded_rng(412);
   const NetworkDescription network = testing::tiny_netvlad();
-  testing::Quantised q = testing::make_quantised(network, testing::random_inputs(rng, network, 2));
+  testing::Quantized q = testing::make_quantized(network, testing::random_inputs(rng, network, 2));
   auto fast = make_engine(q.int8, {.kind = "auto", .threads = 1});
   ASSERT_TRUE(fast) << fast.message();
   EXPECT_THAT((*fast)->describe(), HasSubstr("int8-onednn"));
@@ -288,7 +288,7 @@ TEST(OnednnInt8EngineTest, RefusesAnFp32File) {
 TEST(OnednnInt8EngineTest, EightBitWeightsRunOnlyWhereTheyAreExact) {
   auto rng = retrace::testing::seeded_rng(413);
   const Case c{"netvlad:vgg16-w1/16@64", preset("netvlad:vgg16-w1/16@64")};
-  testing::Quantised q = testing::make_quantised(c.network, testing::random_inputs(rng, c.network, 3),
+  testing::Quantized q = testing::make_quantized(c.network, testing::random_inputs(rng, c.network, 3),
                                                  int8::RangeMethod::minmax, 8);
   const std::string why = int8_unsupported_reason(8);
   EXPECT_EQ(why, int8_unsupported_reason(q.int8));
@@ -315,7 +315,7 @@ TEST(OnednnInt8EngineTest, AnIsaCapWithoutVnniTakesEffect) {
   EXPECT_EQ(int8_unsupported_reason(kPortableWeightBits), "");
   auto rng = retrace::testing::seeded_rng(414);
   const NetworkDescription network = testing::tiny_netvlad();
-  testing::Quantised q = testing::make_quantised(network, testing::random_inputs(rng, network, 2));
+  testing::Quantized q = testing::make_quantized(network, testing::random_inputs(rng, network, 2));
   auto engine = make_engine(q.int8, {.kind = "auto", .threads = 1});
   ASSERT_TRUE(engine) << engine.message();
   EXPECT_THAT((*engine)->describe(), HasSubstr("int8-onednn"));

@@ -12,7 +12,7 @@
 
 #include "models/engine.h"
 #include "models/model_file.h"
-#include "models/quantisation.h"
+#include "models/quantization.h"
 #include "models/random_model.h"
 #include "tests/support/test_support.h"
 
@@ -51,7 +51,7 @@ TEST(QuantizeCommand, PlaceNetworkOnForestSmall) {
     auto model = ModelFile::open(out);
     ASSERT_TRUE(model) << model.message();
     EXPECT_TRUE(model->metadata().is_int8());
-    auto params = quantisation_from_json(model->metadata().quantisation, model->network());
+    auto params = quantization_from_json(model->metadata().quantization, model->network());
     ASSERT_TRUE(params) << params.message();
     EXPECT_EQ(params->calibration.frames, 12);
     EXPECT_EQ(params->calibration.method, method);
@@ -106,7 +106,7 @@ TEST(QuantizeCommand, RefusesAnInt8ModelAndMissingRecordings) {
                                           &output),
             0);
   EXPECT_NE(output.find("no-such-recording"), std::string::npos) << output;
-  // Quantising twice is refused, naming the file.
+  // Quantizing twice is refused, naming the file.
   ASSERT_EQ(retrace::testing::run_command(fmt::format("'{}' quantize '{}' --calib '{}' --out '{}' --frames 2",
                                                       retrace::testing::retrace_binary(), dir.file("fp32.safetensors"),
                                                       retrace::testing::forest_small_dir(), dir.file("q.safetensors")),

@@ -1,6 +1,6 @@
 // The shipped VGG16 models' outputs (the paper's trained place network, place-vgg16, and the pose
 // regressor), bit for bit, as they were before the engines walked the backbone graph
-// (models/backbone_graph.h): the fp32 reference and the int8 reference (quantised here, deterministically) on
+// (models/backbone_graph.h): the fp32 reference and the int8 reference (quantized here, deterministically) on
 // a fixed input. The expected hashes were printed by this test built against commit 9115218, the last one
 // with a VGG-only walk in each engine; a change to how any engine walks or computes a VGG backbone that
 // alters one bit of an output fails here.
@@ -87,10 +87,10 @@ Outputs run(const std::string& path) {
   auto ranges = calibrator.ranges();
   EXPECT_TRUE(ranges) << ranges.message();
   if (!ranges) return out;
-  auto quantised = int8::quantize_model(*file, *ranges, {});
-  EXPECT_TRUE(quantised) << quantised.message();
-  if (!quantised) return out;
-  auto bytes = serialise_safetensors(quantised->tensors, metadata_to_strings(quantised->metadata));
+  auto quantized = int8::quantize_model(*file, *ranges, {});
+  EXPECT_TRUE(quantized) << quantized.message();
+  if (!quantized) return out;
+  auto bytes = serialise_safetensors(quantized->tensors, metadata_to_strings(quantized->metadata));
   EXPECT_TRUE(bytes) << bytes.message();
   if (!bytes) return out;
   auto int8_file = ModelFile::from_bytes(std::move(*bytes), "int8");
@@ -122,6 +122,19 @@ Outputs run(const std::string& path) {
   std::printf("%s: fp32 %#llx int8 %#llx\n", path.c_str(), static_cast<unsigned long long>(out.fp32),
               static_cast<unsigned long long>(out.int8));
   return out;
+}
+
+// The shipped files predate the "quantization" spelling of the metadata key: they hold
+// "quantisation" = {} and load as fp32 models through the loader's old-key path (models/model_file.h).
+TEST(ShippedOutputs, ShippedFilesWithTheOldQuantizationKeyLoadAsFp32) {
+  for (const char* name : {"place.safetensors", "place-vgg16.safetensors", "pose.safetensors"}) {
+    auto file = ModelFile::open(shipped(name));
+    ASSERT_TRUE(file) << file.message();
+    EXPECT_EQ(file->raw_metadata().count("quantisation"), 1U) << name;
+    EXPECT_EQ(file->raw_metadata().count("quantization"), 0U) << name;
+    EXPECT_FALSE(file->metadata().is_int8()) << name;
+    EXPECT_EQ(file->metadata().quantization, "{}") << name;
+  }
 }
 
 TEST(ShippedOutputs, PlaceModelIsBitIdenticalToTheVggWalk) {

@@ -1,7 +1,7 @@
 // The TF.js layers import (models/tfjs/tfjs_model.h) on a small Keras MobileNetV2 written here in
 // the format tfjs-converter writes: the imported backbone, run by the fp32 reference engine, must
 // compute what Keras computes (a loop evaluation of Keras' layers below: HWIO kernels, batch norm
-// after each conv, ReLU6, shortcut adds), with float32 and uint8-quantised weights.
+// after each conv, ReLU6, shortcut adds), with float32 and uint8-quantized weights.
 #include "models/tfjs/tfjs_model.h"
 
 #include <cmath>
@@ -46,7 +46,7 @@ struct KerasLayerWeights {
 // A Keras MobileNetV2 of `spec` with random weights, as model.json + one weight file in `dir`.
 class KerasModel {
  public:
-  KerasModel(const BackboneSpec& spec, std::uint64_t seed, bool quantise_kernels) : graph_(lower(spec)) {
+  KerasModel(const BackboneSpec& spec, std::uint64_t seed, bool quantize_kernels) : graph_(lower(spec)) {
     std::mt19937_64 rng(seed);
     std::uniform_real_distribution<float> u(-0.5F, 0.5F);
     std::uniform_real_distribution<float> positive(0.5F, 1.5F);
@@ -55,7 +55,7 @@ class KerasModel {
       KerasLayerWeights w;
       w.kernel.resize(static_cast<std::size_t>(l.out.channels) * l.patch());
       for (float& v : w.kernel) v = u(rng);
-      if (quantise_kernels) {  // values on the uint8 grid, so dequantisation is exact
+      if (quantize_kernels) {  // values on the uint8 grid, so dequantization is exact
         for (float& v : w.kernel) v = kMin + kScale * std::round((v - kMin) / kScale);
       }
       for (auto* p : {&w.gamma, &w.beta, &w.mean, &w.variance})
@@ -68,7 +68,7 @@ class KerasModel {
       }
       weights_[l.name] = std::move(w);
     }
-    quantise_ = quantise_kernels;
+    quantize_ = quantize_kernels;
   }
 
   void write(const std::filesystem::path& dir) const {
@@ -76,9 +76,9 @@ class KerasModel {
     json manifest = json::array();
     std::vector<std::byte> bytes;
     const auto add_weight = [&](const std::string& name, std::vector<std::int64_t> shape,
-                                const std::vector<float>& values, bool quantise) {
+                                const std::vector<float>& values, bool quantize) {
       json w = {{"name", name}, {"shape", shape}, {"dtype", "float32"}};
-      if (quantise) {
+      if (quantize) {
         w["quantization"] = {{"min", kMin}, {"scale", kScale}, {"dtype", "uint8"}};
         for (const float v : values)
           bytes.push_back(static_cast<std::byte>(std::lround((v - kMin) / kScale)));
@@ -108,7 +108,7 @@ class KerasModel {
       add_weight(keras_conv(l.name) + (dw ? "/depthwise_kernel" : "/kernel"),
                  dw ? std::vector<std::int64_t>{k, k, l.in.channels, 1}
                     : std::vector<std::int64_t>{k, k, l.in.channels, l.out.channels},
-                 w.kernel, quantise_);
+                 w.kernel, quantize_);
       add_weight(keras_bn(l.name) + "/gamma", {l.out.channels}, w.gamma, false);
       add_weight(keras_bn(l.name) + "/beta", {l.out.channels}, w.beta, false);
       add_weight(keras_bn(l.name) + "/moving_mean", {l.out.channels}, w.mean, false);
@@ -173,7 +173,7 @@ class KerasModel {
   static constexpr double kEpsilon = 1e-3;
   BackboneGraph graph_;
   std::map<std::string, KerasLayerWeights> weights_;
-  bool quantise_ = false;
+  bool quantize_ = false;
 };
 
 class TfjsImport : public ::testing::Test {
@@ -208,7 +208,7 @@ TEST_F(TfjsImport, FoldedBatchNormComputesWhatKerasComputes) {
   expect_keras_outputs(KerasModel(network_.backbone, 5, false));
 }
 
-TEST_F(TfjsImport, Uint8QuantisedWeightsAreDequantised) {
+TEST_F(TfjsImport, Uint8QuantizedWeightsAreDequantized) {
   expect_keras_outputs(KerasModel(network_.backbone, 6, true));
 }
 

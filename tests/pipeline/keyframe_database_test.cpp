@@ -110,7 +110,7 @@ TEST(KeyframeDatabase, FindsTheNoisyCopyOfEachQueryAsNearest) {
   }
 }
 
-TEST(KeyframeDatabase, QuantisedDistancesRankLikeFloatDistances) {
+TEST(KeyframeDatabase, QuantizedDistancesRankLikeFloatDistances) {
   auto rng = testing::seeded_rng(23);
   constexpr int kDim = 256;
   KeyframeDatabase db(kDim);
@@ -128,7 +128,7 @@ TEST(KeyframeDatabase, QuantisedDistancesRankLikeFloatDistances) {
   std::iota(order.begin(), order.end(), 0);
   std::sort(order.begin(), order.end(),
             [&](int a, int b) { return distance_sq(base, stored[a]) < distance_sq(base, stored[b]); });
-  // The true 10 nearest are all among the 10 quantised hits (they are well separated from the rest).
+  // The true 10 nearest are all among the 10 quantized hits (they are well separated from the rest).
   std::vector<std::size_t> got;
   for (const auto& h : hits) got.push_back(h.row);
   for (int k = 0; k < 10; ++k) {
@@ -151,10 +151,10 @@ TEST(KeyframeDatabase, ExcludesTheRecentStretchOfTheCurrentSessionOnly) {
   EXPECT_EQ(ids, (std::vector<std::uint64_t>{1, 3}));
 }
 
-TEST(KeyframeDatabase, QuantisationKeepsSignAndScale) {
+TEST(KeyframeDatabase, QuantizationKeepsSignAndScale) {
   std::vector<float> v = {0.5f, -0.25f, 0.0f, 0.125f};
   std::vector<std::int8_t> codes(64);
-  const float scale = quantise_int8(v, codes);
+  const float scale = quantize_int8(v, codes);
   EXPECT_FLOAT_EQ(scale, 0.5f / 127.0f);
   EXPECT_EQ(codes[0], 127);
   EXPECT_EQ(codes[1], -64);
@@ -162,7 +162,7 @@ TEST(KeyframeDatabase, QuantisationKeepsSignAndScale) {
   EXPECT_EQ(codes[3], 32);
   EXPECT_EQ(codes[4], 0);  // padding
   std::vector<float> zero(4, 0.0f);
-  EXPECT_EQ(quantise_int8(zero, codes), 0.0f);
+  EXPECT_EQ(quantize_int8(zero, codes), 0.0f);
 }
 
 }  // namespace

@@ -436,7 +436,7 @@ TEST(MapStore, LoadedDatabaseSearchesExactlyLikeTheInMemoryOne) {
       const KeyframeInfo info{id, session, 2.0 * static_cast<double>(id), static_cast<platform::TimeNs>(id) * 100};
       in_memory.add(info, descriptors.back());
       std::vector<std::int8_t> codes(kDim);
-      const float scale = quantise_int8(descriptors.back(), codes);
+      const float scale = quantize_int8(descriptors.back(), codes);
       branches_written.push_back({static_cast<float>(id), static_cast<float>(session)});
       ASSERT_TRUE(store.add_keyframe({info, codes, scale, branches_written.back(), {}, {}}));
     }

@@ -4,7 +4,7 @@
 // against the exact fp32 top-N, and memory per keyframe.
 //
 // Two query sets per size: "random" (fresh unit vectors: every stored vector is about equally far,
-// d² ≈ 2, the hardest case for a quantised ranking) and "revisit" (a stored vector plus noise, then
+// d² ≈ 2, the hardest case for a quantized ranking) and "revisit" (a stored vector plus noise, then
 // renormalised: what a loop closure looks like). Latency is measured on the random set, one query at
 // a time as the match stage issues them; FAISS is also timed on the whole batch, where it uses BLAS.
 #include <algorithm>

@@ -7,7 +7,7 @@
 // -> float CHW) is timed on its own. For a pose regressor, "branch" is one image's branch vector
 // and "both" two branches plus the head.
 //
-// The int8 engines run the same weights quantised by the library (calibrated on a few random
+// The int8 engines run the same weights quantized by the library (calibrated on a few random
 // inputs, as `retrace quantize` does on frames). The slow portable references (fp32 and int8) run
 // fewer iterations, stated in the output.
 //
@@ -70,8 +70,8 @@ platform::Status run_encode(const EncodeOptions& o) {
   auto model = models::ModelFile::open(model_path);
   if (!model) return model.error();
   std::mt19937_64 rng(1);
-  platform::logger("bench")->info("encode: quantising the model on {} random inputs", o.calibration_frames);
-  auto int8_model = bench::quantise_for_bench(*model, o.calibration_frames, rng);
+  platform::logger("bench")->info("encode: quantizing the model on {} random inputs", o.calibration_frames);
+  auto int8_model = bench::quantize_for_bench(*model, o.calibration_frames, rng);
   if (!int8_model) return int8_model.error();
   const models::FeatureMap a = random_input(rng, network->backbone);
   const models::FeatureMap b = random_input(rng, network->backbone);

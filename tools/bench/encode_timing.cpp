@@ -36,7 +36,7 @@ models::FeatureMap random_input(std::mt19937_64& rng, const models::BackboneSpec
   return m;
 }
 
-platform::Result<models::ModelFile> quantise_for_bench(const models::ModelFile& fp32, int frames,
+platform::Result<models::ModelFile> quantize_for_bench(const models::ModelFile& fp32, int frames,
                                                        std::mt19937_64& rng) {
   auto reference = models::reference::ReferenceEngine::create(fp32);
   if (!reference) return reference.error();

@@ -1,6 +1,6 @@
 // What `retrace bench encode` and `retrace-bench-torch` share, so both print the same table: one
 // timed subject, the timing loop, the seeded random input, the int8 model the int8 engines run
-// (the fp32 weights quantised by the library) and the report with its ratios. Torch-free.
+// (the fp32 weights quantized by the library) and the report with its ratios. Torch-free.
 #pragma once
 
 #include <functional>
@@ -34,8 +34,8 @@ Timing measure(const std::function<bool()>& step, int warmup, int iterations);
 // Standard-normal values, about the spread of preprocessed pixels.
 models::FeatureMap random_input(std::mt19937_64& rng, const models::BackboneSpec& backbone);
 
-// `fp32` quantised by the library (percentile 99.99), calibrated on `frames` random inputs.
-platform::Result<models::ModelFile> quantise_for_bench(const models::ModelFile& fp32, int frames,
+// `fp32` quantized by the library (percentile 99.99), calibrated on `frames` random inputs.
+platform::Result<models::ModelFile> quantize_for_bench(const models::ModelFile& fp32, int frames,
                                                        std::mt19937_64& rng);
 
 // Prints `title` and the table: median, p99, n, and per thread count and part the ratio to

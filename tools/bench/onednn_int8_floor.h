@@ -3,7 +3,7 @@
 // (MobileNetV2's depthwise convs included), u8 activations, s8 per-channel weights, layouts chosen
 // by oneDNN, ReLU / ReLU6 fused, u8 max-pools, the shortcut adds as plain u8 binary adds; then the
 // NetVLAD-size projection FC (K*D -> D_out) in int8, on random weights. No NetVLAD, no zero points,
-// no requantisation logic of our own: the speed an int8 engine with the same layers can approach,
+// no requantization logic of our own: the speed an int8 engine with the same layers can approach,
 // measured in the same run as the engines.
 #pragma once
 

@@ -1,7 +1,7 @@
 // retrace-bench-torch: the libtorch fp32 peer of `retrace bench encode`. libtorch (eval, no_grad,
 // channels_last weights and input) runs a network preset (VGG16-NetVLAD at 224x224 by default,
 // batch 1) side by side with the int8-onednn engine in one process, on the same random weights
-// (the int8 engine on them quantised by the library) and input, and prints the same table. A
+// (the int8 engine on them quantized by the library) and input, and prints the same table. A
 // separate binary, built only when libtorch is found (as retrace-train), because `retrace` is the
 // vehicle binary and never links libtorch.
 #include <omp.h>
@@ -37,7 +37,7 @@ platform::Status run(const TorchBenchOptions& o) {
   auto model = models::ModelFile::from_bytes(std::move(*bytes), "random fp32 model (bench)");
   if (!model) return model.error();
   std::mt19937_64 rng(1);
-  auto int8_model = bench::quantise_for_bench(*model, o.calibration_frames, rng);
+  auto int8_model = bench::quantize_for_bench(*model, o.calibration_frames, rng);
   if (!int8_model) return int8_model.error();
   const models::FeatureMap a = bench::random_input(rng, network->backbone);
   const models::FeatureMap b = bench::random_input(rng, network->backbone);

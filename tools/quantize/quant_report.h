@@ -1,4 +1,4 @@
-// What quantisation costs, measured on a held-out recording with ground truth (`retrace quantize
+// What quantization costs, measured on a held-out recording with ground truth (`retrace quantize
 // ... --eval RECORDING`, docs/quantization.md "Measuring"): the fp32 model on the fp32 reference
 // and its int8 model on the int8 engine ("auto"), on the same frames.
 //   place networks: cosine between the two descriptors of each frame (mean and minimum), and

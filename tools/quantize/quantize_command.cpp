@@ -1,4 +1,4 @@
-// `retrace quantize MODEL --calib RECORDING... --out MODEL_INT8`: post-training int8 quantisation
+// `retrace quantize MODEL --calib RECORDING... --out MODEL_INT8`: post-training int8 quantization
 // (docs/quantization.md). Runs the fp32 reference over calibration frames (the left camera,
 // evenly spread over all recordings), collects each activation's range (min/max or percentile),
 // writes the int8 model file, and with --eval measures int8 against fp32 on a held-out recording.
@@ -12,7 +12,7 @@
 #include "drivers/recording/recording.h"
 #include "models/int8/quantize.h"
 #include "models/preprocess.h"
-#include "models/quantisation.h"
+#include "models/quantization.h"
 #include "models/reference/reference_engine.h"
 #include "platform/log.h"
 #include "tools/eval/eval_output.h"
@@ -92,13 +92,13 @@ platform::Status run(const QuantizeArgs& args, const std::string& command) {
   info.percentile = options.method == models::int8::RangeMethod::minmax ? 100.0 : args.percentile;
   info.frames = calibrator.frames();
   info.sources = args.calib;
-  auto quantised = models::int8::quantize_model(*model, *ranges, info, args.weight_bits);
-  if (!quantised) return quantised.error();
-  quantised->metadata.provenance.command_line = command;
-  quantised->metadata.provenance.extra["quantised_from"] = args.model;
-  if (auto s = models::write_model_file(args.out, quantised->metadata, quantised->tensors); !s) return s;
+  auto quantized = models::int8::quantize_model(*model, *ranges, info, args.weight_bits);
+  if (!quantized) return quantized.error();
+  quantized->metadata.provenance.command_line = command;
+  quantized->metadata.provenance.extra["quantized_from"] = args.model;
+  if (auto s = models::write_model_file(args.out, quantized->metadata, quantized->tensors); !s) return s;
 
-  auto params = models::quantisation_from_json(quantised->metadata.quantisation, model->network());
+  auto params = models::quantization_from_json(quantized->metadata.quantization, model->network());
   if (!params) return params.error();
   fmt::print(
       "calibrated on {} frames ({}{}); weights: {} bits\n", calibrator.frames(), args.method,
@@ -136,7 +136,7 @@ platform::Status run(const QuantizeArgs& args, const std::string& command) {
 
 void add_quantize_command(CLI::App& app, int& exit_code) {
   auto args = std::make_shared<QuantizeArgs>();
-  auto* cmd = app.add_subcommand("quantize", "Quantise an fp32 model to int8, calibrated on recordings");
+  auto* cmd = app.add_subcommand("quantize", "Quantize an fp32 model to int8, calibrated on recordings");
   cmd->add_option("model", args->model, "fp32 model file")->required()->check(CLI::ExistingFile);
   cmd->add_option("--calib", args->calib, "Calibration recordings (frames of the left camera)")->required();
   cmd->add_option("--out", args->out, "int8 model file to write")->required();

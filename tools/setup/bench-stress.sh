@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The stress benchmark of issue 5: full-size VGG16-NetVLAD (netvlad:vgg16) and VGG16 pose
-# regressor (pose_regressor:vgg16) with random weights, quantised to int8 on a few frames, a keyframe
+# regressor (pose_regressor:vgg16) with random weights, quantized to int8 on a few frames, a keyframe
 # on every moving frame of a 640x480, 10 fps run (the forest-run preset's camera) replayed at its
 # recorded pace with a 100 ms budget (config/stress.toml). Prints and writes the latency table and
 # the resident-memory report (docs/benchmarks.md, "Stress").

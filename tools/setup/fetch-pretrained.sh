@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Fetches the pretrained MobileNetV2 that the npm package nsfwjs (MIT) bundles, a Keras
-# MobileNetV2 (width 1.0, 224x224) in the TF.js layers format with uint8-quantised weights, and
+# MobileNetV2 (width 1.0, 224x224) in the TF.js layers format with uint8-quantized weights, and
 # writes it as a plain model.json + binary weight file (the package wraps both in JavaScript):
 #   fetch-pretrained.sh [OUT]       (default out/pretrained/nsfwjs-mobilenet_v2)
 # Then: retrace model import-tfjs OUT/model.json --network netvlad:mobilenetv2 --out MODEL.

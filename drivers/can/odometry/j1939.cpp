@@ -15,7 +15,7 @@ constexpr double kSpeedKmhPerBit = 1.0 / 256.0;
 constexpr double kYawRadPerBit = 1.0 / 8192.0;
 constexpr double kYawOffset = -3.92;
 
-std::uint16_t quantise(double value, double per_bit, double offset) {
+std::uint16_t quantize(double value, double per_bit, double offset) {
   if (!std::isfinite(value)) return kNotAvailable16;
   const double raw = std::round((value - offset) / per_bit);
   return static_cast<std::uint16_t>(std::clamp(raw, 0.0, static_cast<double>(kMaxValid16)));
@@ -59,7 +59,7 @@ std::uint8_t source_of(std::uint32_t id) { return static_cast<std::uint8_t>(id &
 
 CanFrame encode_ccvs(platform::TimeNs t_ns, double speed_mps, std::uint8_t source_address) {
   CanFrame frame = make_frame(t_ns, kPgnCcvs, source_address);
-  const std::uint16_t raw = quantise(std::abs(speed_mps) * 3.6, kSpeedKmhPerBit, 0.0);
+  const std::uint16_t raw = quantize(std::abs(speed_mps) * 3.6, kSpeedKmhPerBit, 0.0);
   frame.data[1] = static_cast<std::uint8_t>(raw & 0xFF);
   frame.data[2] = static_cast<std::uint8_t>(raw >> 8);
   return frame;
@@ -73,7 +73,7 @@ std::optional<double> decode_ccvs_speed_mps(const CanFrame& frame) {
 
 CanFrame encode_vdc2(platform::TimeNs t_ns, double yaw_rate_rad_s, std::uint8_t source_address) {
   CanFrame frame = make_frame(t_ns, kPgnVdc2, source_address);
-  const std::uint16_t raw = quantise(yaw_rate_rad_s, kYawRadPerBit, kYawOffset);
+  const std::uint16_t raw = quantize(yaw_rate_rad_s, kYawRadPerBit, kYawOffset);
   frame.data[3] = static_cast<std::uint8_t>(raw & 0xFF);
   frame.data[4] = static_cast<std::uint8_t>(raw >> 8);
   return frame;

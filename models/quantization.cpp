@@ -1,4 +1,4 @@
-#include "models/quantisation.h"
+#include "models/quantization.h"
 
 #include <cmath>
 #include <cstdlib>
@@ -21,12 +21,12 @@ using platform::make_error;
 // The activation a head reads: the backbone's output (a trailing max-pool keeps its input's scale).
 std::string backbone_output(const BackboneSpec& backbone) {
   const BackboneGraph graph = lower(backbone);
-  return graph.quantised_source(static_cast<int>(graph.layers.size()) - 1);
+  return graph.quantized_source(static_cast<int>(graph.layers.size()) - 1);
 }
 
 // The dense layers of an fc / fcnorm / pose head, reading the backbone's (vectorised) output.
 void add_dense_layers(const NetworkDescription& network, std::string_view prefix,
-                      const std::vector<DenseLayer>& layers, std::vector<QuantisedLayer>& out) {
+                      const std::vector<DenseLayer>& layers, std::vector<QuantizedLayer>& out) {
   std::string input = backbone_output(network.backbone);
   for (std::size_t i = 0; i < layers.size(); ++i) {
     const std::string name = fmt::format("{}.fc{}", prefix, i + 1);
@@ -38,18 +38,18 @@ void add_dense_layers(const NetworkDescription& network, std::string_view prefix
 
 }  // namespace
 
-std::vector<QuantisedLayer> quantised_layers(const NetworkDescription& network) {
-  std::vector<QuantisedLayer> layers;
+std::vector<QuantizedLayer> quantized_layers(const NetworkDescription& network) {
+  std::vector<QuantizedLayer> layers;
   const BackboneGraph graph = lower(network.backbone);
   for (const BackboneLayer& l : graph.layers) {
     // A max-pool keeps the scale, so a conv after one reads the parameters of the pool's input.
     if (l.op == LayerOp::conv)
       layers.push_back(
-          {l.name + ".weight", l.name + ".bias", graph.quantised_source(l.input), l.name, l.out.channels});
+          {l.name + ".weight", l.name + ".bias", graph.quantized_source(l.input), l.name, l.out.channels});
   }
-  const std::string input = graph.quantised_source(static_cast<int>(graph.layers.size()) - 1);
+  const std::string input = graph.quantized_source(static_cast<int>(graph.layers.size()) - 1);
   if (const NetVladHead* n = network.netvlad()) {
-    // The soft-assignment logits are dequantised from int32 for the fp32 softmax: no output tensor.
+    // The soft-assignment logits are dequantized from int32 for the fp32 softmax: no output tensor.
     layers.push_back({"netvlad.assign.weight", "netvlad.assign.bias",
                       n->normalize_input ? "netvlad.input" : input, "", n->clusters});
     if (n->output_dim > 0)
@@ -89,61 +89,63 @@ DType int8_dtype(std::string_view tensor_name) {
   return DType::i8;
 }
 
-platform::Status validate(const QuantisationParams& params, const NetworkDescription& network) {
+platform::Status validate(const QuantizationParams& params, const NetworkDescription& network) {
   if (params.weight_bits != 7 && params.weight_bits != 8)
-    return make_error("quantisation.weight_bits: expected 7 or 8, found {}", params.weight_bits);
+    return make_error("quantization.weight_bits: expected 7 or 8, found {}", params.weight_bits);
   std::set<std::string> expected_activations;
   for (const ActivationSpec& spec : required_activations(network)) {
     expected_activations.insert(spec.name);
     const auto it = params.activations.find(spec.name);
     if (it == params.activations.end()) {
-      return make_error("quantisation.activations: \"{}\" missing: the int8 {} network needs its scale and "
-                        "zero point",
-                        spec.name, to_string(network.head_kind));
+      return make_error(
+          "quantization.activations: \"{}\" missing: the int8 {} network needs its scale and "
+          "zero point",
+          spec.name, to_string(network.head_kind));
     }
     const ActivationQuant& q = it->second;
     if (!(std::isfinite(q.scale) && q.scale > 0.0F)) {
-      return make_error("quantisation.activations.\"{}\".scale: expected a finite number > 0, found {}",
+      return make_error("quantization.activations.\"{}\".scale: expected a finite number > 0, found {}",
                         spec.name, q.scale);
     }
     if (spec.post_relu && !(q.is_unsigned && q.zero_point == 0)) {
-      return make_error("quantisation.activations.\"{}\": a post-ReLU tensor must be U8 with zero point 0, "
-                        "found {} with zero point {}",
-                        spec.name, q.is_unsigned ? "U8" : "I8", q.zero_point);
+      return make_error(
+          "quantization.activations.\"{}\": a post-ReLU tensor must be U8 with zero point 0, "
+          "found {} with zero point {}",
+          spec.name, q.is_unsigned ? "U8" : "I8", q.zero_point);
     }
     if (q.zero_point < q.qmin() || q.zero_point > q.qmax()) {
-      return make_error("quantisation.activations.\"{}\".zero_point: expected {}..{} for {}, found {}",
+      return make_error("quantization.activations.\"{}\".zero_point: expected {}..{} for {}, found {}",
                         spec.name, q.qmin(), q.qmax(), q.is_unsigned ? "U8" : "I8", q.zero_point);
     }
   }
   for (const auto& [name, q] : params.activations) {
     if (!expected_activations.contains(name)) {
-      return make_error("quantisation.activations: \"{}\" is not an activation of the int8 {} network", name,
+      return make_error("quantization.activations: \"{}\" is not an activation of the int8 {} network", name,
                         to_string(network.head_kind));
     }
   }
   std::set<std::string> expected_weights;
-  for (const QuantisedLayer& layer : quantised_layers(network)) {
+  for (const QuantizedLayer& layer : quantized_layers(network)) {
     expected_weights.insert(layer.weight);
     const auto it = params.weights.find(layer.weight);
     if (it == params.weights.end()) {
-      return make_error("quantisation.weights: \"{}\" missing: expected {} per-channel scales", layer.weight,
+      return make_error("quantization.weights: \"{}\" missing: expected {} per-channel scales", layer.weight,
                         layer.out_channels);
     }
     if (it->second.size() != static_cast<std::size_t>(layer.out_channels)) {
-      return make_error("quantisation.weights.\"{}\": expected {} per-channel scales, found {}", layer.weight,
+      return make_error("quantization.weights.\"{}\": expected {} per-channel scales, found {}", layer.weight,
                         layer.out_channels, it->second.size());
     }
     for (std::size_t c = 0; c < it->second.size(); ++c) {
       if (!(std::isfinite(it->second[c]) && it->second[c] > 0.0F)) {
-        return make_error("quantisation.weights.\"{}\"[{}]: expected a finite scale > 0, found {}", layer.weight,
-                          c, it->second[c]);
+        return make_error("quantization.weights.\"{}\"[{}]: expected a finite scale > 0, found {}",
+                          layer.weight, c, it->second[c]);
       }
     }
   }
   for (const auto& [name, scales] : params.weights) {
     if (!expected_weights.contains(name))
-      return make_error("quantisation.weights: \"{}\" is not a quantised weight of the network", name);
+      return make_error("quantization.weights: \"{}\" is not a quantized weight of the network", name);
   }
   return {};
 }
@@ -160,7 +162,7 @@ platform::Status check_weight_range(std::string_view tensor, std::span<const std
   return {};
 }
 
-std::string to_json(const QuantisationParams& params) {
+std::string to_json(const QuantizationParams& params) {
   json activations = json::object();
   for (const auto& [name, q] : params.activations) {
     activations[name] = {{"dtype", q.is_unsigned ? "U8" : "I8"},
@@ -176,27 +178,27 @@ std::string to_json(const QuantisationParams& params) {
   const CalibrationInfo& c = params.calibration;
   const json calibration = {
       {"method", c.method}, {"percentile", c.percentile}, {"frames", c.frames}, {"sources", c.sources}};
-  return detail::dump_json({{"scheme", std::string(kQuantisationScheme)},
+  return detail::dump_json({{"scheme", std::string(kQuantizationScheme)},
                             {"weight_bits", params.weight_bits},
                             {"calibration", calibration},
                             {"activations", std::move(activations)},
                             {"weights", std::move(weights)}});
 }
 
-platform::Result<QuantisationParams> quantisation_from_json(std::string_view text,
+platform::Result<QuantizationParams> quantization_from_json(std::string_view text,
                                                             const NetworkDescription& network) {
-  auto parsed = detail::parse_json(text, 4, "quantisation");
+  auto parsed = detail::parse_json(text, 4, "quantization");
   if (!parsed) return parsed.error();
-  if (!parsed->is_object()) return make_error("quantisation: expected a JSON object");
-  detail::FieldReader r(*parsed, "quantisation");
+  if (!parsed->is_object()) return make_error("quantization: expected a JSON object");
+  detail::FieldReader r(*parsed, "quantization");
   r.allow_only({"scheme", "weight_bits", "calibration", "activations", "weights"});
-  if (const std::string scheme = r.string("scheme"); r.ok() && scheme != kQuantisationScheme) {
-    r.fail_field("scheme", fmt::format("expected \"{}\", found \"{}\"", kQuantisationScheme, scheme));
+  if (const std::string scheme = r.string("scheme"); r.ok() && scheme != kQuantizationScheme) {
+    r.fail_field("scheme", fmt::format("expected \"{}\", found \"{}\"", kQuantizationScheme, scheme));
   }
-  QuantisationParams params;
+  QuantizationParams params;
   if (parsed->contains("weight_bits")) params.weight_bits = static_cast<int>(r.integer("weight_bits", 7, 8));
   if (const json* c = r.object("calibration")) {
-    detail::FieldReader cr(*c, "quantisation.calibration");
+    detail::FieldReader cr(*c, "quantization.calibration");
     cr.allow_only({"method", "percentile", "frames", "sources"});
     params.calibration.method = cr.string("method");
     params.calibration.percentile = cr.number("percentile");
@@ -215,7 +217,7 @@ platform::Result<QuantisationParams> quantisation_from_json(std::string_view tex
   if (const json* a = r.object("activations")) {
     for (const auto& item : a->items()) {
       if (!r.ok()) break;
-      detail::FieldReader ar(item.value(), fmt::format("quantisation.activations.\"{}\"", item.key()));
+      detail::FieldReader ar(item.value(), fmt::format("quantization.activations.\"{}\"", item.key()));
       if (!item.value().is_object()) {
         ar.fail("expected an object with dtype, scale and zero_point");
       } else {
