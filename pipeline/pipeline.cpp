@@ -393,7 +393,7 @@ class Run {
   }
 
   void emit(MatchedKeyframe& keyframe, bool is_keyframe) {
-    for (const auto& error : regress_.process(keyframe)) log_->warn("pose regression: {}", error);
+    for (const auto& error : regress_.process(keyframe)) log_->warn("pose regression: {}", error.message);
     if (is_keyframe)
       span("regress", keyframe.stamps.regress_start, keyframe.stamps.regress_end, keyframe.ref.keyframe);
     const auto latency = latency_breakdown(keyframe.stamps);

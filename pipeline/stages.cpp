@@ -596,9 +596,9 @@ RegressStage::RegressStage(models::InferenceEngine* pose, std::optional<models::
                            const Eigen::Vector3d& up_cam)
     : pose_(pose), scaling_(std::move(scaling)), up_cam_(up_cam) {}
 
-std::vector<std::string> RegressStage::process(MatchedKeyframe& keyframe) {
+std::vector<platform::Error> RegressStage::process(MatchedKeyframe& keyframe) {
   keyframe.stamps.regress_start = platform::now_ns();
-  std::vector<std::string> errors;
+  std::vector<platform::Error> errors;
   for (std::size_t i = 0; i < keyframe.closures.size(); ++i) {
     auto& closure = keyframe.closures[i];
     // A verified closure already carries its PnP pose (pose_inputs holds nothing for it).
@@ -611,12 +611,12 @@ std::vector<std::string> RegressStage::process(MatchedKeyframe& keyframe) {
     // event carries the match's view of the query, T_match_query.
     auto outputs = pose_->regress(query_branch, match_branch);
     if (!outputs) {
-      errors.push_back(outputs.message());
+      errors.push_back(outputs.error());
       continue;
     }
     auto pose = models::pose_from_outputs(*scaling_, *outputs);
     if (!pose) {
-      errors.push_back(pose.message());
+      errors.push_back(pose.error());
       continue;
     }
     closure.relative_pose =

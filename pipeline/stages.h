@@ -262,8 +262,9 @@ class RegressStage {
   RegressStage(models::InferenceEngine* pose, std::optional<models::PoseScaling> scaling,
                const Eigen::Vector3d& up_cam = -Eigen::Vector3d::UnitY());
   // Fills relative_pose (T_match_query) of every accepted closure. A regression that fails leaves
-  // the closure without a pose and says why in the returned error list.
-  std::vector<std::string> process(MatchedKeyframe& keyframe);
+  // the closure without a pose and says why: one platform::Error per closure that failed, the
+  // others still posed (empty when none failed).
+  std::vector<platform::Error> process(MatchedKeyframe& keyframe);
 
  private:
   models::InferenceEngine* pose_;

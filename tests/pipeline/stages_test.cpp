@@ -247,7 +247,7 @@ TEST(RegressStage, TMatchQueryMapsQueryCameraPointsIntoTheMatchCamera) {
   MatchedKeyframe keyframe = accepted_closure(Direction::kSame);
 
   const auto errors = stage.process(keyframe);
-  ASSERT_TRUE(errors.empty()) << errors.front();
+  ASSERT_TRUE(errors.empty()) << errors.front().message;
   EXPECT_EQ(regressor.calls, 1);
   EXPECT_EQ(regressor.branch_a, (std::vector<float>{1, 2, 3})) << "the query's branch first";
   EXPECT_EQ(regressor.branch_b, (std::vector<float>{4, 5, 6}));
@@ -326,7 +326,7 @@ TEST(RegressStage, AFailedRegressionIsReportedAndLeavesTheClosureWithoutAPose) {
   MatchedKeyframe keyframe = accepted_closure(Direction::kSame);
   auto errors = stage.process(keyframe);
   ASSERT_EQ(errors.size(), 1U);
-  EXPECT_EQ(errors[0], "fixed: out of memory");
+  EXPECT_EQ(errors[0].message, "fixed: out of memory");
   EXPECT_FALSE(keyframe.closures[0].relative_pose);
 
   // Outputs whose quaternion unscales to zero: no rotation can be read from them.
