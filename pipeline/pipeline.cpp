@@ -646,13 +646,13 @@ void run_threaded(const RunLoop& loop) {
   run.profile().count_drop("match", queues.match.dropped());
   run.profile().count_drop("regress", queues.regress.dropped());
   run.finish(last_frame_t.load());
-  auto& report = run.summary().queue_report;
+  auto& stats = run.summary().queues;
   for (const auto& [name, high, dropped] :
        {std::tuple{"encode", queues.encode.high_water(), queues.encode.dropped()},
         std::tuple{"match", queues.match.high_water(), queues.match.dropped()},
         std::tuple{"regress", queues.regress.high_water(), queues.regress.dropped()}}) {
-    report.push_back(fmt::format("{}: capacity {}, policy {}, high water {}, dropped {}", name, capacity,
-                                 platform::to_string(policy), high, dropped));
+    stats.push_back(
+        {.name = name, .capacity = capacity, .policy = policy, .high_water = high, .dropped = dropped});
   }
   // After the join the dropped-items source must not outlive the queues.
   run.set_dropped_source([dropped = queues.dropped()] { return dropped; });

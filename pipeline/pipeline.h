@@ -32,6 +32,7 @@
 #include "pipeline/events.h"
 #include "pipeline/pipeline_config.h"
 #include "pipeline/verification.h"
+#include "platform/bounded_queue.h"
 #include "platform/result.h"
 #include "platform/telemetry.h"
 
@@ -92,6 +93,15 @@ struct RigCameraCounts {
   std::uint64_t keyframes_without = 0;  // keyframes its frame was missing from (gap, skew)
 };
 
+// One stage queue of a threaded run, at its end (the tools print it: tools/retrace/pipeline_setup.h).
+struct QueueStats {
+  std::string name;  // the stage it feeds: "encode", "match", "regress"
+  std::size_t capacity = 0;
+  platform::QueuePolicy policy = platform::QueuePolicy::kBlock;
+  std::size_t high_water = 0;  // most items it held at once
+  std::uint64_t dropped = 0;   // items the drop-oldest policy let go
+};
+
 struct RunSummary {
   std::uint32_t session = 0;
   std::uint64_t frames = 0;               // frames read from the keyframe camera
@@ -122,7 +132,7 @@ struct RunSummary {
   // growth per keyframe can be read against the database's own.
   platform::MemoryReport memory;
   std::size_t database_bytes_per_keyframe = 0;
-  std::vector<std::string> queue_report;        // "encode: capacity 4, high water 2, dropped 0"
+  std::vector<QueueStats> queues;  // threaded runs: encode, match, regress
 
   // From the counters above, so a run that keeps no records (a live one) reports them too.
   std::uint64_t accepted(Direction direction) const;

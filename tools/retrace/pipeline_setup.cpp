@@ -1,17 +1,14 @@
 #include "tools/retrace/pipeline_setup.h"
 
 #include <cstdio>
+#include <iterator>
 #include <map>
+
+#include <fmt/format.h>
 
 #include "platform/log.h"
 
 namespace retrace::tools {
-namespace {
-
-unsigned long long u(std::uint64_t value) { return static_cast<unsigned long long>(value); }
-
-}  // namespace
-
 void add_pipeline_flags(CLI::App& command, PipelineFlags& flags, bool models) {
   command.add_option("--config", flags.config, "Pipeline config (TOML, docs/configuration.md)");
   if (models) {
@@ -52,19 +49,21 @@ platform::Result<std::unique_ptr<pipeline::Pipeline>> create_pipeline(const pipe
   return created;
 }
 
-void print_run_summary(const pipeline::RunSummary& s, double wall_s, const TruthFunction& truth,
-                       const std::vector<std::string>& truth_rules) {
-  std::printf("frames: %llu (%llu unreadable, %llu without odometry)\n", u(s.frames), u(s.frame_errors),
-              u(s.odometry_unavailable));
-  if (s.device_gaps > 0) std::printf("camera gaps: %llu (see the \"device\" events)\n", u(s.device_gaps));
+std::string format_run_summary(const pipeline::RunSummary& s, double wall_s, const TruthFunction& truth,
+                               const std::vector<std::string>& truth_rules) {
+  std::string out;
+  auto line = std::back_inserter(out);
+  fmt::format_to(line, "frames: {} ({} unreadable, {} without odometry)\n", s.frames, s.frame_errors,
+                 s.odometry_unavailable);
+  if (s.device_gaps > 0) fmt::format_to(line, "camera gaps: {} (see the \"device\" events)\n", s.device_gaps);
   for (const auto& c : s.rig_cameras) {
-    std::printf(
-        "camera %d (%s), read alongside: %llu unreadable, %llu dropped, missing from %llu keyframes\n",
-        c.camera, c.name.c_str(), u(c.frame_errors), u(c.camera_dropped), u(c.keyframes_without));
+    fmt::format_to(line,
+                   "camera {} ({}), read alongside: {} unreadable, {} dropped, missing from {} keyframes\n",
+                   c.camera, c.name, c.frame_errors, c.camera_dropped, c.keyframes_without);
   }
-  std::printf("travelled distance: %.1f m\n", s.distance_m);
-  std::printf("keyframes: %llu (%llu from earlier sessions in the map, %llu failed to encode)\n", u(s.keyframes),
-              u(s.preloaded_keyframes), u(s.encode_errors));
+  fmt::format_to(line, "travelled distance: {:.1f} m\n", s.distance_m);
+  fmt::format_to(line, "keyframes: {} ({} from earlier sessions in the map, {} failed to encode)\n",
+                 s.keyframes, s.preloaded_keyframes, s.encode_errors);
   struct Count {
     std::uint64_t accepted = 0, rejected = 0, accepted_true = 0, checked = 0;
     std::uint64_t with_pose = 0, pose_ok = 0, labelled = 0, label_ok = 0;  // of the checked accepted ones
@@ -83,36 +82,44 @@ void print_run_summary(const pipeline::RunSummary& s, double wall_s, const Truth
       if (check.direction_label_ok) ++count.label_ok;
     }
   }
-  std::printf("loop closures (candidates above tau, after verification and neighbour confidence sharing):\n");
+  out += "loop closures (candidates above tau, after verification and neighbour confidence sharing):\n";
   if (truth) {
-    for (const auto& rule : truth_rules) std::printf("  %s\n", rule.c_str());
+    for (const auto& rule : truth_rules) fmt::format_to(line, "  {}\n", rule);
   }
   for (const auto& [direction, count] : by_direction) {
-    std::printf("  %-9s accepted %llu, rejected %llu", direction.c_str(), u(count.accepted), u(count.rejected));
+    fmt::format_to(line, "  {:<9} accepted {}, rejected {}", direction, count.accepted, count.rejected);
     if (count.checked > 0) {
       // "agree with ground truth" is the view-overlap rule (scripts read it); the pose rule is what
       // a pose graph would get.
-      std::printf(
-          "; %llu of %llu accepted agree with ground truth (view-overlap rule), %llu by the pose rule "
-          "(%llu with a pose); direction label right for %llu of %llu",
-          u(count.accepted_true), u(count.checked), u(count.pose_ok), u(count.with_pose), u(count.label_ok),
-          u(count.labelled));
+      fmt::format_to(line,
+                     "; {} of {} accepted agree with ground truth (view-overlap rule), {} by the pose rule "
+                     "({} with a pose); direction label right for {} of {}",
+                     count.accepted_true, count.checked, count.pose_ok, count.with_pose, count.label_ok,
+                     count.labelled);
     }
-    std::printf("\n");
+    out += "\n";
   }
   if (by_direction.empty() && s.closures_accepted + s.closures_rejected > 0) {
     // A live run keeps counts only (RunInputs::keep_records); the events have each closure.
-    std::printf("  accepted %llu, rejected %llu (per direction: see the loop_closure events)\n",
-                u(s.closures_accepted), u(s.closures_rejected));
+    fmt::format_to(line, "  accepted {}, rejected {} (per direction: see the loop_closure events)\n",
+                   s.closures_accepted, s.closures_rejected);
   } else if (by_direction.empty()) {
-    std::printf("  none\n");
+    out += "  none\n";
   }
-  std::printf("deadline misses: %llu, dropped: %llu, camera dropped: %llu, sink failures: %llu\n",
-              u(s.deadline_misses), u(s.dropped), u(s.camera_dropped),
-              u(s.sink_failures));
-  for (const auto& line : s.queue_report) std::printf("queue %s\n", line.c_str());
-  std::printf("latency per keyframe:\n%s", platform::format_table(s.latency).c_str());
-  std::printf("ran for %.1f s\n", wall_s);
+  fmt::format_to(line, "deadline misses: {}, dropped: {}, camera dropped: {}, sink failures: {}\n",
+                 s.deadline_misses, s.dropped, s.camera_dropped, s.sink_failures);
+  for (const auto& q : s.queues) {
+    fmt::format_to(line, "queue {}: capacity {}, policy {}, high water {}, dropped {}\n", q.name, q.capacity,
+                   platform::to_string(q.policy), q.high_water, q.dropped);
+  }
+  fmt::format_to(line, "latency per keyframe:\n{}", platform::format_table(s.latency));
+  fmt::format_to(line, "ran for {:.1f} s\n", wall_s);
+  return out;
+}
+
+void print_run_summary(const pipeline::RunSummary& summary, double wall_s, const TruthFunction& truth,
+                       const std::vector<std::string>& truth_rules) {
+  fmt::print("{}", format_run_summary(summary, wall_s, truth, truth_rules));
 }
 
 }  // namespace retrace::tools

@@ -52,7 +52,12 @@ using TruthFunction = std::function<TruthCheck(const pipeline::LoopClosureEvent&
 
 // Frames, distance, keyframes, loop closures per direction (checked against ground truth when
 // `truth` is set; `truth_rules` are printed above them, one a line, to say what "agree" means),
-// misses and drops, queues, the latency table.
+// misses and drops, queues, the latency table: the text `retrace replay` and `retrace run` print at
+// the end (scripts read its lines).
+std::string format_run_summary(const pipeline::RunSummary& summary, double wall_s,
+                               const TruthFunction& truth = {},
+                               const std::vector<std::string>& truth_rules = {});
+// format_run_summary() on stdout.
 void print_run_summary(const pipeline::RunSummary& summary, double wall_s, const TruthFunction& truth = {},
                        const std::vector<std::string>& truth_rules = {});
 

@@ -3,6 +3,8 @@
 // duration, SIGINT/SIGTERM, or the free-disk guard, always leaving a valid recording.
 #include <cstdio>
 
+#include <fmt/format.h>
+
 #include "platform/log.h"
 #include "tools/retrace/commands.h"
 #include "tools/retrace/record.h"
@@ -20,10 +22,10 @@ int run_record(const RecordOptions& options) {
   });
   auto summary = record(options, stop);
   if (!summary) {
-    std::fprintf(stderr, "retrace record: %s\n", summary.message().c_str());
+    fmt::print(stderr, "retrace record: {}\n", summary.message());
     return 1;
   }
-  std::fputs(format_summary(*summary, options.out).c_str(), stdout);
+  fmt::print("{}", format_summary(*summary, options.out));
   // A stop by the guard or a write failure is not what the user asked for: a non-zero status, with
   // the recording still valid.
   const bool wanted = summary->stop_reason == "stop requested" || summary->stop_reason == "duration reached" ||

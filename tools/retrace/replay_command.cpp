@@ -127,36 +127,33 @@ int run_devices(const drivers::recording::Recording& recording, const std::strin
     last = std::max(last, can.back().t_ns);
   }
 
-  std::printf("recording: %s\n", directory.c_str());
-  std::printf("mode: %s\n", drivers::to_string(options.mode));
+  fmt::print("recording: {}\n", directory);
+  fmt::print("mode: {}\n", drivers::to_string(options.mode));
   std::uint64_t errors = 0;
   for (std::size_t i = 0; i < camera_stats.size(); ++i) {
-    std::printf("camera %s: %llu frames, %llu errors skipped\n", info.cameras[i].name.c_str(),
-                static_cast<unsigned long long>(camera_stats[i].frames),
-                static_cast<unsigned long long>(camera_stats[i].errors));
+    fmt::print("camera {}: {} frames, {} errors skipped\n", info.cameras[i].name, camera_stats[i].frames,
+               camera_stats[i].errors);
     errors += camera_stats[i].errors;
   }
   std::uint64_t can_total = 0;
   for (std::size_t i = 0; i < can_counts.size(); ++i) {
-    std::printf("CAN %s: %llu frames\n", devices.buses()[i].interface.c_str(),
-                static_cast<unsigned long long>(can_counts[i]));
+    fmt::print("CAN {}: {} frames\n", devices.buses()[i].interface, can_counts[i]);
     can_total += can_counts[i];
   }
-  std::printf("CAN frames: %llu\n", static_cast<unsigned long long>(can_total));
+  fmt::print("CAN frames: {}\n", can_total);
   if (decoder) {
-    std::printf("travelled distance: %.3f m\n", decoder->total_distance_m());
-    std::printf("wheel-speed frames: %llu, stale intervals: %zu\n",
-                static_cast<unsigned long long>(decoder->counters().speed_frames),
-                decoder->stale_intervals().size());
+    fmt::print("travelled distance: {:.3f} m\n", decoder->total_distance_m());
+    fmt::print("wheel-speed frames: {}, stale intervals: {}\n", decoder->counters().speed_frames,
+               decoder->stale_intervals().size());
     for (const auto& gap : decoder->stale_intervals()) {
       log->warn("{} stale from {:.3f} s to {:.3f} s", gap.role, platform::ns_to_seconds(gap.from_ns),
                 platform::ns_to_seconds(gap.to_ns));
     }
   } else {
-    std::printf("travelled distance: n/a (no CAN odometry signal in recording.yaml)\n");
+    fmt::print("travelled distance: n/a (no CAN odometry signal in recording.yaml)\n");
   }
-  std::printf("duration: %.3f s (played in %.3f s)\n", platform::ns_to_seconds(last - first), wall_s);
-  std::printf("errors skipped: %llu\n", static_cast<unsigned long long>(errors));
+  fmt::print("duration: {:.3f} s (played in {:.3f} s)\n", platform::ns_to_seconds(last - first), wall_s);
+  fmt::print("errors skipped: {}\n", errors);
   return 0;
 }
 
@@ -214,12 +211,12 @@ platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording:
   devices.clock().start();
   auto summary = (*pipeline)->run(inputs, args.stepped ? pipeline::RunMode::kStepped : pipeline::RunMode::kThreaded);
   if (!summary) return summary.error();
-  std::printf("recording: %s\n", args.recording.c_str());
-  std::printf("mode: %s, %s", drivers::to_string(replay_options(args.fast).mode),
-              args.stepped ? "stepped" : "threaded");
+  fmt::print("recording: {}\n", args.recording);
+  fmt::print("mode: {}, {}", drivers::to_string(replay_options(args.fast).mode),
+             args.stepped ? "stepped" : "threaded");
   if (args.repeat > 1)
-    std::printf(", %d passes of %.1f s", args.repeat, platform::ns_to_seconds(devices.passes().period_ns));
-  std::printf("\n");
+    fmt::print(", {} passes of {:.1f} s", args.repeat, platform::ns_to_seconds(devices.passes().period_ns));
+  fmt::print("\n");
   const eval::ClosureTruthOptions rules;
   print_run_summary(
       *summary, platform::ns_to_seconds(platform::now_ns() - wall_start),
@@ -231,7 +228,7 @@ platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording:
 int run_pipeline(const drivers::recording::Recording& recording, const ReplayArgs& args) {
   auto summary = replay_pipeline(recording, args);
   if (!summary) {
-    std::fprintf(stderr, "retrace replay: %s\n", summary.message().c_str());
+    fmt::print(stderr, "retrace replay: {}\n", summary.message());
     return 1;
   }
   return 0;
@@ -257,29 +254,29 @@ nlohmann::json memory_json(const pipeline::RunSummary& summary) {
 void print_memory(const pipeline::RunSummary& summary) {
   const auto& m = summary.memory;
   if (m.samples == 0) {
-    std::printf("memory: not sampled (/proc/self/statm unreadable)\n");
+    fmt::print("memory: not sampled (/proc/self/statm unreadable)\n");
     return;
   }
-  std::printf(
-      "memory (resident, %llu samples): start %.1f MiB, peak %.1f MiB, end %.1f MiB; growth %.0f B per "
+  fmt::print(
+      "memory (resident, {} samples): start {:.1f} MiB, peak {:.1f} MiB, end {:.1f} MiB; growth {:.0f} B per "
       "keyframe "
-      "(least squares over %zu keyframes), keyframe database %zu B per keyframe\n",
-      static_cast<unsigned long long>(m.samples), mib(static_cast<double>(m.start_bytes)),
-      mib(static_cast<double>(m.peak_bytes)), mib(static_cast<double>(m.end_bytes)), m.growth_bytes_per_count,
-      summary.keyframes_emitted, summary.database_bytes_per_keyframe);
+      "(least squares over {} keyframes), keyframe database {} B per keyframe\n",
+      m.samples, mib(static_cast<double>(m.start_bytes)), mib(static_cast<double>(m.peak_bytes)),
+      mib(static_cast<double>(m.end_bytes)), m.growth_bytes_per_count, summary.keyframes_emitted,
+      summary.database_bytes_per_keyframe);
 }
 
 int run_bench_pipeline(ReplayArgs args, const std::string& out) {
   auto log = platform::logger("bench");
   auto recording = drivers::recording::Recording::open(args.recording);
   if (!recording) {
-    std::fprintf(stderr, "retrace bench pipeline: %s\n", recording.message().c_str());
+    fmt::print(stderr, "retrace bench pipeline: {}\n", recording.message());
     return 1;
   }
   std::error_code ec;
   std::filesystem::create_directories(out, ec);
   if (ec) {
-    std::fprintf(stderr, "retrace bench pipeline: %s: cannot create: %s\n", out.c_str(), ec.message().c_str());
+    fmt::print(stderr, "retrace bench pipeline: {}: cannot create: {}\n", out, ec.message());
     return 1;
   }
   args.pipeline.events = out + "/events.jsonl";
@@ -287,7 +284,7 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
   pipeline::PipelineOptions options;
   auto summary = replay_pipeline(*recording, args, &options);
   if (!summary) {
-    std::fprintf(stderr, "retrace bench pipeline: %s\n", summary.message().c_str());
+    fmt::print(stderr, "retrace bench pipeline: {}\n", summary.message());
     return 1;
   }
   const std::string json_path = out + "/latency.json";
@@ -307,7 +304,7 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
     }
     f << report.dump() << "\n";
     if (!f) {
-      std::fprintf(stderr, "retrace bench pipeline: %s: write failed\n", json_path.c_str());
+      fmt::print(stderr, "retrace bench pipeline: {}: write failed\n", json_path);
       return 1;
     }
   }
@@ -318,15 +315,15 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
   if (std::system(plot.c_str()) != 0) {
     log->warn("could not draw {}/latency.png (needs python3-matplotlib): {}", out, plot);
   }
-  std::printf("latency: %s, distribution %s/latency.png, events %s, trace %s (opens in Perfetto)\n",
-              json_path.c_str(), out.c_str(), args.pipeline.events.c_str(), args.pipeline.trace.c_str());
+  fmt::print("latency: {}, distribution {}/latency.png, events {}, trace {} (opens in Perfetto)\n", json_path,
+             out, args.pipeline.events, args.pipeline.trace);
   return 0;
 }
 
 int run_replay(const ReplayArgs& args) {
   auto recording = drivers::recording::Recording::open(args.recording);
   if (!recording) {
-    std::fprintf(stderr, "retrace replay: %s\n", recording.message().c_str());
+    fmt::print(stderr, "retrace replay: {}\n", recording.message());
     return 1;
   }
   if (args.pipeline.config.empty() && args.pipeline.model.empty()) return run_devices(*recording, args.recording, args.fast);

@@ -83,7 +83,7 @@ class ServiceMonitor {
 int run_live(const RunArgs& args) {
   const platform::ServiceNotifier notifier;
   auto fail = [&](const std::string& message) {
-    std::fprintf(stderr, "retrace run: %s\n", message.c_str());
+    fmt::print(stderr, "retrace run: {}\n", message);
     notifier.status("failed: " + message);
     return 1;
   };
@@ -148,7 +148,7 @@ int run_live(const RunArgs& args) {
     running = nullptr;
   }
   if (!summary) return fail(summary.message());
-  std::printf("config: %s\n", args.pipeline.config.c_str());
+  fmt::print("config: {}\n", args.pipeline.config);
   print_run_summary(*summary, platform::ns_to_seconds(platform::now_ns() - wall_start));
   return 0;
 }
