@@ -89,7 +89,19 @@ std::uint64_t RunSummary::accepted(Direction direction) const {
 
 // --- Run state shared by both modes --------------------------------------------------------------
 
+// The live counters behind Pipeline::progress(), updated by the stage threads of a run and read
+// from any thread (docs/architecture.md, "Threads, ownership and who writes what").
+struct ProgressCounters {
+  std::atomic<std::uint64_t> frames{0};
+  std::atomic<std::uint64_t> keyframes_selected{0};
+  std::atomic<std::uint64_t> keyframes_done{0};     // emitted or failed to encode
+  std::atomic<std::uint64_t> keyframes_dropped{0};  // by drop-oldest queues
+  std::atomic<std::uint64_t> device_gaps{0};
+  void reset();
+};
+
 struct Pipeline::Impl {
+  ProgressCounters progress;
   LoadedModel place;
   std::optional<LoadedModel> pose;
   std::vector<std::unique_ptr<EventSink>> sinks;
@@ -671,8 +683,9 @@ void ProgressCounters::reset() {
 }
 
 Progress Pipeline::progress() const {
-  return {progress_.frames.load(), progress_.keyframes_selected.load(),
-          progress_.keyframes_done.load() + progress_.keyframes_dropped.load(), progress_.device_gaps.load()};
+  const ProgressCounters& p = impl_->progress;
+  return {p.frames.load(), p.keyframes_selected.load(), p.keyframes_done.load() + p.keyframes_dropped.load(),
+          p.device_gaps.load()};
 }
 
 std::string use_recording_rig(const drivers::recording::RecordingInfo& info, int camera, RunInputs& inputs) {
@@ -791,7 +804,7 @@ std::string Pipeline::describe_engines() const {
 
 platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode) {
   stop_.store(false);
-  progress_.reset();
+  impl_->progress.reset();
   if (options_.camera >= static_cast<int>(inputs.cameras.size())) {
     return platform::make_error("pipeline.camera = {}: the input has {} camera(s)", options_.camera,
                                 inputs.cameras.size());
@@ -861,7 +874,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
           impl_->pose ? impl_->pose->regress_engine.get() : nullptr,
           pose_file != nullptr ? &pose_file->metadata().preprocessing : nullptr,
           pose_file != nullptr ? pose_file->metadata().pose_scaling : std::nullopt, impl_->sinks, session,
-          trace.get(), progress_, rig, inputs.up_cam);
+          trace.get(), impl_->progress, rig, inputs.up_cam);
   run.keep_records(inputs.keep_records);
   run.summary().preloaded_keyframes = preloaded_keyframes;
   run.match_stage().preload(earlier, std::move(earlier_branches), std::move(earlier_geometry));
@@ -885,7 +898,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   run.encode_stage().set_rig(inputs.rig);
   drivers::Camera& camera = *inputs.cameras[static_cast<std::size_t>(options_.camera)];
   run.sample_memory_at_start();
-  const RunLoop loop{run, inputs, options_, camera, odometry, partner, views, stop_, progress_};
+  const RunLoop loop{run, inputs, options_, camera, odometry, partner, views, stop_, impl_->progress};
   if (mode == RunMode::kStepped) {
     run_stepped(loop);
   } else {

@@ -152,16 +152,6 @@ struct Progress {
 // noticed even while capture, dropping the oldest items, carries on).
 bool made_progress(const Progress& before, const Progress& now);
 
-// The live counters behind Pipeline::progress(), updated by the stage threads of a run.
-struct ProgressCounters {
-  std::atomic<std::uint64_t> frames{0};
-  std::atomic<std::uint64_t> keyframes_selected{0};
-  std::atomic<std::uint64_t> keyframes_done{0};     // emitted or failed to encode
-  std::atomic<std::uint64_t> keyframes_dropped{0};  // by drop-oldest queues
-  std::atomic<std::uint64_t> device_gaps{0};
-  void reset();
-};
-
 class Pipeline {
  public:
   // Loads the models (and the map, when configured), makes the engines and opens the event sinks
@@ -188,7 +178,6 @@ class Pipeline {
   PipelineOptions options_;
   std::unique_ptr<Impl> impl_;
   std::atomic<bool> stop_{false};
-  ProgressCounters progress_;
 };
 
 }  // namespace retrace::pipeline

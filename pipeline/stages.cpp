@@ -30,7 +30,7 @@ std::vector<std::uint8_t> thumbnail(const cv::Mat& image) {
   return jpeg;
 }
 
-std::vector<Half> to_half(std::span<const float> values) { return {values.begin(), values.end()}; }
+std::vector<detail::Half> to_half(std::span<const float> values) { return {values.begin(), values.end()}; }
 
 // Whether two views face the same way, from how the vehicle drove and where the two cameras point
 // on it: the same camera (or two pointing the same way) faces as the vehicle drove; a rear view
@@ -48,7 +48,9 @@ Direction view_relation(Direction vehicle, const RigCamera* query, const RigCame
   const bool cameras_agree = axis_query.dot(axis_match) > 0;
   return (vehicle == Direction::kSame) == cameras_agree ? Direction::kSame : Direction::kOpposite;
 }
-std::vector<float> to_float(const std::vector<Half>& values) { return {values.begin(), values.end()}; }
+std::vector<float> to_float(const std::vector<detail::Half>& values) {
+  return {values.begin(), values.end()};
+}
 
 }  // namespace
 
@@ -265,7 +267,7 @@ std::size_t MatchStage::bytes_per_keyframe() const {
   std::size_t bytes = 0;
   const std::size_t views = std::min(rows_.size(), views_per_keyframe_);
   for (std::size_t i = rows_.size() - views; i < rows_.size(); ++i) {
-    bytes += database_.bytes_per_row() + sizeof(Row) + rows_[i].branch.size() * sizeof(Half) +
+    bytes += database_.bytes_per_row() + sizeof(Row) + rows_[i].branch.size() * sizeof(detail::Half) +
              rows_[i].geometry.bytes() + index;
   }
   return bytes;

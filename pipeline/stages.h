@@ -22,6 +22,7 @@
 #include "models/pose_scaling.h"
 #include "pipeline/confidence_sharing.h"
 #include "pipeline/events.h"
+#include "pipeline/half.h"
 #include "pipeline/keyframe_database.h"
 #include "pipeline/pipeline_config.h"
 #include "pipeline/verification.h"
@@ -29,14 +30,6 @@
 #include "platform/result.h"
 
 namespace retrace::pipeline {
-
-// IEEE binary16 for storage: _Float16 on x86 (GCC 12), __fp16 on ARM, where GCC 12's C++ has no
-// _Float16; both convert to and from float.
-#if defined(__aarch64__) || defined(__arm__)
-using Half = __fp16;
-#else
-using Half = _Float16;
-#endif
 
 struct StageStamps {
   platform::TimeNs capture = 0;   // the frame reached the pipeline (Frame::t_capture_ns)
@@ -178,7 +171,7 @@ class MatchStage {
     // The pose regressor's branch vector in fp16: it is most of what a keyframe costs in memory
     // (VGG16 conv5 at 224², 25 088 values: 49 KiB instead of 98), and the regressor head sees it
     // quantized to int8 anyway. docs/benchmarks.md measures what it changes in the poses.
-    std::vector<Half> branch;
+    std::vector<detail::Half> branch;
     KeyframeGeometry geometry;  // empty for keyframes preloaded from the map
   };
   struct Check {  // what verification said about a query's best hits
