@@ -91,7 +91,19 @@ std::uint64_t RunSummary::accepted(Direction direction) const {
 
 // --- Run state shared by both modes --------------------------------------------------------------
 
+// The live counters behind Pipeline::progress(), updated by the stage threads of a run and read
+// from any thread (docs/architecture.md, "Threads, ownership and who writes what").
+struct ProgressCounters {
+  std::atomic<std::uint64_t> frames{0};
+  std::atomic<std::uint64_t> keyframes_selected{0};
+  std::atomic<std::uint64_t> keyframes_done{0};     // emitted or failed to encode
+  std::atomic<std::uint64_t> keyframes_dropped{0};  // by drop-oldest queues
+  std::atomic<std::uint64_t> device_gaps{0};
+  void reset();
+};
+
 struct Pipeline::Impl {
+  ProgressCounters progress;
   LoadedModel place;
   std::optional<LoadedModel> pose;
   std::vector<std::unique_ptr<EventSink>> sinks;
@@ -395,7 +407,7 @@ class Run {
   }
 
   void emit(MatchedKeyframe& keyframe, bool is_keyframe) {
-    for (const auto& error : regress_.process(keyframe)) log_->warn("pose regression: {}", error);
+    for (const auto& error : regress_.process(keyframe)) log_->warn("pose regression: {}", error.message);
     if (is_keyframe)
       span("regress", keyframe.stamps.regress_start, keyframe.stamps.regress_end, keyframe.ref.keyframe);
     const auto latency = latency_breakdown(keyframe.stamps);
@@ -648,13 +660,13 @@ void run_threaded(const RunLoop& loop) {
   run.profile().count_drop("match", queues.match.dropped());
   run.profile().count_drop("regress", queues.regress.dropped());
   run.finish(last_frame_t.load());
-  auto& report = run.summary().queue_report;
+  auto& stats = run.summary().queues;
   for (const auto& [name, high, dropped] :
        {std::tuple{"encode", queues.encode.high_water(), queues.encode.dropped()},
         std::tuple{"match", queues.match.high_water(), queues.match.dropped()},
         std::tuple{"regress", queues.regress.high_water(), queues.regress.dropped()}}) {
-    report.push_back(fmt::format("{}: capacity {}, policy {}, high water {}, dropped {}", name, capacity,
-                                 platform::to_string(policy), high, dropped));
+    stats.push_back(
+        {.name = name, .capacity = capacity, .policy = policy, .high_water = high, .dropped = dropped});
   }
   // After the join the dropped-items source must not outlive the queues.
   run.set_dropped_source([dropped = queues.dropped()] { return dropped; });
@@ -673,8 +685,9 @@ void ProgressCounters::reset() {
 }
 
 Progress Pipeline::progress() const {
-  return {progress_.frames.load(), progress_.keyframes_selected.load(),
-          progress_.keyframes_done.load() + progress_.keyframes_dropped.load(), progress_.device_gaps.load()};
+  const ProgressCounters& p = impl_->progress;
+  return {p.frames.load(), p.keyframes_selected.load(), p.keyframes_done.load() + p.keyframes_dropped.load(),
+          p.device_gaps.load()};
 }
 
 platform::Status undistort_fisheye_cameras(const drivers::UndistortOptions& lens,
@@ -820,7 +833,7 @@ std::string Pipeline::describe_engines() const {
 
 platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode) {
   stop_.store(false);
-  progress_.reset();
+  impl_->progress.reset();
   if (options_.camera >= static_cast<int>(inputs.cameras.size())) {
     return platform::make_error("pipeline.camera = {}: the input has {} camera(s)", options_.camera,
                                 inputs.cameras.size());
@@ -890,7 +903,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
           impl_->pose ? impl_->pose->regress_engine.get() : nullptr,
           pose_file != nullptr ? &pose_file->metadata().preprocessing : nullptr,
           pose_file != nullptr ? pose_file->metadata().pose_scaling : std::nullopt, impl_->sinks, session,
-          trace.get(), progress_, rig, inputs.up_cam);
+          trace.get(), impl_->progress, rig, inputs.up_cam);
   run.keep_records(inputs.keep_records);
   run.summary().preloaded_keyframes = preloaded_keyframes;
   run.match_stage().preload(earlier, std::move(earlier_branches), std::move(earlier_geometry));
@@ -914,7 +927,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   run.encode_stage().set_rig(inputs.rig);
   drivers::Camera& camera = *inputs.cameras[static_cast<std::size_t>(options_.camera)];
   run.sample_memory_at_start();
-  const RunLoop loop{run, inputs, options_, camera, odometry, partner, views, stop_, progress_};
+  const RunLoop loop{run, inputs, options_, camera, odometry, partner, views, stop_, impl_->progress};
   if (mode == RunMode::kStepped) {
     run_stepped(loop);
   } else {

@@ -30,7 +30,7 @@ std::vector<std::uint8_t> thumbnail(const cv::Mat& image) {
   return jpeg;
 }
 
-std::vector<Half> to_half(std::span<const float> values) { return {values.begin(), values.end()}; }
+std::vector<detail::Half> to_half(std::span<const float> values) { return {values.begin(), values.end()}; }
 
 // Whether two views face the same way, from how the vehicle drove and where the two cameras point
 // on it: the same camera (or two pointing the same way) faces as the vehicle drove; a rear view
@@ -48,7 +48,9 @@ Direction view_relation(Direction vehicle, const RigCamera* query, const RigCame
   const bool cameras_agree = axis_query.dot(axis_match) > 0;
   return (vehicle == Direction::kSame) == cameras_agree ? Direction::kSame : Direction::kOpposite;
 }
-std::vector<float> to_float(const std::vector<Half>& values) { return {values.begin(), values.end()}; }
+std::vector<float> to_float(const std::vector<detail::Half>& values) {
+  return {values.begin(), values.end()};
+}
 
 }  // namespace
 
@@ -156,7 +158,7 @@ MatchStage::MatchStage(const MatchOptions& match, const ConfidenceOptions& confi
 
 void MatchStage::preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
                          std::vector<float> branch, KeyframeGeometry geometry) {
-  database_.add_quantised({ref.keyframe, ref.session, ref.s_m, ref.t_ns, ref.camera}, codes, scale);
+  database_.add_quantized({ref.keyframe, ref.session, ref.s_m, ref.t_ns, ref.camera}, codes, scale);
   row_of_[key(ref.session, ref.keyframe, ref.camera)] = rows_.size();
   rows_.push_back({ref, to_half(branch), std::move(geometry)});
 }
@@ -265,7 +267,7 @@ std::size_t MatchStage::bytes_per_keyframe() const {
   std::size_t bytes = 0;
   const std::size_t views = std::min(rows_.size(), views_per_keyframe_);
   for (std::size_t i = rows_.size() - views; i < rows_.size(); ++i) {
-    bytes += database_.bytes_per_row() + sizeof(Row) + rows_[i].branch.size() * sizeof(Half) +
+    bytes += database_.bytes_per_row() + sizeof(Row) + rows_[i].branch.size() * sizeof(detail::Half) +
              rows_[i].geometry.bytes() + index;
   }
   return bytes;
@@ -596,9 +598,9 @@ RegressStage::RegressStage(models::InferenceEngine* pose, std::optional<models::
                            const Eigen::Vector3d& up_cam)
     : pose_(pose), scaling_(std::move(scaling)), up_cam_(up_cam) {}
 
-std::vector<std::string> RegressStage::process(MatchedKeyframe& keyframe) {
+std::vector<platform::Error> RegressStage::process(MatchedKeyframe& keyframe) {
   keyframe.stamps.regress_start = platform::now_ns();
-  std::vector<std::string> errors;
+  std::vector<platform::Error> errors;
   for (std::size_t i = 0; i < keyframe.closures.size(); ++i) {
     auto& closure = keyframe.closures[i];
     // A verified closure already carries its PnP pose (pose_inputs holds nothing for it).
@@ -611,12 +613,12 @@ std::vector<std::string> RegressStage::process(MatchedKeyframe& keyframe) {
     // event carries the match's view of the query, T_match_query.
     auto outputs = pose_->regress(query_branch, match_branch);
     if (!outputs) {
-      errors.push_back(outputs.message());
+      errors.push_back(outputs.error());
       continue;
     }
     auto pose = models::pose_from_outputs(*scaling_, *outputs);
     if (!pose) {
-      errors.push_back(pose.message());
+      errors.push_back(pose.error());
       continue;
     }
     closure.relative_pose =
