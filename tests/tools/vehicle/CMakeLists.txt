@@ -4,3 +4,6 @@ if(RETRACE_ARAVIS_ENABLED)
   retrace_test(vehicle_run_test SOURCES run_test.cpp LIBS retrace_vehicle nlohmann_json::nlohmann_json)
   target_compile_definitions(vehicle_run_test PRIVATE RETRACE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()
+# `retrace run` with a rig of replayed cameras (no hardware or Aravis needed).
+retrace_test(vehicle_rig_run_test SOURCES rig_run_test.cpp LIBS nlohmann_json::nlohmann_json)
+target_compile_definitions(vehicle_rig_run_test PRIVATE RETRACE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
