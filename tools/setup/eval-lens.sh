@@ -15,14 +15,7 @@ cd "$(dirname "$0")/../.."
 source tools/setup/retrace-bin.sh
 out=out/lens
 mkdir -p "$out"
-[ -f "$out/random-place.safetensors" ] || "$random_model_bin" --network "netvlad-p0:mobilenetv2" --seed 1 --out "$out/random-place.safetensors"
-[ -f "$out/random-vgg16.safetensors" ] || "$random_model_bin" --network "netvlad:vgg16-w1/8@112" --seed 1 --out "$out/random-vgg16.safetensors"
-if [ ! -f "$out/orb-vlad.safetensors" ]; then
-  [ -f out/train/mined-fs/manifest.json ] || { echo "eval-lens: run tools/setup/train-shipped-models.sh first (out/train/mined-fs)" >&2; exit 1; }
-  "$bin" --log-level warn train baseline orb-vlad --data out/train/mined-fs --seed 1 --out "$out/orb-vlad.safetensors"
-fi
-models=(models/shipped/place.safetensors "$out/random-place.safetensors" models/shipped/place-vgg16.safetensors
-        "$out/random-vgg16.safetensors" "$out/orb-vlad.safetensors")
+source tools/setup/place-descriptors.sh
 for world in held-out-birch-curvy held-out-birch-curvy-wide held-out-birch-curvy-fisheye; do
   run=$out/${world#held-out-}
   [ -f "$run/recording.yaml" ] || "$bin" --log-level warn synth --world "config/worlds/$world.toml" --seed 3 --out "$run"

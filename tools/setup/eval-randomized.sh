@@ -5,22 +5,13 @@
 # blur and JPEG (docs/synth.md). `retrace eval place --every 2` for the shipped place model, the same
 # network with random weights, the paper's VGG16-NetVLAD (place-vgg16), its random weights and
 # ORB-VLAD, each with its chance level; then the pipeline (config/replay.toml) scored by eval loop.
-# Uses the random-weight models and ORB-VLAD of tools/setup/eval-lens.sh (out/lens/), made first if
-# missing. Writes out/rand/. RETRACE_BIN=path/to/retrace uses an existing build.
+# The descriptors come from tools/setup/place-descriptors.sh. Writes out/rand/. RETRACE_BIN=path/to/retrace uses an existing build.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 source tools/setup/retrace-bin.sh
 out=out/rand
 mkdir -p "$out"
-lens=out/lens
-[ -f "$lens/random-place.safetensors" ] || "$random_model_bin" --network "netvlad-p0:mobilenetv2" --seed 1 --out "$lens/random-place.safetensors"
-[ -f "$lens/random-vgg16.safetensors" ] || "$random_model_bin" --network "netvlad:vgg16-w1/8@112" --seed 1 --out "$lens/random-vgg16.safetensors"
-if [ ! -f "$lens/orb-vlad.safetensors" ]; then
-  [ -f out/train/mined-fs/manifest.json ] || { echo "eval-randomized: run tools/setup/train-shipped-models.sh first (out/train/mined-fs)" >&2; exit 1; }
-  "$bin" --log-level warn train baseline orb-vlad --data out/train/mined-fs --seed 1 --out "$lens/orb-vlad.safetensors"
-fi
-models=(models/shipped/place.safetensors "$lens/random-place.safetensors" models/shipped/place-vgg16.safetensors
-        "$lens/random-vgg16.safetensors" "$lens/orb-vlad.safetensors")
+source tools/setup/place-descriptors.sh
 for seed in 1001 1002; do
   run=$out/rf-$seed
   [ -f "$run/recording.yaml" ] || "$bin" --log-level warn synth --world config/worlds/randomized-forest.toml --seed "$seed" --out "$run"

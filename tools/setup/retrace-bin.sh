@@ -1,4 +1,4 @@
-# Sourced by the evaluation scripts (eval-results.sh, eval-rigs.sh, eval-ground.sh): sets `bin` and
+# Sourced by the evaluation scripts (eval-results.sh, eval-rigs.sh, eval-ground.sh, eval-lens.sh, eval-randomized.sh): sets `bin` and
 # `random_model_bin`, building them into build/release first unless RETRACE_BIN names an existing
 # retrace (the random-model tool is then the one in that build).
 if [ -z "${RETRACE_BIN:-}" ]; then
