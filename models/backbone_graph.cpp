@@ -17,7 +17,7 @@ class GraphBuilder {
   int conv(std::string name, int out_channels, int kernel, int stride, Padding pad, int groups,
            Activation activation) {
     BackboneLayer l;
-    l.op = LayerOp::conv;
+    l.op = LayerOp::kConv;
     l.name = std::move(name);
     l.input = last();
     l.in = current();
@@ -33,7 +33,7 @@ class GraphBuilder {
 
   int max_pool(std::string name) {
     BackboneLayer l;
-    l.op = LayerOp::max_pool;
+    l.op = LayerOp::kMaxPool;
     l.name = std::move(name);
     l.input = last();
     l.in = current();
@@ -45,7 +45,7 @@ class GraphBuilder {
 
   int add(std::string name, int residual) {
     BackboneLayer l;
-    l.op = LayerOp::add;
+    l.op = LayerOp::kAdd;
     l.name = std::move(name);
     l.input = last();
     l.residual = residual;
@@ -73,7 +73,7 @@ BackboneGraph lower_vgg(const BackboneSpec& bb) {
     const bool last_block = b + 1 == bb.blocks.size();
     for (int i = 0; i < bb.blocks[b].convs; ++i) {
       const bool last_conv = last_block && i + 1 == bb.blocks[b].convs;
-      const Activation act = !last_conv || bb.relu_after_last_conv ? Activation::relu : Activation::none;
+      const Activation act = !last_conv || bb.relu_after_last_conv ? Activation::kRelu : Activation::kNone;
       g.conv(fmt::format("backbone.conv{}_{}", b + 1, i + 1), bb.blocks[b].channels, 3, 1, kSame3x3, 1, act);
     }
     if (!last_block || bb.pool_after_last_block) g.max_pool(fmt::format("backbone.pool{}", b + 1));
@@ -101,7 +101,7 @@ constexpr InvertedResidual kMobileNetV2[kMobileNetV2Blocks] = {
 
 // A 3x3 stride-2 conv's padding for an input of `height` x `width`.
 Padding strided_padding(const BackboneSpec& bb, int height, int width) {
-  if (bb.padding == StridedPadding::symmetric) return kSame3x3;
+  if (bb.padding == StridedPadding::kSymmetric) return kSame3x3;
   // TensorFlow "same": total padding 1 on an even size, 2 on an odd one; the extra goes last.
   const int top = height % 2 == 0 ? 0 : 1;
   const int left = width % 2 == 0 ? 0 : 1;
@@ -112,7 +112,7 @@ BackboneGraph lower_mobilenetv2(const BackboneSpec& bb) {
   GraphBuilder g({bb.input_channels, bb.input_height, bb.input_width});
   const double alpha = bb.width_multiplier;
   g.conv("backbone.conv1", make_divisible(32 * alpha), 3, 2,
-         strided_padding(bb, bb.input_height, bb.input_width), 1, Activation::relu6);
+         strided_padding(bb, bb.input_height, bb.input_width), 1, Activation::kRelu6);
   for (int b = 0; b < bb.depth; ++b) {
     const InvertedResidual& s = kMobileNetV2[b];
     const int block_input = g.last();
@@ -120,16 +120,16 @@ BackboneGraph lower_mobilenetv2(const BackboneSpec& bb) {
     // Keras truncates c * alpha to an integer before rounding.
     const int out = make_divisible(static_cast<int>(s.channels * alpha));
     const std::string prefix = fmt::format("backbone.block_{}_", b);
-    if (s.expansion != 1) g.conv(prefix + "expand", in * s.expansion, 1, 1, {}, 1, Activation::relu6);
+    if (s.expansion != 1) g.conv(prefix + "expand", in * s.expansion, 1, 1, {}, 1, Activation::kRelu6);
     const TensorShape& x = g.current();
     const Padding pad = s.stride == 1 ? kSame3x3 : strided_padding(bb, x.height, x.width);
-    g.conv(prefix + "depthwise", x.channels, 3, s.stride, pad, x.channels, Activation::relu6);
-    g.conv(prefix + "project", out, 1, 1, {}, 1, Activation::none);
+    g.conv(prefix + "depthwise", x.channels, 3, s.stride, pad, x.channels, Activation::kRelu6);
+    g.conv(prefix + "project", out, 1, 1, {}, 1, Activation::kNone);
     if (s.stride == 1 && in == out) g.add(prefix + "add", block_input);
   }
   if (bb.final_conv) {
     const int channels = alpha > 1.0 ? make_divisible(1280 * alpha) : 1280;
-    g.conv("backbone.conv_1", channels, 1, 1, {}, 1, Activation::relu6);
+    g.conv("backbone.conv_1", channels, 1, 1, {}, 1, Activation::kRelu6);
   }
   return g.take();
 }
@@ -147,7 +147,7 @@ std::vector<int> BackboneGraph::last_readers() const {
 }
 
 std::string BackboneGraph::quantized_source(int index) const {
-  while (index >= 0 && layers[static_cast<std::size_t>(index)].op == LayerOp::max_pool)
+  while (index >= 0 && layers[static_cast<std::size_t>(index)].op == LayerOp::kMaxPool)
     index = layers[static_cast<std::size_t>(index)].input;
   return index < 0 ? "input" : layers[static_cast<std::size_t>(index)].name;
 }
@@ -164,11 +164,11 @@ BackboneGraph lower(const BackboneSpec& spec) {
 
 std::string_view to_string(LayerOp op) {
   switch (op) {
-    case LayerOp::conv:
+    case LayerOp::kConv:
       return "conv";
-    case LayerOp::max_pool:
+    case LayerOp::kMaxPool:
       return "max_pool";
-    case LayerOp::add:
+    case LayerOp::kAdd:
       return "add";
   }
   return "?";

@@ -35,13 +35,13 @@ struct Padding {
 };
 
 enum class LayerOp {
-  conv,      // kernel x kernel convolution, any stride, padding and groups, bias, activation fused
-  max_pool,  // kernel x kernel max-pool with stride, no padding (floor): VGG's 2x2 / 2
-  add,       // elementwise sum of `input` and `residual`, same shape (MobileNetV2's shortcut)
+  kConv,     // kernel x kernel convolution, any stride, padding and groups, bias, activation fused
+  kMaxPool,  // kernel x kernel max-pool with stride, no padding (floor): VGG's 2x2 / 2
+  kAdd,      // elementwise sum of `input` and `residual`, same shape (MobileNetV2's shortcut)
 };
 
 struct BackboneLayer {
-  LayerOp op = LayerOp::conv;
+  LayerOp op = LayerOp::kConv;
   std::string name;   // "backbone.conv1_1", "backbone.pool1", "backbone.block_2_add", ...
   int input = -1;     // index of the layer whose output this reads; -1 is the network input
   int residual = -1;  // add only: the other operand
@@ -51,9 +51,9 @@ struct BackboneLayer {
   int stride = 1;
   Padding pad;
   int groups = 1;  // conv only; groups == in.channels == out.channels is a depthwise conv
-  Activation activation = Activation::none;  // conv: none, relu or relu6
+  Activation activation = Activation::kNone;  // conv: none, relu or relu6
 
-  bool depthwise() const { return op == LayerOp::conv && groups > 1 && groups == in.channels; }
+  bool depthwise() const { return op == LayerOp::kConv && groups > 1 && groups == in.channels; }
   // Inputs per output value: in.channels / groups * kernel * kernel (conv only).
   int patch() const { return in.channels / groups * kernel * kernel; }
 };

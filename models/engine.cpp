@@ -62,7 +62,7 @@ std::string onednn_int8_unsupported(const ModelFile& model) { return onednn::int
 #endif
 
 // Which model files an engine kind runs: fp32 ones (F32 weights) or int8 ones (`retrace quantize`).
-enum class ModelDtype { fp32, int8 };
+enum class ModelDtype { kFp32, kInt8 };
 
 // One engine kind of the registry. The engine itself still refuses a file of the other dtype, with
 // its own message ("expected dtype F32, found I8", "this is an fp32 model ..."); `takes` is what
@@ -87,19 +87,19 @@ struct EngineKind {
 // folder under models/).
 const std::vector<EngineKind>& engine_table() {
   static const std::vector<EngineKind> table = {
-    {.kind = "reference", .takes = ModelDtype::fp32, .make = make_reference, .auto_rank = 1},
+    {.kind = "reference", .takes = ModelDtype::kFp32, .make = make_reference, .auto_rank = 1},
     // Tens of times slower than int8-onednn, so auto says why it runs it.
     {.kind = "int8-reference",
-     .takes = ModelDtype::int8,
+     .takes = ModelDtype::kInt8,
      .make = make_int8_reference,
      .auto_rank = 1,
      .auto_note = "this build has no oneDNN"},
 #if RETRACE_DNNL_ENABLED
     // fp32 parity with the reference is tested to 1e-4 relative.
-    {.kind = onednn::kFp32Kind, .takes = ModelDtype::fp32, .make = make_onednn_fp32, .auto_rank = 2},
+    {.kind = onednn::kFp32Kind, .takes = ModelDtype::kFp32, .make = make_onednn_fp32, .auto_rank = 2},
     // Only where its kernels on this CPU match the reference for the file's weight bits.
     {.kind = onednn::kInt8Kind,
-     .takes = ModelDtype::int8,
+     .takes = ModelDtype::kInt8,
      .make = make_onednn_int8,
      .auto_rank = 2,
      .unsupported = onednn_int8_unsupported},
@@ -111,7 +111,7 @@ const std::vector<EngineKind>& engine_table() {
 // "auto": the fastest kind that takes this model file and runs it on this machine.
 platform::Result<std::unique_ptr<InferenceEngine>> make_auto(const ModelFile& model,
                                                              const EngineOptions& options) {
-  const ModelDtype dtype = model.metadata().is_int8() ? ModelDtype::int8 : ModelDtype::fp32;
+  const ModelDtype dtype = model.metadata().is_int8() ? ModelDtype::kInt8 : ModelDtype::kFp32;
   std::vector<const EngineKind*> candidates;
   for (const EngineKind& kind : engine_table()) {
     if (kind.takes == dtype && kind.auto_rank > 0) candidates.push_back(&kind);
@@ -140,19 +140,20 @@ platform::Result<std::unique_ptr<InferenceEngine>> make_auto(const ModelFile& mo
   }
   // Not reached while every dtype has a reference kind that runs everywhere.
   return platform::make_error("{}: engine auto: no engine kind runs this {} model", model.label(),
-                              dtype == ModelDtype::int8 ? "int8" : "fp32");
+                              dtype == ModelDtype::kInt8 ? "int8" : "fp32");
 }
 
 }  // namespace
 
 platform::Status check_call(std::string_view engine, const NetworkDescription& network, EngineCall call) {
-  const bool pose = network.head_kind == HeadKind::pose_regressor;
-  if (call == EngineCall::encode && pose) {
+  const bool pose = network.head_kind == HeadKind::kPoseRegressor;
+  if (call == EngineCall::kEncode && pose) {
     return platform::make_error("{}: encode() needs a place-recognition network, this is a pose regressor", engine);
   }
-  if (call != EngineCall::encode && !pose) {
+  if (call != EngineCall::kEncode && !pose) {
     return platform::make_error("{}: {}() needs a pose regressor, this is a {} network", engine,
-                                call == EngineCall::regress ? "regress" : "branch_vector", to_string(network.head_kind));
+                                call == EngineCall::kRegress ? "regress" : "branch_vector",
+                                to_string(network.head_kind));
   }
   return {};
 }
@@ -170,7 +171,7 @@ platform::Status check_input(std::string_view engine, const NetworkDescription& 
 
 platform::Status check_branches(std::string_view engine, const NetworkDescription& network,
                                 const std::vector<float>& branch_a, const std::vector<float>& branch_b) {
-  if (auto s = check_call(engine, network, EngineCall::regress); !s) return s;
+  if (auto s = check_call(engine, network, EngineCall::kRegress); !s) return s;
   const auto expected = static_cast<std::size_t>(network.branch_vector_size());
   if (branch_a.size() != expected || branch_b.size() != expected) {
     return platform::make_error("{}: branch vectors have {} and {} values, expected {}", engine, branch_a.size(),

@@ -53,7 +53,7 @@ std::vector<std::string> engine_kinds();
 // The checks an engine makes before it runs, so every engine refuses a wrong call with the same
 // message (prefixed by `engine`, its kind): encode() on a pose regressor, branch_vector() or
 // regress() on a place network, an input of the wrong size, branch vectors of the wrong length.
-enum class EngineCall { encode, branch_vector, regress };
+enum class EngineCall { kEncode, kBranchVector, kRegress };
 platform::Status check_call(std::string_view engine, const NetworkDescription& network, EngineCall call);
 platform::Status check_input(std::string_view engine, const NetworkDescription& network, const FeatureMap& input);
 platform::Status check_branches(std::string_view engine, const NetworkDescription& network,

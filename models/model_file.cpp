@@ -115,7 +115,7 @@ platform::Result<TensorEntry> parse_entry(const std::string& name, const json& v
   return entry;
 }
 
-bool is_pose(const NetworkDescription& network) { return network.head_kind == HeadKind::pose_regressor; }
+bool is_pose(const NetworkDescription& network) { return network.head_kind == HeadKind::kPoseRegressor; }
 
 }  // namespace
 
@@ -123,38 +123,38 @@ bool is_pose(const NetworkDescription& network) { return network.head_kind == He
 
 std::string_view to_string(DType dtype) {
   switch (dtype) {
-    case DType::f32:
+    case DType::kF32:
       return "F32";
-    case DType::f16:
+    case DType::kF16:
       return "F16";
-    case DType::i32:
+    case DType::kI32:
       return "I32";
-    case DType::i8:
+    case DType::kI8:
       return "I8";
-    case DType::u8:
+    case DType::kU8:
       return "U8";
   }
   return "?";
 }
 
 std::optional<DType> dtype_from_string(std::string_view name) {
-  if (name == "F32") return DType::f32;
-  if (name == "F16") return DType::f16;
-  if (name == "I32") return DType::i32;
-  if (name == "I8") return DType::i8;
-  if (name == "U8") return DType::u8;
+  if (name == "F32") return DType::kF32;
+  if (name == "F16") return DType::kF16;
+  if (name == "I32") return DType::kI32;
+  if (name == "I8") return DType::kI8;
+  if (name == "U8") return DType::kU8;
   return std::nullopt;
 }
 
 std::size_t dtype_size(DType dtype) {
   switch (dtype) {
-    case DType::f32:
-    case DType::i32:
+    case DType::kF32:
+    case DType::kI32:
       return 4;
-    case DType::f16:
+    case DType::kF16:
       return 2;
-    case DType::i8:
-    case DType::u8:
+    case DType::kI8:
+    case DType::kU8:
       return 1;
   }
   return 1;
@@ -245,11 +245,11 @@ platform::Result<SafetensorsHeader> parse_safetensors(std::span<const std::byte>
 
 std::string_view to_string(ColourOrder order) {
   switch (order) {
-    case ColourOrder::rgb:
+    case ColourOrder::kRgb:
       return "RGB";
-    case ColourOrder::bgr:
+    case ColourOrder::kBgr:
       return "BGR";
-    case ColourOrder::gray:
+    case ColourOrder::kGray:
       return "GRAY";
   }
   return "?";
@@ -278,11 +278,11 @@ platform::Result<Preprocessing> preprocessing_from_json(std::string_view text) {
   p.input_height = static_cast<int>(r.integer("input_height", 1, 8192));
   const std::string order = r.string("colour_order");
   if (order == "RGB") {
-    p.colour_order = ColourOrder::rgb;
+    p.colour_order = ColourOrder::kRgb;
   } else if (order == "BGR") {
-    p.colour_order = ColourOrder::bgr;
+    p.colour_order = ColourOrder::kBgr;
   } else if (order == "GRAY") {
-    p.colour_order = ColourOrder::gray;
+    p.colour_order = ColourOrder::kGray;
   } else if (r.ok()) {
     r.fail_field("colour_order", fmt::format("expected RGB, BGR or GRAY, found \"{}\"", order));
   }
@@ -403,7 +403,7 @@ platform::Result<ModelMetadata> metadata_from_strings(const std::map<std::string
                       m.preprocessing.input_width, m.preprocessing.input_height, bb.input_width,
                       bb.input_height);
   }
-  const std::size_t channels = m.preprocessing.colour_order == ColourOrder::gray ? 1 : 3;
+  const std::size_t channels = m.preprocessing.colour_order == ColourOrder::kGray ? 1 : 3;
   if (channels != static_cast<std::size_t>(bb.input_channels) || m.preprocessing.mean.size() != channels) {
     return make_error(
         "{}: metadata \"preprocessing\": colour_order {} with {} mean/std values, but the network has "
@@ -487,7 +487,7 @@ platform::Status check_tensors(const NetworkDescription& network, const std::vec
       return make_error("{}: tensor \"{}\": expected shape {}, found {}", label, spec.name,
                         shape_string(spec.shape), shape_string(t.shape));
     }
-    if (require_f32 && t.dtype != DType::f32) {
+    if (require_f32 && t.dtype != DType::kF32) {
       return make_error("{}: tensor \"{}\": expected dtype F32 in an fp32 model, found {}", label, spec.name,
                         to_string(t.dtype));
     }
@@ -603,15 +603,15 @@ platform::Result<std::vector<T>> read_as(const ModelFile& model, std::string_vie
 }  // namespace
 
 platform::Result<std::vector<float>> ModelFile::read_f32(std::string_view name) const {
-  return read_as<float>(*this, name, DType::f32);
+  return read_as<float>(*this, name, DType::kF32);
 }
 
 platform::Result<std::vector<std::int8_t>> ModelFile::read_i8(std::string_view name) const {
-  return read_as<std::int8_t>(*this, name, DType::i8);
+  return read_as<std::int8_t>(*this, name, DType::kI8);
 }
 
 platform::Result<std::vector<std::int32_t>> ModelFile::read_i32(std::string_view name) const {
-  return read_as<std::int32_t>(*this, name, DType::i32);
+  return read_as<std::int32_t>(*this, name, DType::kI32);
 }
 
 // --- Writing --------------------------------------------------------------------------------
@@ -620,7 +620,7 @@ TensorData TensorData::from_f32(std::string name, std::vector<std::int64_t> shap
                                 std::span<const float> values) {
   TensorData t;
   t.name = std::move(name);
-  t.dtype = DType::f32;
+  t.dtype = DType::kF32;
   t.shape = std::move(shape);
   t.bytes.resize(values.size_bytes());
   if (!values.empty()) std::memcpy(t.bytes.data(), values.data(), values.size_bytes());

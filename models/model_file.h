@@ -41,7 +41,7 @@ inline constexpr std::string_view kQuantizationKey = "quantization";
 inline constexpr std::string_view kLegacyQuantizationKey = "quantisation";
 
 // The dtypes a Retrace model may hold (safetensors names: "F32", "F16", "I32", "I8", "U8").
-enum class DType { f32, f16, i32, i8, u8 };
+enum class DType { kF32, kF16, kI32, kI8, kU8 };
 std::string_view to_string(DType dtype);
 std::optional<DType> dtype_from_string(std::string_view name);
 std::size_t dtype_size(DType dtype);
@@ -50,7 +50,7 @@ std::size_t dtype_size(DType dtype);
 // (which starts right after the header).
 struct TensorEntry {
   std::string name;
-  DType dtype = DType::f32;
+  DType dtype = DType::kF32;
   std::vector<std::int64_t> shape;
   std::uint64_t begin = 0;
   std::uint64_t end = 0;
@@ -72,7 +72,7 @@ platform::Result<SafetensorsHeader> parse_safetensors(std::span<const std::byte>
 
 // --- Metadata -------------------------------------------------------------------------------
 
-enum class ColourOrder { rgb, bgr, gray };
+enum class ColourOrder { kRgb, kBgr, kGray };
 std::string_view to_string(ColourOrder order);
 
 // How a camera image becomes the network's float CHW input: resize (bilinear, aspect ratio not
@@ -82,7 +82,7 @@ std::string_view to_string(ColourOrder order);
 struct Preprocessing {
   int input_width = 224;
   int input_height = 224;
-  ColourOrder colour_order = ColourOrder::rgb;
+  ColourOrder colour_order = ColourOrder::kRgb;
   float pixel_scale = 1.0F / 255.0F;
   std::vector<float> mean{0.485F, 0.456F, 0.406F};
   std::vector<float> std{0.229F, 0.224F, 0.225F};
@@ -187,7 +187,7 @@ class ModelFile {
 // A tensor to write. `bytes` are little-endian, row-major (C order) for `shape`.
 struct TensorData {
   std::string name;
-  DType dtype = DType::f32;
+  DType dtype = DType::kF32;
   std::vector<std::int64_t> shape;
   std::vector<std::byte> bytes;
 

@@ -75,7 +75,7 @@ json dense_to_json(const std::vector<DenseLayer>& layers) {
     json item = {{"out_features", layer.out_features},
                  {"activation", std::string(to_string(layer.activation))},
                  {"dropout", detail::float_for_json(layer.dropout)}};
-    if (layer.activation == Activation::leaky_relu) {
+    if (layer.activation == Activation::kLeakyRelu) {
       item["negative_slope"] = detail::float_for_json(layer.negative_slope);
     }
     array.push_back(std::move(item));
@@ -94,13 +94,13 @@ std::vector<DenseLayer> dense_from_json(detail::FieldReader& parent, std::string
     layer.out_features = static_cast<int>(r.integer("out_features", 1, kMaxFeatures));
     const std::string activation = r.string_or("activation", "none");
     if (activation == "relu6") {
-      layer.activation = Activation::relu6;
+      layer.activation = Activation::kRelu6;
     } else if (activation == "none") {
-      layer.activation = Activation::none;
+      layer.activation = Activation::kNone;
     } else if (activation == "relu") {
-      layer.activation = Activation::relu;
+      layer.activation = Activation::kRelu;
     } else if (activation == "leaky_relu") {
-      layer.activation = Activation::leaky_relu;
+      layer.activation = Activation::kLeakyRelu;
     } else if (r.ok()) {
       r.fail_field("activation",
                    fmt::format("expected none, relu, relu6 or leaky_relu, found \"{}\"", activation));
@@ -115,11 +115,11 @@ std::vector<DenseLayer> dense_from_json(detail::FieldReader& parent, std::string
 
 Vectorisation vectorisation_from(detail::FieldReader& r) {
   const std::string text = r.string_or("vectorisation", "flatten");
-  if (text == "flatten") return Vectorisation::flatten;
-  if (text == "global_average") return Vectorisation::global_average;
+  if (text == "flatten") return Vectorisation::kFlatten;
+  if (text == "global_average") return Vectorisation::kGlobalAverage;
   if (r.ok())
     r.fail_field("vectorisation", fmt::format("expected flatten or global_average, found \"{}\"", text));
-  return Vectorisation::flatten;
+  return Vectorisation::kFlatten;
 }
 
 }  // namespace
@@ -132,12 +132,12 @@ BackboneSpec::OutputShape BackboneSpec::output_shape() const {
 }
 
 std::int64_t NetworkDescription::branch_vector_size() const {
-  Vectorisation v = Vectorisation::flatten;
+  Vectorisation v = Vectorisation::kFlatten;
   if (const FcHead* f = fc()) v = f->vectorisation;
   if (const PoseRegressorHead* p = pose_regressor()) v = p->vectorisation;
   const BackboneSpec::OutputShape out = backbone.output_shape();
   const std::int64_t c = out.channels;
-  if (v == Vectorisation::global_average) return c;
+  if (v == Vectorisation::kGlobalAverage) return c;
   return c * out.height * out.width;
 }
 
@@ -153,13 +153,13 @@ std::int64_t NetworkDescription::output_size() const {
 
 std::string_view to_string(HeadKind kind) {
   switch (kind) {
-    case HeadKind::netvlad:
+    case HeadKind::kNetvlad:
       return "netvlad";
-    case HeadKind::fc:
+    case HeadKind::kFc:
       return "fc";
-    case HeadKind::fcnorm:
+    case HeadKind::kFcnorm:
       return "fcnorm";
-    case HeadKind::pose_regressor:
+    case HeadKind::kPoseRegressor:
       return "pose_regressor";
   }
   return "?";
@@ -167,24 +167,24 @@ std::string_view to_string(HeadKind kind) {
 
 std::string_view to_string(Activation activation) {
   switch (activation) {
-    case Activation::none:
+    case Activation::kNone:
       return "none";
-    case Activation::relu:
+    case Activation::kRelu:
       return "relu";
-    case Activation::leaky_relu:
+    case Activation::kLeakyRelu:
       return "leaky_relu";
-    case Activation::relu6:
+    case Activation::kRelu6:
       return "relu6";
   }
   return "?";
 }
 
 std::string_view to_string(Vectorisation vectorisation) {
-  return vectorisation == Vectorisation::flatten ? "flatten" : "global_average";
+  return vectorisation == Vectorisation::kFlatten ? "flatten" : "global_average";
 }
 
 std::string_view to_string(StridedPadding padding) {
-  return padding == StridedPadding::tf_same ? "tf_same" : "symmetric";
+  return padding == StridedPadding::kTfSame ? "tf_same" : "symmetric";
 }
 
 // --- Validation -----------------------------------------------------------------------------
@@ -232,7 +232,7 @@ platform::Status validate_head(const NetworkDescription& network) {
                       to_string(network.head_kind), expected);
   };
   switch (network.head_kind) {
-    case HeadKind::netvlad: {
+    case HeadKind::kNetvlad: {
       const NetVladHead* n = network.netvlad();
       if (n == nullptr) return kind_mismatch("netvlad");
       if (n->clusters < 1 || n->clusters > kMaxClusters) {
@@ -252,13 +252,13 @@ platform::Status validate_head(const NetworkDescription& network) {
       }
       return {};
     }
-    case HeadKind::fc:
-    case HeadKind::fcnorm: {
+    case HeadKind::kFc:
+    case HeadKind::kFcnorm: {
       const FcHead* f = network.fc();
       if (f == nullptr) return kind_mismatch("fc");
       return validate_dense(f->layers, dense_input(network), "network.fc");
     }
-    case HeadKind::pose_regressor: {
+    case HeadKind::kPoseRegressor: {
       const PoseRegressorHead* p = network.pose_regressor();
       if (p == nullptr) return kind_mismatch("pose_regressor");
       if (auto s = validate_dense(p->layers, dense_input(network), "network.pose_regressor"); !s) return s;
@@ -296,7 +296,7 @@ platform::Status validate(const NetworkDescription& network) {
       return make_error("network.backbone: input {}x{} is too small: {} would be {}x{}", bb.input_width,
                         bb.input_height, layer.name, layer.out.width, layer.out.height);
     }
-    if (layer.op == LayerOp::conv && std::int64_t{layer.out.channels} * layer.patch() > kMaxTensorElements) {
+    if (layer.op == LayerOp::kConv && std::int64_t{layer.out.channels} * layer.patch() > kMaxTensorElements) {
       return make_error("network.backbone: {} is too large", layer.name);
     }
   }
@@ -308,7 +308,7 @@ platform::Status validate(const NetworkDescription& network) {
 std::vector<TensorSpec> expected_tensors(const NetworkDescription& network) {
   std::vector<TensorSpec> tensors;
   for (const BackboneLayer& l : lower(network.backbone).layers) {
-    if (l.op != LayerOp::conv) continue;
+    if (l.op != LayerOp::kConv) continue;
     tensors.push_back({l.name + ".weight", {l.out.channels, l.in.channels / l.groups, l.kernel, l.kernel}});
     tensors.push_back({l.name + ".bias", {l.out.channels}});
   }
@@ -343,7 +343,7 @@ std::vector<TorchName> torch_names(const NetworkDescription& network, TorchLayou
   // torchvision's make_layers emits, per conv, Conv2d then ReLU, and a MaxPool2d after each block;
   // so the index of conv (b, i) counts those modules. pytorch-NetVlad's encoder is the same list
   // cut before the last ReLU and pool, so indices agree.
-  const std::string_view backbone_prefix = layout == TorchLayout::torchvision ? "features" : "encoder";
+  const std::string_view backbone_prefix = layout == TorchLayout::kTorchvision ? "features" : "encoder";
   std::vector<int> conv_index;
   int index = 0;
   const bool vgg = network.backbone.is_vgg();
@@ -492,7 +492,7 @@ platform::Result<NetworkDescription> network_preset(std::string_view spec) {
   // MobileNetV2's heads are sized as VGG16-w1/4's, its cost being of that order.
   const int divisor = n.backbone.is_vgg() ? 512 / n.backbone.output_channels() : 4;
   if (head == "netvlad") {
-    n.head_kind = HeadKind::netvlad;
+    n.head_kind = HeadKind::kNetvlad;
     n.backbone.relu_after_last_conv = false;  // pytorch-NetVlad: features[:-2]
     n.backbone.pool_after_last_block = false;  // (MobileNetV2's project convs are linear already)
     NetVladHead h;
@@ -502,17 +502,17 @@ platform::Result<NetworkDescription> network_preset(std::string_view spec) {
     if (projection) h.output_dim = *projection;
     n.head = h;
   } else if (head == "fc" || head == "fcnorm") {
-    n.head_kind = head == "fc" ? HeadKind::fc : HeadKind::fcnorm;
+    n.head_kind = head == "fc" ? HeadKind::kFc : HeadKind::kFcnorm;
     FcHead h;
-    h.layers = {{4096 / divisor, Activation::relu, 0.01F, 0.5F},
-                {4096 / divisor, Activation::relu, 0.01F, 0.5F}};
+    h.layers = {{4096 / divisor, Activation::kRelu, 0.01F, 0.5F},
+                {4096 / divisor, Activation::kRelu, 0.01F, 0.5F}};
     n.head = h;
   } else if (head == "pose_regressor") {
-    n.head_kind = HeadKind::pose_regressor;
+    n.head_kind = HeadKind::kPoseRegressor;
     PoseRegressorHead h;
-    h.layers = {{std::max(1024 / divisor, 32), Activation::leaky_relu, 0.01F, 0.5F},
-                {std::max(256 / divisor, 16), Activation::leaky_relu, 0.01F, 0.5F},
-                {kPoseOutputs, Activation::none, 0.01F, 0.0F}};
+    h.layers = {{std::max(1024 / divisor, 32), Activation::kLeakyRelu, 0.01F, 0.5F},
+                {std::max(256 / divisor, 16), Activation::kLeakyRelu, 0.01F, 0.5F},
+                {kPoseOutputs, Activation::kNone, 0.01F, 0.0F}};
     n.head = h;
   } else {
     return make_error("network preset \"{}\": unknown head \"{}\" (netvlad, fc, fcnorm, pose_regressor)",
@@ -570,13 +570,13 @@ platform::Result<NetworkDescription> network_from_json(std::string_view text) {
   n.name = r.string_or("name", "");
   const std::string head = r.string("head");
   if (head == "netvlad") {
-    n.head_kind = HeadKind::netvlad;
+    n.head_kind = HeadKind::kNetvlad;
   } else if (head == "fc") {
-    n.head_kind = HeadKind::fc;
+    n.head_kind = HeadKind::kFc;
   } else if (head == "fcnorm") {
-    n.head_kind = HeadKind::fcnorm;
+    n.head_kind = HeadKind::kFcnorm;
   } else if (head == "pose_regressor") {
-    n.head_kind = HeadKind::pose_regressor;
+    n.head_kind = HeadKind::kPoseRegressor;
   } else if (r.ok()) {
     r.fail_field("head", fmt::format("expected netvlad, fc, fcnorm or pose_regressor, found \"{}\"", head));
   }
@@ -593,7 +593,7 @@ platform::Result<NetworkDescription> network_from_json(std::string_view text) {
       bb.final_conv = b.boolean_or("final_conv", false);
       const std::string padding = b.string_or("padding", "tf_same");
       if (padding == "symmetric") {
-        bb.padding = StridedPadding::symmetric;
+        bb.padding = StridedPadding::kSymmetric;
       } else if (padding != "tf_same" && b.ok()) {
         b.fail_field("padding", fmt::format("expected tf_same or symmetric, found \"{}\"", padding));
       }
@@ -624,8 +624,8 @@ platform::Result<NetworkDescription> network_from_json(std::string_view text) {
 
   // Exactly the parameter object matching the head kind: a stray one means the writer and reader
   // disagree about the network, which must not be resolved silently.
-  const std::string_view wanted = n.head_kind == HeadKind::netvlad          ? "netvlad"
-                                  : n.head_kind == HeadKind::pose_regressor ? "pose_regressor"
+  const std::string_view wanted = n.head_kind == HeadKind::kNetvlad         ? "netvlad"
+                                  : n.head_kind == HeadKind::kPoseRegressor ? "pose_regressor"
                                                                             : "fc";
   for (const std::string_view key : {"netvlad", "fc", "pose_regressor"}) {
     if (r.ok() && key != wanted && r.has(key)) {
@@ -636,7 +636,7 @@ platform::Result<NetworkDescription> network_from_json(std::string_view text) {
     const json* hj = r.object(wanted);
     if (hj != nullptr) {
       detail::FieldReader h(*hj, r.field_path(wanted));
-      if (n.head_kind == HeadKind::netvlad) {
+      if (n.head_kind == HeadKind::kNetvlad) {
         h.allow_only({"clusters", "dim", "normalize_input", "output_dim"});
         NetVladHead v;
         v.clusters = static_cast<int>(h.integer("clusters", 1, kMaxClusters));
@@ -644,7 +644,7 @@ platform::Result<NetworkDescription> network_from_json(std::string_view text) {
         v.normalize_input = h.boolean_or("normalize_input", true);
         v.output_dim = static_cast<int>(h.integer("output_dim", 0, kMaxFeatures));
         n.head = v;
-      } else if (n.head_kind == HeadKind::pose_regressor) {
+      } else if (n.head_kind == HeadKind::kPoseRegressor) {
         h.allow_only({"vectorisation", "layers"});
         PoseRegressorHead p;
         p.vectorisation = vectorisation_from(h);

@@ -41,7 +41,7 @@ struct VggBlock {
 
 // How a stride-2 convolution pads: TensorFlow's "same" (Keras; on an even size one row and column
 // at the bottom and right only) or symmetric (torchvision; one on every side).
-enum class StridedPadding { tf_same, symmetric };
+enum class StridedPadding { kTfSame, kSymmetric };
 
 // Keras' MobileNetV2 has 17 inverted residual blocks (block_0, its "expanded_conv", to block_16).
 inline constexpr int kMobileNetV2Blocks = 17;
@@ -63,7 +63,7 @@ struct BackboneSpec {
   double width_multiplier = 1.0;
   int depth = 11;           // blocks kept: block_0 .. block_{depth-1}, 1..17 (11: 96 channels, stride 16)
   bool final_conv = false;  // Keras' Conv_1 (1x1 to 1280, ReLU6) after block_16; needs depth 17
-  StridedPadding padding = StridedPadding::tf_same;
+  StridedPadding padding = StridedPadding::kTfSame;
 
   bool is_vgg() const { return family == "vgg"; }
   bool is_mobilenetv2() const { return family == "mobilenetv2"; }
@@ -81,13 +81,13 @@ struct BackboneSpec {
   int output_width() const { return output_shape().width; }
 };
 
-enum class Activation { none, relu, leaky_relu, relu6 };
+enum class Activation { kNone, kRelu, kLeakyRelu, kRelu6 };
 
 // One fully connected layer of a head: y = act(W x + b), W is [out_features, in_features].
 // Dropout is recorded for training; inference treats it as identity.
 struct DenseLayer {
   int out_features = 0;
-  Activation activation = Activation::none;
+  Activation activation = Activation::kNone;
   float negative_slope = 0.01F;  // leaky_relu only (PyTorch's default)
   float dropout = 0.0F;
 };
@@ -95,7 +95,7 @@ struct DenseLayer {
 // How a backbone feature map becomes a vector for an FC head.
 //   flatten:        C*H*W in CHW order, exactly torch.flatten(x, 1) of an NCHW tensor.
 //   global_average: mean over H and W, one value per channel.
-enum class Vectorisation { flatten, global_average };
+enum class Vectorisation { kFlatten, kGlobalAverage };
 
 struct NetVladHead {
   int clusters = 64;  // K
@@ -110,7 +110,7 @@ struct NetVladHead {
 // L2-normalised. The descriptor is the last layer's activation (torchvision's classifier[:5],
 // i.e. fc7 after ReLU, for the paper's two layers).
 struct FcHead {
-  Vectorisation vectorisation = Vectorisation::flatten;
+  Vectorisation vectorisation = Vectorisation::kFlatten;
   std::vector<DenseLayer> layers;
 };
 
@@ -118,15 +118,15 @@ struct FcHead {
 // concatenated as [vector(image_a), vector(image_b)] and fed to `layers`, whose last layer has 7
 // outputs in the order tx ty tz qx qy qz qw (scaled, see PoseScaling in model_file.h).
 struct PoseRegressorHead {
-  Vectorisation vectorisation = Vectorisation::flatten;
+  Vectorisation vectorisation = Vectorisation::kFlatten;
   std::vector<DenseLayer> layers;
 };
 
-enum class HeadKind { netvlad, fc, fcnorm, pose_regressor };
+enum class HeadKind { kNetvlad, kFc, kFcnorm, kPoseRegressor };
 
 struct NetworkDescription {
   std::string name;  // free text, e.g. "netvlad-vgg16"
-  HeadKind head_kind = HeadKind::netvlad;
+  HeadKind head_kind = HeadKind::kNetvlad;
   BackboneSpec backbone;
   std::variant<NetVladHead, FcHead, PoseRegressorHead> head;
 
@@ -195,7 +195,7 @@ struct TorchName {
 };
 // Backbone names as torchvision's vgg16().features ("features.N") or pytorch-NetVlad's
 // ("encoder.N"); heads as pytorch-NetVlad ("pool.*", "WPCA.0.*") and torchvision ("classifier.N").
-enum class TorchLayout { torchvision, pytorch_netvlad };
+enum class TorchLayout { kTorchvision, kPytorchNetvlad };
 std::vector<TorchName> torch_names(const NetworkDescription& network, TorchLayout layout);
 
 }  // namespace retrace::models

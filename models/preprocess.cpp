@@ -10,26 +10,26 @@ platform::Result<FeatureMap> preprocess(const cv::Mat& image, const Preprocessin
         "preprocess: expected an 8-bit gray, BGR or BGRA image, found type {} ({}x{})", image.type(),
         image.cols, image.rows);
   }
-  const int channels = p.colour_order == ColourOrder::gray ? 1 : 3;
+  const int channels = p.colour_order == ColourOrder::kGray ? 1 : 3;
   if (p.mean.size() != static_cast<std::size_t>(channels) || p.std.size() != p.mean.size()) {
     return platform::make_error("preprocess: {} needs {} mean/std values, found {}/{}",
                                 to_string(p.colour_order), channels, p.mean.size(), p.std.size());
   }
   cv::Mat converted;
   switch (p.colour_order) {
-    case ColourOrder::gray:
+    case ColourOrder::kGray:
       if (image.channels() == 1) {
         converted = image;
       } else {
         cv::cvtColor(image, converted, image.channels() == 3 ? cv::COLOR_BGR2GRAY : cv::COLOR_BGRA2GRAY);
       }
       break;
-    case ColourOrder::rgb:
+    case ColourOrder::kRgb:
       cv::cvtColor(image, converted,
                    image.channels() == 1 ? cv::COLOR_GRAY2RGB
                                          : (image.channels() == 3 ? cv::COLOR_BGR2RGB : cv::COLOR_BGRA2RGB));
       break;
-    case ColourOrder::bgr:
+    case ColourOrder::kBgr:
       if (image.channels() == 3) {
         converted = image;
       } else {

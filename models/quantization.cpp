@@ -43,7 +43,7 @@ std::vector<QuantizedLayer> quantized_layers(const NetworkDescription& network) 
   const BackboneGraph graph = lower(network.backbone);
   for (const BackboneLayer& l : graph.layers) {
     // A max-pool keeps the scale, so a conv after one reads the parameters of the pool's input.
-    if (l.op == LayerOp::conv)
+    if (l.op == LayerOp::kConv)
       layers.push_back(
           {l.name + ".weight", l.name + ".bias", graph.quantized_source(l.input), l.name, l.out.channels});
   }
@@ -65,12 +65,12 @@ std::vector<QuantizedLayer> quantized_layers(const NetworkDescription& network) 
 std::vector<ActivationSpec> required_activations(const NetworkDescription& network) {
   std::vector<ActivationSpec> specs{{"input", false}};
   for (const BackboneLayer& l : lower(network.backbone).layers) {
-    if (l.op == LayerOp::max_pool) continue;  // keeps its input's scale
-    specs.push_back({l.name, l.activation == Activation::relu || l.activation == Activation::relu6});
+    if (l.op == LayerOp::kMaxPool) continue;  // keeps its input's scale
+    specs.push_back({l.name, l.activation == Activation::kRelu || l.activation == Activation::kRelu6});
   }
   const auto dense_outputs = [&](std::string_view prefix, const std::vector<DenseLayer>& layers) {
     for (std::size_t i = 0; i + 1 < layers.size(); ++i)
-      specs.push_back({fmt::format("{}.fc{}", prefix, i + 1), layers[i].activation == Activation::relu});
+      specs.push_back({fmt::format("{}.fc{}", prefix, i + 1), layers[i].activation == Activation::kRelu});
   };
   if (const NetVladHead* n = network.netvlad()) {
     if (n->normalize_input) specs.push_back({"netvlad.input", false});
@@ -84,9 +84,9 @@ std::vector<ActivationSpec> required_activations(const NetworkDescription& netwo
 }
 
 DType int8_dtype(std::string_view tensor_name) {
-  if (tensor_name == "netvlad.centroids") return DType::f32;
-  if (tensor_name.ends_with(".bias")) return DType::i32;
-  return DType::i8;
+  if (tensor_name == "netvlad.centroids") return DType::kF32;
+  if (tensor_name.ends_with(".bias")) return DType::kI32;
+  return DType::kI8;
 }
 
 platform::Status validate(const QuantizationParams& params, const NetworkDescription& network) {

@@ -109,11 +109,11 @@ ModelMetadata default_metadata(const NetworkDescription& network) {
   m.preprocessing.input_width = network.backbone.input_width;
   m.preprocessing.input_height = network.backbone.input_height;
   if (network.backbone.input_channels == 1) {
-    m.preprocessing.colour_order = ColourOrder::gray;
+    m.preprocessing.colour_order = ColourOrder::kGray;
     m.preprocessing.mean = {0.449F};  // mean of ImageNet's per-channel values
     m.preprocessing.std = {0.226F};
   }
-  if (network.head_kind == HeadKind::pose_regressor) {
+  if (network.head_kind == HeadKind::kPoseRegressor) {
     PoseScaling s;
     s.min = {-10.0, -10.0, -10.0, -1.0, -1.0, -1.0, -1.0};
     s.max = {10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0};

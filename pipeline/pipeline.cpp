@@ -50,7 +50,7 @@ platform::Status warm_up(const LoadedModel& model) {
   const cv::Mat grey(480, 640, CV_8UC3, cv::Scalar(128, 128, 128));
   auto input = models::preprocess(grey, model.file->metadata().preprocessing);
   if (!input) return input.error();
-  if (model.file->network().head_kind != models::HeadKind::pose_regressor) {
+  if (model.file->network().head_kind != models::HeadKind::kPoseRegressor) {
     auto descriptor = model.engine->encode(*input);
     if (!descriptor) return descriptor.error();
     return {};
@@ -74,7 +74,7 @@ platform::Result<LoadedModel> load_model(const std::string& path, const models::
   auto engine = models::make_engine(*loaded.file, engine_options);
   if (!engine) return platform::make_error("{} model {}: {}", role, path, engine.message());
   loaded.engine = std::move(*engine);
-  if (loaded.file->network().head_kind == models::HeadKind::pose_regressor) {
+  if (loaded.file->network().head_kind == models::HeadKind::kPoseRegressor) {
     auto regress_engine = models::make_engine(*loaded.file, engine_options);
     if (!regress_engine) return platform::make_error("{} model {}: {}", role, path, regress_engine.message());
     loaded.regress_engine = std::move(*regress_engine);
@@ -795,7 +795,7 @@ platform::Result<std::unique_ptr<Pipeline>> Pipeline::create(PipelineOptions opt
   cv::setNumThreads(1);
   auto place = load_model(o.models.place, o.models.engine, "place");
   if (!place) return place.error();
-  if (place->file->network().head_kind == models::HeadKind::pose_regressor) {
+  if (place->file->network().head_kind == models::HeadKind::kPoseRegressor) {
     return platform::make_error("place model {}: is a pose regressor; expected a place-recognition model",
                                 o.models.place);
   }
@@ -803,7 +803,7 @@ platform::Result<std::unique_ptr<Pipeline>> Pipeline::create(PipelineOptions opt
   if (!o.models.pose.empty()) {
     auto pose = load_model(o.models.pose, o.models.engine, "pose");
     if (!pose) return pose.error();
-    if (pose->file->network().head_kind != models::HeadKind::pose_regressor) {
+    if (pose->file->network().head_kind != models::HeadKind::kPoseRegressor) {
       return platform::make_error("pose model {}: expected a pose regressor", o.models.pose);
     }
     pipeline->impl_->pose = std::move(*pose);

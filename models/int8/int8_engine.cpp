@@ -157,13 +157,13 @@ std::vector<std::int32_t> widen(const std::vector<T>& v) {
 // ReLU clamps at the zero point, ReLU6 also at the quantized 6 (TFLite's fused activation range),
 // leaky ReLU uses the multiplier scaled by the slope below zero.
 int requantize(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o) {
-  const bool negative_side = acc < 0 && layer.activation == Activation::leaky_relu;
+  const bool negative_side = acc < 0 && layer.activation == Activation::kLeakyRelu;
   const QuantizedMultiplier m = negative_side ? layer.negative_multiplier[o] : layer.multiplier[o];
   const ActivationQuant& q = layer.output;
-  const bool clamped_below = layer.activation == Activation::relu || layer.activation == Activation::relu6;
+  const bool clamped_below = layer.activation == Activation::kRelu || layer.activation == Activation::kRelu6;
   const int lo = clamped_below ? std::max(q.qmin(), q.zero_point) : q.qmin();
   int hi = q.qmax();
-  if (layer.activation == Activation::relu6) {
+  if (layer.activation == Activation::kRelu6) {
     // round(6 / scale) in double from the stored float scale, ties away from zero; at least 255 for
     // a calibrated range (max <= 6), so the clamp only bites for a range wider than the ReLU6's.
     const double six = std::round(6.0 / static_cast<double>(q.scale));
@@ -175,9 +175,9 @@ int requantize(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o)
 // The dequantized value of a last layer's accumulator, activation in fp32.
 float dequantize_accumulator(std::int32_t acc, const Int8ReferenceEngine::Layer& layer, int o) {
   float v = static_cast<float>(acc) * (layer.input.scale * layer.weight_scales[o]);
-  if (layer.activation == Activation::relu) v = std::max(v, 0.0F);
-  if (layer.activation == Activation::relu6) v = std::min(std::max(v, 0.0F), 6.0F);
-  if (layer.activation == Activation::leaky_relu && v < 0.0F) v *= layer.negative_slope;
+  if (layer.activation == Activation::kRelu) v = std::max(v, 0.0F);
+  if (layer.activation == Activation::kRelu6) v = std::min(std::max(v, 0.0F), 6.0F);
+  if (layer.activation == Activation::kLeakyRelu && v < 0.0F) v *= layer.negative_slope;
   return v;
 }
 
@@ -235,7 +235,7 @@ platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model) {
   const BackboneGraph graph = lower(network.backbone);
   std::map<std::string, const BackboneLayer*> convs;
   for (const BackboneLayer& l : graph.layers) {
-    if (l.op == LayerOp::conv) convs[l.name] = &l;
+    if (l.op == LayerOp::kConv) convs[l.name] = &l;
   }
   // Each weight's [out, in] row length, from the shapes the network requires.
   std::map<std::string, std::int64_t> row_length;
@@ -282,7 +282,7 @@ platform::Result<Int8LayerPlan> plan_int8_layers(const ModelFile& model) {
   // Validated above: every add's operands and output have their parameters.
   for (std::size_t i = 0; i < graph.layers.size(); ++i) {
     const BackboneLayer& l = graph.layers[i];
-    if (l.op != LayerOp::add) continue;
+    if (l.op != LayerOp::kAdd) continue;
     const ActivationQuant& a = params->activations.at(graph.quantized_source(l.input));
     const ActivationQuant& b = params->activations.at(graph.quantized_source(l.residual));
     const ActivationQuant& out = params->activations.at(l.name);
@@ -339,13 +339,13 @@ platform::Result<QTensor> Int8ReferenceEngine::run_backbone(const FeatureMap& in
   for (std::size_t i = 0; i < graph_.layers.size(); ++i) {
     const BackboneLayer& l = graph_.layers[i];
     switch (l.op) {
-      case LayerOp::conv:
+      case LayerOp::kConv:
         outputs[i] = conv(output_of(l.input), layer(l.name));
         break;
-      case LayerOp::max_pool:
+      case LayerOp::kMaxPool:
         outputs[i] = max_pool(output_of(l.input), l);
         break;
-      case LayerOp::add:
+      case LayerOp::kAdd:
         outputs[i] =
             add(output_of(l.input), output_of(l.residual), adds_.at(l.name), params_.activations.at(l.name));
         break;
@@ -377,7 +377,7 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
                                                                  Intermediates* intermediates,
                                                                  QIntermediates* quantized,
                                                                  const QIntermediates* feed) const {
-  if (auto s = check_call(kName, network_, EngineCall::encode); !s) return s.error();
+  if (auto s = check_call(kName, network_, EngineCall::kEncode); !s) return s.error();
   const Trace trace{intermediates, quantized, feed};
   auto x = run_backbone(input, trace);
   if (!x) return x.error();
@@ -441,9 +441,9 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::encode(const FeatureMa
       reference::l2_normalize(out);
     }
   } else if (const FcHead* f = network_.fc()) {
-    QTensor v = f->vectorisation == Vectorisation::flatten ? *x : global_average(*x);
+    QTensor v = f->vectorisation == Vectorisation::kFlatten ? *x : global_average(*x);
     out = run_dense(std::move(v), "fc", f->layers, trace);
-    if (network_.head_kind == HeadKind::fcnorm) reference::l2_normalize(out);
+    if (network_.head_kind == HeadKind::kFcnorm) reference::l2_normalize(out);
   }
   if (intermediates != nullptr) (*intermediates)["descriptor"] = FeatureMap::vector(out);
   return out;
@@ -453,11 +453,11 @@ platform::Result<std::vector<float>> Int8ReferenceEngine::branch_vector(const Fe
                                                                         Intermediates* intermediates,
                                                                         QIntermediates* quantized,
                                                                         const QIntermediates* feed) const {
-  if (auto s = check_call(kName, network_, EngineCall::branch_vector); !s) return s.error();
+  if (auto s = check_call(kName, network_, EngineCall::kBranchVector); !s) return s.error();
   const PoseRegressorHead* p = network_.pose_regressor();
   auto x = run_backbone(input, {intermediates, quantized, feed});
   if (!x) return x.error();
-  return dequantize(p->vectorisation == Vectorisation::flatten ? *x : global_average(*x)).data;
+  return dequantize(p->vectorisation == Vectorisation::kFlatten ? *x : global_average(*x)).data;
 }
 
 platform::Result<std::array<float, 7>> Int8ReferenceEngine::regress(const std::vector<float>& branch_a,

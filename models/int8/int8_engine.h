@@ -143,7 +143,7 @@ class Int8ReferenceEngine final : public InferenceEngine, public Int8Traced {
     ActivationQuant output;
     // relu and relu6 fused into the requantization (requantize() below), leaky ReLU by
     // negative_multiplier; a backbone conv's comes from its graph layer.
-    Activation activation = Activation::none;
+    Activation activation = Activation::kNone;
     float negative_slope = 0.0F;
     std::vector<QuantizedMultiplier> multiplier;           // per output channel
     std::vector<QuantizedMultiplier> negative_multiplier;  // leaky ReLU: multiplier * slope

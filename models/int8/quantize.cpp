@@ -25,7 +25,7 @@ void Calibrator::add_values(const std::string& name, std::span<const float> valu
   s.min = s.seen ? std::min(s.min, *lo) : *lo;
   s.max = s.seen ? std::max(s.max, *hi) : *hi;
   s.seen = true;
-  if (options_.method != RangeMethod::percentile) return;
+  if (options_.method != RangeMethod::kPercentile) return;
   const std::size_t budget = std::max<std::size_t>(options_.samples_per_frame, 1);
   const std::size_t stride = (values.size() + budget - 1) / budget;
   for (std::size_t i = 0; i < values.size(); i += stride) s.samples.push_back(values[i]);
@@ -61,7 +61,7 @@ void Calibrator::observe(const Intermediates& intermediates) {
 
 platform::Status Calibrator::add_frame(const reference::ReferenceEngine& engine, const FeatureMap& input) {
   Intermediates intermediates;
-  if (network_.head_kind == HeadKind::pose_regressor) {
+  if (network_.head_kind == HeadKind::kPoseRegressor) {
     auto v = engine.branch_vector(input, &intermediates);
     if (!v) return v.error();
     branches_.push_back(std::move(*v));
@@ -96,7 +96,7 @@ platform::Result<std::map<std::string, TensorRange>> Calibrator::ranges() const 
     }
     const Stats& s = it->second;
     TensorRange r{s.min, s.max};
-    if (options_.method == RangeMethod::percentile && options_.percentile < 100.0 && !s.samples.empty()) {
+    if (options_.method == RangeMethod::kPercentile && options_.percentile < 100.0 && !s.samples.empty()) {
       std::vector<float> v = s.samples;
       const auto at = [&](double p) {
         const auto k = static_cast<std::size_t>(std::llround(p / 100.0 * static_cast<double>(v.size() - 1)));
@@ -193,10 +193,10 @@ platform::Result<QuantizedModel> quantize_model(const ModelMetadata& metadata,
     }
     QuantizedWeights q = quantize_weights(w->second, layer.out_channels, weight_bits);
     const float input_scale = params.activations.at(layer.input).scale;
-    by_name.emplace(layer.bias, tensor_of(layer.bias, DType::i32, {layer.out_channels},
+    by_name.emplace(layer.bias, tensor_of(layer.bias, DType::kI32, {layer.out_channels},
                                           quantize_bias(b->second, input_scale, q.scales)));
     params.weights.emplace(layer.weight, q.scales);
-    by_name.emplace(layer.weight, tensor_of(layer.weight, DType::i8, {}, q.values));
+    by_name.emplace(layer.weight, tensor_of(layer.weight, DType::kI8, {}, q.values));
   }
   QuantizedModel out;
   for (const TensorSpec& spec : expected_tensors(network)) {

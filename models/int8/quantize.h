@@ -18,10 +18,10 @@
 
 namespace retrace::models::int8 {
 
-enum class RangeMethod { minmax, percentile };
+enum class RangeMethod { kMinmax, kPercentile };
 
 struct CalibrationOptions {
-  RangeMethod method = RangeMethod::percentile;
+  RangeMethod method = RangeMethod::kPercentile;
   // percentile: the range is [P_(100-p), P_p] of the tensor's values over all frames, so a few
   // outliers do not stretch the scale. 100 is the same as minmax.
   double percentile = 99.99;

@@ -18,8 +18,8 @@ ConvWeights conv_weights(const BackboneLayer& l) {
 }
 
 void append_activation(dnnl::post_ops& ops, Activation activation, float upper) {
-  if (activation == Activation::relu) ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_relu, 0.0F, 0.0F);
-  if (activation == Activation::relu6) ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_clip, 0.0F, upper);
+  if (activation == Activation::kRelu) ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_relu, 0.0F, 0.0F);
+  if (activation == Activation::kRelu6) ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_clip, 0.0F, upper);
 }
 
 void run(dnnl::stream& stream, const std::vector<Step>& steps) {

@@ -32,9 +32,9 @@ float* data_of(const memory& m) { return static_cast<float*>(m.get_data_handle()
 
 dnnl::primitive_attr activation_attr(Activation activation, float negative_slope) {
   dnnl::primitive_attr attr;
-  if (activation == Activation::none) return attr;
+  if (activation == Activation::kNone) return attr;
   dnnl::post_ops ops;
-  if (activation == Activation::leaky_relu) {
+  if (activation == Activation::kLeakyRelu) {
     // oneDNN's eltwise_relu with alpha is leaky ReLU (x < 0 -> alpha x).
     ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_relu, negative_slope, 0.0F);
   } else {
@@ -222,17 +222,17 @@ platform::Status Fp32Engine::build(const WeightSource& weights) {
     const BackboneLayer& l = graph.layers[i];
     const memory x = output_of(l.input);
     switch (l.op) {
-      case LayerOp::conv: {
+      case LayerOp::kConv: {
         auto y = add_conv(backbone_, x, memory::desc(detail::dims_of(l.in), DataType::f32, Tag::any),
                           memory::desc(detail::dims_of(l.out), DataType::f32, Tag::any), weights, l);
         if (!y) return y.error();
         outputs[i] = *y;
         break;
       }
-      case LayerOp::max_pool:
+      case LayerOp::kMaxPool:
         outputs[i] = add_pool(backbone_, x, l);
         break;
-      case LayerOp::add:
+      case LayerOp::kAdd:
         outputs[i] = add_sum(backbone_, x, output_of(l.residual));
         break;
     }
@@ -303,7 +303,7 @@ platform::Status Fp32Engine::build(const WeightSource& weights) {
     return {};
   }
   const std::vector<DenseLayer>* layers = nullptr;
-  Vectorisation how = Vectorisation::flatten;
+  Vectorisation how = Vectorisation::kFlatten;
   if (const FcHead* f = network_.fc()) {
     layers = &f->layers;
     how = f->vectorisation;
@@ -316,8 +316,9 @@ platform::Status Fp32Engine::build(const WeightSource& weights) {
   const memory::desc in_md({1, in}, DataType::f32, Tag::nc);
   // A flattened FC input is the backbone output itself (CHW order); anything else is computed
   // into a buffer of its own (channel means; the regressor's concatenated pair).
-  dense_in_ = pose == nullptr && how == Vectorisation::flatten ? memory(in_md, engine_, features_.get_data_handle())
-                                                                : memory(in_md, engine_);
+  dense_in_ = pose == nullptr && how == Vectorisation::kFlatten
+                  ? memory(in_md, engine_, features_.get_data_handle())
+                  : memory(in_md, engine_);
   return build_dense(*layers, pose != nullptr ? "regressor" : "fc", in, weights);
 }
 
@@ -341,7 +342,7 @@ void Fp32Engine::vectorise_into(Vectorisation how, float* out) const {
   const memory::dims dims = features_.get_desc().dims();
   const memory::dim plane = dims[2] * dims[3];
   const float* f = data_of(features_);
-  if (how == Vectorisation::flatten) {
+  if (how == Vectorisation::kFlatten) {
     std::memcpy(out, f, sizeof(float) * static_cast<std::size_t>(dims[1] * plane));
     return;
   }
@@ -402,7 +403,7 @@ void Fp32Engine::netvlad_head(float* out) {
 }
 
 platform::Result<std::vector<float>> Fp32Engine::encode(const FeatureMap& input) {
-  if (auto s = check_call(kFp32Kind, network_, EngineCall::encode); !s) return s.error();
+  if (auto s = check_call(kFp32Kind, network_, EngineCall::kEncode); !s) return s.error();
   try {
     if (auto s = run_backbone(input); !s) return s.error();
     std::vector<float> out(static_cast<std::size_t>(network_.output_size()));
@@ -411,11 +412,12 @@ platform::Result<std::vector<float>> Fp32Engine::encode(const FeatureMap& input)
       return out;
     }
     const FcHead& fc = *network_.fc();
-    if (fc.vectorisation == Vectorisation::global_average) vectorise_into(fc.vectorisation, data_of(dense_in_));
+    if (fc.vectorisation == Vectorisation::kGlobalAverage)
+      vectorise_into(fc.vectorisation, data_of(dense_in_));
     run(dense_);
     const float* y = data_of(dense_out_);
     std::copy(y, y + out.size(), out.begin());
-    if (network_.head_kind == HeadKind::fcnorm) reference::l2_normalize(out);
+    if (network_.head_kind == HeadKind::kFcnorm) reference::l2_normalize(out);
     return out;
   } catch (const dnnl::error& e) {
     return make_error("onednn-fp32: encode failed: {}", e.what());
@@ -423,7 +425,7 @@ platform::Result<std::vector<float>> Fp32Engine::encode(const FeatureMap& input)
 }
 
 platform::Result<std::vector<float>> Fp32Engine::branch_vector(const FeatureMap& input) {
-  if (auto s = check_call(kFp32Kind, network_, EngineCall::branch_vector); !s) return s.error();
+  if (auto s = check_call(kFp32Kind, network_, EngineCall::kBranchVector); !s) return s.error();
   const PoseRegressorHead* pose = network_.pose_regressor();
   try {
     if (auto s = run_backbone(input); !s) return s.error();

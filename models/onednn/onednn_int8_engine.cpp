@@ -382,11 +382,11 @@ platform::Status Int8Engine::build() {
   const BackboneSpec& bb = network_.backbone;
   const BackboneGraph graph = lower(bb);
   const std::size_t n = graph.layers.size();
-  if (n == 0 || graph.layers.front().op != LayerOp::conv)
+  if (n == 0 || graph.layers.front().op != LayerOp::kConv)
     return make_error("int8-onednn: the {} backbone does not start with a convolution", bb.family);
   for (std::size_t i = 1; i < n; ++i) {
     const BackboneLayer& l = graph.layers[i];
-    if (l.input < 0 || (l.op == LayerOp::add && l.residual < 0))
+    if (l.input < 0 || (l.op == LayerOp::kAdd && l.residual < 0))
       return make_error("int8-onednn: {} reads the network input; only the first convolution may", l.name);
   }
   // The first conv reads the image quantized into a buffer with that conv's padding around it,
@@ -408,7 +408,7 @@ platform::Status Int8Engine::build() {
   std::vector<bool> read_as_u8(n, false);
   for (std::size_t i = n; i-- > 0;) {
     const BackboneLayer& l = graph.layers[i];
-    if (l.op == LayerOp::max_pool && !read_as_u8[i]) continue;
+    if (l.op == LayerOp::kMaxPool && !read_as_u8[i]) continue;
     for (const int source : {l.input, l.residual})
       if (source >= 0) read_as_u8[static_cast<std::size_t>(source)] = true;
   }
@@ -417,7 +417,7 @@ platform::Status Int8Engine::build() {
     const BackboneLayer& l = graph.layers[i];
     Stored& out = stored[i];
     out.name = l.name;
-    if (l.op == LayerOp::max_pool) {
+    if (l.op == LayerOp::kMaxPool) {
       // The input's values, scale and storage.
       const Stored& in = stored[static_cast<std::size_t>(l.input)];
       out.q = in.q;
@@ -433,7 +433,7 @@ platform::Status Int8Engine::build() {
         memory::desc(detail::dims_of(l.out), out.offset != 0 ? DataType::u8 : dtype_of(out.q), Tag::nchw),
         engine_, DNNL_MEMORY_NONE);
     platform::Result<memory> y = memory();
-    if (l.op == LayerOp::conv) {
+    if (l.op == LayerOp::kConv) {
       const Layer& layer = plan_.layers.at(l.name);
       y = i == 0 ? add_conv(layer, stem_geometry, padded_, true, out)
                  : add_conv(layer, l, stored[static_cast<std::size_t>(l.input)].data, false, out);
@@ -680,7 +680,7 @@ void Int8Engine::vectorise_into_dense(Vectorisation how) {
   const auto plane = static_cast<std::size_t>(dims[2] * dims[3]);
   std::uint8_t* dst = u8_data(dense_.front().src);
   with_values(features_, [&](const auto* f) {
-    if (how == Vectorisation::flatten) {
+    if (how == Vectorisation::kFlatten) {
       for (std::size_t i = 0; i < channels * plane; ++i) dst[i] = to_u8(f[i], features_q_);
       return;
     }
@@ -717,7 +717,7 @@ void Int8Engine::run_dense(std::span<float> out, int8::QIntermediates* trace) {
 }
 
 platform::Result<std::vector<float>> Int8Engine::encode_impl(const FeatureMap& input, int8::QIntermediates* trace) {
-  if (auto s = check_call(kInt8Kind, network_, EngineCall::encode); !s) return s.error();
+  if (auto s = check_call(kInt8Kind, network_, EngineCall::kEncode); !s) return s.error();
   try {
     if (auto s = run_backbone(input, trace); !s) return s.error();
     std::vector<float> out(static_cast<std::size_t>(network_.output_size()));
@@ -727,7 +727,7 @@ platform::Result<std::vector<float>> Int8Engine::encode_impl(const FeatureMap& i
     }
     vectorise_into_dense(network_.fc()->vectorisation);
     run_dense(out, trace);
-    if (network_.head_kind == HeadKind::fcnorm) reference::l2_normalize(out);
+    if (network_.head_kind == HeadKind::kFcnorm) reference::l2_normalize(out);
     return out;
   } catch (const dnnl::error& e) {
     return make_error("int8-onednn: encode failed: {}", e.what());
@@ -735,7 +735,7 @@ platform::Result<std::vector<float>> Int8Engine::encode_impl(const FeatureMap& i
 }
 
 platform::Result<std::vector<float>> Int8Engine::branch_impl(const FeatureMap& input, int8::QIntermediates* trace) {
-  if (auto s = check_call(kInt8Kind, network_, EngineCall::branch_vector); !s) return s.error();
+  if (auto s = check_call(kInt8Kind, network_, EngineCall::kBranchVector); !s) return s.error();
   const PoseRegressorHead* pose = network_.pose_regressor();
   try {
     if (auto s = run_backbone(input, trace); !s) return s.error();
@@ -747,7 +747,7 @@ platform::Result<std::vector<float>> Int8Engine::branch_impl(const FeatureMap& i
     std::vector<float> out(static_cast<std::size_t>(network_.branch_vector_size()));
     with_values(features_, [&](const auto* f) {
       const auto dequantized = [&q](int v) { return q.scale * static_cast<float>(v - q.zero_point); };
-      if (pose->vectorisation == Vectorisation::flatten) {
+      if (pose->vectorisation == Vectorisation::kFlatten) {
         for (std::size_t i = 0; i < channels * plane; ++i) out[i] = dequantized(f[i]);
         return;
       }

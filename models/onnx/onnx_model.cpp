@@ -25,7 +25,7 @@ using Weights = std::map<std::string, std::vector<float>>;
 
 // Initializer names: PyTorch's, so pytorch-NetVlad and torchvision tooling recognise them.
 TorchLayout layout_for(const NetworkDescription& network) {
-  return network.netvlad() != nullptr ? TorchLayout::pytorch_netvlad : TorchLayout::torchvision;
+  return network.netvlad() != nullptr ? TorchLayout::kPytorchNetvlad : TorchLayout::kTorchvision;
 }
 
 // Appends nodes with generated, unique output names; the graph reads in forward order.
@@ -145,7 +145,7 @@ std::string add_backbone(GraphBuilder& g, const NetworkDescription& network, con
     const BackboneLayer& l = graph.layers[i];
     const std::string in = output_of(l.input);
     switch (l.op) {
-      case LayerOp::conv: {
+      case LayerOp::kConv: {
         std::vector<Attr> attrs = {
             GraphBuilder::ints("kernel_shape", {l.kernel, l.kernel}),
             GraphBuilder::ints("pads", {l.pad.top, l.pad.left, l.pad.bottom, l.pad.right}),
@@ -154,21 +154,21 @@ std::string add_backbone(GraphBuilder& g, const NetworkDescription& network, con
         std::string y =
             g.node("Conv", {in, names.torch.at(l.name + ".weight"), names.torch.at(l.name + ".bias")},
                    std::move(attrs));
-        if (l.activation == Activation::relu) y = g.node("Relu", {y});
-        if (l.activation == Activation::relu6 && options.opencv_4_6_clip) {
+        if (l.activation == Activation::kRelu) y = g.node("Relu", {y});
+        if (l.activation == Activation::kRelu6 && options.opencv_4_6_clip) {
           y = g.node("Clip", {y}, {GraphBuilder::real("min", 0.0F), GraphBuilder::real("max", 6.0F)});
-        } else if (l.activation == Activation::relu6) {
+        } else if (l.activation == Activation::kRelu6) {
           y = g.node("Clip", {y, g.scalar("clip.min", 0.0F), g.scalar("clip.max", 6.0F)});
         }
         outputs[i] = y;
         break;
       }
-      case LayerOp::max_pool:
+      case LayerOp::kMaxPool:
         outputs[i] = g.node("MaxPool", {in},
                             {GraphBuilder::ints("kernel_shape", {l.kernel, l.kernel}),
                              GraphBuilder::ints("strides", {l.stride, l.stride})});
         break;
-      case LayerOp::add:
+      case LayerOp::kAdd:
         outputs[i] = g.node("Add", {in, output_of(l.residual)});
         break;
     }
@@ -214,7 +214,7 @@ std::string add_netvlad(GraphBuilder& g, const NetworkDescription& network, cons
 }
 
 std::string vectorise(GraphBuilder& g, Vectorisation how, const std::string& x) {
-  const std::string v = how == Vectorisation::global_average ? g.node("GlobalAveragePool", {x}) : x;
+  const std::string v = how == Vectorisation::kGlobalAverage ? g.node("GlobalAveragePool", {x}) : x;
   return g.node("Flatten", {v}, {GraphBuilder::one("axis", 1)});
 }
 
@@ -223,8 +223,8 @@ std::string add_dense(GraphBuilder& g, const std::vector<DenseLayer>& layers, st
   for (std::size_t i = 0; i < layers.size(); ++i) {
     const std::string p = fmt::format("{}.fc{}", prefix, i + 1);
     x = g.node("Gemm", {x, names.torch.at(p + ".weight"), names.torch.at(p + ".bias")}, {GraphBuilder::one("transB", 1)});
-    if (layers[i].activation == Activation::relu) x = g.node("Relu", {x});
-    if (layers[i].activation == Activation::leaky_relu) {
+    if (layers[i].activation == Activation::kRelu) x = g.node("Relu", {x});
+    if (layers[i].activation == Activation::kLeakyRelu) {
       x = g.node("LeakyRelu", {x}, {GraphBuilder::real("alpha", layers[i].negative_slope)});
     }
   }
@@ -276,8 +276,8 @@ platform::Result<std::string> export_onnx(const ModelMetadata& metadata, const W
   GraphBuilder g(graph);
   const BackboneSpec& bb = network.backbone;
   const PoseRegressorHead* pose = network.pose_regressor();
-  const bool backbone = pose == nullptr || options.pose_part != PosePart::head;
-  const bool head = pose == nullptr || options.pose_part != PosePart::branch;
+  const bool backbone = pose == nullptr || options.pose_part != PosePart::kHead;
+  const bool head = pose == nullptr || options.pose_part != PosePart::kBranch;
   const Names names = add_initializers(g, network, weights, backbone, head);
 
   std::string out;
@@ -290,9 +290,9 @@ platform::Result<std::string> export_onnx(const ModelMetadata& metadata, const W
       out = add_netvlad(g, network, names, out);
     } else {
       out = add_dense(g, network.fc()->layers, "fc", names, vectorise(g, network.fc()->vectorisation, out));
-      if (network.head_kind == HeadKind::fcnorm) out = l2(g, out, 1);
+      if (network.head_kind == HeadKind::kFcnorm) out = l2(g, out, 1);
     }
-  } else if (options.pose_part == PosePart::branch) {
+  } else if (options.pose_part == PosePart::kBranch) {
     g.value(true, "image", input_shape(bb));
     out = vectorise(g, pose->vectorisation, add_backbone(g, network, names, options, "image"));
     out_name = "branch";
@@ -300,7 +300,7 @@ platform::Result<std::string> export_onnx(const ModelMetadata& metadata, const W
   } else {
     std::string a = "branch_a";
     std::string b = "branch_b";
-    if (options.pose_part == PosePart::both) {
+    if (options.pose_part == PosePart::kBoth) {
       g.value(true, "image_a", input_shape(bb));
       g.value(true, "image_b", input_shape(bb));
       a = vectorise(g, pose->vectorisation, add_backbone(g, network, names, options, "image_a"));
@@ -416,7 +416,7 @@ platform::Result<NetworkDescription> infer_netvlad(const Initializers& inits, in
   std::sort(convs.begin(), convs.end());
   NetworkDescription n;
   n.name = "netvlad-imported";
-  n.head_kind = HeadKind::netvlad;
+  n.head_kind = HeadKind::kNetvlad;
   n.backbone.input_channels = static_cast<int>(convs.front().second->shape[1]);
   n.backbone.input_height = input_h;
   n.backbone.input_width = input_w;
@@ -579,8 +579,8 @@ class BackboneWalk {
     auto from = source(node, 0);
     if (!from) return from.error();
     WalkedLayer* l = *from < 0 ? nullptr : &result_.layers[static_cast<std::size_t>(*from)];
-    if (l == nullptr || l->layer.op != LayerOp::conv || l->consumed ||
-        l->layer.activation != Activation::none) {
+    if (l == nullptr || l->layer.op != LayerOp::kConv || l->consumed ||
+        l->layer.activation != Activation::kNone) {
       return make_error("{}: {}: expected {}", label_, node_label(node), expected);
     }
     return l;
@@ -600,7 +600,7 @@ class BackboneWalk {
     w.node = node_label(node);
     w.output = node.output(0);
     BackboneLayer& l = w.layer;
-    l.op = LayerOp::conv;
+    l.op = LayerOp::kConv;
     l.input = *from;
     l.kernel = static_cast<int>(ws[2]);
     const std::vector<std::int64_t> strides = ints_or(node, "strides", {1, 1});
@@ -679,7 +679,7 @@ class BackboneWalk {
     if (!l) return l.error();
     WalkedLayer& conv = **l;
     if (node.op_type() == "Relu") {
-      conv.layer.activation = Activation::relu;
+      conv.layer.activation = Activation::kRelu;
       return alias(conv, node);
     }
     // Clip's bounds are attributes before opset 11 (and in ExportOptions::opencv_4_6_clip files),
@@ -701,7 +701,7 @@ class BackboneWalk {
       return make_error("{}: {}: expected Clip(0, 6), i.e. ReLU6, found Clip({}, {})", label_,
                         node_label(node), lo, hi);
     }
-    conv.layer.activation = Activation::relu6;
+    conv.layer.activation = Activation::kRelu6;
     return alias(conv, node);
   }
 
@@ -720,7 +720,7 @@ class BackboneWalk {
     WalkedLayer w;
     w.node = node_label(node);
     w.output = node.output(0);
-    w.layer.op = LayerOp::add;
+    w.layer.op = LayerOp::kAdd;
     // The main path is the later operand (torchvision writes x + conv(x), Keras conv(x) + x).
     w.layer.input = std::max(*a, *b);
     w.layer.residual = std::min(*a, *b);
@@ -762,8 +762,8 @@ bool has_grouped_conv(const ::onnx::GraphProto& graph) {
 // A layer for messages; layers are counted from 0 in execution order, "the input" being -1.
 std::string describe(const BackboneLayer& l, int in_channels, int out_channels) {
   const auto layer = [](int i) { return i < 0 ? std::string("the input") : fmt::format("layer {}", i); };
-  if (l.op == LayerOp::add) return fmt::format("an Add of {} and {}", layer(l.input), layer(l.residual));
-  if (l.op == LayerOp::max_pool) return fmt::format("a {}x{} MaxPool", l.kernel, l.kernel);
+  if (l.op == LayerOp::kAdd) return fmt::format("an Add of {} and {}", layer(l.input), layer(l.residual));
+  if (l.op == LayerOp::kMaxPool) return fmt::format("a {}x{} MaxPool", l.kernel, l.kernel);
   return fmt::format(
       "a {}x{} Conv {} -> {} channels, stride {}, pads [{}, {}, {}, {}], group {}, {}, reading {}", l.kernel,
       l.kernel, in_channels, out_channels, l.stride, l.pad.top, l.pad.left, l.pad.bottom, l.pad.right,
@@ -773,7 +773,7 @@ std::string describe(const BackboneLayer& l, int in_channels, int out_channels) 
 bool same_layer(const BackboneLayer& want, const WalkedLayer& got) {
   const BackboneLayer& g = got.layer;
   if (want.op != g.op || want.input != g.input) return false;
-  if (want.op == LayerOp::add) return want.residual == g.residual && want.out.channels == got.out_channels;
+  if (want.op == LayerOp::kAdd) return want.residual == g.residual && want.out.channels == got.out_channels;
   return want.kernel == g.kernel && want.stride == g.stride && want.pad == g.pad && want.groups == g.groups &&
          want.activation == g.activation && want.in.channels == got.in_channels &&
          want.out.channels == got.out_channels;
@@ -816,8 +816,8 @@ std::string difference(const BackboneGraph& graph, const WalkedBackbone& walk, c
 // bottom/right only on even sizes), whichever the strided convs' pads are.
 platform::Result<BackboneSpec> infer_mobilenetv2(const WalkedBackbone& walk, const std::string& label) {
   const WalkedLayer& stem = walk.layers.front();
-  if (stem.layer.op != LayerOp::conv || stem.layer.input != -1 || stem.layer.kernel != 3 ||
-      stem.layer.stride != 2 || stem.layer.groups != 1 || stem.layer.activation != Activation::relu6) {
+  if (stem.layer.op != LayerOp::kConv || stem.layer.input != -1 || stem.layer.kernel != 3 ||
+      stem.layer.stride != 2 || stem.layer.groups != 1 || stem.layer.activation != Activation::kRelu6) {
     return make_error(
         "{}: {}: expected MobileNetV2's stem, a 3x3 stride-2 Conv with ReLU6 (Clip(0, 6)) reading "
         "the input, found {}",
@@ -845,11 +845,11 @@ platform::Result<BackboneSpec> infer_mobilenetv2(const WalkedBackbone& walk, con
   spec.input_width = in.width;
   spec.depth = depth;
   spec.final_conv = depth == kMobileNetV2Blocks && walk.layers.back().layer.kernel == 1 &&
-                    walk.layers.back().layer.activation == Activation::relu6 &&
+                    walk.layers.back().layer.activation == Activation::kRelu6 &&
                     walk.layers.back().layer.groups == 1;
   std::optional<BackboneSpec> closest;
   std::size_t closest_agree = 0;
-  for (const StridedPadding padding : {StridedPadding::symmetric, StridedPadding::tf_same}) {
+  for (const StridedPadding padding : {StridedPadding::kSymmetric, StridedPadding::kTfSame}) {
     for (const double width : widths) {
       if (!(width >= 0.1 && width <= 4.0)) continue;
       spec.padding = padding;
@@ -912,7 +912,7 @@ platform::Result<ImportedModel> import_onnx(const std::string& bytes, const Impo
       if (!matches(graph, *walk, true)) {
         BackboneSpec other = network.backbone;
         other.padding =
-            other.padding == StridedPadding::tf_same ? StridedPadding::symmetric : StridedPadding::tf_same;
+            other.padding == StridedPadding::kTfSame ? StridedPadding::kSymmetric : StridedPadding::kTfSame;
         const BackboneGraph other_graph = lower(other);
         if (!matches(other_graph, *walk, true)) {
           // Say where the closer of the two stops agreeing.
@@ -937,10 +937,10 @@ platform::Result<ImportedModel> import_onnx(const std::string& bytes, const Impo
       auto head = infer_netvlad_head(*inits, label);
       if (!head) return head.error();
       network.name = "netvlad-imported";
-      network.head_kind = HeadKind::netvlad;
+      network.head_kind = HeadKind::kNetvlad;
       network.backbone = *spec;
       network.head = *head;
-      layout = TorchLayout::pytorch_netvlad;
+      layout = TorchLayout::kPytorchNetvlad;
       if (auto s = validate(network); !s) {
         return make_error("{}: the inferred network is not valid: {}", label, s.message());
       }
@@ -948,7 +948,7 @@ platform::Result<ImportedModel> import_onnx(const std::string& bytes, const Impo
     const BackboneGraph graph = lower(network.backbone);
     walked_weights.emplace();
     for (std::size_t i = 0; i < graph.layers.size(); ++i) {
-      if (graph.layers[i].op != LayerOp::conv) continue;
+      if (graph.layers[i].op != LayerOp::kConv) continue;
       (*walked_weights)[graph.layers[i].name + ".weight"] = walk->layers[i].weight;
       (*walked_weights)[graph.layers[i].name + ".bias"] = walk->layers[i].bias;
     }
@@ -967,7 +967,7 @@ platform::Result<ImportedModel> import_onnx(const std::string& bytes, const Impo
     NetworkDescription network;
     if (options.network) {
       network = *options.network;
-    } else if (layout == TorchLayout::pytorch_netvlad) {
+    } else if (layout == TorchLayout::kPytorchNetvlad) {
       auto inferred = infer_netvlad(*inits, h, w, label);
       if (!inferred) return inferred.error();
       network = std::move(*inferred);
@@ -988,7 +988,7 @@ platform::Result<ImportedModel> import_onnx(const std::string& bytes, const Impo
     if (it == inits->end()) {
       // vladv1 checkpoints have no assignment bias; torchvision files have no NetVLAD / regressor,
       // nor has a MobileNetV2 graph the head of the network it initialises.
-      const bool optional = t.retrace_name == "netvlad.assign.bias" || layout == TorchLayout::torchvision ||
+      const bool optional = t.retrace_name == "netvlad.assign.bias" || layout == TorchLayout::kTorchvision ||
                             (walked_weights && options.network);
       if (!optional || t.retrace_name.starts_with("backbone.")) {
         return make_error("{}: initializer \"{}\" (for {}) missing", label, t.torch_name, t.retrace_name);

@@ -10,7 +10,7 @@
 // preprocessing, pose scaling) is kept in the model's metadata_props, so an exported file imports
 // back to the identical model. A pose regressor is exported as one graph with two image inputs
 // ("image_a", "image_b", the backbone's nodes repeated over shared initializers) and the 7 scaled
-// outputs ("pose"); PosePart::branch / head export the two halves alone (benchmarks, runtimes that
+// outputs ("pose"); PosePart::kBranch / head export the two halves alone (benchmarks, runtimes that
 // want to cache a keyframe's branch).
 //
 // Import reads a VGG's initializers by name; its graph is not interpreted. Without Retrace
@@ -39,10 +39,10 @@ namespace retrace::models::onnx {
 
 inline constexpr int kOpset = 13;
 
-enum class PosePart { both, branch, head };
+enum class PosePart { kBoth, kBranch, kHead };
 
 struct ExportOptions {
-  PosePart pose_part = PosePart::both;  // pose regressors only
+  PosePart pose_part = PosePart::kBoth;  // pose regressors only
   // ReLU6 as Clip with min / max attributes (opset 6's form) instead of opset 13's bound inputs:
   // OpenCV DNN 4.6 reads only that form. Not valid opset 13; for OpenCV 4.6 alone.
   bool opencv_4_6_clip = false;
@@ -58,7 +58,7 @@ platform::Status export_onnx_file(const ModelFile& model, const std::string& pat
 struct ImportOptions {
   // Used when the file has no Retrace metadata. pytorch_netvlad infers the network unless
   // `network` is given; torchvision needs `network` (the features.N convs initialise its backbone).
-  TorchLayout layout = TorchLayout::pytorch_netvlad;
+  TorchLayout layout = TorchLayout::kPytorchNetvlad;
   std::optional<NetworkDescription> network;
   int input_size = 0;        // square input when the graph's input shape is not fixed; 0 = 224
   std::uint64_t seed = 1;    // random weights for tensors the file does not hold (torchvision)

@@ -215,7 +215,7 @@ platform::Result<OrbVladModel> OrbVladModel::parse(std::span<const std::byte> fi
   }
   const TensorEntry& t = header->tensors[0];
   const std::vector<std::int64_t> shape = {options->clusters, kDescriptorBits};
-  if (t.dtype != DType::f32 || t.shape != shape) {
+  if (t.dtype != DType::kF32 || t.shape != shape) {
     return make_error("{}: tensor \"{}\": expected F32 [{}, {}], found {} [{}]", label, kVocabularyTensor,
                       options->clusters, kDescriptorBits, to_string(t.dtype), fmt::join(t.shape, ", "));
   }

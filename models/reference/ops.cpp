@@ -22,13 +22,13 @@ constexpr std::size_t kIm2colBudget = std::size_t{1} << 22;
 
 float activate(float v, Activation activation, float negative_slope) {
   switch (activation) {
-    case Activation::none:
+    case Activation::kNone:
       return v;
-    case Activation::relu:
+    case Activation::kRelu:
       return std::max(v, 0.0F);
-    case Activation::relu6:
+    case Activation::kRelu6:
       return std::min(std::max(v, 0.0F), 6.0F);
-    case Activation::leaky_relu:
+    case Activation::kLeakyRelu:
       return v < 0.0F ? v * negative_slope : v;
   }
   return v;
@@ -189,7 +189,7 @@ std::vector<float> dense(std::span<const float> x, std::span<const float> weight
 }
 
 std::vector<float> vectorise(const FeatureMap& in, Vectorisation how) {
-  if (how == Vectorisation::flatten) return in.data;
+  if (how == Vectorisation::kFlatten) return in.data;
   std::vector<float> out(static_cast<std::size_t>(in.channels));
   for (int c = 0; c < in.channels; ++c) {
     double sum = 0.0;

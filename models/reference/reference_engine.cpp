@@ -65,13 +65,13 @@ platform::Result<FeatureMap> ReferenceEngine::backbone(const FeatureMap& input,
     const BackboneLayer& layer = graph.layers[i];
     const FeatureMap& x = output_of(layer.input);
     switch (layer.op) {
-      case LayerOp::conv:
+      case LayerOp::kConv:
         outputs[i] = conv2d(x, w(layer.name + ".weight"), w(layer.name + ".bias"), layer);
         break;
-      case LayerOp::max_pool:
+      case LayerOp::kMaxPool:
         outputs[i] = max_pool(x, layer);
         break;
-      case LayerOp::add:
+      case LayerOp::kAdd:
         outputs[i] = add(x, output_of(layer.residual));
         break;
     }
@@ -98,7 +98,7 @@ std::vector<float> ReferenceEngine::run_dense(std::vector<float> x, const std::v
 
 platform::Result<std::vector<float>> ReferenceEngine::encode(const FeatureMap& input,
                                                              Intermediates* intermediates) const {
-  if (auto s = check_call(kName, network_, EngineCall::encode); !s) return s.error();
+  if (auto s = check_call(kName, network_, EngineCall::kEncode); !s) return s.error();
   auto features = backbone(input, intermediates);
   if (!features) return features.error();
   std::vector<float> out;
@@ -113,13 +113,13 @@ platform::Result<std::vector<float>> ReferenceEngine::encode(const FeatureMap& i
     if (h->output_dim > 0) {
       // The paper's "principal components through a convolution block": a 1x1 conv over the
       // 1x1 VLAD map, i.e. a linear layer, then L2 (as pytorch-NetVlad's WPCA).
-      out = dense(out, w("projection.weight"), w("projection.bias"), h->output_dim, Activation::none, 0.0F);
+      out = dense(out, w("projection.weight"), w("projection.bias"), h->output_dim, Activation::kNone, 0.0F);
       if (intermediates != nullptr) (*intermediates)["projection"] = FeatureMap::vector(out);
       l2_normalize(out);
     }
   } else if (const FcHead* f = network_.fc()) {
     out = run_dense(vectorise(*features, f->vectorisation), f->layers, "fc", intermediates);
-    if (network_.head_kind == HeadKind::fcnorm) l2_normalize(out);
+    if (network_.head_kind == HeadKind::kFcnorm) l2_normalize(out);
   }
   if (intermediates != nullptr) (*intermediates)["descriptor"] = FeatureMap::vector(out);
   return out;
@@ -127,7 +127,7 @@ platform::Result<std::vector<float>> ReferenceEngine::encode(const FeatureMap& i
 
 platform::Result<std::vector<float>> ReferenceEngine::branch_vector(const FeatureMap& input,
                                                                     Intermediates* intermediates) const {
-  if (auto s = check_call(kName, network_, EngineCall::branch_vector); !s) return s.error();
+  if (auto s = check_call(kName, network_, EngineCall::kBranchVector); !s) return s.error();
   const PoseRegressorHead* p = network_.pose_regressor();
   auto features = backbone(input, intermediates);
   if (!features) return features.error();

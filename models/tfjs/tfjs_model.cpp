@@ -159,7 +159,7 @@ const json* find_layer(const json& layers, const std::string& name) {
 
 platform::Result<ImportedBackbone> import_mobilenetv2(const std::string& model_json,
                                                       const BackboneSpec& backbone) {
-  if (!backbone.is_mobilenetv2() || backbone.padding != StridedPadding::tf_same) {
+  if (!backbone.is_mobilenetv2() || backbone.padding != StridedPadding::kTfSame) {
     return make_error(
         "{}: the TF.js import reads Keras' MobileNetV2: expected a mobilenetv2 backbone with tf_same "
         "padding, found family \"{}\"",
@@ -202,7 +202,7 @@ platform::Result<ImportedBackbone> import_mobilenetv2(const std::string& model_j
   };
 
   for (const BackboneLayer& l : lower(backbone).layers) {
-    if (l.op != LayerOp::conv) continue;
+    if (l.op != LayerOp::kConv) continue;
     const KerasNames keras = keras_names(l.name);
     const json* conv = find_layer(layers, keras.conv);
     const json* bn = find_layer(layers, keras.batch_norm);

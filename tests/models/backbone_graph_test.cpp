@@ -25,14 +25,14 @@ TEST(BackboneGraph, Vgg16IsThirteenConvsAndFivePools) {
   ASSERT_EQ(g.layers.size(), 18U);
   EXPECT_EQ(g.layers[0].name, "backbone.conv1_1");
   EXPECT_EQ(g.layers[2].name, "backbone.pool1");
-  EXPECT_EQ(g.layers[2].op, LayerOp::max_pool);
+  EXPECT_EQ(g.layers[2].op, LayerOp::kMaxPool);
   EXPECT_EQ(g.output(), (TensorShape{512, 7, 7}));
   for (const BackboneLayer& l : g.layers) {
     EXPECT_EQ(l.input + 1, &l - g.layers.data()) << l.name;  // a chain
-    if (l.op == LayerOp::conv) {
+    if (l.op == LayerOp::kConv) {
       EXPECT_EQ(l.kernel, 3);
       EXPECT_EQ(l.pad, (Padding{1, 1, 1, 1}));
-      EXPECT_EQ(l.activation, Activation::relu);
+      EXPECT_EQ(l.activation, Activation::kRelu);
     }
   }
 }
@@ -42,7 +42,7 @@ TEST(BackboneGraph, NetVladCutsVggBeforeTheLastReluAndPool) {
   ASSERT_TRUE(n) << n.message();
   const BackboneGraph g = lower(n->backbone);
   EXPECT_EQ(g.layers.back().name, "backbone.conv5_3");
-  EXPECT_EQ(g.layers.back().activation, Activation::none);
+  EXPECT_EQ(g.layers.back().activation, Activation::kNone);
   EXPECT_EQ(g.output(), (TensorShape{128, 7, 7}));
 }
 
@@ -55,7 +55,7 @@ TEST(BackboneGraph, MobileNetV2FollowsKeras) {
   ASSERT_NE(stem, nullptr);
   EXPECT_EQ(stem->out, (TensorShape{32, 112, 112}));
   EXPECT_EQ(stem->pad, (Padding{0, 0, 1, 1}));  // TF "same" on an even size: bottom/right only
-  EXPECT_EQ(stem->activation, Activation::relu6);
+  EXPECT_EQ(stem->activation, Activation::kRelu6);
   EXPECT_EQ(find(g, "backbone.block_0_expand"), nullptr);  // Keras' expanded_conv has none
   const BackboneLayer* dw = find(g, "backbone.block_1_depthwise");
   ASSERT_NE(dw, nullptr);
@@ -68,7 +68,7 @@ TEST(BackboneGraph, MobileNetV2FollowsKeras) {
   // Shortcuts where the stride is 1 and the channels stay: blocks 2 4 5 7 8 9 11 12 14 15.
   std::vector<std::string> adds;
   for (const BackboneLayer& l : g.layers) {
-    if (l.op != LayerOp::add) continue;
+    if (l.op != LayerOp::kAdd) continue;
     adds.push_back(l.name);
     EXPECT_EQ(g.shape_of(l.residual), l.out) << l.name;
     EXPECT_EQ(g.layers[l.residual].name.find("_project") != std::string::npos ||
@@ -82,7 +82,7 @@ TEST(BackboneGraph, MobileNetV2FollowsKeras) {
   // norm channel (17,056 channels) are batch norm: 2,189,760 conv weights.
   long long weights = 0;
   for (const BackboneLayer& l : g.layers)
-    if (l.op == LayerOp::conv) weights += static_cast<long long>(l.out.channels) * l.patch();
+    if (l.op == LayerOp::kConv) weights += static_cast<long long>(l.out.channels) * l.patch();
   EXPECT_EQ(weights, 2189760);
 }
 
@@ -100,7 +100,7 @@ TEST(BackboneGraph, LastReadersKeepTheShortcutSourceAlive) {
 TEST(BackboneGraph, WidthAndSymmetricPaddingAndPoolSources) {
   auto spec = backbone_preset("mobilenetv2-w0.5@160");
   ASSERT_TRUE(spec) << spec.message();
-  spec->padding = StridedPadding::symmetric;
+  spec->padding = StridedPadding::kSymmetric;
   const BackboneGraph g = lower(*spec);
   EXPECT_EQ(g.layers[0].out, (TensorShape{16, 80, 80}));
   EXPECT_EQ(g.layers[0].pad, (Padding{1, 1, 1, 1}));

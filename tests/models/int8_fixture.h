@@ -33,7 +33,7 @@ struct Quantized {
 
 // An int8 model file image of `network` with random weights, calibrated on `calibration` inputs.
 inline Quantized make_quantized(const NetworkDescription& network, const std::vector<FeatureMap>& calibration,
-                                int8::RangeMethod method = int8::RangeMethod::minmax,
+                                int8::RangeMethod method = int8::RangeMethod::kMinmax,
                                 int weight_bits = kPortableWeightBits) {
   auto weights = random_weights(network, {.seed = 3, .random_biases = true});
   auto fp32 = reference::ReferenceEngine::create(network, weights);

@@ -181,7 +181,7 @@ TEST(FixedPoint, AddQuantizedIsWithinOneLsbOfTheRealSumAndAlmostAlwaysExact) {
 TEST(Requantize, ReluSixClampsAtTheQuantizedSix) {
   Int8ReferenceEngine::Layer layer;
   layer.out = 1;
-  layer.activation = Activation::relu6;
+  layer.activation = Activation::kRelu6;
   layer.output = {true, 0.05F, 0};  // U8, 6 / 0.05 = 120
   layer.multiplier = {quantize_multiplier(1.0)};
   layer.negative_multiplier = {quantize_multiplier(0.0)};
@@ -192,11 +192,11 @@ TEST(Requantize, ReluSixClampsAtTheQuantizedSix) {
   EXPECT_EQ(requantize(121, layer, 0), 120);
   EXPECT_EQ(requantize(100000, layer, 0), 120);
   // A plain ReLU on the same tensor only clamps at the type's end.
-  layer.activation = Activation::relu;
+  layer.activation = Activation::kRelu;
   EXPECT_EQ(requantize(121, layer, 0), 121);
   EXPECT_EQ(requantize(100000, layer, 0), 255);
   // The calibrated scale of a ReLU6 tensor (max 6 over 255 steps): 6 is the top of U8.
-  layer.activation = Activation::relu6;
+  layer.activation = Activation::kRelu6;
   layer.output.scale = 6.0F / 255.0F;
   EXPECT_EQ(requantize(254, layer, 0), 254);
   EXPECT_EQ(requantize(100000, layer, 0), 255);
@@ -325,7 +325,7 @@ TEST(Int8Reference, PlaceDescriptorsCloseToFp32OnASmallRandomNetwork) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(22);
   auto network = network_preset("netvlad:vgg16-w1/16@32");
   ASSERT_TRUE(network) << network.message();
-  for (const RangeMethod method : {RangeMethod::minmax, RangeMethod::percentile}) {
+  for (const RangeMethod method : {RangeMethod::kMinmax, RangeMethod::kPercentile}) {
     Quantized q = make_quantized(*network, random_inputs(rng, *network, 8), method);
     auto engine = make_engine(q.int8, {.kind = "int8-reference"});
     ASSERT_TRUE(engine) << engine.message();
@@ -338,7 +338,7 @@ TEST(Int8Reference, PlaceDescriptorsCloseToFp32OnASmallRandomNetwork) {
       ASSERT_EQ(a->size(), b->size());
       worst = std::min(worst, cosine(*a, *b));
     }
-    EXPECT_GT(worst, 0.98) << "method " << (method == RangeMethod::minmax ? "minmax" : "percentile");
+    EXPECT_GT(worst, 0.98) << "method " << (method == RangeMethod::kMinmax ? "minmax" : "percentile");
   }
 }
 
@@ -351,8 +351,8 @@ TEST(Int8Reference, PlaceDescriptorsAndEveryLayerCloseToFp32OnAMobileNetV2Preset
   auto network = network_preset("netvlad:mobilenetv2-w0.35-b7@48");
   ASSERT_TRUE(network) << network.message();
   const BackboneGraph graph = lower(network->backbone);
-  for (const RangeMethod method : {RangeMethod::minmax, RangeMethod::percentile}) {
-    SCOPED_TRACE(method == RangeMethod::minmax ? "minmax" : "percentile");
+  for (const RangeMethod method : {RangeMethod::kMinmax, RangeMethod::kPercentile}) {
+    SCOPED_TRACE(method == RangeMethod::kMinmax ? "minmax" : "percentile");
     Quantized q = make_quantized(*network, random_inputs(rng, *network, 8), method);
     auto engine = Int8ReferenceEngine::create(q.int8);
     ASSERT_TRUE(engine) << engine.message();
@@ -463,11 +463,11 @@ std::vector<std::int32_t> naive_int8_conv(const QTensor& in, const BackboneLayer
   const int k = l.kernel;
   const int group_in = l.in.channels / l.groups;
   const int group_out = l.out.channels / l.groups;
-  const bool relu = l.activation == Activation::relu || l.activation == Activation::relu6;
+  const bool relu = l.activation == Activation::kRelu || l.activation == Activation::kRelu6;
   const int lo = relu ? std::max(out.qmin(), out.zero_point) : out.qmin();
   const long six = out.zero_point + std::lround(6.0 / static_cast<double>(out.scale));
   const int hi =
-      l.activation == Activation::relu6 ? static_cast<int>(std::min<long>(out.qmax(), six)) : out.qmax();
+      l.activation == Activation::kRelu6 ? static_cast<int>(std::min<long>(out.qmax(), six)) : out.qmax();
   std::vector<std::int32_t> values;
   for (int o = 0; o < l.out.channels; ++o) {
     const QuantizedMultiplier m = quantize_multiplier(static_cast<double>(in.q.scale) * ws[o] / out.scale);
@@ -504,7 +504,7 @@ TEST(Int8Reference, MobileNetV2LayersEqualNaiveIntegerLayers) {
   for (float& v : weights.at("backbone.conv1.weight")) v *= 10.0F;
   auto fp32 = reference::ReferenceEngine::create(network, weights);
   ASSERT_TRUE(fp32) << fp32.message();
-  Calibrator calibrator(network, {.method = RangeMethod::minmax});
+  Calibrator calibrator(network, {.method = RangeMethod::kMinmax});
   for (const FeatureMap& input : random_inputs(rng, network, 4))
     ASSERT_TRUE(calibrator.add_frame(*fp32, input));
   auto ranges = calibrator.ranges();
@@ -540,7 +540,7 @@ TEST(Int8Reference, MobileNetV2LayersEqualNaiveIntegerLayers) {
     ASSERT_EQ(out.height, l.out.height);
     ASSERT_EQ(out.width, l.out.width);
     ASSERT_EQ(out.q, params->activations.at(graph.quantized_source(static_cast<int>(i))));
-    if (l.op == LayerOp::conv) {
+    if (l.op == LayerOp::kConv) {
       int above_six = 0;
       const std::vector<std::int32_t> expected = naive_int8_conv(
           traced(l.input), l, *file->read_i8(l.name + ".weight"), *file->read_i32(l.name + ".bias"),
@@ -549,12 +549,12 @@ TEST(Int8Reference, MobileNetV2LayersEqualNaiveIntegerLayers) {
       ++convs;
       depthwise += l.depthwise() ? 1 : 0;
       if (l.name == "backbone.conv1") {
-        ASSERT_EQ(l.activation, Activation::relu6);
+        ASSERT_EQ(l.activation, Activation::kRelu6);
         EXPECT_GT(above_six, 0);
         EXPECT_EQ(*std::max_element(out.data.begin(), out.data.end()), 102);
         for (const float v : dequantized.at(l.name).data) EXPECT_LE(v, 6.0F + out.q.scale / 2);
       }
-    } else if (l.op == LayerOp::add) {
+    } else if (l.op == LayerOp::kAdd) {
       const QTensor& a = traced(l.input);
       const QTensor& b = traced(l.residual);
       const AddRequantization r =
@@ -585,7 +585,7 @@ TEST(Int8ModelFile, QuantizedMobileNetV2RoundTrips) {
   for (const BackboneLayer& l : graph.layers) {
     SCOPED_TRACE(l.name);
     const ActivationQuant& a = params->activations.at(l.name);
-    if (l.activation == Activation::relu6) {
+    if (l.activation == Activation::kRelu6) {
       EXPECT_TRUE(a.is_unsigned);
       EXPECT_EQ(a.zero_point, 0);
     } else {
@@ -594,7 +594,7 @@ TEST(Int8ModelFile, QuantizedMobileNetV2RoundTrips) {
     if (!l.depthwise()) continue;
     const TensorEntry* w = q.int8.find(l.name + ".weight");
     ASSERT_NE(w, nullptr);
-    EXPECT_EQ(w->dtype, DType::i8);
+    EXPECT_EQ(w->dtype, DType::kI8);
     EXPECT_EQ(w->shape, (std::vector<std::int64_t>{l.out.channels, 1, 3, 3}));
     EXPECT_EQ(params->weights.at(l.name + ".weight").size(), static_cast<std::size_t>(l.out.channels));
   }
@@ -622,7 +622,7 @@ TEST(Int8ModelFile, QuantizedMobileNetV2RoundTrips) {
   ASSERT_TRUE(plan) << plan.message();
   for (const BackboneLayer& l : graph.layers) {
     SCOPED_TRACE(l.name);
-    if (l.op == LayerOp::conv) {
+    if (l.op == LayerOp::kConv) {
       const Int8ReferenceEngine::Layer& p = plan->layers.at(l.name);
       EXPECT_EQ(p.kernel, l.kernel);
       EXPECT_EQ(p.stride, l.stride);
@@ -631,7 +631,7 @@ TEST(Int8ModelFile, QuantizedMobileNetV2RoundTrips) {
       EXPECT_EQ(p.in, l.patch());
       EXPECT_EQ(p.activation, l.activation);
       EXPECT_EQ(p.output, params->activations.at(l.name));
-    } else if (l.op == LayerOp::add) {
+    } else if (l.op == LayerOp::kAdd) {
       const ActivationQuant& a = params->activations.at(graph.quantized_source(l.input));
       const ActivationQuant& b = params->activations.at(graph.quantized_source(l.residual));
       const ActivationQuant& out = params->activations.at(l.name);
@@ -680,7 +680,7 @@ TEST(Int8LayerPlanTest, VggConvsAreThreeByThreeSameWithOneGroup) {
   const BackboneGraph graph = lower(network.backbone);
   int convs = 0;
   for (const BackboneLayer& l : graph.layers) {
-    if (l.op != LayerOp::conv) continue;
+    if (l.op != LayerOp::kConv) continue;
     SCOPED_TRACE(l.name);
     const Int8ReferenceEngine::Layer& p = plan->layers.at(l.name);
     EXPECT_EQ(p.kernel, 3);
@@ -688,7 +688,7 @@ TEST(Int8LayerPlanTest, VggConvsAreThreeByThreeSameWithOneGroup) {
     EXPECT_EQ(p.pad, (Padding{1, 1, 1, 1}));
     EXPECT_EQ(p.groups, 1);
     EXPECT_EQ(p.in, l.in.channels * 9);
-    EXPECT_EQ(p.activation, &l == &graph.layers.back() ? Activation::none : Activation::relu);
+    EXPECT_EQ(p.activation, &l == &graph.layers.back() ? Activation::kNone : Activation::kRelu);
     ++convs;
   }
   EXPECT_EQ(convs, 3);

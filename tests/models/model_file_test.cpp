@@ -64,7 +64,7 @@ TEST(ModelFileTest, WriteReadRoundTripIsBitExact) {
     f.metadata.provenance = {
         "synth forest seed 3", "train --epochs 2", "abc123", "2024-05-01T12:00:00Z", {{"host", "ci"}}};
     f.metadata.extra["format"] = "pt";
-    f.metadata.preprocessing.colour_order = ColourOrder::bgr;
+    f.metadata.preprocessing.colour_order = ColourOrder::kBgr;
     f.metadata.preprocessing.mean = {0.1F, 0.2F, 0.30000001F};
     if (f.metadata.pose_scaling) {
       f.metadata.pose_scaling->min = {-3.25, -0.1, -1e-3, -0.7071067811865476, -1.0, -0.3, 0.2};
@@ -80,7 +80,7 @@ TEST(ModelFileTest, WriteReadRoundTripIsBitExact) {
       const TensorEntry* e = model->find(t.name);
       ASSERT_NE(e, nullptr) << t.name;
       EXPECT_EQ(e->shape, t.shape);
-      EXPECT_EQ(e->dtype, DType::f32);
+      EXPECT_EQ(e->dtype, DType::kF32);
       const auto bytes = model->data(*e);
       ASSERT_EQ(bytes.size(), t.bytes.size()) << t.name;
       EXPECT_EQ(std::memcmp(bytes.data(), t.bytes.data(), bytes.size()), 0) << t.name;
@@ -115,7 +115,7 @@ TEST(ModelFileTest, SafetensorsStructureWithOtherDtypes) {
   ASSERT_TRUE(parsed) << parsed.message();
   ASSERT_EQ(parsed->tensors.size(), 4U);
   EXPECT_EQ(parsed->tensors[0].name, "a");
-  EXPECT_EQ(parsed->tensors[1].dtype, DType::f16);
+  EXPECT_EQ(parsed->tensors[1].dtype, DType::kF16);
   EXPECT_EQ(parsed->tensors[3].element_count(), 0);
   EXPECT_EQ(parsed->metadata.at("k"), "v");
 }
@@ -152,7 +152,7 @@ TEST(ModelFileTest, NonF32TensorInAnFp32ModelIsRefused) {
   Fixture f = make_fixture(testing::tiny_netvlad(), 3);
   for (TensorData& t : f.tensors) {
     if (t.name == "netvlad.assign.bias") {
-      t.dtype = DType::i32;  // 3 elements * 4 bytes, structurally fine
+      t.dtype = DType::kI32;  // 3 elements * 4 bytes, structurally fine
     }
   }
   EXPECT_THAT(load_error(f),
@@ -285,7 +285,7 @@ TEST(ModelFileTest, RandomModelOfAPresetLoads) {
   ASSERT_TRUE(write_random_model(dir.file("p.safetensors"), *n, {42, false}));
   auto model = ModelFile::open(dir.file("p.safetensors"));
   ASSERT_TRUE(model) << model.message();
-  EXPECT_EQ(model->network().head_kind, HeadKind::pose_regressor);
+  EXPECT_EQ(model->network().head_kind, HeadKind::kPoseRegressor);
   EXPECT_THAT(model->metadata().provenance.training_data, HasSubstr("seed 42"));
   // Same seed, same weights.
   EXPECT_EQ(random_weights(*n, {42, false}), random_weights(*n, {42, false}));

@@ -49,9 +49,9 @@ inline FeatureMap conv2d(const FeatureMap& in, const std::vector<float>& weight,
             }
           }
         }
-        if (layer.activation == Activation::relu || layer.activation == Activation::relu6)
+        if (layer.activation == Activation::kRelu || layer.activation == Activation::kRelu6)
           sum = std::max(sum, 0.0);
-        if (layer.activation == Activation::relu6) sum = std::min(sum, 6.0);
+        if (layer.activation == Activation::kRelu6) sum = std::min(sum, 6.0);
         out.at(o, y, x) = static_cast<float>(sum);
       }
     }
@@ -78,7 +78,7 @@ inline BackboneLayer conv_layer(TensorShape in, int out_channels, int kernel, in
 // 3x3, stride 1, padding 1 (VGG's conv).
 inline BackboneLayer conv3x3_layer(const FeatureMap& in, int out_channels, bool relu) {
   return conv_layer({in.channels, in.height, in.width}, out_channels, 3, 1, {1, 1, 1, 1}, 1,
-                    relu ? Activation::relu : Activation::none);
+                    relu ? Activation::kRelu : Activation::kNone);
 }
 
 inline FeatureMap max_pool(const FeatureMap& in) {
@@ -142,8 +142,8 @@ inline std::vector<float> dense(const std::vector<float>& x, const std::vector<f
   for (int o = 0; o < out; ++o) {
     double s = b[o];
     for (std::size_t i = 0; i < x.size(); ++i) s += static_cast<double>(w[o * x.size() + i]) * x[i];
-    if (act == Activation::relu) s = std::max(s, 0.0);
-    if (act == Activation::leaky_relu && s < 0.0) s *= slope;
+    if (act == Activation::kRelu) s = std::max(s, 0.0);
+    if (act == Activation::kLeakyRelu && s < 0.0) s *= slope;
     y[o] = static_cast<float>(s);
   }
   return y;

@@ -71,7 +71,7 @@ TEST(NetworkTest, FcBaselinesUsePool5AndTwoLayers) {
     EXPECT_EQ(shape_of(t, "fc.fc2.bias"), (Shape{4096})) << spec;
     EXPECT_EQ(find(t, "fc.fc3.weight"), nullptr);
   }
-  EXPECT_EQ(network_preset("fcnorm:vgg16")->head_kind, HeadKind::fcnorm);
+  EXPECT_EQ(network_preset("fcnorm:vgg16")->head_kind, HeadKind::kFcnorm);
 }
 
 TEST(NetworkTest, PoseRegressorConcatenatesTwoBranches) {
@@ -86,7 +86,7 @@ TEST(NetworkTest, PoseRegressorConcatenatesTwoBranches) {
   EXPECT_EQ(n->output_size(), 7);
 
   NetworkDescription gap = *n;
-  std::get<PoseRegressorHead>(gap.head).vectorisation = Vectorisation::global_average;
+  std::get<PoseRegressorHead>(gap.head).vectorisation = Vectorisation::kGlobalAverage;
   EXPECT_EQ(gap.branch_vector_size(), 128);
   EXPECT_EQ(shape_of(expected_tensors(gap), "regressor.fc1.weight"), (Shape{256, 256}));
 }
@@ -195,7 +195,7 @@ TEST(NetworkTest, ValidationRefusesInconsistentDescriptions) {
   EXPECT_FALSE(validate(small));
 
   NetworkDescription mismatch = *network_preset("fc:vgg16");
-  mismatch.head_kind = HeadKind::netvlad;
+  mismatch.head_kind = HeadKind::kNetvlad;
   EXPECT_FALSE(validate(mismatch));
 
   EXPECT_FALSE(network_preset("netvlad:resnet50"));
@@ -206,8 +206,8 @@ TEST(NetworkTest, ValidationRefusesInconsistentDescriptions) {
 
 TEST(NetworkTest, TorchNamesMatchTorchvisionAndPytorchNetVlad) {
   const NetworkDescription n = *network_preset("netvlad:vgg16");
-  const auto tv = torch_names(n, TorchLayout::torchvision);
-  const auto nv = torch_names(n, TorchLayout::pytorch_netvlad);
+  const auto tv = torch_names(n, TorchLayout::kTorchvision);
+  const auto nv = torch_names(n, TorchLayout::kPytorchNetvlad);
   ASSERT_EQ(tv.size(), expected_tensors(n).size());
   const auto lookup = [](const std::vector<TorchName>& names, const std::string& ours) {
     for (const TorchName& t : names) {
@@ -227,7 +227,7 @@ TEST(NetworkTest, TorchNamesMatchTorchvisionAndPytorchNetVlad) {
   EXPECT_EQ(lookup(nv, "projection.weight").torch_name, "WPCA.0.weight");
   EXPECT_EQ(lookup(nv, "projection.weight").torch_shape, (Shape{4096, 32768, 1, 1}));
 
-  const auto fc = torch_names(*network_preset("fc:vgg16"), TorchLayout::torchvision);
+  const auto fc = torch_names(*network_preset("fc:vgg16"), TorchLayout::kTorchvision);
   EXPECT_EQ(lookup(fc, "fc.fc1.weight").torch_name, "classifier.0.weight");
   EXPECT_EQ(lookup(fc, "fc.fc2.bias").torch_name, "classifier.3.bias");
 }

@@ -50,7 +50,7 @@ TEST(OnednnFp32EngineTest, MatchesReferenceForEveryHeadKind) {
       // Twice with different inputs: a second call must not see state of the first.
       for (int round = 0; round < 2; ++round) {
         const FeatureMap a = random_input(rng, c.network);
-        if (c.network.head_kind != HeadKind::pose_regressor) {
+        if (c.network.head_kind != HeadKind::kPoseRegressor) {
           auto want = reference->encode(a);
           auto got = (*engine)->encode(a);
           ASSERT_TRUE(want && got) << want.message() << got.message();

@@ -126,7 +126,7 @@ void compare(const Case& c, const ModelFile& model, const std::vector<FeatureMap
     int8::Int8Traced& fast = traced(**engine);
     std::size_t differing = 0;
     int end_to_end = 0;
-    const bool pose = c.network.head_kind == HeadKind::pose_regressor;
+    const bool pose = c.network.head_kind == HeadKind::kPoseRegressor;
     std::vector<std::vector<float>> branches;
     for (const FeatureMap& input : inputs) {
       QIntermediates got;
@@ -289,7 +289,7 @@ TEST(OnednnInt8EngineTest, EightBitWeightsRunOnlyWhereTheyAreExact) {
   auto rng = retrace::testing::seeded_rng(413);
   const Case c{"netvlad:vgg16-w1/16@64", preset("netvlad:vgg16-w1/16@64")};
   testing::Quantized q = testing::make_quantized(c.network, testing::random_inputs(rng, c.network, 3),
-                                                 int8::RangeMethod::minmax, 8);
+                                                 int8::RangeMethod::kMinmax, 8);
   const std::string why = int8_unsupported_reason(8);
   EXPECT_EQ(why, int8_unsupported_reason(q.int8));
   if (why.empty()) {

@@ -67,7 +67,7 @@ cv::Mat blob(const FeatureMap& m) {
 // OpenCV 4.6's importer takes Clip only in its opset-6 form, min and max as attributes; it refuses
 // the bound inputs opset 11 introduced ("expected node_proto.input_size() == 1", pinned by
 // OpenCvClipOpenProblem). Exports for OpenCV write that form; every other node is as always.
-ExportOptions for_opencv(PosePart part = PosePart::both) {
+ExportOptions for_opencv(PosePart part = PosePart::kBoth) {
   ExportOptions options;
   options.pose_part = part;
   options.opencv_4_6_clip = true;
@@ -85,7 +85,7 @@ TEST(OnnxModelTest, OpenCvRunsTheExportWithTheReferenceResults) {
   auto rng = retrace::testing::seeded_rng(501);
   for (const NetworkDescription& n :
        {testing::tiny_netvlad(5), testing::tiny_netvlad(0), testing::tiny_fc(false), testing::tiny_fc(true),
-        testing::tiny_pose(Vectorisation::flatten), testing::tiny_pose(Vectorisation::global_average),
+        testing::tiny_pose(Vectorisation::kFlatten), testing::tiny_pose(Vectorisation::kGlobalAverage),
         preset("netvlad:vgg16-w1/4@112"), tiny_mobilenet_fc(), tiny("tiny-mobilenet-pose")}) {
     SCOPED_TRACE(n.name);
     const Weights w = random_weights(n, {rng(), true});
@@ -94,7 +94,7 @@ TEST(OnnxModelTest, OpenCvRunsTheExportWithTheReferenceResults) {
     auto bytes = export_onnx(default_metadata(n), w, for_opencv());
     ASSERT_TRUE(bytes) << bytes.message();
     const FeatureMap a = random_input(rng, n);
-    if (n.head_kind != HeadKind::pose_regressor) {
+    if (n.head_kind != HeadKind::kPoseRegressor) {
       auto want = reference->encode(a);
       ASSERT_TRUE(want);
       if (n.netvlad() != nullptr) continue;  // see OpenCvNetVladOpenProblem below
@@ -106,7 +106,7 @@ TEST(OnnxModelTest, OpenCvRunsTheExportWithTheReferenceResults) {
     ASSERT_TRUE(want);
     EXPECT_LE(testing::relative_max_error(run_opencv(*bytes, {{"image_a", blob(a)}, {"image_b", blob(b)}}), *want),
               kTolerance);
-    auto branch = export_onnx(default_metadata(n), w, for_opencv(PosePart::branch));
+    auto branch = export_onnx(default_metadata(n), w, for_opencv(PosePart::kBranch));
     ASSERT_TRUE(branch) << branch.message();
     auto want_branch = reference->branch_vector(a);
     ASSERT_TRUE(want_branch);
@@ -189,7 +189,7 @@ TEST(OnnxModelTest, ExportThenImportGivesTheSameModel) {
 // convs on even sizes, depth from the depthwise convs) and the weights by our names.
 TEST(OnnxModelTest, AMobileNetV2GraphImportsToTheSameNetworkWithoutMetadata) {
   NetworkDescription symmetric = tiny("tiny-mobilenet-netvlad");  // torchvision's padding
-  symmetric.backbone.padding = StridedPadding::symmetric;
+  symmetric.backbone.padding = StridedPadding::kSymmetric;
   for (const std::string label : {"tiny-mobilenet-netvlad", "tiny-mobilenet-pose", "symmetric"}) {
     SCOPED_TRACE(label);
     const NetworkDescription n = label == "symmetric" ? symmetric : tiny(label);
@@ -236,14 +236,14 @@ TEST(OnnxModelTest, AGivenNetworkTakesTheFirstBlocksAndTheFilesPadding) {
   ImportOptions options;
   options.network = tiny("tiny-mobilenet-pose");
   options.network->backbone.depth = 2;
-  options.network->backbone.padding = StridedPadding::symmetric;
+  options.network->backbone.padding = StridedPadding::kSymmetric;
   auto imported = import_onnx(strip_metadata(*bytes), options, "mobilenet.onnx");
   ASSERT_TRUE(imported) << imported.message();
   const BackboneSpec& got = imported->metadata.network.backbone;
   EXPECT_EQ(got.depth, 2);
-  EXPECT_EQ(got.padding, StridedPadding::tf_same);
+  EXPECT_EQ(got.padding, StridedPadding::kTfSame);
   for (const BackboneLayer& l : lower(got).layers) {
-    if (l.op == LayerOp::conv) {
+    if (l.op == LayerOp::kConv) {
       EXPECT_EQ(imported->weights.at(l.name + ".weight"), w.at(l.name + ".weight")) << l.name;
     }
   }
@@ -308,7 +308,7 @@ TEST(OnnxModelTest, ABatchNormalizationAfterAConvIsFoldedOnImport) {
   // The unfolded maths: conv without activation, then batch norm, then ReLU6.
   const FeatureMap input = random_input(rng, n);
   BackboneLayer stem = lower(n.backbone).layers.front();
-  stem.activation = Activation::none;
+  stem.activation = Activation::kNone;
   FeatureMap want = naive::conv2d(input, w.at("backbone.conv1.weight"), w.at("backbone.conv1.bias"), stem);
   for (int c = 0; c < want.channels; ++c) {
     const std::size_t i = static_cast<std::size_t>(c);
@@ -443,7 +443,7 @@ TEST(OnnxModelTest, TorchvisionBackboneInitialisesAGivenNetwork) {
   std::string stripped;
   ASSERT_TRUE(proto.SerializeToString(&stripped));
   ImportOptions options;
-  options.layout = TorchLayout::torchvision;
+  options.layout = TorchLayout::kTorchvision;
   options.network = testing::tiny_pose();  // same backbone, a head the file does not have
   auto imported = import_onnx(stripped, options, "vgg.onnx");
   ASSERT_TRUE(imported) << imported.message();

@@ -27,9 +27,9 @@ FeatureMap naive_backbone(const NetworkDescription& n, const Weights& w, const F
   std::vector<FeatureMap> out;
   const auto of = [&](int i) -> const FeatureMap& { return i < 0 ? input : out[i]; };
   for (const BackboneLayer& l : g.layers) {
-    if (l.op == LayerOp::conv) {
+    if (l.op == LayerOp::kConv) {
       out.push_back(naive::conv2d(of(l.input), w.at(l.name + ".weight"), w.at(l.name + ".bias"), l));
-    } else if (l.op == LayerOp::max_pool) {
+    } else if (l.op == LayerOp::kMaxPool) {
       out.push_back(naive::max_pool(of(l.input)));
     } else {
       FeatureMap sum = of(l.input);
@@ -68,7 +68,7 @@ TEST(ReferenceEngineTest, NetVladDescriptorMatchesNaiveComposition) {
   const auto vlad = naive::netvlad(features, w.at("netvlad.assign.weight"), w.at("netvlad.assign.bias"),
                                    w.at("netvlad.centroids"), 3, true);
   auto want =
-      naive::dense(vlad, w.at("projection.weight"), w.at("projection.bias"), 5, Activation::none, 0.0F);
+      naive::dense(vlad, w.at("projection.weight"), w.at("projection.bias"), 5, Activation::kNone, 0.0F);
   std::vector<double> want_d(want.begin(), want.end());
   naive::l2(want_d, 0, want_d.size());
   EXPECT_LT(naive::max_relative_error(*got, want_d), 1e-5);
@@ -102,7 +102,7 @@ TEST(ReferenceEngineTest, MobileNetV2NetVladMatchesNaiveComposition) {
   const auto vlad = naive::netvlad(features, w.at("netvlad.assign.weight"), w.at("netvlad.assign.bias"),
                                    w.at("netvlad.centroids"), 3, true);
   auto want =
-      naive::dense(vlad, w.at("projection.weight"), w.at("projection.bias"), 5, Activation::none, 0.0F);
+      naive::dense(vlad, w.at("projection.weight"), w.at("projection.bias"), 5, Activation::kNone, 0.0F);
   std::vector<double> want_d(want.begin(), want.end());
   naive::l2(want_d, 0, want_d.size());
   EXPECT_LT(naive::max_relative_error(*got, want_d), 1e-5);
@@ -145,14 +145,14 @@ TEST(ReferenceEngineTest, FcNormIsFcFollowedByL2) {
 
   // Naive: backbone with pool5, flatten, two FC+ReLU.
   const FeatureMap f = naive_backbone(fc, w, input);
-  auto h = naive::dense(f.data, w.at("fc.fc1.weight"), w.at("fc.fc1.bias"), 8, Activation::relu, 0.0F);
-  h = naive::dense(h, w.at("fc.fc2.weight"), w.at("fc.fc2.bias"), 5, Activation::relu, 0.0F);
+  auto h = naive::dense(f.data, w.at("fc.fc1.weight"), w.at("fc.fc1.bias"), 8, Activation::kRelu, 0.0F);
+  h = naive::dense(h, w.at("fc.fc2.weight"), w.at("fc.fc2.bias"), 5, Activation::kRelu, 0.0F);
   EXPECT_LT(naive::max_relative_error(*da, h), 1e-5);
 }
 
 TEST(ReferenceEngineTest, PoseRegressorIsSiameseWithSharedBackbone) {
   auto rng = retrace::testing::seeded_rng(204);
-  for (const Vectorisation v : {Vectorisation::flatten, Vectorisation::global_average}) {
+  for (const Vectorisation v : {Vectorisation::kFlatten, Vectorisation::kGlobalAverage}) {
     const NetworkDescription n = testing::tiny_pose(v);
     const Weights w = weights_for(n, 10);
     auto engine = ReferenceEngine::create(n, w);
@@ -177,7 +177,7 @@ TEST(ReferenceEngineTest, PoseRegressorIsSiameseWithSharedBackbone) {
     // Naive composition.
     const auto branch = [&](const FeatureMap& img) {
       const FeatureMap f = naive_backbone(n, w, img);
-      if (v == Vectorisation::flatten) return f.data;
+      if (v == Vectorisation::kFlatten) return f.data;
       std::vector<float> out(f.channels);
       for (int c = 0; c < f.channels; ++c) {
         double s = 0.0;
@@ -189,11 +189,11 @@ TEST(ReferenceEngineTest, PoseRegressorIsSiameseWithSharedBackbone) {
     std::vector<float> x = branch(a);
     const std::vector<float> xb = branch(b);
     x.insert(x.end(), xb.begin(), xb.end());
-    x = naive::dense(x, w.at("regressor.fc1.weight"), w.at("regressor.fc1.bias"), 9, Activation::leaky_relu,
+    x = naive::dense(x, w.at("regressor.fc1.weight"), w.at("regressor.fc1.bias"), 9, Activation::kLeakyRelu,
                      0.1F);
-    x = naive::dense(x, w.at("regressor.fc2.weight"), w.at("regressor.fc2.bias"), 6, Activation::leaky_relu,
+    x = naive::dense(x, w.at("regressor.fc2.weight"), w.at("regressor.fc2.bias"), 6, Activation::kLeakyRelu,
                      0.1F);
-    x = naive::dense(x, w.at("regressor.fc3.weight"), w.at("regressor.fc3.bias"), 7, Activation::none, 0.0F);
+    x = naive::dense(x, w.at("regressor.fc3.weight"), w.at("regressor.fc3.bias"), 7, Activation::kNone, 0.0F);
     EXPECT_LT(naive::max_relative_error(*ab, x), 1e-5) << to_string(v);
   }
 }
@@ -262,13 +262,13 @@ TEST(ReferenceEngineTest, PreprocessConvertsOrderScalesAndNormalises) {
   EXPECT_NEAR(rgb->at(0, 1, 3), (30.0F / 255.0F - 0.485F) / 0.229F, 1e-6);  // R first
   EXPECT_NEAR(rgb->at(2, 0, 0), (10.0F / 255.0F - 0.406F) / 0.225F, 1e-6);
 
-  p.colour_order = ColourOrder::bgr;
+  p.colour_order = ColourOrder::kBgr;
   auto b = preprocess(bgr, p);
   ASSERT_TRUE(b);
   EXPECT_NEAR(b->at(0, 0, 0), (10.0F / 255.0F - 0.485F) / 0.229F, 1e-6);
 
   cv::Mat gray(2, 4, CV_8UC1, cv::Scalar(255));
-  p.colour_order = ColourOrder::gray;
+  p.colour_order = ColourOrder::kGray;
   p.mean = {0.5F};
   p.std = {0.5F};
   auto g = preprocess(gray, p);

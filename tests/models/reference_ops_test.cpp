@@ -52,11 +52,11 @@ TEST(ReferenceOpsTest, StridedGroupedAndAsymmetricConvsMatchNaiveLoops) {
     Activation activation;
   };
   const Case cases[] = {
-      {6, 6, 3, 2, {0, 0, 1, 1}, 6, Activation::relu6},  // MobileNetV2's depthwise, TF "same" on stride 2
-      {6, 6, 3, 1, {1, 1, 1, 1}, 6, Activation::relu6},  // stride-1 depthwise
-      {6, 4, 3, 2, {1, 1, 1, 1}, 2, Activation::none},   // two groups, symmetric padding
-      {5, 9, 1, 1, {}, 1, Activation::none},             // 1x1 project
-      {3, 8, 3, 2, {1, 0, 1, 1}, 1, Activation::relu},   // odd height, even width
+      {6, 6, 3, 2, {0, 0, 1, 1}, 6, Activation::kRelu6},  // MobileNetV2's depthwise, TF "same" on stride 2
+      {6, 6, 3, 1, {1, 1, 1, 1}, 6, Activation::kRelu6},  // stride-1 depthwise
+      {6, 4, 3, 2, {1, 1, 1, 1}, 2, Activation::kNone},   // two groups, symmetric padding
+      {5, 9, 1, 1, {}, 1, Activation::kNone},             // 1x1 project
+      {3, 8, 3, 2, {1, 0, 1, 1}, 1, Activation::kRelu},   // odd height, even width
   };
   for (const Case& c : cases) {
     const FeatureMap in = naive::random_map(rng, c.channels, 9, 12);
@@ -69,7 +69,7 @@ TEST(ReferenceOpsTest, StridedGroupedAndAsymmetricConvsMatchNaiveLoops) {
     ASSERT_EQ(got.height, layer.out.height);
     ASSERT_EQ(got.width, layer.out.width);
     EXPECT_LT(naive::max_relative_error(got.data, want.data), kTolerance) << "groups " << c.groups;
-    if (c.activation == Activation::relu6) {
+    if (c.activation == Activation::kRelu6) {
       EXPECT_LE(*std::max_element(got.data.begin(), got.data.end()), 6.0F);
       EXPECT_GE(*std::min_element(got.data.begin(), got.data.end()), 0.0F);
     }
@@ -80,7 +80,7 @@ TEST(ReferenceOpsTest, MaxPoolMatchesNaiveLoopsAndFloorsOddSizes) {
   auto rng = retrace::testing::seeded_rng(103);
   const FeatureMap in = naive::random_map(rng, 3, 7, 10);
   BackboneLayer pool;
-  pool.op = LayerOp::max_pool;
+  pool.op = LayerOp::kMaxPool;
   pool.kernel = pool.stride = 2;
   pool.in = {3, 7, 10};
   pool.out = {3, 3, 5};
@@ -151,7 +151,7 @@ TEST(ReferenceOpsTest, DenseMatchesNaiveLoopsForEachActivation) {
   const auto x = naive::random_values(rng, 37);
   const auto w = naive::random_values(rng, 11 * 37);
   const auto b = naive::random_values(rng, 11);
-  for (const Activation a : {Activation::none, Activation::relu, Activation::leaky_relu}) {
+  for (const Activation a : {Activation::kNone, Activation::kRelu, Activation::kLeakyRelu}) {
     EXPECT_LT(naive::max_relative_error(dense(x, w, b, 11, a, 0.2F), naive::dense(x, w, b, 11, a, 0.2F)),
               kTolerance)
         << to_string(a);
@@ -161,8 +161,8 @@ TEST(ReferenceOpsTest, DenseMatchesNaiveLoopsForEachActivation) {
 TEST(ReferenceOpsTest, VectoriseFlattensCHWOrAveragesChannels) {
   FeatureMap m(2, 2, 2);
   m.data = {1, 2, 3, 4, 10, 20, 30, 40};
-  EXPECT_EQ(vectorise(m, Vectorisation::flatten), m.data);
-  EXPECT_EQ(vectorise(m, Vectorisation::global_average), (std::vector<float>{2.5F, 25.0F}));
+  EXPECT_EQ(vectorise(m, Vectorisation::kFlatten), m.data);
+  EXPECT_EQ(vectorise(m, Vectorisation::kGlobalAverage), (std::vector<float>{2.5F, 25.0F}));
 }
 
 }  // namespace

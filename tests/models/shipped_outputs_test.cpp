@@ -76,7 +76,7 @@ Outputs run(const std::string& path) {
   const FeatureMap b = pattern(network, 1);
 
   int8::CalibrationOptions options;
-  options.method = int8::RangeMethod::minmax;
+  options.method = int8::RangeMethod::kMinmax;
   int8::Calibrator calibrator(network, options);
   EXPECT_TRUE(calibrator.add_frame(*fp32, a));
   EXPECT_TRUE(calibrator.add_frame(*fp32, b));

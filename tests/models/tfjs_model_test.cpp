@@ -51,7 +51,7 @@ class KerasModel {
     std::uniform_real_distribution<float> u(-0.5F, 0.5F);
     std::uniform_real_distribution<float> positive(0.5F, 1.5F);
     for (const BackboneLayer& l : graph_.layers) {
-      if (l.op != LayerOp::conv) continue;
+      if (l.op != LayerOp::kConv) continue;
       KerasLayerWeights w;
       w.kernel.resize(static_cast<std::size_t>(l.out.channels) * l.patch());
       for (float& v : w.kernel) v = u(rng);
@@ -90,7 +90,7 @@ class KerasModel {
     };
     layers.push_back({{"name", "input_1"}, {"class_name", "InputLayer"}, {"config", json::object()}});
     for (const BackboneLayer& l : graph_.layers) {
-      if (l.op != LayerOp::conv) continue;
+      if (l.op != LayerOp::kConv) continue;
       const KerasLayerWeights& w = weights_.at(l.name);
       const bool dw = l.depthwise();
       json config = {{"name", keras_conv(l.name)},
@@ -129,7 +129,7 @@ class KerasModel {
     const auto of = [&](int i) -> const FeatureMap& { return i < 0 ? input : out[i]; };
     for (const BackboneLayer& l : graph_.layers) {
       const FeatureMap& x = of(l.input);
-      if (l.op == LayerOp::add) {
+      if (l.op == LayerOp::kAdd) {
         FeatureMap sum = x;
         for (std::size_t i = 0; i < sum.data.size(); ++i) sum.data[i] += of(l.residual).data[i];
         out.push_back(std::move(sum));
@@ -157,7 +157,7 @@ class KerasModel {
               }
             }
             s = w.gamma[o] * (s - w.mean[o]) / std::sqrt(w.variance[o] + kEpsilon) + w.beta[o];
-            if (l.activation == Activation::relu6) s = std::min(std::max(s, 0.0), 6.0);
+            if (l.activation == Activation::kRelu6) s = std::min(std::max(s, 0.0), 6.0);
             y.at(o, oy, ox) = static_cast<float>(s);
           }
         }
@@ -226,7 +226,7 @@ TEST_F(TfjsImport, ErrorsNameTheLayerOrWeight) {
   ASSERT_FALSE(width);
   EXPECT_NE(width.message().find("filters"), std::string::npos) << width.message();
   BackboneSpec torch_padding = network_.backbone;
-  torch_padding.padding = StridedPadding::symmetric;
+  torch_padding.padding = StridedPadding::kSymmetric;
   EXPECT_FALSE(import_mobilenetv2(path, torch_padding));
   // A truncated weight file.
   std::filesystem::resize_file(dir_ / "group1-shard1of1.bin", 100);

@@ -35,7 +35,7 @@ inline BackboneSpec tiny_mobilenet_backbone() {
 inline NetworkDescription tiny_netvlad(int output_dim = 5) {
   NetworkDescription n;
   n.name = "tiny-netvlad";
-  n.head_kind = HeadKind::netvlad;
+  n.head_kind = HeadKind::kNetvlad;
   n.backbone = tiny_backbone(false, false);
   NetVladHead h;
   h.clusters = 3;
@@ -48,10 +48,10 @@ inline NetworkDescription tiny_netvlad(int output_dim = 5) {
 inline NetworkDescription tiny_fc(bool norm) {
   NetworkDescription n;
   n.name = norm ? "tiny-fcnorm" : "tiny-fc";
-  n.head_kind = norm ? HeadKind::fcnorm : HeadKind::fc;
+  n.head_kind = norm ? HeadKind::kFcnorm : HeadKind::kFc;
   n.backbone = tiny_backbone(true, true);
   FcHead h;
-  h.layers = {{8, Activation::relu, 0.01F, 0.5F}, {5, Activation::relu, 0.01F, 0.5F}};
+  h.layers = {{8, Activation::kRelu, 0.01F, 0.5F}, {5, Activation::kRelu, 0.01F, 0.5F}};
   n.head = h;
   return n;
 }
@@ -65,16 +65,16 @@ inline NetworkDescription tiny_mobilenet_netvlad() {
   return n;
 }
 
-inline NetworkDescription tiny_pose(Vectorisation v = Vectorisation::flatten) {
+inline NetworkDescription tiny_pose(Vectorisation v = Vectorisation::kFlatten) {
   NetworkDescription n;
   n.name = "tiny-pose";
-  n.head_kind = HeadKind::pose_regressor;
+  n.head_kind = HeadKind::kPoseRegressor;
   n.backbone = tiny_backbone(true, true);
   PoseRegressorHead h;
   h.vectorisation = v;
-  h.layers = {{9, Activation::leaky_relu, 0.1F, 0.5F},
-              {6, Activation::leaky_relu, 0.1F, 0.5F},
-              {7, Activation::none, 0.01F, 0.0F}};
+  h.layers = {{9, Activation::kLeakyRelu, 0.1F, 0.5F},
+              {6, Activation::kLeakyRelu, 0.1F, 0.5F},
+              {7, Activation::kNone, 0.01F, 0.0F}};
   n.head = h;
   return n;
 }
@@ -91,7 +91,7 @@ struct NamedNetwork {
 inline std::vector<NamedNetwork> tiny_networks_of_every_kind() {
   NetworkDescription unnormalised = tiny_netvlad(5);
   std::get<NetVladHead>(unnormalised.head).normalize_input = false;
-  NetworkDescription mobilenet_pose = tiny_pose(Vectorisation::flatten);
+  NetworkDescription mobilenet_pose = tiny_pose(Vectorisation::kFlatten);
   mobilenet_pose.name = "tiny-mobilenet-pose";
   mobilenet_pose.backbone = tiny_mobilenet_backbone();
   return {{"tiny-netvlad", tiny_netvlad(5)},
@@ -101,8 +101,8 @@ inline std::vector<NamedNetwork> tiny_networks_of_every_kind() {
           {"tiny-netvlad-unnormalised", unnormalised},
           {"tiny-fc", tiny_fc(false)},
           {"tiny-fcnorm", tiny_fc(true)},
-          {"tiny-pose-flatten", tiny_pose(Vectorisation::flatten)},
-          {"tiny-pose-mean", tiny_pose(Vectorisation::global_average)}};
+          {"tiny-pose-flatten", tiny_pose(Vectorisation::kFlatten)},
+          {"tiny-pose-mean", tiny_pose(Vectorisation::kGlobalAverage)}};
 }
 
 }  // namespace retrace::models::testing

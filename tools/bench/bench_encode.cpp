@@ -62,7 +62,7 @@ bool slow_reference(const std::string& kind) { return kind == "reference" || kin
 platform::Status run_encode(const EncodeOptions& o) {
   auto network = models::network_preset(o.network);
   if (!network) return network.error();
-  const bool pose = network->head_kind == models::HeadKind::pose_regressor;
+  const bool pose = network->head_kind == models::HeadKind::kPoseRegressor;
   const std::string dir = (std::filesystem::temp_directory_path() / fmt::format("retrace-bench-{}", ::getpid())).string();
   std::filesystem::create_directories(dir);
   const std::string model_path = dir + "/model.safetensors";
@@ -144,8 +144,8 @@ platform::Status run_encode(const EncodeOptions& o) {
       add(measure(
               [&] {
                 if (!pose) net.setInput(ba, "input");
-                if (pose && part == models::onnx::PosePart::branch) net.setInput(ba, "image");
-                if (pose && part == models::onnx::PosePart::both) {
+                if (pose && part == models::onnx::PosePart::kBranch) net.setInput(ba, "image");
+                if (pose && part == models::onnx::PosePart::kBoth) {
                   net.setInput(ba, "image_a");
                   net.setInput(bb, "image_b");
                 }
@@ -169,8 +169,8 @@ platform::Status run_encode(const EncodeOptions& o) {
     };
     if (!pose) {
       opencv_or_say({}, "encode");
-    } else if (opencv_or_say(models::onnx::PosePart::branch, "branch")) {
-      opencv_or_say(models::onnx::PosePart::both, "both");
+    } else if (opencv_or_say(models::onnx::PosePart::kBranch, "branch")) {
+      opencv_or_say(models::onnx::PosePart::kBoth, "both");
     }
 #endif
 #if RETRACE_DNNL_ENABLED

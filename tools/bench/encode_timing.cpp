@@ -44,7 +44,7 @@ platform::Result<models::ModelFile> quantize_for_bench(const models::ModelFile& 
   for (int i = 0; i < frames; ++i) {
     if (auto s = calibrator.add_frame(*reference, random_input(rng, fp32.network().backbone)); !s) return s.error();
   }
-  if (fp32.network().head_kind == models::HeadKind::pose_regressor) {
+  if (fp32.network().head_kind == models::HeadKind::kPoseRegressor) {
     if (auto s = calibrator.add_pairs(*reference); !s) return s.error();
   }
   auto ranges = calibrator.ranges();

@@ -95,7 +95,7 @@ void Floor::build(const models::NetworkDescription& network) {
   for (std::size_t i = 0; i < graph.layers.size(); ++i) {
     const models::BackboneLayer& l = graph.layers[i];
     memory x = output_of(l.input);
-    if (l.op == models::LayerOp::max_pool) {
+    if (l.op == models::LayerOp::kMaxPool) {
       const memory::dim k = l.kernel;
       const dnnl::pooling_forward::primitive_desc pd(
           dnnl::pooling_forward::desc(dnnl::prop_kind::forward_inference, dnnl::algorithm::pooling_max,
@@ -108,7 +108,7 @@ void Floor::build(const models::NetworkDescription& network) {
       outputs[i] = dst;
       continue;
     }
-    if (l.op == models::LayerOp::add) {
+    if (l.op == models::LayerOp::kAdd) {
       memory r = reordered(output_of(l.residual), x.get_desc());
       const dnnl::binary::primitive_desc pd(
           dnnl::binary::desc(dnnl::algorithm::binary_add, x.get_desc(), r.get_desc(),
@@ -133,9 +133,9 @@ void Floor::build(const models::NetworkDescription& network) {
     dnnl::primitive_attr attr;
     attr.set_output_scales(1 << 1, std::vector<float>(static_cast<std::size_t>(o), 1.0F / 512.0F));
     dnnl::post_ops ops;
-    if (l.activation == models::Activation::relu)
+    if (l.activation == models::Activation::kRelu)
       ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_relu, 0.0F, 0.0F);
-    if (l.activation == models::Activation::relu6)
+    if (l.activation == models::Activation::kRelu6)
       ops.append_eltwise(1.0F, dnnl::algorithm::eltwise_clip, 0.0F, 255.0F);
     attr.set_post_ops(ops);
     const dnnl::convolution_forward::primitive_desc pd(

@@ -30,7 +30,7 @@ struct TorchBenchOptions {
 platform::Status run(const TorchBenchOptions& o) {
   auto network = models::network_preset(o.network);
   if (!network) return network.error();
-  const bool pose = network->head_kind == models::HeadKind::pose_regressor;
+  const bool pose = network->head_kind == models::HeadKind::kPoseRegressor;
   auto bytes = models::serialise_safetensors(models::to_tensor_data(*network, models::random_weights(*network, {1, true})),
                                              models::metadata_to_strings(models::default_metadata(*network)));
   if (!bytes) return bytes.error();

@@ -143,7 +143,7 @@ platform::Result<PlaceDescriber> PlaceDescriber::open(const std::string& path, c
   auto model = models::ModelFile::from_bytes(std::move(*bytes), path);
   if (!model) return model.error();
   const models::HeadKind head = model->network().head_kind;
-  if (head == models::HeadKind::pose_regressor) {
+  if (head == models::HeadKind::kPoseRegressor) {
     return platform::make_error("{}: a pose regressor, not a place model (netvlad, fc, fcnorm or orb_vlad)", path);
   }
   impl->kind = std::string(models::to_string(head));

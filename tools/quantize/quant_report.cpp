@@ -152,7 +152,7 @@ platform::Result<QuantReport> compare_fp32_int8(const models::ModelFile& fp32, c
   report.fp32_engine = engines->fp32->describe();
   report.int8_engine = engines->int8->describe();
   report.samples = static_cast<int>(samples->size());
-  report.pose = fp32.network().head_kind == models::HeadKind::pose_regressor;
+  report.pose = fp32.network().head_kind == models::HeadKind::kPoseRegressor;
   auto status = report.pose ? compare_pose(*engines, fp32, recording, *samples, options, report)
                             : compare_place(*engines, fp32, recording, *samples, options, report);
   if (!status) return status.error();

@@ -67,7 +67,7 @@ platform::Status calibrate(const models::ModelFile& model, const models::referen
     if (auto st = calibrator.add_frame(engine, *input); !st)
       return make_error("{}/{}: {}", rec.directory(), entry.file, st.message());
   }
-  if (model.network().head_kind == models::HeadKind::pose_regressor) return calibrator.add_pairs(engine);
+  if (model.network().head_kind == models::HeadKind::kPoseRegressor) return calibrator.add_pairs(engine);
   return {};
 }
 
@@ -80,7 +80,8 @@ platform::Status run(const QuantizeArgs& args, const std::string& command) {
   if (!engine) return engine.error();
 
   models::int8::CalibrationOptions options;
-  options.method = args.method == "minmax" ? models::int8::RangeMethod::minmax : models::int8::RangeMethod::percentile;
+  options.method =
+      args.method == "minmax" ? models::int8::RangeMethod::kMinmax : models::int8::RangeMethod::kPercentile;
   options.percentile = args.percentile;
   models::int8::Calibrator calibrator(model->network(), options);
   if (auto s = calibrate(*model, *engine, args, calibrator); !s) return s;
@@ -89,7 +90,7 @@ platform::Status run(const QuantizeArgs& args, const std::string& command) {
 
   models::CalibrationInfo info;
   info.method = args.method;
-  info.percentile = options.method == models::int8::RangeMethod::minmax ? 100.0 : args.percentile;
+  info.percentile = options.method == models::int8::RangeMethod::kMinmax ? 100.0 : args.percentile;
   info.frames = calibrator.frames();
   info.sources = args.calib;
   auto quantized = models::int8::quantize_model(*model, *ranges, info, args.weight_bits);
@@ -102,7 +103,7 @@ platform::Status run(const QuantizeArgs& args, const std::string& command) {
   if (!params) return params.error();
   fmt::print(
       "calibrated on {} frames ({}{}); weights: {} bits\n", calibrator.frames(), args.method,
-      options.method == models::int8::RangeMethod::percentile ? fmt::format(" {}", args.percentile) : "",
+      options.method == models::int8::RangeMethod::kPercentile ? fmt::format(" {}", args.percentile) : "",
       args.weight_bits);
   fmt::print("  {:<22} {:>12} {:>12} {:>4} {:>12} {:>5}\n", "activation", "min", "max", "type", "scale", "zp");
   for (const models::ActivationSpec& spec : models::required_activations(model->network())) {

@@ -57,8 +57,10 @@ platform::Status export_onnx(const ModelOptions& o) {
   auto model = models::ModelFile::open(o.input);
   if (!model) return model.error();
   models::onnx::ExportOptions options;
-  if (o.pose_part == "branch") options.pose_part = models::onnx::PosePart::branch;
-  else if (o.pose_part == "head") options.pose_part = models::onnx::PosePart::head;
+  if (o.pose_part == "branch")
+    options.pose_part = models::onnx::PosePart::kBranch;
+  else if (o.pose_part == "head")
+    options.pose_part = models::onnx::PosePart::kHead;
   else if (o.pose_part != "both") return platform::make_error("--pose-part: expected both, branch or head, found {}", o.pose_part);
   if (auto s = models::onnx::export_onnx_file(*model, o.out, options); !s) return s;
   fmt::print("{}: {} exported to ONNX (opset {})\n", o.out, model->network().name, models::onnx::kOpset);
@@ -72,7 +74,8 @@ platform::Status export_onnx(const ModelOptions& o) {
 platform::Status import_onnx(const ModelOptions& o) {
 #if RETRACE_ONNX_ENABLED
   models::onnx::ImportOptions options;
-  if (o.layout == "torchvision") options.layout = models::TorchLayout::torchvision;
+  if (o.layout == "torchvision")
+    options.layout = models::TorchLayout::kTorchvision;
   else if (o.layout != "pytorch-netvlad") return platform::make_error("--layout: expected pytorch-netvlad or torchvision, found {}", o.layout);
   if (!o.network.empty()) {
     auto network = models::network_preset(o.network);

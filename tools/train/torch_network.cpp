@@ -63,7 +63,7 @@ torch::Tensor TorchNetworkImpl::backbone(const torch::Tensor& input) {
     const models::BackboneLayer& l = graph_.layers[i];
     torch::Tensor x = output_of(l.input);
     switch (l.op) {
-      case models::LayerOp::conv: {
+      case models::LayerOp::kConv: {
         auto options =
             F::Conv2dFuncOptions().bias(parameters_.at(l.name + ".bias")).stride(l.stride).groups(l.groups);
         if (l.pad.top == l.pad.bottom && l.pad.left == l.pad.right) {
@@ -72,15 +72,15 @@ torch::Tensor TorchNetworkImpl::backbone(const torch::Tensor& input) {
           x = F::pad(x, F::PadFuncOptions({l.pad.left, l.pad.right, l.pad.top, l.pad.bottom}));
         }
         x = F::conv2d(x, parameters_.at(l.name + ".weight"), options);
-        if (l.activation == models::Activation::relu) x = torch::relu(x);
-        if (l.activation == models::Activation::relu6)
+        if (l.activation == models::Activation::kRelu) x = torch::relu(x);
+        if (l.activation == models::Activation::kRelu6)
           x = F::hardtanh(x, F::HardtanhFuncOptions().min_val(0.0).max_val(6.0));
         break;
       }
-      case models::LayerOp::max_pool:
+      case models::LayerOp::kMaxPool:
         x = F::max_pool2d(x, F::MaxPool2dFuncOptions(l.kernel).stride(l.stride));
         break;
-      case models::LayerOp::add:
+      case models::LayerOp::kAdd:
         x = x + output_of(l.residual);
         break;
     }
@@ -90,7 +90,7 @@ torch::Tensor TorchNetworkImpl::backbone(const torch::Tensor& input) {
 }
 
 torch::Tensor TorchNetworkImpl::vectorise(const torch::Tensor& features, models::Vectorisation how) {
-  if (how == models::Vectorisation::flatten) return features.flatten(1);
+  if (how == models::Vectorisation::kFlatten) return features.flatten(1);
   return features.mean({2, 3});
 }
 
@@ -99,8 +99,8 @@ torch::Tensor TorchNetworkImpl::dense(torch::Tensor x, const std::vector<models:
   for (std::size_t i = 0; i < layers.size(); ++i) {
     const std::string name = fmt::format("{}.fc{}", prefix, i + 1);
     x = F::linear(x, parameters_.at(name + ".weight"), parameters_.at(name + ".bias"));
-    if (layers[i].activation == models::Activation::relu) x = torch::relu(x);
-    if (layers[i].activation == models::Activation::leaky_relu) {
+    if (layers[i].activation == models::Activation::kRelu) x = torch::relu(x);
+    if (layers[i].activation == models::Activation::kLeakyRelu) {
       x = F::leaky_relu(x, F::LeakyReLUFuncOptions().negative_slope(layers[i].negative_slope));
     }
     if (layers[i].dropout > 0) x = F::dropout(x, F::DropoutFuncOptions().p(layers[i].dropout).training(is_training()));
@@ -132,7 +132,7 @@ torch::Tensor TorchNetworkImpl::encode(const torch::Tensor& input) {
   }
   const models::FcHead* f = network_.fc();
   torch::Tensor y = dense(vectorise(features, f->vectorisation), f->layers, "fc");
-  if (network_.head_kind == models::HeadKind::fcnorm) y = l2(y, 1);
+  if (network_.head_kind == models::HeadKind::kFcnorm) y = l2(y, 1);
   return y;
 }
 

@@ -373,7 +373,7 @@ platform::Status train_place(const TrainOptions& options) {
   auto prepared = prepare(options);
   if (!prepared) return prepared.error();
   Prepared& p = *prepared;
-  if (p.network.head_kind == models::HeadKind::pose_regressor) {
+  if (p.network.head_kind == models::HeadKind::kPoseRegressor) {
     return make_error("--network {}: place training needs a netvlad, fc or fcnorm network", options.network);
   }
   if (p.train.triplets.empty() || p.val.triplets.empty()) {
@@ -448,7 +448,7 @@ platform::Status train_pose(const TrainOptions& options) {
   auto prepared = prepare(options);
   if (!prepared) return prepared.error();
   Prepared& p = *prepared;
-  if (p.network.head_kind != models::HeadKind::pose_regressor) {
+  if (p.network.head_kind != models::HeadKind::kPoseRegressor) {
     return make_error("--network {}: pose training needs a pose_regressor network", options.network);
   }
   if (p.train.pairs.empty() || p.val.pairs.empty()) {

@@ -59,7 +59,7 @@ TEST_P(Parity, TorchNetworkMatchesTheReferenceEngine) {
   ASSERT_TRUE(engine.ok()) << engine.message();
   const models::FeatureMap a = random_input(*description, rng);
   const models::FeatureMap b = random_input(*description, rng);
-  if (description->head_kind == models::HeadKind::pose_regressor) {
+  if (description->head_kind == models::HeadKind::kPoseRegressor) {
     auto expected = engine->regress_images(a, b);
     ASSERT_TRUE(expected.ok()) << expected.message();
     const torch::Tensor got = net->regress(net->branch(to_batch({&a})), net->branch(to_batch({&b})));
@@ -108,7 +108,7 @@ TEST(TinyParity, TorchNetworkMatchesTheReferenceEngineOnEveryTinyNetwork) {
     EXPECT_EQ(got.sizes().vec(),
               (std::vector<int64_t>{1, features->channels, features->height, features->width}));
     EXPECT_LE(relative_max_error(got, features->data), 1e-5);
-    if (n.head_kind == models::HeadKind::pose_regressor) {
+    if (n.head_kind == models::HeadKind::kPoseRegressor) {
       auto expected = engine->regress_images(a, b);
       ASSERT_TRUE(expected.ok()) << expected.message();
       const torch::Tensor pose = net->regress(net->branch(to_batch({&a})), net->branch(to_batch({&b})));
