@@ -86,6 +86,7 @@ enum Stream : std::uint64_t {
   kStreamRandomize,
   kStreamAppearance,
   kStreamSensor,
+  kStreamPresence,
 };
 
 }  // namespace retrace::tools::synth

@@ -223,6 +223,7 @@ struct GlRenderer::Impl {
   Environment env;
   Sky sky_colors;
   Eigen::Vector3d shadow_sun = Eigen::Vector3d::Zero();
+  int shadow_pass = -1;
   Eigen::Vector4f shadow_xform = Eigen::Vector4f::Zero();
   ShadowMap shadow;  // the CPU copy, for per-instance light
 
@@ -468,8 +469,9 @@ void GlRenderer::set_environment(const Environment& environment) {
   m.env = environment;
   m.sky_colors = sky_for(environment);
   const Eigen::Vector3d sun = environment.sun_direction();
-  if ((sun - m.shadow_sun).norm() > 1e-9 && m.world != nullptr) {
-    m.shadow = compute_shadow_map(*m.world, sun);
+  if (((sun - m.shadow_sun).norm() > 1e-9 || environment.pass != m.shadow_pass) && m.world != nullptr) {
+    m.shadow = compute_shadow_map(*m.world, sun, environment.pass);
+    m.shadow_pass = environment.pass;
     const ShadowMap& map = m.shadow;
     glActiveTexture(GL_TEXTURE1);
     glBindTexture(GL_TEXTURE_2D, m.shadow_tex);
@@ -509,6 +511,7 @@ void GlRenderer::prepare(const Pose& T_world_cam, const PinholeCamera& camera, d
     if (!visible(cell.centre, cell.radius)) continue;
     for (std::uint32_t index : cell.objects) {
       const ObjectInstance& inst = m.world->objects[index];
+      if (!inst.present_on(m.env.pass)) continue;
       const int mesh0 = MeshLibrary::mesh_index(inst.kind, inst.variant, 0);
       const MeshRange& range = m.meshes[static_cast<std::size_t>(mesh0)];
       const float r = range.radius * std::max(inst.scale_xy, inst.scale_z);

@@ -80,7 +80,7 @@ class Splatter {
 
 }  // namespace
 
-ShadowMap compute_shadow_map(const World& world, const Eigen::Vector3d& sun) {
+ShadowMap compute_shadow_map(const World& world, const Eigen::Vector3d& sun, int pass) {
   ShadowMap map;
   const Eigen::Vector2d extent = world.terrain.extent();
   map.origin = world.terrain.origin();
@@ -96,6 +96,7 @@ ShadowMap compute_shadow_map(const World& world, const Eigen::Vector3d& sun) {
   // are left out, which halves the work for a large world.
   const double reach = std::min(110.0, world.params.terrain.margin_m);
   for (const ObjectInstance& inst : world.objects) {
+    if (!inst.present_on(pass)) continue;
     const Eigen::Vector2d base(inst.position.x(), inst.position.y());
     if (world.distance_to_road(base.x(), base.y()) > reach) continue;
     const double h = inst.scale_z, w = inst.scale_xy;

@@ -21,6 +21,7 @@ struct ShadowMap {
   std::vector<std::uint8_t> light;                   // 255: full sun, row-major from origin
 };
 
-ShadowMap compute_shadow_map(const World& world, const Eigen::Vector3d& sun_direction);
+// Objects absent on `pass` (ObjectInstance::present_on) cast no shadow.
+ShadowMap compute_shadow_map(const World& world, const Eigen::Vector3d& sun_direction, int pass = 0);
 
 }  // namespace retrace::tools::synth

@@ -435,6 +435,16 @@ Result<World> World::generate(const WorldParams& params, std::uint64_t seed) {
     env.cloud_cover = env_rng.uniform(0.15, 0.75);
     w.environments.push_back(env);
   }
+  for (std::size_t k = 0; k < w.environments.size(); ++k) w.environments[k].pass = static_cast<int>(k);
+  if (params.forest.log_pile_presence < 1.0) {
+    Rng presence(seed, kStreamPresence);
+    for (ObjectInstance& inst : w.objects) {
+      if (inst.kind != ObjectKind::kLogPile) continue;
+      for (std::size_t k = 0; k < w.environments.size() && k < 32; ++k) {
+        if (!presence.chance(params.forest.log_pile_presence)) inst.absent_passes |= 1U << k;
+      }
+    }
+  }
   Rng look_rng(seed, kStreamAppearance);
   for (Environment& env : w.environments) {
     env.wetness = look_rng.uniform(e.wetness[0], e.wetness[1]);

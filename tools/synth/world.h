@@ -36,6 +36,9 @@ struct ObjectInstance {
   float scale_xy = 1;  // meshes are built 1 unit tall (trees) or at natural size (scale 1)
   float scale_z = 1;
   std::array<std::uint8_t, 4> tint = {128, 128, 128, 255};  // rgb x2 (128 = 1.0); a: ambient occlusion
+  std::uint32_t absent_passes = 0;  // bit k: not there on pass k (log piles that come and go)
+
+  bool present_on(int pass) const { return pass < 0 || pass >= 32 || ((absent_passes >> pass) & 1U) == 0; }
 };
 
 // Sun, sky and camera exposure of one pass.
@@ -46,6 +49,7 @@ struct Environment {
   double exposure = 1.0;
   double cloud_cover = 0.4;
   double wetness = 0, snow = 0, autumn = 0;  // EnvironmentParams' appearance draws
+  int pass = 0;                              // which pass of the route, for ObjectInstance::present_on
   Eigen::Vector3d sun_direction() const;  // unit vector towards the sun, world frame
 };
 

@@ -105,9 +105,10 @@ Status parse_road(const ConfigTable& root, RoadParams& p) {
 }
 
 Status parse_forest(const ConfigTable& root, ForestParams& p) {
-  auto t = section(root, "forest", {"tree_density", "spruce", "pine", "birch", "tree_height_min_m",
-                                    "tree_height_max_m", "clearance_m", "clearings", "undergrowth_density",
-                                    "rock_density", "stump_density", "log_pile_spacing_m", "landmark_spacing_m"});
+  auto t = section(root, "forest",
+                   {"tree_density", "spruce", "pine", "birch", "tree_height_min_m", "tree_height_max_m",
+                    "clearance_m", "clearings", "undergrowth_density", "rock_density", "stump_density",
+                    "log_pile_spacing_m", "log_pile_presence", "landmark_spacing_m"});
   if (!t.ok()) return t.error();
   SYNTH_TRY(number(*t, "tree_density", p.tree_density, 0.0, 0.5));
   SYNTH_TRY(number(*t, "spruce", p.spruce, 0.0, 1e3));
@@ -121,6 +122,7 @@ Status parse_forest(const ConfigTable& root, ForestParams& p) {
   SYNTH_TRY(number(*t, "rock_density", p.rock_density, 0.0, 0.5));
   SYNTH_TRY(number(*t, "stump_density", p.stump_density, 0.0, 0.5));
   SYNTH_TRY(number(*t, "log_pile_spacing_m", p.log_pile_spacing_m, 0.0, 1e5));
+  SYNTH_TRY(number(*t, "log_pile_presence", p.log_pile_presence, 0.0, 1.0));
   SYNTH_TRY(number(*t, "landmark_spacing_m", p.landmark_spacing_m, 0.0, 1e5));
   if (p.tree_density > 0 && p.spruce + p.pine + p.birch <= 0) {
     return make_error("{}: keys 'forest.spruce', 'forest.pine', 'forest.birch': at least one species needs a "
@@ -458,6 +460,7 @@ std::string describe(const WorldParams& w) {
   line("forest.rock_density", w.forest.rock_density);
   line("forest.stump_density", w.forest.stump_density);
   line("forest.log_pile_spacing_m", w.forest.log_pile_spacing_m);
+  line("forest.log_pile_presence", w.forest.log_pile_presence);
   line("forest.landmark_spacing_m", w.forest.landmark_spacing_m);
   line("route.legs", fmt::format("[{}]", fmt::join(w.route.legs, ", ")));
   line("route.speed_mps", fmt::format("{}..{}", w.route.speed_min_mps, w.route.speed_max_mps));

@@ -55,6 +55,9 @@ struct ForestParams {
   double rock_density = 0.006;
   double stump_density = 0.004;
   double log_pile_spacing_m = 150.0;  // mean spacing along the roads; 0: none
+  // The chance that a log pile is there on a pass: on a haul road piles are stacked and hauled off
+  // between visits. 1 (the default): every pile on every pass.
+  double log_pile_presence = 1.0;
   double landmark_spacing_m = 220.0;  // cabins, sign posts, hunting towers; 0: none
 };
 

@@ -180,6 +180,42 @@ TEST(SynthRandomize, BadRangesAndKeysAreNamed) {
   }
 }
 
+// Log piles that come and go between passes: each pile is missing from a pass with the chance
+// 1 - log_pile_presence, drawn with the seed; at the default 1 every pile is always there.
+TEST(SynthWorld, LogPilesComeAndGoBetweenPassesWithTheirPresence) {
+  const std::string text = "[road]\nmain_length_m = 150\n[forest]\nlog_pile_spacing_m = 5\n";
+  auto always = parse_world_text(text, "w.toml");
+  auto sometimes = parse_world_text(text + "log_pile_presence = 0.5\n", "w.toml");
+  ASSERT_TRUE(always.ok() && sometimes.ok()) << always.message() << sometimes.message();
+  auto a = World::generate(*always, 3);
+  auto b = World::generate(*sometimes, 3);
+  auto b_again = World::generate(*sometimes, 3);
+  ASSERT_TRUE(a.ok() && b.ok() && b_again.ok());
+  ASSERT_EQ(a->objects.size(), b->objects.size()) << "presence does not move or add objects";
+  const int passes = static_cast<int>(b->environments.size());
+  ASSERT_GE(passes, 2);
+  int piles = 0, absent = 0, absent_somewhere = 0;
+  for (std::size_t i = 0; i < b->objects.size(); ++i) {
+    const ObjectInstance& o = b->objects[i];
+    EXPECT_EQ(a->objects[i].absent_passes, 0u);
+    EXPECT_EQ(o.absent_passes, b_again->objects[i].absent_passes) << "deterministic per seed";
+    if (o.kind != ObjectKind::kLogPile) {
+      EXPECT_EQ(o.absent_passes, 0u) << "only log piles come and go";
+      continue;
+    }
+    ++piles;
+    for (int k = 0; k < passes; ++k) absent += o.present_on(k) ? 0 : 1;
+    absent_somewhere += o.absent_passes != 0 ? 1 : 0;
+    EXPECT_TRUE(o.present_on(passes + 40)) << "passes beyond the mask count as present";
+  }
+  ASSERT_GE(piles, 8);
+  const double share = static_cast<double>(absent) / (piles * passes);
+  EXPECT_GT(share, 0.25);
+  EXPECT_LT(share, 0.75);
+  EXPECT_GT(absent_somewhere, 0);
+  for (int k = 0; k < passes; ++k) EXPECT_EQ(b->environments[static_cast<std::size_t>(k)].pass, k);
+}
+
 TEST(SynthPresets, AllParseAndUnknownIsAnError) {
   const auto names = preset_names();
   EXPECT_THAT(names, ::testing::Contains("forest-small"));
