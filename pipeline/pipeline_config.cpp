@@ -134,16 +134,17 @@ Status load_lens(const ConfigTable& t, drivers::UndistortOptions& o) {
       !s) {
     return s;
   }
-  if (auto s = expect(t, o.hfov_deg >= 10 && o.hfov_deg <= 170, "hfov_deg",
-                      "10..170 degrees (a pinhole camera cannot see 180)");
+  if (auto s =
+          expect(t, o.hfov_deg >= drivers::kMinPinholeHfovDeg && o.hfov_deg <= drivers::kMaxPinholeHfovDeg,
+                 "hfov_deg",
+                 fmt::format("{}..{} degrees (a pinhole camera cannot see 180)", drivers::kMinPinholeHfovDeg,
+                             drivers::kMaxPinholeHfovDeg));
       !s) {
     return s;
   }
-  if (auto s = expect(t, o.width >= 0 && o.width <= 8192, "width", "0 (the fisheye image's) .. 8192 pixels");
-      !s) {
-    return s;
-  }
-  return expect(t, o.height >= 0 && o.height <= 8192, "height", "0 (the fisheye image's) .. 8192 pixels");
+  const std::string size = fmt::format("0 (the fisheye image's) .. {} pixels", drivers::kMaxPinholeSidePx);
+  if (auto s = expect(t, o.width >= 0 && o.width <= drivers::kMaxPinholeSidePx, "width", size); !s) return s;
+  return expect(t, o.height >= 0 && o.height <= drivers::kMaxPinholeSidePx, "height", size);
 }
 
 Status load_all(const ConfigTable& root, PipelineOptions& o) {

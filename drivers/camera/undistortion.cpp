@@ -49,13 +49,14 @@ platform::Result<Undistorter> Undistorter::create(const CameraCalibration& fishe
     return make_error("camera '{}': an equidistant lens has 4 distortion coefficients, not {}", fisheye.name,
                       fisheye.distortion.size());
   }
-  if (!(options.hfov_deg >= 10.0 && options.hfov_deg <= 170.0)) {
-    return make_error("lens.hfov_deg: expected 10..170 degrees (a pinhole camera cannot see 180), got {}",
-                      options.hfov_deg);
+  if (!(options.hfov_deg >= kMinPinholeHfovDeg && options.hfov_deg <= kMaxPinholeHfovDeg)) {
+    return make_error("lens.hfov_deg: expected {}..{} degrees (a pinhole camera cannot see 180), got {}",
+                      kMinPinholeHfovDeg, kMaxPinholeHfovDeg, options.hfov_deg);
   }
-  if (options.width < 0 || options.height < 0 || options.width > 8192 || options.height > 8192) {
-    return make_error("lens.width/height: expected 0 (the fisheye image's size) or 1..8192, got {}x{}",
-                      options.width, options.height);
+  if (options.width < 0 || options.height < 0 || options.width > kMaxPinholeSidePx ||
+      options.height > kMaxPinholeSidePx) {
+    return make_error("lens.width/height: expected 0 (the fisheye image's size) or 1..{}, got {}x{}",
+                      kMaxPinholeSidePx, options.width, options.height);
   }
   Undistorter u;
   u.fisheye_ = fisheye;

@@ -20,6 +20,11 @@
 
 namespace retrace::drivers {
 
+// The bounds of UndistortOptions, which the config, the CLI and Undistorter::create all check.
+inline constexpr double kMinPinholeHfovDeg = 10.0;
+inline constexpr double kMaxPinholeHfovDeg = 170.0;  // a pinhole camera cannot see 180 degrees
+inline constexpr int kMaxPinholeSidePx = 8192;
+
 struct UndistortOptions {
   // "pinhole": fisheye cameras are remapped to a virtual pinhole camera; "none": they are used as
   // they are (their views are encoded, never geometrically verified).

@@ -171,7 +171,7 @@ void add_eval_command(CLI::App& app, int& exit_code) {
       ->check(CLI::IsMember({"pinhole", "none"}));
   cmd->add_option("--undistort-hfov-deg", args->lens.hfov_deg, "The pinhole's horizontal field of view")
       ->capture_default_str()
-      ->check(CLI::Range(10.0, 170.0));
+      ->check(CLI::Range(drivers::kMinPinholeHfovDeg, drivers::kMaxPinholeHfovDeg));
   cmd->add_option("--out", args->out, "Output folder")->capture_default_str();
   cmd->add_flag("!--no-plot", args->plot, "Do not draw pr.png");
   cmd->callback([args, &exit_code] {
