@@ -103,7 +103,10 @@ done
 
 # --- 3. configure and build ----------------------------------------------------------------------
 launcher=()
-command -v ccache >/dev/null && launcher=(-DCMAKE_C_COMPILER_LAUNCHER=ccache -DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+if command -v ccache >/dev/null; then
+  export CCACHE_BASEDIR="$root"  # as build.sh: another clone hits the same cache
+  launcher=(-DCMAKE_C_COMPILER_LAUNCHER=ccache -DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+fi
 cmake -S . -B "$build" -G Ninja \
   -DCMAKE_TOOLCHAIN_FILE="$root/cmake/toolchains/aarch64-linux-gnu.cmake" \
   -DRETRACE_ARM64_SYSROOT="$sysroot" \
@@ -118,10 +121,12 @@ if [ "$run_tests" -eq 1 ]; then
   # libgomp spin-waits by default; with tests side by side (and emulated) that starves the others.
   export OMP_WAIT_POLICY=passive
   # The oneDNN ISA caps (AVX512_CORE, AVX2, SSE41) are x86 ISAs: nothing to cap on aarch64.
-  # Two driver tests need what qemu-user does not emulate: pseudo-terminals (posix_openpt fails,
-  # the slcan fake adapter is a pty) and SO_TIMESTAMP control messages (the SocketCan test's kernel
-  # timestamps). They run natively on an arm64 board.
-  exclude='\.isa_(AVX512_CORE|AVX2|SSE41)$|^vehicle_can_test\.SlcanBus\.|^vehicle_can_test\.SocketCan\.DeliversFramesWithKernelTimestampsOnThePipelineClock$'
+  # Three driver tests need what qemu-user does not emulate: pseudo-terminals (posix_openpt fails,
+  # the slcan fake adapter is a pty), SO_TIMESTAMP control messages (the SocketCan test's kernel
+  # timestamps) and Aravis' packet socket (its memory-mapped AF_PACKET ring receives nothing under
+  # qemu; the same stream through a UDP socket, packet_socket = false, runs). They run natively on
+  # an arm64 board.
+  exclude='\.isa_(AVX512_CORE|AVX2|SSE41)$|^vehicle_can_test\.SlcanBus\.|^vehicle_can_test\.SocketCan\.DeliversFramesWithKernelTimestampsOnThePipelineClock$|^vehicle_aravis_test\.AravisGigE\.StreamsFromTheFakeGvCameraOnLoopback$'
   # qemu runs every instruction in software, 5-30x slower than the host: scale the time-outs.
   ctest --test-dir "$build" -j "$(nproc)" --output-on-failure --timeout 1500 -E "$exclude" "$@"
 fi

@@ -70,6 +70,7 @@ platform::Status load_options(const platform::ConfigTable& table, AravisOptions&
                                      "gain",
                                      "stream_buffers",
                                      "packet_resend",
+                                     "packet_socket",
                                      "socket_buffer_bytes",
                                      "packet_size",
                                      "output",
@@ -103,6 +104,7 @@ platform::Status load_options(const platform::ConfigTable& table, AravisOptions&
     }
   }
   if (auto s = table.get("packet_resend", options.packet_resend); !s) return s;
+  if (auto s = table.get("packet_socket", options.packet_socket); !s) return s;
   if (auto s = camera::load_live_options(table, options.live); !s) return s;
   static constexpr std::string_view kFormats[] = {"Mono8", "RGB8", "RGB8Packed", "BGR8", "BGR8Packed"};
   if (std::find(std::begin(kFormats), std::end(kFormats), options.pixel_format) == std::end(kFormats)) {
@@ -211,6 +213,11 @@ platform::Status AravisCamera::start() {
   const guint payload = arv_camera_get_payload(camera_, &error);
   payload_ = payload;
   if (auto s = check(error, "reading PayloadSize"); !s) return fail(s);
+  if (arv_camera_is_gv_device(camera_)) {
+    arv_camera_gv_set_stream_options(camera_, options_.packet_socket
+                                                  ? ARV_GV_STREAM_OPTION_NONE
+                                                  : ARV_GV_STREAM_OPTION_PACKET_SOCKET_DISABLED);
+  }
   stream_ = arv_camera_create_stream(camera_, nullptr, nullptr, &error);
   if (auto s = check(error, "creating the stream"); !s || stream_ == nullptr)
     return fail(s ? make_error("creating the stream failed") : s);

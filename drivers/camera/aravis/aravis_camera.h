@@ -52,6 +52,10 @@ struct AravisOptions {
   bool packet_resend = true;    // GigE: ask the camera to resend lost packets
   int socket_buffer_bytes = 0;  // GigE: fixed receive socket buffer; 0 = Aravis' automatic size
   int packet_size = 0;          // GigE: 0 = negotiate the largest that passes
+  // GigE: receive through a Linux packet socket (a memory-mapped ring, fewer copies) where Aravis can
+  // open one (it needs CAP_NET_RAW), else through a UDP socket. false: always the UDP socket, for
+  // systems where the packet socket delivers nothing (qemu-user, docs/cross-build.md).
+  bool packet_socket = true;
   camera::LiveOptions live;
   // Called after every (re)open with the Aravis camera, before streaming starts: for tests (a fake
   // camera's fill pattern) and vendor features the options do not cover. Not read from config.
@@ -59,7 +63,7 @@ struct AravisOptions {
 };
 
 // Reads a [cameras.*] table of kind aravis: camera, serial, pixel_format, x, y, width, height, fps,
-// exposure_us, gain, stream_buffers, packet_resend, socket_buffer_bytes, packet_size, output,
+// exposure_us, gain, stream_buffers, packet_resend, packet_socket, socket_buffer_bytes, packet_size, output,
 // pool_buffers, stall_timeout_ms, reconnect_initial_ms, reconnect_max_ms.
 platform::Status load_options(const platform::ConfigTable& table, AravisOptions& options);
 

@@ -168,6 +168,7 @@ height = 1200
 fps = 10
 exposure_us = 2500
 packet_resend = false
+packet_socket = false
 socket_buffer_bytes = 4194304
 )",
                                         "rig.toml");
@@ -179,6 +180,7 @@ socket_buffer_bytes = 4194304
   EXPECT_EQ(options.width, 1920);
   EXPECT_EQ(options.fps, 10.0);
   EXPECT_FALSE(options.packet_resend);
+  EXPECT_FALSE(options.packet_socket);
   EXPECT_EQ(options.socket_buffer_bytes, 4194304);
   auto bad = platform::Config::parse("[camera]\npixel_format = \"YUV422\"\n", "rig.toml");
   ASSERT_TRUE(bad);
@@ -189,8 +191,9 @@ socket_buffer_bytes = 4194304
 }
 
 // arv-fake-gv-camera-0.8 serves GVCP/GVSP on 127.0.0.1; the driver opens it by address, which
-// exercises discovery, GenICam download, packet size negotiation and the GVSP receiver.
-TEST(AravisGigE, StreamsFromTheFakeGvCameraOnLoopback) {
+// exercises discovery, GenICam download, packet size negotiation and the GVSP receiver: through
+// Aravis' packet socket where it can open one (as root) and through a UDP socket.
+void stream_from_the_fake_gv_camera(bool packet_socket) {
   const char* server = "/usr/bin/arv-fake-gv-camera-0.8";
   if (!std::filesystem::exists(server))
     GTEST_SKIP() << server << " is not installed (apt-get install aravis-tools)";
@@ -216,6 +219,7 @@ TEST(AravisGigE, StreamsFromTheFakeGvCameraOnLoopback) {
   options.height = 240;
   options.fps = 25;
   options.packet_resend = true;
+  options.packet_socket = packet_socket;
   options.socket_buffer_bytes = 1 << 20;
   options.live.output = PixelFormat::kGray8;
   platform::Result<std::unique_ptr<AravisCamera>> camera = platform::make_error("not tried");
@@ -239,6 +243,10 @@ TEST(AravisGigE, StreamsFromTheFakeGvCameraOnLoopback) {
   }
   EXPECT_EQ(frames, 5) << "corrupt: " << (*camera)->counters().corrupt;
 }
+
+TEST(AravisGigE, StreamsFromTheFakeGvCameraOnLoopback) { stream_from_the_fake_gv_camera(true); }
+
+TEST(AravisGigE, StreamsFromTheFakeGvCameraThroughAUdpSocket) { stream_from_the_fake_gv_camera(false); }
 
 }  // namespace
 }  // namespace retrace::drivers::aravis
