@@ -1,2 +1,3 @@
 retrace_test(train_test SOURCES torch_network_test.cpp LIBS retrace_train_lib opencv_imgcodecs opencv_imgproc)
 retrace_test(window_sweep_test SOURCES window_sweep_test.cpp LIBS retrace_train_lib FOREST_SMALL)
+retrace_test(augment_test SOURCES augment_test.cpp LIBS retrace_train_augment opencv_imgproc)
