@@ -2,7 +2,7 @@
 # with the same code as retrace-train (which links this library too).
 add_library(retrace_mined_dataset ${PROJECT_SOURCE_DIR}/tools/train/dataset.cpp)
 target_link_libraries(retrace_mined_dataset PUBLIC retrace_models retrace_platform
-  PRIVATE nlohmann_json::nlohmann_json opencv_imgcodecs)
+  PRIVATE nlohmann_json::nlohmann_json opencv_imgcodecs opencv_imgproc)
 
 add_subdirectory(drift)
 

@@ -2,6 +2,7 @@
 
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "models/preprocess.h"
 #include "platform/text.h"
@@ -97,6 +98,22 @@ platform::Result<const models::FeatureMap*> ImageCache::get(const Dataset& datas
   auto input = models::preprocess(image, preprocessing_);
   if (!input) return make_error("{}: {}", path, input.message());
   return &images_.emplace(std::move(key), std::move(*input)).first->second;
+}
+
+platform::Result<const cv::Mat*> ImageCache::image(const Dataset& dataset, const ImageRef& ref) {
+  auto key = std::make_pair(dataset.recordings[ref.recording], ref.file);
+  if (auto it = resized_.find(key); it != resized_.end()) return &it->second;
+  const std::string path = key.first + "/" + ref.file;
+  cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
+  if (image.empty()) return make_error("{}: cannot read image", path);
+  const cv::Size size(preprocessing_.input_width, preprocessing_.input_height);
+  cv::Mat resized;
+  if (image.size() == size) {
+    resized = image;
+  } else {
+    cv::resize(image, resized, size, 0, 0, cv::INTER_LINEAR);
+  }
+  return &resized_.emplace(std::move(key), std::move(resized)).first->second;
 }
 
 }  // namespace retrace::tools::train

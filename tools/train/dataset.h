@@ -8,6 +8,8 @@
 #include <string>
 #include <vector>
 
+#include <opencv2/core/mat.hpp>
+
 #include "models/feature_map.h"
 #include "models/model_file.h"
 #include "platform/geometry.h"
@@ -49,11 +51,16 @@ class ImageCache {
   explicit ImageCache(models::Preprocessing preprocessing) : preprocessing_(std::move(preprocessing)) {}
   // Errors name the image file.
   platform::Result<const models::FeatureMap*> get(const Dataset& dataset, const ImageRef& ref);
-  std::size_t size() const { return images_.size(); }
+  // The 8-bit BGR image resized to the network's input size (bilinear, as preprocess() resizes),
+  // kept for --augment, which changes it anew at every use before preprocess() (tools/train/augment.h).
+  platform::Result<const cv::Mat*> image(const Dataset& dataset, const ImageRef& ref);
+  const models::Preprocessing& preprocessing() const { return preprocessing_; }
+  std::size_t size() const { return images_.size() + resized_.size(); }
 
  private:
   models::Preprocessing preprocessing_;
   std::map<std::pair<std::string, std::string>, models::FeatureMap> images_;
+  std::map<std::pair<std::string, std::string>, cv::Mat> resized_;
 };
 
 }  // namespace retrace::tools::train

@@ -32,6 +32,12 @@ void add_common(CLI::App* cmd, retrace::tools::train::TrainOptions& o) {
       ->capture_default_str();
   cmd->add_option("--threads", o.threads, "CPU threads for libtorch")->capture_default_str();
   cmd->add_option("--seed", o.seed, "Seed for initialisation and sampling")->capture_default_str();
+  cmd->add_option(
+         "--augment", o.augment,
+         "Training-image augmentation: none, photometric (light, colour, noise, blur) or full (and a small "
+         "crop and rotation; place networks only). Validation images are never augmented")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"none", "photometric", "full"}));
   cmd->add_option("--checkpoint", o.checkpoint, "Where each epoch's state goes (default: OUT.checkpoint)");
   cmd->add_flag(
       "--resume", o.resume,
@@ -141,6 +147,10 @@ int main(int argc, char** argv) {
   sweep_cmd->add_option("--threads", sweep.train.threads, "CPU threads for libtorch")->capture_default_str();
   sweep_cmd->add_option("--seed", sweep.train.seed, "Seed for mining, initialisation and sampling")
       ->capture_default_str();
+  sweep_cmd
+      ->add_option("--augment", sweep.train.augment, "Training-image augmentation: none, photometric or full")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"none", "photometric", "full"}));
 
   CLI11_PARSE(app, argc, argv);
   retrace::platform::Status status;

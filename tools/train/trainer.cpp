@@ -13,10 +13,12 @@
 
 #include "models/model_file.h"
 #include "models/pose_scaling.h"
+#include "models/preprocess.h"
 #include "models/random_model.h"
 #include "platform/clock.h"
 #include "platform/file_io.h"
 #include "platform/log.h"
+#include "tools/train/augment.h"
 #include "tools/train/dataset.h"
 #include "tools/train/torch_network.h"
 
@@ -54,6 +56,7 @@ struct Prepared {
   // inputs scaled as they were trained on (docs/pretrained.md).
   models::Preprocessing preprocessing;
   std::unique_ptr<ImageCache> cache;
+  AugmentOptions augment;  // applied to training images only; validation sees them as recorded
 };
 
 // With a frozen backbone only the head learns (the backbone keeps its initialisation: imported
@@ -77,6 +80,9 @@ platform::Result<Prepared> prepare(const TrainOptions& options) {
   if (!val) return val.error();
   p.train = std::move(*train);
   p.val = std::move(*val);
+  auto augmentation = augment_options(options.augment);
+  if (!augmentation) return augmentation.error();
+  p.augment = *augmentation;
   auto network = models::network_preset(options.network);
   if (!network) return network.error();
   p.network = *network;
@@ -117,14 +123,48 @@ platform::Result<Prepared> prepare(const TrainOptions& options) {
   return p;
 }
 
-platform::Result<torch::Tensor> load_batch(ImageCache& cache, const Dataset& dataset, const std::vector<ImageRef>& refs) {
+// Without `seeds` the images as cached; with them (one per ref) each image augmented with its own
+// seed and preprocessed anew.
+platform::Result<torch::Tensor> load_batch(ImageCache& cache, const Dataset& dataset,
+                                           const std::vector<ImageRef>& refs,
+                                           const AugmentOptions& augmentation = {},
+                                           const std::vector<std::uint64_t>& seeds = {}) {
   std::vector<const models::FeatureMap*> images;
-  for (const ImageRef& ref : refs) {
-    auto image = cache.get(dataset, ref);
+  std::vector<models::FeatureMap> augmented;
+  augmented.reserve(seeds.empty() ? 0 : refs.size());  // no reallocation: `images` points into it
+  for (std::size_t i = 0; i < refs.size(); ++i) {
+    if (seeds.empty()) {
+      auto image = cache.get(dataset, refs[i]);
+      if (!image) return image.error();
+      images.push_back(*image);
+      continue;
+    }
+    auto image = cache.image(dataset, refs[i]);
     if (!image) return image.error();
-    images.push_back(*image);
+    auto input = models::preprocess(augment(**image, augmentation, seeds[i]), cache.preprocessing());
+    if (!input) return make_error("{}: {}", refs[i].file, input.message());
+    augmented.push_back(std::move(*input));
+    images.push_back(&augmented.back());
   }
   return to_batch(images);
+}
+
+// One seed per image of a training step, `slots` images per sample, in the order the step lists
+// them (all first images, then all second ones, ...); empty without augmentation, so that run
+// takes the cached path unchanged. A function of (seed, epoch, sample) only, hence the same after
+// --resume with no state in the checkpoint.
+std::vector<std::uint64_t> augment_seeds(const TrainOptions& options, const AugmentOptions& augmentation,
+                                         int epoch, std::size_t first_sample, std::size_t samples,
+                                         int slots) {
+  std::vector<std::uint64_t> seeds;
+  if (!augmentation.enabled()) return seeds;
+  for (int slot = 0; slot < slots; ++slot) {
+    for (std::size_t i = first_sample; i < first_sample + samples; ++i) {
+      seeds.push_back(
+          augment_seed(options.seed, static_cast<std::uint64_t>(epoch), i, static_cast<std::uint64_t>(slot)));
+    }
+  }
+  return seeds;
 }
 
 platform::Status save(const TrainOptions& options, Prepared& p, std::optional<models::PoseScaling> scaling,
@@ -136,6 +176,9 @@ platform::Status save(const TrainOptions& options, Prepared& p, std::optional<mo
   metadata.provenance.training_data = options.data + " (validation: " + options.val + ")";
   metadata.provenance.command_line = options.command_line;
   metadata.provenance.git_commit = RETRACE_GIT_COMMIT;
+  // The command line names --augment when it was given; this says it for runs started otherwise
+  // (sweep-window, tests). Absent without augmentation, so those files are as before.
+  if (options.augment != "none") metadata.provenance.extra["augment"] = options.augment;
   metadata.provenance.date = platform::utc_timestamp();
   {
     torch::NoGradGuard no_grad;
@@ -175,14 +218,16 @@ struct TripletScore {
   double accuracy = 0;
 };
 
+// `seeds`: one per image (anchors, positives, negatives) to augment them, or none.
 platform::Result<TripletScore> triplet_step(Prepared& p, const Dataset& dataset,
                                             const std::vector<const DatasetTriplet*>& batch, double margin,
-                                            torch::optim::Optimizer* optimizer) {
+                                            torch::optim::Optimizer* optimizer,
+                                            const std::vector<std::uint64_t>& seeds = {}) {
   std::vector<ImageRef> refs;
   for (const DatasetTriplet* t : batch) refs.push_back(dataset.pairs[t->pair].query);
   for (const DatasetTriplet* t : batch) refs.push_back(dataset.pairs[t->pair].positive);
   for (const DatasetTriplet* t : batch) refs.push_back(t->negative);
-  auto images = load_batch(*p.cache, dataset, refs);
+  auto images = load_batch(*p.cache, dataset, refs, p.augment, seeds);
   if (!images) return images.error();
   const int64_t b = static_cast<int64_t>(batch.size());
   torch::Tensor f = p.net->encode(*images);
@@ -408,7 +453,9 @@ platform::Status train_place(const TrainOptions& options) {
       for (std::size_t i = s * options.batch; i < std::min(order.size(), (s + 1) * options.batch); ++i) {
         batch.push_back(&p.train.triplets[static_cast<std::size_t>(order[i])]);
       }
-      auto score = triplet_step(p, p.train, batch, options.margin, &optimizer);
+      // Anchor, positive and negative each get their own draw: a revisit is seen in other light.
+      const auto seeds = augment_seeds(options, p.augment, epoch, s * options.batch, batch.size(), 3);
+      auto score = triplet_step(p, p.train, batch, options.margin, &optimizer, seeds);
       if (!score) return score.error();
       sum += score->loss;
       if (s % 5 == 0 || s + 1 == steps) progress(epoch, s + 1, steps, sum / (s + 1));
@@ -445,6 +492,14 @@ platform::Status train_place(const TrainOptions& options) {
 
 platform::Status train_pose(const TrainOptions& options) {
   auto log = platform::logger("train");
+  // Photometric only: the target is the relative pose of the two images, which a crop or a
+  // rotation of either would change without the target changing with it.
+  if (auto augmentation = augment_options(options.augment); augmentation && augmentation->geometric) {
+    return make_error(
+        "--augment {}: a cropped or rotated image no longer matches the pose regressor's target; "
+        "use --augment photometric",
+        options.augment);
+  }
   auto prepared = prepare(options);
   if (!prepared) return prepared.error();
   Prepared& p = *prepared;
@@ -476,11 +531,12 @@ platform::Status train_pose(const TrainOptions& options) {
     }
     return t;
   };
-  auto forward = [&](const Dataset& d, const std::vector<std::size_t>& idx) -> platform::Result<torch::Tensor> {
+  auto forward = [&](const Dataset& d, const std::vector<std::size_t>& idx,
+                     const std::vector<std::uint64_t>& seeds = {}) -> platform::Result<torch::Tensor> {
     std::vector<ImageRef> refs;
     for (std::size_t i : idx) refs.push_back(d.pairs[i].query);
     for (std::size_t i : idx) refs.push_back(d.pairs[i].positive);
-    auto images = load_batch(*p.cache, d, refs);
+    auto images = load_batch(*p.cache, d, refs, p.augment, seeds);
     if (!images) return images.error();
     const int64_t b = static_cast<int64_t>(idx.size());
     torch::Tensor branches = p.net->branch(*images);
@@ -509,7 +565,9 @@ platform::Status train_pose(const TrainOptions& options) {
       for (std::size_t i = s * options.batch; i < std::min(order.size(), (s + 1) * options.batch); ++i) {
         idx.push_back(static_cast<std::size_t>(order[i]));
       }
-      auto predicted = forward(p.train, idx);
+      // Query and positive each get their own photometric draw.
+      auto predicted =
+          forward(p.train, idx, augment_seeds(options, p.augment, epoch, s * options.batch, idx.size(), 2));
       if (!predicted) return predicted.error();
       torch::Tensor loss = torch::mse_loss(*predicted, targets(p.train, idx));  // paper Eq. 7
       optimizer.zero_grad();

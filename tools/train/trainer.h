@@ -28,6 +28,9 @@ struct TrainOptions {
   double max_minutes = 0;           // 0 = no time limit; otherwise stop (keeping the best) after this
   int threads = 2;
   std::uint64_t seed = 1;
+  // none, photometric or full (photometric plus crop and rotation; place training only), drawn per
+  // image from (seed, epoch, sample, slot): tools/train/augment.h, docs/training.md.
+  std::string augment = "none";
   std::string command_line;         // recorded in the model's provenance
   // After every epoch the run's state goes to `checkpoint` (default: <out>.checkpoint); `resume`
   // starts from it instead of from the initialisation, appending to the metrics file, and trains on

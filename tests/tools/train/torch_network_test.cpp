@@ -214,9 +214,11 @@ std::vector<std::string> metrics_rows(const std::string& path) {
   return rows;
 }
 
-TEST(Training, AResumedRunContinuesExactlyWhereItsCheckpointLeftIt) {
-  testing::ScratchDir dir("train_resume");
-  TrainOptions options = texture_run(dir, 44, 16, 8);
+// Trains `options` for three epochs, then again for two and resumed to three from the checkpoint:
+// the same three epochs, to the last digit (weights, Adam's moments, learning rate, sample order
+// and generator all came back). `whole` gets the uninterrupted run's metrics rows.
+void expect_resume_is_exact(const testing::ScratchDir& dir, TrainOptions options,
+                            std::vector<std::string>& whole) {
   options.batch = 4;
   options.lr = 1e-3;
   options.lr_decay = 0.5;
@@ -224,7 +226,7 @@ TEST(Training, AResumedRunContinuesExactlyWhereItsCheckpointLeftIt) {
   options.threads = 1;  // one thread: libtorch's reductions are then deterministic
   options.epochs = 3;
   ASSERT_TRUE(train_place(options).ok());
-  const std::vector<std::string> whole = metrics_rows(options.out + ".metrics.csv");
+  whole = metrics_rows(options.out + ".metrics.csv");
   ASSERT_EQ(whole.size(), 4u);  // header and three epochs
 
   TrainOptions first = options;
@@ -235,8 +237,6 @@ TEST(Training, AResumedRunContinuesExactlyWhereItsCheckpointLeftIt) {
   rest.epochs = 3;
   rest.resume = true;
   ASSERT_TRUE(train_place(rest).ok());
-  // The same three epochs, to the last digit: weights, Adam's moments, learning rate, sample order
-  // and generator all came back.
   EXPECT_EQ(metrics_rows(first.out + ".metrics.csv"), whole);
   auto a = models::ModelFile::open(options.out);
   auto b = models::ModelFile::open(first.out);
@@ -249,13 +249,85 @@ TEST(Training, AResumedRunContinuesExactlyWhereItsCheckpointLeftIt) {
     const auto y = b->data(*other);
     EXPECT_TRUE(std::equal(x.begin(), x.end(), y.begin(), y.end())) << entry.name;
   }
+}
+
+TEST(Training, AResumedRunContinuesExactlyWhereItsCheckpointLeftIt) {
+  testing::ScratchDir dir("train_resume");
+  const TrainOptions options = texture_run(dir, 44, 16, 8);
+  std::vector<std::string> whole;
+  expect_resume_is_exact(dir, options, whole);
+  if (HasFatalFailure()) return;
+  auto model = models::ModelFile::open(options.out);
+  ASSERT_TRUE(model.ok()) << model.message();
+  EXPECT_EQ(model->metadata().provenance.extra.count("augment"), 0u);  // none: nothing recorded
 
   // A checkpoint of another network is refused, naming both.
-  TrainOptions other = rest;
+  TrainOptions other = options;
+  other.out = dir.file("interrupted.safetensors");
+  other.resume = true;
   other.network = "netvlad:vgg16-w1/4@32";
   const auto refused = train_place(other);
   ASSERT_FALSE(refused.ok());
   EXPECT_NE(refused.message().find("vgg16-w1/8@32"), std::string::npos) << refused.message();
+}
+
+// Augmentation draws from (seed, epoch, sample, slot) only, so a resumed augmented run is the
+// uninterrupted one too; and it does change what the network sees.
+TEST(Training, AResumedRunWithAugmentationContinuesExactly) {
+  testing::ScratchDir dir("train_resume_augment");
+  TrainOptions options = texture_run(dir, 44, 16, 8);
+  options.augment = "full";
+  std::vector<std::string> whole;
+  expect_resume_is_exact(dir, options, whole);
+  if (HasFatalFailure()) return;
+  auto model = models::ModelFile::open(options.out);
+  ASSERT_TRUE(model.ok()) << model.message();
+  EXPECT_EQ(model->metadata().provenance.extra.at("augment"), "full");
+
+  TrainOptions plain = options;
+  plain.augment = "none";
+  plain.out = dir.file("plain.safetensors");
+  plain.batch = 4;
+  plain.lr = 1e-3;
+  plain.threads = 1;
+  plain.epochs = 1;
+  ASSERT_TRUE(train_place(plain).ok());
+  const std::vector<std::string> unaugmented = metrics_rows(plain.out + ".metrics.csv");
+  ASSERT_EQ(unaugmented.size(), 2u);
+  // The first epoch's training loss differs; its validation (never augmented) starts from other
+  // weights, so it differs as well: the whole row.
+  EXPECT_NE(unaugmented[1], whole[1]);
+}
+
+TEST(Training, AnUnknownAugmentationIsRefusedByName) {
+  testing::ScratchDir dir("train_augment_mode");
+  TrainOptions options = texture_run(dir, 46, 4, 4);
+  options.augment = "strong";
+  const auto refused = train_place(options);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_NE(refused.message().find("strong"), std::string::npos) << refused.message();
+}
+
+// The pose regressor's target is the relative pose of its two images: a crop or rotation would
+// falsify it, so pose training refuses --augment full and trains with photometric changes.
+TEST(Training, PoseTrainingTakesPhotometricAugmentationOnly) {
+  testing::ScratchDir dir("train_pose_augment");
+  TrainOptions options = texture_run(dir, 47, 4, 4);
+  options.network = "pose_regressor:vgg16-w1/8@32";
+  options.out = dir.file("pose.safetensors");
+  options.epochs = 1;
+  options.max_steps_per_epoch = 1;
+  options.batch = 2;
+  options.augment = "full";
+  const auto refused = train_pose(options);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_NE(refused.message().find("--augment photometric"), std::string::npos) << refused.message();
+  options.augment = "photometric";
+  const auto trained = train_pose(options);
+  ASSERT_TRUE(trained.ok()) << trained.message();
+  auto model = models::ModelFile::open(options.out);
+  ASSERT_TRUE(model.ok()) << model.message();
+  EXPECT_EQ(model->metadata().provenance.extra.at("augment"), "photometric");
 }
 
 TEST(Training, StartsFromTorchvisionsVggInitialisation) {
