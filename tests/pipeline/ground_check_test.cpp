@@ -123,7 +123,10 @@ TEST(GroundProjector, ACameraLookingUpSeesNoGroundAndGivesNoFeatures) {
 TEST(GroundCheck, TwoVehiclesFacingEachOtherGetTheirPlanarPoseToCentimetres) {
   const cv::Mat texture = ground_texture(1);
   const platform::Pose then = planar(0.0, 0.0, 0.0);
-  const platform::Pose now = planar(9.0, 0.4, 178.0 * M_PI / 180.0);  // 9 m on, turned round
+  // 10.5 m on, turned round: the road between them is seen from both at about the same range, within
+  // the ORB pyramid's scale band, and about 300 of 400 matches are inliers. (At 9 m the inliers were
+  // at min_inliers itself, 25 on x86-64 and 18 on aarch64: a case without margin, not a clear one.)
+  const platform::Pose now = planar(10.5, 0.4, 178.0 * M_PI / 180.0);
   const GroundProjector p = projector();
   const GroundFeatures match = p.extract(render(texture, then));
   const GroundFeatures query = p.extract(render(texture, now));
@@ -132,7 +135,7 @@ TEST(GroundCheck, TwoVehiclesFacingEachOtherGetTheirPlanarPoseToCentimetres) {
   options.enabled = true;
   const GroundResult r = register_ground(query, match, options);
   ASSERT_TRUE(r.verified) << r.reason;
-  EXPECT_GE(r.inliers, options.min_inliers);
+  EXPECT_GE(r.inliers, 4 * options.min_inliers);
   const platform::Pose truth = then.inverse() * now;
   EXPECT_LT((r.T_match_query_vehicle.t - truth.t).norm(), 0.05);
   EXPECT_LT(std::abs(std::remainder(yaw_of(r.T_match_query_vehicle) - yaw_of(truth), 2 * M_PI)) * 180 / M_PI,
