@@ -56,9 +56,19 @@ set(CPACK_DEBIAN_FILE_NAME DEB-DEFAULT)  # retrace_0.1.0_amd64.deb
 set(CPACK_DEBIAN_PACKAGE_ARCHITECTURE ${RETRACE_DEB_ARCHITECTURE})
 set(CPACK_DEBIAN_PACKAGE_SECTION science)
 set(CPACK_DEBIAN_PACKAGE_PRIORITY optional)
-set(CPACK_DEBIAN_PACKAGE_SHLIBDEPS ON)
-# useradd (postinst); the shared libraries' packages are added by dpkg-shlibdeps.
-set(CPACK_DEBIAN_PACKAGE_DEPENDS "passwd")
+# The shared libraries' packages: dpkg-shlibdeps finds them from the binary, in the dpkg database of
+# the machine that packages. A cross build's target libraries are not in it (the sysroot has no dpkg
+# database, and several arm64 library packages cannot be installed beside their amd64 twins), so
+# there the list comes from outside: RETRACE_DEB_DEPENDS, which tools/setup/package-test.sh takes
+# from a native build of the same sources (docs/deployment.md, "The arm64 package").
+set(RETRACE_DEB_DEPENDS "" CACHE STRING "Depends of the package's shared libraries (empty: dpkg-shlibdeps)")
+if(RETRACE_DEB_DEPENDS)
+  set(CPACK_DEBIAN_PACKAGE_SHLIBDEPS OFF)
+  set(CPACK_DEBIAN_PACKAGE_DEPENDS "${RETRACE_DEB_DEPENDS}")
+else()
+  set(CPACK_DEBIAN_PACKAGE_SHLIBDEPS ON)
+  set(CPACK_DEBIAN_PACKAGE_DEPENDS "passwd")  # useradd (postinst); dpkg-shlibdeps adds the libraries
+endif()
 # The plots of `retrace bench pipeline` and the eval tools (tools build).
 set(CPACK_DEBIAN_PACKAGE_SUGGESTS "python3-matplotlib")
 set(CPACK_DEBIAN_PACKAGE_CONTROL_EXTRA ${RETRACE_DEB_SCRIPTS}/postinst ${RETRACE_DEB_SCRIPTS}/prerm
