@@ -7,9 +7,10 @@
 # train   `retrace train place` from the pretrained backbone with augmentation, for MINUTES at most
 #         per call, resuming from the checkpoint when there is one: call it again (another day, after
 #         a reboot) and it goes on where it stopped, until EPOCHS epochs are done;
-# eval    `retrace eval place --every 2` of the model against the shipped one, the same network with
-#         random weights and ORB-VLAD on held-out draws (seeds 1001, 1002) and the held-out styles
-#         (config/worlds/held-out-style-*.toml), with chance per row.
+# eval    `retrace eval place` of the model, its int8 file, its k-means start (no step taken), the
+#         shipped one, the same network with random weights and ORB-VLAD on the real RTAB-Map images,
+#         held-out draws (seeds 1001, 1002) and the held-out styles
+#         (config/worlds/held-out-style-*.toml), `--every 2`, with chance per row.
 # Every step skips what is already made, so the script is safe to rerun. Environment (defaults):
 #   RETRACE_SCALE_WORLDS=40 RETRACE_SCALE_VAL=2 RETRACE_SCALE_MINUTES=120 RETRACE_SCALE_EPOCHS=30
 #   RETRACE_SCALE_OUT=out/scale RETRACE_SCALE_NETWORK=netvlad-p0:mobilenetv2
@@ -74,8 +75,21 @@ for step in "${steps[@]}"; do
       ;;
     eval)
       source tools/setup/place-descriptors.sh
-      eval_models=("$model" models/shipped/place.safetensors "$descriptors/random-place.safetensors"
+      # What the training added: the same start (pretrained backbone, NetVLAD centroids by k-means
+      # over the training features), no step taken.
+      kmeans=$out/place-kmeans.safetensors
+      [ -f "$kmeans" ] || "$bin" --log-level warn train place --data "$train_data" --val "$val_data" \
+        --network "$network" --init "$init" --epochs 0 --seed 1 --out "$kmeans"
+      # The int8 model the vehicle runs, calibrated on training worlds.
+      int8=$out/place-scale.int8.safetensors
+      [ -f "$int8" ] || "$bin" --log-level warn quantize "$model" --calib "${train_runs[@]:0:3}" --out "$int8"
+      eval_models=("$model" "$int8" "$kmeans" models/shipped/place.safetensors "$descriptors/random-place.safetensors"
                    "$descriptors/orb-vlad.safetensors")
+      "$bin" --log-level warn eval place --images tests/data/rtabmap_loop_samples/images \
+        --pairs tests/data/rtabmap_loop_samples/gt_loop_pairs.csv --model "${eval_models[@]}" \
+        --out "$out/place-rtabmap" > "$out/place-rtabmap.txt"
+      echo "== place rtabmap (real images)"
+      grep -E '^(model|place|random|orb)' "$out/place-rtabmap.txt"
       held_out=()
       for seed in 1001 1002; do
         synth "$world" "$seed" "$out/rf-$seed"
