@@ -127,7 +127,8 @@ if [ "$run_tests" -eq 1 ]; then
   # qemu; the same stream through a UDP socket, packet_socket = false, runs). They run natively on
   # an arm64 board.
   exclude='\.isa_(AVX512_CORE|AVX2|SSE41)$|^vehicle_can_test\.SlcanBus\.|^vehicle_can_test\.SocketCan\.DeliversFramesWithKernelTimestampsOnThePipelineClock$|^vehicle_aravis_test\.AravisGigE\.StreamsFromTheFakeGvCameraOnLoopback$'
-  # qemu runs every instruction in software, 5-30x slower than the host: scale the time-outs.
-  ctest --test-dir "$build" -j "$(nproc)" --output-on-failure --timeout 1500 -E "$exclude" "$@"
+  # qemu runs every instruction in software, 5-30x slower than the host: scale the time-outs. The
+  # replay_truth tests render their worlds with the emulated llvmpipe and ran past 1500 s on 2 cores.
+  ctest --test-dir "$build" -j "$(nproc)" --output-on-failure --timeout 3600 -E "$exclude" "$@"
 fi
 echo "cross-arm64: done in $(elapsed)"
