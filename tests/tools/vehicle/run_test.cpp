@@ -14,6 +14,7 @@
 
 #include "pipeline/pipeline.h"
 #include "platform/service_notify.h"
+#include "tests/support/time_scale.h"
 #include "tests/tools/vehicle/vehicle_fixture.h"
 
 namespace retrace::tools {
@@ -109,11 +110,12 @@ TEST(RetraceRun, OnTheFakeCameraUnderSystemdItNotifiesAndEmitsKeyframes) {
         return !child.running() ||
                (socket.received("READY=1") && socket.received("WATCHDOG=1") && keyframe_events(events) >= 3);
       },
-      std::chrono::seconds(120));
+      testing::scaled(std::chrono::seconds(120)));
   const std::string early = platform::read_file(dir.file("run.out")).value_or("");
   ASSERT_TRUE(going && child.running()) << early;
   child.signal(SIGINT);
-  EXPECT_EQ(child.wait(std::chrono::seconds(60)), 0);
+  // The run drains its queues before it exits: under an emulator that takes minutes.
+  EXPECT_EQ(child.wait(testing::scaled(std::chrono::seconds(60))), 0);
   const std::string printed = platform::read_file(dir.file("run.out")).value_or("");
   EXPECT_NE(printed.find("latency per keyframe"), std::string::npos) << printed;
   EXPECT_TRUE(socket.received("STOPPING=1"));
