@@ -14,20 +14,23 @@ add_test(NAME fixture.forest_small
   COMMAND sh -c "rm -rf '${RETRACE_FOREST_SMALL}' && '${RETRACE_TEST_BIN}' synth --preset forest-small --seed 7 --out '${RETRACE_FOREST_SMALL}'")
 set_tests_properties(fixture.forest_small PROPERTIES FIXTURES_SETUP forest_small)
 
-# retrace_test(NAME SOURCES... LIBS libs... [FOREST_SMALL]) — one GoogleTest binary registered with CTest.
+# retrace_test(NAME SOURCES... LIBS libs... [FOREST_SMALL] [LOCK resource]) — one GoogleTest binary
+# registered with CTest. LOCK: its tests never run beside another test holding the same lock (a
+# fixed port, such as GigE Vision's control port on loopback).
 function(retrace_test name)
-  cmake_parse_arguments(ARG "FOREST_SMALL" "" "SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(ARG "FOREST_SMALL" "LOCK" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} retrace_test_support GTest::gtest_main GTest::gmock)
   # One ENVIRONMENT entry only: gtest_discover_tests splits a list of them. The test support library
   # knows the rest (tests/support/test_support.h).
+  set(properties ENVIRONMENT "RETRACE_BIN=${RETRACE_TEST_BIN}")
   if(ARG_FOREST_SMALL)
-    gtest_discover_tests(${name} TEST_PREFIX "${name}." DISCOVERY_TIMEOUT 60
-      PROPERTIES ENVIRONMENT "RETRACE_BIN=${RETRACE_TEST_BIN}" FIXTURES_REQUIRED forest_small)
-  else()
-    gtest_discover_tests(${name} TEST_PREFIX "${name}." DISCOVERY_TIMEOUT 60
-      PROPERTIES ENVIRONMENT "RETRACE_BIN=${RETRACE_TEST_BIN}")
+    list(APPEND properties FIXTURES_REQUIRED forest_small)
   endif()
+  if(ARG_LOCK)
+    list(APPEND properties RESOURCE_LOCK ${ARG_LOCK})
+  endif()
+  gtest_discover_tests(${name} TEST_PREFIX "${name}." DISCOVERY_TIMEOUT 60 PROPERTIES ${properties})
 endfunction()
 
 add_subdirectory(support)

@@ -12,7 +12,8 @@ retrace_test(vehicle_camera_test
   SOURCES vehicle/v4l2_test.cpp
   LIBS retrace_drivers opencv_imgproc opencv_imgcodecs)
 if(RETRACE_ARAVIS_ENABLED)
-  retrace_test(vehicle_aravis_test SOURCES vehicle/aravis_test.cpp LIBS retrace_drivers opencv_imgproc FOREST_SMALL)
+  retrace_test(vehicle_aravis_test SOURCES vehicle/aravis_test.cpp LIBS retrace_drivers opencv_imgproc FOREST_SMALL
+    LOCK gige_loopback)
 endif()
 if(RETRACE_LIBCAMERA_ENABLED)
   retrace_test(vehicle_libcamera_test SOURCES vehicle/libcamera_test.cpp LIBS retrace_drivers)
