@@ -114,8 +114,16 @@ TEST(RetraceRun, OnTheFakeCameraUnderSystemdItNotifiesAndEmitsKeyframes) {
   const std::string early = platform::read_file(dir.file("run.out")).value_or("");
   ASSERT_TRUE(going && child.running()) << early;
   child.signal(SIGINT);
-  // The run drains its queues before it exits: under an emulator that takes minutes.
-  EXPECT_EQ(child.wait(testing::scaled(std::chrono::seconds(60))), 0);
+  // The run drains its queues before it exits (under an emulator that takes minutes), and it goes on
+  // notifying meanwhile. The socket is read all along, as systemd reads it: a datagram socket nobody
+  // reads fills up (net.unix.max_dgram_qlen), and sd_notify() then blocks the run for good.
+  testing::eventually(
+      [&] {
+        socket.drain();
+        return !child.running();
+      },
+      testing::scaled(std::chrono::seconds(60)));
+  EXPECT_EQ(child.wait(std::chrono::seconds(1)), 0);
   const std::string printed = platform::read_file(dir.file("run.out")).value_or("");
   EXPECT_NE(printed.find("latency per keyframe"), std::string::npos) << printed;
   EXPECT_TRUE(socket.received("STOPPING=1"));
