@@ -211,4 +211,14 @@ torch::Tensor to_batch(const std::vector<const models::FeatureMap*>& images) {
   return batch;
 }
 
+TripletLoss triplet_loss(const torch::Tensor& descriptors, double margin) {
+  const int64_t b = descriptors.size(0) / 3;
+  const torch::Tensor a = descriptors.slice(0, 0, b);
+  const torch::Tensor pos = descriptors.slice(0, b, 2 * b);
+  const torch::Tensor neg = descriptors.slice(0, 2 * b, 3 * b);
+  const torch::Tensor d_ap = (a - pos).pow(2).sum(1).add(1e-12).sqrt();
+  const torch::Tensor d_an = (a - neg).pow(2).sum(1).add(1e-12).sqrt();
+  return {torch::relu(margin + d_ap - d_an).mean(), (d_ap < d_an).to(torch::kFloat32).mean().detach()};
+}
+
 }  // namespace retrace::tools::train

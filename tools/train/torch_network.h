@@ -66,4 +66,13 @@ TORCH_MODULE(TorchNetwork);
 // One image batch [B, C, H, W] from preprocessed FeatureMaps.
 torch::Tensor to_batch(const std::vector<const models::FeatureMap*>& images);
 
+// The triplet loss of paper Eq. 4 on Euclidean distances, averaged over the batch, and the share of
+// triplets already in order (the anchor nearer its positive than its negative). `descriptors` holds
+// a batch's anchors, then their positives, then their negatives: [3B, D].
+struct TripletLoss {
+  torch::Tensor loss;      // scalar, differentiable
+  torch::Tensor accuracy;  // scalar, no gradient
+};
+TripletLoss triplet_loss(const torch::Tensor& descriptors, double margin);
+
 }  // namespace retrace::tools::train

@@ -229,20 +229,13 @@ platform::Result<TripletScore> triplet_step(Prepared& p, const Dataset& dataset,
   for (const DatasetTriplet* t : batch) refs.push_back(t->negative);
   auto images = load_batch(*p.cache, dataset, refs, p.augment, seeds);
   if (!images) return images.error();
-  const int64_t b = static_cast<int64_t>(batch.size());
-  torch::Tensor f = p.net->encode(*images);
-  torch::Tensor a = f.slice(0, 0, b);
-  torch::Tensor pos = f.slice(0, b, 2 * b);
-  torch::Tensor neg = f.slice(0, 2 * b, 3 * b);
-  torch::Tensor d_ap = (a - pos).pow(2).sum(1).add(1e-12).sqrt();
-  torch::Tensor d_an = (a - neg).pow(2).sum(1).add(1e-12).sqrt();
-  torch::Tensor loss = torch::relu(margin + d_ap - d_an).mean();  // paper Eq. 4, averaged over the batch
+  const TripletLoss t = triplet_loss(p.net->encode(*images), margin);
   if (optimizer != nullptr) {
     optimizer->zero_grad();
-    loss.backward();
+    t.loss.backward();
     optimizer->step();
   }
-  return TripletScore{loss.item<double>(), (d_ap < d_an).to(torch::kFloat32).mean().item<double>()};
+  return TripletScore{t.loss.item<double>(), t.accuracy.item<double>()};
 }
 
 // Steps per epoch, learning-rate decay, early stopping on the validation loss and the time budget:

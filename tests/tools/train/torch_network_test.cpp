@@ -178,6 +178,25 @@ std::map<std::string, std::vector<float>> initial_weights(const models::ModelFil
   return models::random_weights(model.network(), init);
 }
 
+// Paper Eq. 4 by hand: triplet 0 is in order by more than the margin (no loss), triplet 1 is the
+// wrong way round (loss = margin + d(a,p) - d(a,n) = 0.3 + 2 - 1).
+TEST(TripletLoss, IsTheHingeOnEuclideanDistancesAveragedOverTheBatch) {
+  // Rows: anchors 0-1, positives 2-3, negatives 4-5; 2-d descriptors.
+  const torch::Tensor d = torch::tensor({0.0F, 0.0F, 0.0F, 0.0F,   // anchors
+                                         0.0F, 0.1F, 2.0F, 0.0F,   // positives: 0.1 and 2 away
+                                         3.0F, 0.0F, 0.0F, 1.0F})  // negatives: 3 and 1 away
+                              .reshape({6, 2})
+                              .requires_grad_(true);
+  const train::TripletLoss t = train::triplet_loss(d, 0.3);
+  EXPECT_NEAR(t.loss.item<double>(), (0.0 + (0.3 + 2.0 - 1.0)) / 2, 1e-5);
+  EXPECT_DOUBLE_EQ(t.accuracy.item<double>(), 0.5);
+  t.loss.backward();
+  // Only triplet 1 has a gradient: its positive is pulled in, its negative pushed out.
+  EXPECT_FLOAT_EQ(d.grad()[2][0].item<float>(), 0.0F);
+  EXPECT_GT(d.grad()[3][0].item<float>(), 0.0F);
+  EXPECT_LT(d.grad()[5][1].item<float>(), 0.0F);
+}
+
 TEST(Training, AShortPlaceRunLowersTheLoss) {
   testing::ScratchDir dir("train");
   TrainOptions options = texture_run(dir, 42, 16, 8);
