@@ -4,10 +4,12 @@
 // (the int8 engine on them quantized by the library) and input, and prints the same table. A
 // separate binary, built only when libtorch is found (as retrace-train), because `retrace` is the
 // vehicle binary and never links libtorch.
-#include <omp.h>
+#include <cmath>
+#include <fstream>
 
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
+#include <omp.h>
 #include <torch/torch.h>
 
 #include "models/engine.h"
@@ -25,7 +27,90 @@ struct TorchBenchOptions {
   int warmup = 5;
   int calibration_frames = 2;
   std::string json;
+  // The training-step study instead (docs/training.md, "How wide a network the CPU trains"): these
+  // networks, each taking Adam steps of the triplet loss on `batch` triplets.
+  std::vector<std::string> train_step;
+  int batch = 8;
 };
+
+// One Adam step of the triplet loss (train::triplet_loss, as `retrace train place` takes it) on
+// 3 x batch seeded random images, per network and thread count; the ratio is to the first network
+// at the same thread count. Data loading and augmentation are not in it: they are the same for
+// every network at one input size.
+platform::Status run_train_step(const TorchBenchOptions& o) {
+  struct Row {
+    std::string network;
+    int input = 0;
+    double million_parameters = 0;
+    int threads = 0;
+    bench::Timing timing;
+  };
+  std::vector<Row> rows;
+  for (const std::string& spec : o.train_step) {
+    auto network = models::network_preset(spec);
+    if (!network) return network.error();
+    if (network->head_kind == models::HeadKind::kPoseRegressor) {
+      return platform::make_error("--train-step {}: a place network (netvlad, fc, fcnorm) was expected",
+                                  spec);
+    }
+    torch::manual_seed(1);
+    train::TorchNetwork net(*network);
+    net->train();
+    torch::optim::Adam adam(net->parameters(), torch::optim::AdamOptions(1e-5));
+    const models::BackboneSpec& bb = network->backbone;
+    const torch::Tensor x = torch::randn({3 * o.batch, bb.input_channels, bb.input_height, bb.input_width});
+    double parameters = 0;
+    for (const torch::Tensor& p : net->parameters()) parameters += static_cast<double>(p.numel());
+    for (const int threads : o.threads) {
+      torch::set_num_threads(threads);
+      omp_set_num_threads(threads);
+      const bench::Timing t = bench::measure(
+          [&] {
+            const train::TripletLoss loss = train::triplet_loss(net->encode(x), 0.3);
+            adam.zero_grad();
+            loss.loss.backward();
+            adam.step();
+            return std::isfinite(loss.loss.item<double>());
+          },
+          o.warmup, o.iterations);
+      rows.push_back({spec, bb.input_width, parameters / 1e6, threads, t});
+    }
+  }
+  fmt::print(
+      "retrace-bench-torch --train-step: one Adam step of the triplet loss on {} triplets ({} images), "
+      "libtorch {} fp32, {} iterations after {} warm-up\n",
+      o.batch, 3 * o.batch, TORCH_VERSION, o.iterations, o.warmup);
+  fmt::print("{:<36} {:>5} {:>9} {:>7} {:>12} {:>10} {:>11} {:>9}\n", "network", "input", "params M",
+             "threads", "step ms", "p99 ms", "triplets/s", "vs first");
+  nlohmann::json json = {{"batch", o.batch}, {"iterations", o.iterations}, {"warmup", o.warmup}};
+  for (const Row& r : rows) {
+    double first = r.timing.median_ms;
+    for (const Row& f : rows) {
+      if (f.threads == r.threads) {
+        first = f.timing.median_ms;
+        break;
+      }
+    }
+    const double ratio = r.timing.median_ms / first;
+    fmt::print("{:<36} {:>5} {:>9.2f} {:>7} {:>12.1f} {:>10.1f} {:>11.2f} {:>8.2f}x\n", r.network, r.input,
+               r.million_parameters, r.threads, r.timing.median_ms, r.timing.p99_ms,
+               1000.0 * o.batch / r.timing.median_ms, ratio);
+    json["results"].push_back({{"network", r.network},
+                               {"input", r.input},
+                               {"million_parameters", r.million_parameters},
+                               {"threads", r.threads},
+                               {"iterations", r.timing.iterations},
+                               {"median_ms", r.timing.median_ms},
+                               {"p99_ms", r.timing.p99_ms},
+                               {"ratio_to_first", ratio}});
+  }
+  if (!o.json.empty()) {
+    std::ofstream out(o.json);
+    out << json.dump(2) << "\n";
+    if (!out) return platform::make_error("{}: could not write the results", o.json);
+  }
+  return {};
+}
 
 platform::Status run(const TorchBenchOptions& o) {
   auto network = models::network_preset(o.network);
@@ -115,8 +200,16 @@ int main(int argc, char** argv) {
   app.add_option("--calibration-frames", o.calibration_frames, "random inputs the int8 model is calibrated on")
       ->check(CLI::PositiveNumber)->capture_default_str();
   app.add_option("--json", o.json, "also write the results as JSON");
+  app.add_option("--train-step", o.train_step,
+                 "instead: time one training step of each of these place networks, e.g. "
+                 "netvlad-p0:mobilenetv2@160,netvlad-p0:mobilenetv2@224")
+      ->delimiter(',');
+  app.add_option("--batch", o.batch, "triplets per training step (--train-step)")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
   CLI11_PARSE(app, argc, argv);
-  if (auto s = retrace::tools::run(o); !s) {
+  const auto status = o.train_step.empty() ? retrace::tools::run(o) : retrace::tools::run_train_step(o);
+  if (auto s = status; !s) {
     fmt::print(stderr, "retrace-bench-torch: {}\n", s.message());
     return 1;
   }
