@@ -124,10 +124,11 @@ Outputs run(const std::string& path) {
   return out;
 }
 
-// The shipped files predate the "quantization" spelling of the metadata key: they hold
+// The shipped VGG16 files predate the "quantization" spelling of the metadata key: they hold
 // "quantisation" = {} and load as fp32 models through the loader's old-key path (models/model_file.h).
+// (place.safetensors was written again since, with the new key.)
 TEST(ShippedOutputs, ShippedFilesWithTheOldQuantizationKeyLoadAsFp32) {
-  for (const char* name : {"place.safetensors", "place-vgg16.safetensors", "pose.safetensors"}) {
+  for (const char* name : {"place-vgg16.safetensors", "pose.safetensors"}) {
     auto file = ModelFile::open(shipped(name));
     ASSERT_TRUE(file) << file.message();
     EXPECT_EQ(file->raw_metadata().count("quantisation"), 1U) << name;
@@ -135,6 +136,14 @@ TEST(ShippedOutputs, ShippedFilesWithTheOldQuantizationKeyLoadAsFp32) {
     EXPECT_FALSE(file->metadata().is_int8()) << name;
     EXPECT_EQ(file->metadata().quantization, "{}") << name;
   }
+}
+
+TEST(ShippedOutputs, TheShippedPlaceModelHasTheNewQuantizationKeyAndLoadsAsFp32) {
+  auto file = ModelFile::open(shipped("place.safetensors"));
+  ASSERT_TRUE(file) << file.message();
+  EXPECT_EQ(file->raw_metadata().count("quantisation"), 0U);
+  EXPECT_EQ(file->raw_metadata().count("quantization"), 1U);
+  EXPECT_FALSE(file->metadata().is_int8());
 }
 
 TEST(ShippedOutputs, PlaceModelIsBitIdenticalToTheVggWalk) {

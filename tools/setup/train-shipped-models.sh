@@ -3,17 +3,21 @@
 # the paper's trained VGG16-NetVLAD place model beside them) and the baselines of docs/results.md
 # (VGG-FC, VGG-FCnorm, ORB-VLAD) in out/train/baselines/:
 #   0. the place model, place.safetensors: MobileNetV2 blocks 0-10 with the pretrained weights the
-#      npm package nsfwjs bundles (tools/setup/fetch-pretrained.sh; MIT, models/shipped/LICENSE.nsfwjs)
-#      and NetVLAD (K = 64, no projection: the 6144-d normalised VLAD vector) with seeded random
-#      centroids, `retrace model import-tfjs --network netvlad-p0:mobilenetv2 --seed 1`; no training
-#      (docs/results.md, "A small pretrained place model", says why and what it measures);
+#      npm package nsfwjs bundles (tools/setup/fetch-pretrained.sh; MIT, models/shipped/LICENSE.nsfwjs),
+#      imported by `retrace model import-tfjs --network netvlad-p0:mobilenetv2`, and NetVLAD (K = 64,
+#      no projection: the 6144-d normalised VLAD vector) whose centroids are fitted by k-means to
+#      backbone features of randomised training worlds, `retrace train place --epochs 0`: the worlds
+#      are config/worlds/randomized-forest.toml seeds 1-10 and validation seeds 901-902, rendered and
+#      mined by `tools/setup/train-at-scale.sh render mine` into out/scale (docs/results.md, "A place
+#      model fitted to randomised worlds", says why no triplet step is taken);
 #   1. synthetic runs no test or demo uses: forest-small seeds 101-106 and forest-run seed 201
 #      (tests use 7, the demo 1, the held-out evaluation 7 and 2-3);
 #   2. `retrace mine` on fs-101..105 + fr-201 (training) and fs-106 (validation), negatives from
 #      15 m (config/mine-forest-small.toml: forest-small's road is only 34 m long);
 #   3. `retrace train place|pose|baseline` on the CPU variant of the paper's networks, two at a
 #      time on one thread each (a 2-core machine).
-# About 90 minutes on 2 idle cores (forest-run synthesis ~25, mining ~10, training ~40). Each
+# About 2 hours on 2 idle cores (randomised worlds ~30, forest-run synthesis ~25, mining ~25,
+# training ~40). Each
 # training is capped in minutes, so a faster machine trains more epochs; the model files record
 # the exact command in their provenance.
 # RETRACE_BIN=path/to/retrace uses an existing build instead of building build/release.
@@ -30,6 +34,11 @@ mkdir -p "$work" "$work/baselines" models/shipped
 
 bash tools/setup/fetch-pretrained.sh out/pretrained/nsfwjs-mobilenet_v2
 "$bin" model import-tfjs out/pretrained/nsfwjs-mobilenet_v2/model.json --network netvlad-p0:mobilenetv2 --seed 1 \
+  --out "$work/place-imported.safetensors"
+scale_worlds=10
+RETRACE_BIN=$bin RETRACE_SCALE_WORLDS=$scale_worlds bash tools/setup/train-at-scale.sh render mine
+"$bin" train place --data "out/scale/mined-train-$scale_worlds" --val out/scale/mined-val-2 \
+  --network netvlad-p0:mobilenetv2 --init "$work/place-imported.safetensors" --epochs 0 --seed 1 \
   --out models/shipped/place.safetensors
 
 train_runs=()
