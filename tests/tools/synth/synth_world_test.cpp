@@ -2,6 +2,7 @@
 // out-and-back route geometry, speeds and stops, determinism of generation, and the CAN odometry.
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <numbers>
 #include <set>
 
@@ -568,6 +569,22 @@ TEST(SynthOdometry, SlipMakesTheWheelsReadFast) {
   }
   EXPECT_GT(worst, 0.1);
   EXPECT_LT(worst, 0.31);
+}
+
+// Every world file in config/worlds loads and draws its seed-3 world (the evaluation scripts render
+// each at seed 3), so a held-out world cannot be committed broken and found so only at evaluation.
+TEST(WorldFiles, EveryCommittedWorldLoadsAndDraws) {
+  int files = 0;
+  for (const auto& entry :
+       std::filesystem::directory_iterator(std::string(RETRACE_SOURCE_DIR) + "/config/worlds")) {
+    if (entry.path().extension() != ".toml") continue;
+    ++files;
+    auto world = load_world_file(entry.path().string());
+    ASSERT_TRUE(world) << world.message();
+    auto drawn = draw_world(*world, 3);
+    EXPECT_TRUE(drawn) << entry.path() << ": " << drawn.message();
+  }
+  EXPECT_GE(files, 3);
 }
 
 }  // namespace
