@@ -28,6 +28,10 @@ void add_common(CLI::App* cmd, retrace::tools::train::TrainOptions& o) {
   cmd->add_option("--patience", o.patience, "Early stopping: epochs without a better validation loss")
       ->capture_default_str();
   cmd->add_option("--max-steps", o.max_steps_per_epoch, "Cap on steps per epoch (0: whole set)")->capture_default_str();
+  cmd->add_option("--kmeans-images", o.kmeans_images,
+                  "Training images whose local features NetVLAD's k-means start fits (netvlad networks)")
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
   cmd->add_option("--max-minutes", o.max_minutes, "Stop after this many minutes, keeping the best (0: no limit)")
       ->capture_default_str();
   cmd->add_option("--threads", o.threads, "CPU threads for libtorch")->capture_default_str();

@@ -193,13 +193,13 @@ std::map<std::string, torch::Tensor> snapshot(const TorchNetwork& net) {
   return copy;
 }
 
-// Local backbone features of a sample of training images, for NetVLAD's k-means initialisation.
-platform::Result<torch::Tensor> sample_local_features(Prepared& p, std::mt19937_64& rng) {
+// Local backbone features of `images` sampled training images, for NetVLAD's k-means initialisation.
+platform::Result<torch::Tensor> sample_local_features(Prepared& p, int images, std::mt19937_64& rng) {
   torch::NoGradGuard no_grad;
   std::vector<ImageRef> refs;
   for (const auto& pair : p.train.pairs) refs.push_back(pair.query);
   std::shuffle(refs.begin(), refs.end(), rng);
-  refs.resize(std::min<std::size_t>(refs.size(), 64));
+  refs.resize(std::min<std::size_t>(refs.size(), static_cast<std::size_t>(images)));
   std::vector<torch::Tensor> features;
   for (std::size_t i = 0; i < refs.size(); i += 16) {
     std::vector<ImageRef> chunk(refs.begin() + i, refs.begin() + std::min(refs.size(), i + 16));
@@ -209,7 +209,7 @@ platform::Result<torch::Tensor> sample_local_features(Prepared& p, std::mt19937_
     features.push_back(f.permute({0, 2, 3, 1}).reshape({-1, f.size(1)}));
   }
   torch::Tensor all = torch::cat(features);
-  const int64_t keep = std::min<int64_t>(all.size(0), 20000);
+  const int64_t keep = std::min<int64_t>(all.size(0), 200000);  // 1000 images at 224 (14 x 14 each)
   return all.index_select(0, torch::randperm(all.size(0)).slice(0, 0, keep));
 }
 
@@ -419,7 +419,7 @@ platform::Status train_place(const TrainOptions& options) {
   }
   std::mt19937_64 rng(options.seed);
   if (p.network.netvlad() != nullptr && !options.resume) {
-    auto features = sample_local_features(p, rng);
+    auto features = sample_local_features(p, options.kmeans_images, rng);
     if (!features) return features.error();
     p.net->init_netvlad_from_features(*features, options.seed);
     log->info("NetVLAD centroids initialised by k-means over {} local features", features->size(0));

@@ -25,6 +25,7 @@ struct TrainOptions {
   double margin = 0.3;              // triplet margin m (paper Eq. 4, on Euclidean distances)
   int patience = 2;                 // early stopping: epochs without a better validation loss
   int max_steps_per_epoch = 0;      // 0 = the whole training set
+  int kmeans_images = 64;           // training images whose local features NetVLAD's k-means fits
   double max_minutes = 0;           // 0 = no time limit; otherwise stop (keeping the best) after this
   int threads = 2;
   std::uint64_t seed = 1;

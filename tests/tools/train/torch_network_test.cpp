@@ -417,5 +417,30 @@ TEST(Training, AStepOnAMobileNetV2ChangesItsWeights) {
   EXPECT_TRUE(models::reference::ReferenceEngine::create(*model).ok());
 }
 
+// --kmeans-images: NetVLAD's k-means start fits the features of that many training images; the same
+// number and seed give the same centroids, another number others (--epochs 0: no step taken).
+TEST(Training, TheKMeansStartFitsTheNumberOfImagesItIsGiven) {
+  testing::ScratchDir dir("train_kmeans");
+  TrainOptions options = texture_run(dir, 46, 16, 4);
+  options.epochs = 0;
+  const auto centroids = [&](int images, const std::string& name) {
+    options.kmeans_images = images;
+    options.out = dir.file(name);
+    const platform::Status trained = train_place(options);
+    EXPECT_TRUE(trained.ok()) << trained.message();
+    auto model = models::ModelFile::open(options.out);
+    EXPECT_TRUE(model.ok()) << model.message();
+    auto c = model->read_f32("netvlad.centroids");
+    EXPECT_TRUE(c.ok()) << c.message();
+    return c.ok() ? *c : std::vector<float>{};
+  };
+  const std::vector<float> few = centroids(2, "few.safetensors");
+  const std::vector<float> few_again = centroids(2, "few-again.safetensors");
+  const std::vector<float> many = centroids(16, "many.safetensors");
+  ASSERT_FALSE(few.empty());
+  EXPECT_EQ(few, few_again);
+  EXPECT_NE(few, many);
+}
+
 }  // namespace
 }  // namespace retrace::tools::train
