@@ -36,7 +36,7 @@ world=config/worlds/randomized-forest.toml
 model=$out/place-scale.safetensors
 mkdir -p "$out"
 steps=("$@")
-[ ${#steps[@]} -gt 0 ] || steps=(render mine train eval)
+if [ ${#steps[@]} -eq 0 ] || [ "${steps[*]}" = all ]; then steps=(render mine train eval); fi
 log() { echo "train-at-scale: $(date +%H:%M:%S) $*"; }
 
 synth() {  # synth WORLD_FILE SEED OUT
@@ -108,6 +108,6 @@ for step in "${steps[@]}"; do
         grep -E '^(model|place|random|orb)' "$out/place-$name.txt"
       done
       ;;
-    *) echo "train-at-scale: unknown step '$step' (render, mine, train, eval)" >&2; exit 2 ;;
+    *) echo "train-at-scale: unknown step '$step' (render, mine, train, eval or all alone)" >&2; exit 2 ;;
   esac
 done
