@@ -176,8 +176,11 @@ std::string to_json(const QuantizationParams& params) {
     weights[name] = std::move(a);
   }
   const CalibrationInfo& c = params.calibration;
-  const json calibration = {
-      {"method", c.method}, {"percentile", c.percentile}, {"frames", c.frames}, {"sources", c.sources}};
+  const json calibration = {{"method", c.method},
+                            {"percentile", c.percentile},
+                            {"frames", c.frames},
+                            {"sources", c.sources},
+                            {"bias_correction", c.bias_correction}};
   return detail::dump_json({{"scheme", std::string(kQuantizationScheme)},
                             {"weight_bits", params.weight_bits},
                             {"calibration", calibration},
@@ -199,10 +202,12 @@ platform::Result<QuantizationParams> quantization_from_json(std::string_view tex
   if (parsed->contains("weight_bits")) params.weight_bits = static_cast<int>(r.integer("weight_bits", 7, 8));
   if (const json* c = r.object("calibration")) {
     detail::FieldReader cr(*c, "quantization.calibration");
-    cr.allow_only({"method", "percentile", "frames", "sources"});
+    cr.allow_only({"method", "percentile", "frames", "sources", "bias_correction"});
     params.calibration.method = cr.string("method");
     params.calibration.percentile = cr.number("percentile");
     params.calibration.frames = static_cast<int>(cr.integer("frames", 0, 1 << 30));
+    // Files written before bias correction existed have none.
+    params.calibration.bias_correction = cr.boolean_or("bias_correction", false);
     if (const json* s = cr.array("sources")) {
       for (std::size_t i = 0; i < s->size() && cr.ok(); ++i) {
         if (!(*s)[i].is_string()) {

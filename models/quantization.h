@@ -46,6 +46,9 @@ struct CalibrationInfo {
   double percentile = 100.0;
   int frames = 0;
   std::vector<std::string> sources;  // the calibration recordings
+  // Whether each layer's bias absorbs the mean error its quantized weights make on its calibrated
+  // mean input (models/int8/quantize.h, docs/quantization.md "Bias correction").
+  bool bias_correction = false;
 
   bool operator==(const CalibrationInfo&) const = default;
 };

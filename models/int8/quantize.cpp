@@ -52,11 +52,41 @@ void Calibrator::observe(const Intermediates& intermediates) {
         for (int c = 0; c < f.channels; ++c) normalised[c * n + i] = column[c];
       }
       add_values(spec.name, normalised);
+      FeatureMap map = f;
+      map.data = std::move(normalised);
+      add_channel_sums(spec.name, map);
       continue;
     }
     if (const auto it = intermediates.find(spec.name); it != intermediates.end())
       add_values(spec.name, it->second.data);
   }
+  for (const auto& [name, map] : intermediates) add_channel_sums(name, map);
+}
+
+void Calibrator::add_channel_sums(const std::string& name, const FeatureMap& map) {
+  ChannelSums& s = channel_sums_[name];
+  const auto channels = static_cast<std::size_t>(map.channels);
+  if (channels == 0) return;
+  const std::size_t plane = map.data.size() / channels;
+  if (s.sums.empty()) s.sums.assign(channels, 0.0);
+  if (s.sums.size() != channels) return;  // a tensor whose shape changed between frames: no mean
+  for (std::size_t c = 0; c < channels; ++c) {
+    double sum = 0.0;
+    for (std::size_t i = 0; i < plane; ++i) sum += map.data[c * plane + i];
+    s.sums[c] += sum;
+  }
+  s.positions += static_cast<double>(plane);
+}
+
+std::map<std::string, std::vector<float>> Calibrator::channel_means() const {
+  std::map<std::string, std::vector<float>> out;
+  for (const auto& [name, s] : channel_sums_) {
+    if (s.positions <= 0.0) continue;
+    std::vector<float>& m = out[name];
+    m.reserve(s.sums.size());
+    for (const double sum : s.sums) m.push_back(static_cast<float>(sum / s.positions));
+  }
+  return out;
 }
 
 platform::Status Calibrator::add_frame(const reference::ReferenceEngine& engine, const FeatureMap& input) {
@@ -157,6 +187,72 @@ std::vector<std::int32_t> quantize_bias(std::span<const float> bias, float input
 
 namespace {
 
+// The fp32 tensor a layer reads, by its weight tensor's name, and how its weights map onto that
+// tensor's channels (groups: a depthwise conv has one group per channel).
+struct LayerInput {
+  std::string tensor;
+  int in_channels = 0;
+  int groups = 1;
+};
+
+std::map<std::string, LayerInput> layer_inputs(const NetworkDescription& network) {
+  std::map<std::string, LayerInput> out;
+  const BackboneGraph graph = lower(network.backbone);
+  const auto name_of = [&](int index) { return index < 0 ? std::string("input") : graph.layers[index].name; };
+  for (const BackboneLayer& l : graph.layers) {
+    if (l.op == LayerOp::kConv) out[l.name + ".weight"] = {name_of(l.input), l.in.channels, l.groups};
+  }
+  if (const NetVladHead* n = network.netvlad()) {
+    const int d = graph.output().channels;
+    const int last = static_cast<int>(graph.layers.size()) - 1;
+    out["netvlad.assign.weight"] = {n->normalize_input ? "netvlad.input" : name_of(last), d, 1};
+    if (n->output_dim > 0) out["projection.weight"] = {"netvlad.vlad", n->clusters * d, 1};
+  }
+  return out;
+}
+
+}  // namespace
+
+std::map<std::string, std::vector<float>> corrected_biases(
+    const NetworkDescription& network, const std::map<std::string, std::vector<float>>& weights,
+    const std::map<std::string, std::vector<float>>& channel_means, int weight_bits) {
+  std::map<std::string, std::vector<float>> out;
+  const std::map<std::string, LayerInput> inputs = layer_inputs(network);
+  for (const QuantizedLayer& layer : quantized_layers(network)) {
+    const auto in = inputs.find(layer.weight);
+    const auto w = weights.find(layer.weight);
+    const auto b = weights.find(layer.bias);
+    if (in == inputs.end() || w == weights.end() || b == weights.end()) continue;
+    const auto mean = channel_means.find(in->second.tensor);
+    const int channels = in->second.in_channels;
+    const int groups = in->second.groups;
+    if (mean == channel_means.end() || mean->second.size() != static_cast<std::size_t>(channels)) continue;
+    const int out_channels = layer.out_channels;
+    if (groups <= 0 || channels % groups != 0 || out_channels % groups != 0) continue;
+    const std::size_t row = w->second.size() / static_cast<std::size_t>(out_channels);
+    const auto per_group = static_cast<std::size_t>(channels / groups);
+    if (row == 0 || row % per_group != 0 || b->second.size() != static_cast<std::size_t>(out_channels))
+      continue;
+    const std::size_t taps = row / per_group;  // kernel positions per input channel
+    const QuantizedWeights q = quantize_weights(w->second, out_channels, weight_bits);
+    std::vector<float> bias = b->second;
+    for (int o = 0; o < out_channels; ++o) {
+      const std::size_t first_channel = static_cast<std::size_t>(o / (out_channels / groups)) * per_group;
+      double shift = 0.0;
+      for (std::size_t i = 0; i < row; ++i) {
+        const std::size_t k = static_cast<std::size_t>(o) * row + i;
+        const double error = static_cast<double>(q.values[k]) * q.scales[o] - w->second[k];
+        shift += error * mean->second[first_channel + i / taps];
+      }
+      bias[static_cast<std::size_t>(o)] -= static_cast<float>(shift);
+    }
+    out.emplace(layer.bias, std::move(bias));
+  }
+  return out;
+}
+
+namespace {
+
 template <typename T>
 TensorData tensor_of(std::string name, DType dtype, std::vector<std::int64_t> shape,
                      const std::vector<T>& values) {
@@ -167,10 +263,10 @@ TensorData tensor_of(std::string name, DType dtype, std::vector<std::int64_t> sh
 
 }  // namespace
 
-platform::Result<QuantizedModel> quantize_model(const ModelMetadata& metadata,
-                                                const std::map<std::string, std::vector<float>>& weights,
-                                                const std::map<std::string, TensorRange>& ranges,
-                                                const CalibrationInfo& calibration, int weight_bits) {
+platform::Result<QuantizedModel> quantize_model(
+    const ModelMetadata& metadata, const std::map<std::string, std::vector<float>>& weights,
+    const std::map<std::string, TensorRange>& ranges, const CalibrationInfo& calibration, int weight_bits,
+    const std::map<std::string, std::vector<float>>& channel_means) {
   const NetworkDescription& network = metadata.network;
   if (metadata.is_int8()) return make_error("quantize: the model is already int8");
   if (weight_bits != 7 && weight_bits != 8)
@@ -178,6 +274,10 @@ platform::Result<QuantizedModel> quantize_model(const ModelMetadata& metadata,
   QuantizationParams params;
   params.weight_bits = weight_bits;
   params.calibration = calibration;
+  params.calibration.bias_correction = !channel_means.empty();
+  const std::map<std::string, std::vector<float>> corrected =
+      channel_means.empty() ? std::map<std::string, std::vector<float>>{}
+                            : corrected_biases(network, weights, channel_means, weight_bits);
   for (const ActivationSpec& spec : required_activations(network)) {
     const auto it = ranges.find(spec.name);
     if (it == ranges.end())
@@ -193,8 +293,10 @@ platform::Result<QuantizedModel> quantize_model(const ModelMetadata& metadata,
     }
     QuantizedWeights q = quantize_weights(w->second, layer.out_channels, weight_bits);
     const float input_scale = params.activations.at(layer.input).scale;
+    const auto c = corrected.find(layer.bias);
+    const std::vector<float>& bias = c != corrected.end() ? c->second : b->second;
     by_name.emplace(layer.bias, tensor_of(layer.bias, DType::kI32, {layer.out_channels},
-                                          quantize_bias(b->second, input_scale, q.scales)));
+                                          quantize_bias(bias, input_scale, q.scales)));
     params.weights.emplace(layer.weight, q.scales);
     by_name.emplace(layer.weight, tensor_of(layer.weight, DType::kI8, {}, q.values));
   }
@@ -215,16 +317,17 @@ platform::Result<QuantizedModel> quantize_model(const ModelMetadata& metadata,
   return out;
 }
 
-platform::Result<QuantizedModel> quantize_model(const ModelFile& model,
-                                                const std::map<std::string, TensorRange>& ranges,
-                                                const CalibrationInfo& calibration, int weight_bits) {
+platform::Result<QuantizedModel> quantize_model(
+    const ModelFile& model, const std::map<std::string, TensorRange>& ranges,
+    const CalibrationInfo& calibration, int weight_bits,
+    const std::map<std::string, std::vector<float>>& channel_means) {
   std::map<std::string, std::vector<float>> weights;
   for (const TensorSpec& spec : expected_tensors(model.network())) {
     auto values = model.read_f32(spec.name);
     if (!values) return values.error();
     weights.emplace(spec.name, std::move(*values));
   }
-  return quantize_model(model.metadata(), weights, ranges, calibration, weight_bits);
+  return quantize_model(model.metadata(), weights, ranges, calibration, weight_bits, channel_means);
 }
 
 }  // namespace retrace::models::int8

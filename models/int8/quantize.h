@@ -53,6 +53,9 @@ class Calibrator {
   int frames() const { return frames_; }
   // One range per required activation; fails naming a tensor never observed.
   platform::Result<std::map<std::string, TensorRange>> ranges() const;
+  // The mean of each channel (over frames and positions) of every tensor the fp32 reference
+  // recorded, and of "netvlad.input": the mean inputs bias correction needs.
+  std::map<std::string, std::vector<float>> channel_means() const;
 
  private:
   struct Stats {
@@ -62,10 +65,17 @@ class Calibrator {
     std::vector<float> samples;
   };
   void add_values(const std::string& name, std::span<const float> values);
+  void add_channel_sums(const std::string& name, const FeatureMap& map);
+
+  struct ChannelSums {
+    std::vector<double> sums;
+    double positions = 0;  // values per channel added so far
+  };
 
   NetworkDescription network_;
   CalibrationOptions options_;
   std::map<std::string, Stats> stats_;
+  std::map<std::string, ChannelSums> channel_sums_;
   std::vector<std::vector<float>> branches_;
   int frames_ = 0;
 };
@@ -93,18 +103,30 @@ struct QuantizedModel {
   ModelMetadata metadata;
   std::vector<TensorData> tensors;  // in expected_tensors() order
 };
+// Bias correction: rounding a layer's weights changes its output by (W_q - W) x, whose mean over
+// the data, (W_q - W) E[x], is a per-channel offset that compounds from layer to layer (MobileNetV2's
+// linear project convs, whose outputs are small differences of large sums, amplify it most). With
+// the calibrated mean input E[x] of a conv (its input channel means), the NetVLAD assignment or
+// the projection (by the fp32 tensor each reads: Calibrator::channel_means()), the bias becomes
+// b - (W_q - W) E[x]. The dense layers of fc heads and the pose regressor are left as they are.
+// Returns the corrected fp32 bias of every layer it applies to, by bias tensor name.
+std::map<std::string, std::vector<float>> corrected_biases(
+    const NetworkDescription& network, const std::map<std::string, std::vector<float>>& weights,
+    const std::map<std::string, std::vector<float>>& channel_means, int weight_bits);
+
 // The int8 model of fp32 `weights` (by tensor name) with `metadata` (of the fp32 model: network,
 // preprocessing, pose scaling and provenance are kept) and calibrated `ranges`. 7 weight bits (the
 // default) run exactly on every x86 int8 kernel; 8 only on VNNI CPUs (models/quantization.h).
-platform::Result<QuantizedModel> quantize_model(const ModelMetadata& metadata,
-                                                const std::map<std::string, std::vector<float>>& weights,
-                                                const std::map<std::string, TensorRange>& ranges,
-                                                const CalibrationInfo& calibration,
-                                                int weight_bits = kPortableWeightBits);
+// With `channel_means`, biases are corrected (above) and calibration.bias_correction says so.
+platform::Result<QuantizedModel> quantize_model(
+    const ModelMetadata& metadata, const std::map<std::string, std::vector<float>>& weights,
+    const std::map<std::string, TensorRange>& ranges, const CalibrationInfo& calibration,
+    int weight_bits = kPortableWeightBits,
+    const std::map<std::string, std::vector<float>>& channel_means = {});
 // The same from a loaded fp32 model file.
-platform::Result<QuantizedModel> quantize_model(const ModelFile& model,
-                                                const std::map<std::string, TensorRange>& ranges,
-                                                const CalibrationInfo& calibration,
-                                                int weight_bits = kPortableWeightBits);
+platform::Result<QuantizedModel> quantize_model(
+    const ModelFile& model, const std::map<std::string, TensorRange>& ranges,
+    const CalibrationInfo& calibration, int weight_bits = kPortableWeightBits,
+    const std::map<std::string, std::vector<float>>& channel_means = {});
 
 }  // namespace retrace::models::int8

@@ -5,7 +5,7 @@ retrace_test(models_test
 # Pretrained Keras MobileNetV2 weights from the TF.js layers format (models/tfjs/).
 retrace_test(tfjs_model_test SOURCES tfjs_model_test.cpp LIBS retrace_models nlohmann_json::nlohmann_json)
 # The shipped models' outputs before and after the backbone graph, bit for bit (x86-64 only).
-retrace_test(shipped_outputs_test SOURCES shipped_outputs_test.cpp LIBS retrace_models)
+retrace_test(shipped_outputs_test SOURCES shipped_outputs_test.cpp LIBS retrace_models opencv_core opencv_imgcodecs)
 target_compile_definitions(shipped_outputs_test PRIVATE RETRACE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 if(RETRACE_DNNL_ENABLED)
   retrace_test(onednn_fp32_engine_test SOURCES onednn_fp32_engine_test.cpp LIBS retrace_models)

@@ -450,6 +450,161 @@ TEST(Int8Reference, TinyMobileNetV2NetworksCloseToFp32) {
   EXPECT_EQ(mobilenets, 2);
 }
 
+// --- Bias correction ---------------------------------------------------------------------------
+
+// The tiny MobileNetV2-NetVLAD with random weights and biases, its fp32 reference and a
+// calibrator that has seen `frames` random inputs.
+struct CalibratedTinyMobileNet {
+  NetworkDescription network = testing::tiny_mobilenet_netvlad();
+  std::map<std::string, std::vector<float>> weights =
+      random_weights(network, {.seed = 3, .random_biases = true});
+  reference::ReferenceEngine fp32 = *reference::ReferenceEngine::create(network, weights);
+  Calibrator calibrator{network, {}};
+  std::vector<FeatureMap> inputs;
+
+  CalibratedTinyMobileNet(std::mt19937_64& rng, int frames) : inputs(random_inputs(rng, network, frames)) {
+    for (const FeatureMap& input : inputs) EXPECT_TRUE(calibrator.add_frame(fp32, input));
+  }
+  // The int8 model, its biases corrected or not.
+  QuantizedModel quantize(bool correct) const {
+    auto ranges = calibrator.ranges();
+    EXPECT_TRUE(ranges) << ranges.message();
+    const auto means = correct ? calibrator.channel_means() : std::map<std::string, std::vector<float>>{};
+    auto q = quantize_model(default_metadata(network), weights, *ranges, {}, kPortableWeightBits, means);
+    EXPECT_TRUE(q) << q.message();
+    return std::move(*q);
+  }
+};
+
+// The mean inputs the calibrator reports are the means of the tensors it saw, channel by channel.
+TEST(BiasCorrection, ChannelMeansAreTheMeansOfTheCalibrationTensors) {
+  std::mt19937_64 rng = retrace::testing::seeded_rng(41);
+  const CalibratedTinyMobileNet c(rng, 3);
+  const NetworkDescription& network = c.network;
+  const std::vector<FeatureMap>& inputs = c.inputs;
+  const auto means = c.calibrator.channel_means();
+  ASSERT_EQ(means.count("input"), 1U);
+  ASSERT_EQ(means.count("netvlad.input"), 1U);
+  const std::vector<float>& m = means.at("input");
+  ASSERT_EQ(m.size(), static_cast<std::size_t>(network.backbone.input_channels));
+  for (std::size_t c = 0; c < m.size(); ++c) {
+    double sum = 0;
+    std::size_t count = 0;
+    for (const FeatureMap& input : inputs) {
+      const std::size_t plane = input.plane();
+      for (std::size_t i = 0; i < plane; ++i) sum += input.data[c * plane + i];
+      count += plane;
+    }
+    EXPECT_NEAR(m[c], sum / static_cast<double>(count), 1e-5) << c;
+  }
+  // Normalised per location, so each location's channels have unit length: the means cannot all be 0.
+  const std::vector<float>& n = means.at("netvlad.input");
+  double norm = 0;
+  for (const float v : n) norm += static_cast<double>(v) * v;
+  EXPECT_GT(norm, 0.0);
+  EXPECT_LE(norm, 1.0 + 1e-5);
+}
+
+// Every corrected layer, fed its mean input, gives with its rounded weights and corrected bias the
+// output the fp32 layer gives: sum_i W_q[o,i] m[c(i)] + b'[o] = sum_i W[o,i] m[c(i)] + b[o], for
+// 1x1, 3x3 and depthwise convs and the NetVLAD assignment and projection.
+TEST(BiasCorrection, EachCorrectedLayerKeepsTheFp32OutputOfItsMeanInput) {
+  std::mt19937_64 rng = retrace::testing::seeded_rng(42);
+  const CalibratedTinyMobileNet c(rng, 4);
+  const NetworkDescription& network = c.network;
+  const auto& weights = c.weights;
+  const Calibrator& calibrator = c.calibrator;
+  const auto means = calibrator.channel_means();
+  const auto corrected = corrected_biases(network, weights, means, kPortableWeightBits);
+
+  std::map<std::string, std::pair<std::string, int>> reads;  // weight -> (tensor it reads, groups)
+  const BackboneGraph graph = lower(network.backbone);
+  for (const BackboneLayer& l : graph.layers) {
+    if (l.op == LayerOp::kConv)
+      reads[l.name + ".weight"] = {l.input < 0 ? "input" : graph.layers[l.input].name, l.groups};
+  }
+  reads["netvlad.assign.weight"] = {"netvlad.input", 1};
+  reads["projection.weight"] = {"netvlad.vlad", 1};
+  int depthwise = 0;
+  int changed = 0;
+  for (const QuantizedLayer& layer : quantized_layers(network)) {
+    SCOPED_TRACE(layer.weight);
+    ASSERT_EQ(corrected.count(layer.bias), 1U);
+    const auto& [tensor, groups] = reads.at(layer.weight);
+    const std::vector<float>& m = means.at(tensor);
+    const std::vector<float>& w = weights.at(layer.weight);
+    const std::vector<float>& b = weights.at(layer.bias);
+    const std::vector<float>& b2 = corrected.at(layer.bias);
+    const QuantizedWeights q = quantize_weights(w, layer.out_channels, kPortableWeightBits);
+    const std::size_t row = w.size() / static_cast<std::size_t>(layer.out_channels);
+    const std::size_t per_group = m.size() / static_cast<std::size_t>(groups);
+    const std::size_t taps = row / per_group;
+    depthwise += groups > 1 ? 1 : 0;
+    for (int o = 0; o < layer.out_channels; ++o) {
+      const std::size_t first = static_cast<std::size_t>(o / (layer.out_channels / groups)) * per_group;
+      double exact = b[o];
+      double rounded = b2[o];
+      for (std::size_t i = 0; i < row; ++i) {
+        const double x = m[first + i / taps];
+        exact += w[o * row + i] * x;
+        rounded += static_cast<double>(q.values[o * row + i]) * q.scales[o] * x;
+      }
+      EXPECT_NEAR(rounded, exact, 1e-5 * (1.0 + std::fabs(exact))) << o;
+      changed += b2[o] != b[o] ? 1 : 0;
+    }
+  }
+  EXPECT_GT(depthwise, 0);
+  EXPECT_GT(changed, 0);
+}
+
+// Without the mean inputs nothing is corrected and the file says so; with them it says so too.
+TEST(BiasCorrection, TheFileRecordsWhetherBiasesWereCorrected) {
+  std::mt19937_64 rng = retrace::testing::seeded_rng(43);
+  const CalibratedTinyMobileNet c(rng, 2);
+  for (const bool correct : {false, true}) {
+    auto params = quantization_from_json(c.quantize(correct).metadata.quantization, c.network);
+    ASSERT_TRUE(params) << params.message();
+    EXPECT_EQ(params->calibration.bias_correction, correct);
+  }
+}
+
+// The systematic error of the backbone's output, the mean over positions of int8 - fp32 per
+// channel, is smaller with bias correction than without, on inputs it was not calibrated on.
+TEST(BiasCorrection, ShrinksTheMeanErrorOfTheBackboneOutput) {
+  std::mt19937_64 rng = retrace::testing::seeded_rng(44);
+  const CalibratedTinyMobileNet c(rng, 16);
+  const auto held_out = random_inputs(rng, c.network, 8);
+  const std::string last = lower(c.network.backbone).layers.back().name;
+  const auto bias_error = [&](bool correct) {
+    const QuantizedModel q = c.quantize(correct);
+    auto bytes = serialise_safetensors(q.tensors, metadata_to_strings(q.metadata));
+    EXPECT_TRUE(bytes);
+    auto file = ModelFile::from_bytes(std::move(*bytes), "q.safetensors");
+    EXPECT_TRUE(file) << file.message();
+    auto engine = Int8ReferenceEngine::create(*file);
+    EXPECT_TRUE(engine) << engine.message();
+    std::vector<double> mean_error;
+    for (const FeatureMap& input : held_out) {
+      Intermediates a;
+      Intermediates b;
+      EXPECT_TRUE(c.fp32.encode(input, &a));
+      EXPECT_TRUE(engine->encode(input, &b));
+      const FeatureMap& x = a.at(last);
+      const FeatureMap& y = b.at(last);
+      mean_error.resize(static_cast<std::size_t>(x.channels), 0.0);
+      for (std::size_t ch = 0; ch < mean_error.size(); ++ch)
+        for (std::size_t i = 0; i < x.plane(); ++i)
+          mean_error[ch] += y.data[ch * x.plane() + i] - x.data[ch * x.plane() + i];
+    }
+    double sum = 0;
+    for (const double e : mean_error) sum += e * e;
+    return std::sqrt(sum);
+  };
+  const double plain = bias_error(false);
+  const double corrected = bias_error(true);
+  EXPECT_LT(corrected, plain);
+}
+
 // --- MobileNetV2 layer by layer ----------------------------------------------------------------
 
 // An int8 conv of a graph layer as loops, from docs/quantization.md: exact sums of
@@ -815,6 +970,20 @@ TEST_F(BrokenInt8File, WeightBitsAreSevenByDefaultAndOnlySevenOrEight) {
   auto params = quantization_from_json(quantization_.dump(), network_);
   ASSERT_TRUE(params) << params.message();
   EXPECT_EQ(params->weight_bits, 8);
+}
+
+// Bias correction is provenance: absent in files written before it existed (then false), and a
+// boolean when present.
+TEST_F(BrokenInt8File, BiasCorrectionIsFalseWhenAbsentAndMustBeABoolean) {
+  quantization_["calibration"].erase("bias_correction");
+  EXPECT_EQ(load_error(), "");
+  auto params = quantization_from_json(quantization_.dump(), network_);
+  ASSERT_TRUE(params) << params.message();
+  EXPECT_FALSE(params->calibration.bias_correction);
+  quantization_["calibration"]["bias_correction"] = "yes";
+  const std::string e = load_error();
+  EXPECT_NE(e.find("quantization.calibration.bias_correction: expected true or false"), std::string::npos)
+      << e;
 }
 
 // A weight beyond the declared bits would saturate int16 pair sums on CPUs without VNNI: refused,

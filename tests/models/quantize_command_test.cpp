@@ -38,14 +38,16 @@ TEST(QuantizeCommand, PlaceNetworkOnForestSmall) {
   for (const std::string method : {"minmax", "percentile"}) {
     const std::string out = dir.file(method + ".safetensors");
     const std::string report = dir.file(method + ".json");
-    // minmax also asks for 8-bit weights; percentile takes the default, 7.
+    // minmax also asks for 8-bit weights and no bias correction; percentile takes the defaults:
+    // 7 bits, bias correction on.
     const int weight_bits = method == "minmax" ? 8 : kPortableWeightBits;
+    const bool bias_correction = method != "minmax";
     std::string output;
-    const int status =
-        retrace::testing::run_command(quantize_command(dir.file("fp32.safetensors"), out,
-                                                       "--method " + method + " --report '" + report + "'" +
-                                                           (method == "minmax" ? " --weight-bits 8" : "")),
-                                      &output);
+    const int status = retrace::testing::run_command(
+        quantize_command(dir.file("fp32.safetensors"), out,
+                         "--method " + method + " --report '" + report + "'" +
+                             (method == "minmax" ? " --weight-bits 8 --bias-correction off" : "")),
+        &output);
     ASSERT_EQ(status, 0) << output;
     EXPECT_NE(output.find("descriptor cosine"), std::string::npos) << output;
     auto model = ModelFile::open(out);
@@ -56,6 +58,7 @@ TEST(QuantizeCommand, PlaceNetworkOnForestSmall) {
     EXPECT_EQ(params->calibration.frames, 12);
     EXPECT_EQ(params->calibration.method, method);
     EXPECT_EQ(params->weight_bits, weight_bits);
+    EXPECT_EQ(params->calibration.bias_correction, bias_correction);
     EXPECT_NE(output.find(fmt::format("weights: {} bits", weight_bits)), std::string::npos) << output;
     // Every stored weight lies within the declared bits, and the largest channel reaches them.
     auto w = model->read_i8("backbone.conv1_1.weight");
@@ -73,6 +76,18 @@ TEST(QuantizeCommand, PlaceNetworkOnForestSmall) {
     EXPECT_GT(j["descriptor_cosine"]["mean"].get<double>(), 0.95) << j.dump(2);
     EXPECT_LE(j["descriptor_cosine"]["mean"].get<double>(), 1.0 + 1e-9);
     ASSERT_EQ(j["recall_at_1"].size(), 3U);
+    // Per layer, in network order from the input to the descriptor, each a cosine.
+    const nlohmann::json& layers = j["layers"];
+    ASSERT_GT(layers.size(), 3U) << j.dump(2);
+    EXPECT_EQ(layers.front()["name"], "input");
+    EXPECT_EQ(layers.back()["name"], "descriptor");
+    EXPECT_EQ(layers[1]["name"], "backbone.conv1_1");
+    for (const nlohmann::json& l : layers) {
+      EXPECT_GT(l["min_cosine"].get<double>(), 0.5) << l.dump();
+      EXPECT_LE(l["min_cosine"].get<double>(), l["mean_cosine"].get<double>() + 1e-12) << l.dump();
+      EXPECT_LE(l["mean_cosine"].get<double>(), 1.0 + 1e-9) << l.dump();
+    }
+    EXPECT_NE(output.find("per layer"), std::string::npos) << output;
   }
 }
 

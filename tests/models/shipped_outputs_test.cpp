@@ -10,14 +10,19 @@
 // another order, so the test skips there.
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
+#include <map>
 #include <string>
+#include <vector>
 
 #include <gtest/gtest.h>
+#include <opencv2/imgcodecs.hpp>
 
 #include "models/int8/int8_engine.h"
 #include "models/int8/quantize.h"
 #include "models/model_file.h"
+#include "models/preprocess.h"
 #include "models/reference/reference_engine.h"
 
 namespace retrace::models {
@@ -158,6 +163,64 @@ TEST(ShippedOutputs, PoseModelIsBitIdenticalToTheVggWalk) {
   const Outputs got = run(shipped("pose.safetensors"));
   EXPECT_EQ(got.fp32, 0x759d3e4b649bef72ULL);
   EXPECT_EQ(got.int8, 0x2afb5d0f050d4fcULL);
+}
+
+// The shipped place model (MobileNetV2, whose linear project convs amplify the mean error of
+// rounded weights) quantized as `retrace quantize` does, calibrated on eight real RTAB-Map images
+// and measured on eight others: with bias correction (docs/quantization.md) its int8 descriptors
+// are closer to fp32 than without, and close in absolute terms. Without it they were at a mean
+// cosine of 0.82 on the synthetic validation world.
+TEST(ShippedOutputs, TheShippedPlaceModelsInt8DescriptorsTrackFp32WithBiasCorrection) {
+  auto file = ModelFile::open(shipped("place.safetensors"));
+  ASSERT_TRUE(file) << file.message();
+  auto fp32 = reference::ReferenceEngine::create(*file);
+  ASSERT_TRUE(fp32) << fp32.message();
+  const auto image = [&](int index) {
+    const std::string path = std::string(RETRACE_SOURCE_DIR) + "/tests/data/rtabmap_loop_samples/images/" +
+                             std::to_string(index) + ".jpg";
+    const cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
+    EXPECT_FALSE(bgr.empty()) << path;
+    auto input = preprocess(bgr, file->metadata().preprocessing);
+    EXPECT_TRUE(input) << input.message();
+    return std::move(*input);
+  };
+  int8::Calibrator calibrator(file->network(), {});
+  for (int i = 1; i <= 15; i += 2) ASSERT_TRUE(calibrator.add_frame(*fp32, image(i)));
+  auto ranges = calibrator.ranges();
+  ASSERT_TRUE(ranges) << ranges.message();
+  std::vector<FeatureMap> held_out;
+  for (int i = 42; i <= 80; i += 5) held_out.push_back(image(i));
+  const auto mean_cosine = [&](bool correct) {
+    const auto means = correct ? calibrator.channel_means() : std::map<std::string, std::vector<float>>{};
+    auto q = int8::quantize_model(*file, *ranges, {}, kPortableWeightBits, means);
+    EXPECT_TRUE(q) << q.message();
+    auto bytes = serialise_safetensors(q->tensors, metadata_to_strings(q->metadata));
+    EXPECT_TRUE(bytes) << bytes.message();
+    auto int8_file = ModelFile::from_bytes(std::move(*bytes), "int8");
+    EXPECT_TRUE(int8_file) << int8_file.message();
+    auto int8 = int8::Int8ReferenceEngine::create(*int8_file);
+    EXPECT_TRUE(int8) << int8.message();
+    double sum = 0;
+    for (const FeatureMap& input : held_out) {
+      auto a = fp32->encode(input);
+      auto b = int8->encode(input);
+      EXPECT_TRUE(a && b);
+      double ab = 0, aa = 0, bb = 0;
+      for (std::size_t k = 0; k < a->size(); ++k) {
+        ab += static_cast<double>((*a)[k]) * (*b)[k];
+        aa += static_cast<double>((*a)[k]) * (*a)[k];
+        bb += static_cast<double>((*b)[k]) * (*b)[k];
+      }
+      sum += ab / std::sqrt(aa * bb);
+    }
+    return sum / static_cast<double>(held_out.size());
+  };
+  const double plain = mean_cosine(false);
+  const double corrected = mean_cosine(true);
+  std::printf("shipped place model, int8 vs fp32 mean cosine: plain %.4f, bias-corrected %.4f\n", plain,
+              corrected);
+  EXPECT_GT(corrected, plain + 0.02);
+  EXPECT_GT(corrected, 0.95);
 }
 
 }  // namespace

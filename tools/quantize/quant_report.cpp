@@ -1,14 +1,20 @@
 #include "tools/quantize/quant_report.h"
 
+#include <algorithm>
 #include <cmath>
+#include <map>
 #include <memory>
+#include <span>
 
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
 #include "models/engine.h"
+#include "models/int8/int8_engine.h"
 #include "models/pose_scaling.h"
 #include "models/preprocess.h"
+#include "models/quantization.h"
+#include "models/reference/reference_engine.h"
 #include "tools/eval/pose_eval.h"
 
 namespace retrace::tools::quantize {
@@ -46,7 +52,7 @@ platform::Result<models::FeatureMap> load_input(const models::ModelFile& model,
   return input;
 }
 
-double cosine(const std::vector<float>& a, const std::vector<float>& b) {
+double cosine(std::span<const float> a, std::span<const float> b) {
   double ab = 0;
   double aa = 0;
   double bb = 0;
@@ -136,6 +142,59 @@ platform::Status compare_pose(Engines& engines, const models::ModelFile& fp32,
   return {};
 }
 
+// The names compared per layer, in network order: every calibrated activation the fp32 reference
+// also records, then the head's own intermediates.
+std::vector<std::string> layer_names(const models::NetworkDescription& network) {
+  std::vector<std::string> names;
+  for (const models::ActivationSpec& spec : models::required_activations(network)) names.push_back(spec.name);
+  for (const char* head : {"netvlad.soft_assign", "netvlad.vlad", "projection", "descriptor"}) {
+    if (std::find(names.begin(), names.end(), head) == names.end()) names.emplace_back(head);
+  }
+  return names;
+}
+
+// Both engines are the portable references, so a layer's cosine is quantization's own loss, not
+// an engine's rounding; the cosines compound, as they do on the vehicle.
+platform::Status compare_layers(const models::ModelFile& fp32, const models::ModelFile& int8,
+                                const drivers::recording::Recording& recording,
+                                const std::vector<eval::EvalSample>& samples,
+                                const QuantReportOptions& options, QuantReport& report) {
+  const auto count = std::min(samples.size(), static_cast<std::size_t>(std::max(options.layer_samples, 0)));
+  if (count == 0) return {};
+  auto reference = models::reference::ReferenceEngine::create(fp32);
+  if (!reference) return reference.error();
+  auto quantized = models::int8::Int8ReferenceEngine::create(int8);
+  if (!quantized) return quantized.error();
+  const bool pose = report.pose;
+  std::map<std::string, LayerFidelity> by_name;
+  for (std::size_t k = 0; k < count; ++k) {
+    auto input = load_input(fp32, recording, samples[k * samples.size() / count]);
+    if (!input) return input.error();
+    models::Intermediates a;
+    models::Intermediates b;
+    if (pose) {
+      if (auto r = reference->branch_vector(*input, &a); !r) return r.error();
+      if (auto r = quantized->branch_vector(*input, &b); !r) return r.error();
+    } else {
+      if (auto r = reference->encode(*input, &a); !r) return r.error();
+      if (auto r = quantized->encode(*input, &b); !r) return r.error();
+    }
+    for (const auto& [name, x] : a) {
+      const auto it = b.find(name);
+      if (it == b.end() || it->second.data.size() != x.data.size()) continue;
+      const double c = cosine(x.data, it->second.data);
+      LayerFidelity& f = by_name[name];
+      if (f.name.empty()) f = {.name = name, .mean_cosine = 0, .min_cosine = 1.0};
+      f.mean_cosine += c / static_cast<double>(count);
+      f.min_cosine = std::min(f.min_cosine, c);
+    }
+  }
+  for (const std::string& name : layer_names(fp32.network())) {
+    if (const auto it = by_name.find(name); it != by_name.end()) report.layers.push_back(it->second);
+  }
+  return {};
+}
+
 double increase_percent(double base, double value) { return base > 0 ? 100.0 * (value - base) / base : 0.0; }
 
 }  // namespace
@@ -156,12 +215,23 @@ platform::Result<QuantReport> compare_fp32_int8(const models::ModelFile& fp32, c
   auto status = report.pose ? compare_pose(*engines, fp32, recording, *samples, options, report)
                             : compare_place(*engines, fp32, recording, *samples, options, report);
   if (!status) return status.error();
+  if (auto layers = compare_layers(fp32, int8, recording, *samples, options, report); !layers)
+    return layers.error();
   return report;
+}
+
+std::string format_layers(const QuantReport& r) {
+  if (r.layers.empty()) return {};
+  std::string out = "  per layer, int8 reference vs fp32 reference (cosine mean, min):\n";
+  for (const LayerFidelity& f : r.layers)
+    out += fmt::format("    {:<36} {:.6f} {:.6f}\n", f.name, f.mean_cosine, f.min_cosine);
+  return out;
 }
 
 std::string format_report(const QuantReport& r) {
   std::string out = fmt::format("int8 vs fp32 on {} ({} samples)\n  fp32: {}\n  int8: {}\n", r.recording, r.samples,
                                 r.fp32_engine, r.int8_engine);
+  out += format_layers(r);
   if (r.pose) {
     out += fmt::format("  pose pairs {}: translation error fp32 {:.4f} m, int8 {:.4f} m ({:+.2f} %)\n", r.pairs,
                        r.fp32_translation_m, r.int8_translation_m,
@@ -187,6 +257,9 @@ nlohmann::json report_json(const QuantReport& r) {
                       {"fp32_engine", r.fp32_engine},
                       {"int8_engine", r.int8_engine},
                       {"samples", r.samples}};
+  j["layers"] = nlohmann::json::array();
+  for (const LayerFidelity& f : r.layers)
+    j["layers"].push_back({{"name", f.name}, {"mean_cosine", f.mean_cosine}, {"min_cosine", f.min_cosine}});
   if (r.pose) {
     j["pose"] = {{"pairs", r.pairs},
                  {"fp32_translation_error_m", r.fp32_translation_m},

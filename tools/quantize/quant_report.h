@@ -6,6 +6,9 @@
 //   pose regressor: mean translation / rotation error against ground truth of consecutive
 //                   sample pairs for both, their relative increase, and the mean absolute
 //                   difference of the 7 scaled outputs
+//   both:           per layer, the cosine between the fp32 reference's tensor and the int8
+//                   reference engine's dequantized one on the first few samples, in network
+//                   order, so a low descriptor cosine can be traced to the layer that loses it
 #pragma once
 
 #include <string>
@@ -23,6 +26,13 @@ namespace retrace::tools::quantize {
 struct QuantReportOptions {
   eval::PlaceEvalOptions place;  // sampling (`every`) and ground-truth positives
   int pose_pair_gap = 1;         // a pose pair is sample i and sample i + gap
+  int layer_samples = 4;         // samples for the per-layer cosines (0: none)
+};
+
+struct LayerFidelity {
+  std::string name;  // the activation's name (models/quantization.h required_activations)
+  double mean_cosine = 0;
+  double min_cosine = 0;
 };
 
 struct QuantReport {
@@ -43,6 +53,8 @@ struct QuantReport {
   double fp32_rotation_deg = 0;
   double int8_rotation_deg = 0;
   double mean_abs_output_difference = 0;
+  // both
+  std::vector<LayerFidelity> layers;
 };
 
 platform::Result<QuantReport> compare_fp32_int8(const models::ModelFile& fp32, const models::ModelFile& int8,

@@ -4,6 +4,7 @@
 // writes the int8 model file, and with --eval measures int8 against fp32 on a held-out recording.
 #include <algorithm>
 #include <filesystem>
+#include <map>
 #include <memory>
 
 #include <fmt/format.h>
@@ -33,6 +34,7 @@ struct QuantizeArgs {
   std::string method = "percentile";
   double percentile = 99.99;
   int weight_bits = models::kPortableWeightBits;
+  std::string bias_correction = "on";
   std::string eval_recording;
   std::string report;
   quantize::QuantReportOptions report_options;
@@ -93,7 +95,9 @@ platform::Status run(const QuantizeArgs& args, const std::string& command) {
   info.percentile = options.method == models::int8::RangeMethod::kMinmax ? 100.0 : args.percentile;
   info.frames = calibrator.frames();
   info.sources = args.calib;
-  auto quantized = models::int8::quantize_model(*model, *ranges, info, args.weight_bits);
+  const auto means =
+      args.bias_correction == "on" ? calibrator.channel_means() : std::map<std::string, std::vector<float>>{};
+  auto quantized = models::int8::quantize_model(*model, *ranges, info, args.weight_bits, means);
   if (!quantized) return quantized.error();
   quantized->metadata.provenance.command_line = command;
   quantized->metadata.provenance.extra["quantized_from"] = args.model;
@@ -102,9 +106,10 @@ platform::Status run(const QuantizeArgs& args, const std::string& command) {
   auto params = models::quantization_from_json(quantized->metadata.quantization, model->network());
   if (!params) return params.error();
   fmt::print(
-      "calibrated on {} frames ({}{}); weights: {} bits\n", calibrator.frames(), args.method,
+      "calibrated on {} frames ({}{}); weights: {} bits; bias correction {}\n", calibrator.frames(),
+      args.method,
       options.method == models::int8::RangeMethod::kPercentile ? fmt::format(" {}", args.percentile) : "",
-      args.weight_bits);
+      args.weight_bits, args.bias_correction);
   fmt::print("  {:<22} {:>12} {:>12} {:>4} {:>12} {:>5}\n", "activation", "min", "max", "type", "scale", "zp");
   for (const models::ActivationSpec& spec : models::required_activations(model->network())) {
     const models::int8::TensorRange& r = ranges->at(spec.name);
@@ -155,6 +160,16 @@ void add_quantize_command(CLI::App& app, int& exit_code) {
                   "8 only on VNNI CPUs")
       ->capture_default_str()
       ->check(CLI::IsMember({7, 8}));
+  cmd->add_option(
+         "--bias-correction", args->bias_correction,
+         "on: each layer's bias absorbs the mean error of its rounded weights on its calibrated mean "
+         "input (docs/quantization.md); off: plain rounding")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"on", "off"}));
+  cmd->add_option("--layer-samples", args->report_options.layer_samples,
+                  "--eval: samples for the per-layer int8-vs-fp32 cosines (0: none)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 1000));
   cmd->add_option("--eval", args->eval_recording,
                   "Held-out recording with ground truth: compare int8 with fp32 (descriptor cosine, recall@1, "
                   "or pose error)");
@@ -165,9 +180,10 @@ void add_quantize_command(CLI::App& app, int& exit_code) {
   cmd->callback([args, &exit_code] {
     std::vector<std::string> words = {"retrace", "quantize", args->model};
     for (const std::string& c : args->calib) words.insert(words.end(), {"--calib", c});
-    words.insert(words.end(), {"--out", args->out, "--frames", std::to_string(args->frames), "--method",
-                               args->method, "--percentile", fmt::format("{}", args->percentile),
-                               "--weight-bits", std::to_string(args->weight_bits)});
+    words.insert(words.end(),
+                 {"--out", args->out, "--frames", std::to_string(args->frames), "--method", args->method,
+                  "--percentile", fmt::format("{}", args->percentile), "--weight-bits",
+                  std::to_string(args->weight_bits), "--bias-correction", args->bias_correction});
     if (!args->eval_recording.empty()) words.insert(words.end(), {"--eval", args->eval_recording});
     if (auto s = run(*args, eval::command_line(words)); !s) {
       platform::logger("quantize")->error("{}", s.message());
