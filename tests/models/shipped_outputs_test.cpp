@@ -168,8 +168,8 @@ TEST(ShippedOutputs, PoseModelIsBitIdenticalToTheVggWalk) {
 // The shipped place model (MobileNetV2, whose linear project convs amplify the mean error of
 // rounded weights) quantized as `retrace quantize` does, calibrated on eight real RTAB-Map images
 // and measured on eight others: with bias correction (docs/quantization.md) its int8 descriptors
-// are closer to fp32 than without, and close in absolute terms. Without it they were at a mean
-// cosine of 0.82 on the synthetic validation world.
+// are closer to fp32 than without, and close in absolute terms (docs/results.md, "Int8 with bias
+// correction": mean cosine 0.92 -> 0.98 here; 0.82 -> 0.98 for the model shipped before it).
 TEST(ShippedOutputs, TheShippedPlaceModelsInt8DescriptorsTrackFp32WithBiasCorrection) {
   auto file = ModelFile::open(shipped("place.safetensors"));
   ASSERT_TRUE(file) << file.message();

@@ -14,9 +14,9 @@ cd "$(dirname "$0")/../.."
 source tools/setup/retrace-bin.sh
 out=out/rigs
 mkdir -p "$out"
-[ -f "$out/random-place.safetensors" ] || "$random_model_bin" --network "netvlad-p0:mobilenetv2" --seed 1 --out "$out/random-place.safetensors"
+[ -f "$out/random-place-160.safetensors" ] || "$random_model_bin" --network "netvlad-p0:mobilenetv2@160" --seed 1 --out "$out/random-place-160.safetensors"
 [ -f "$out/random-vgg16.safetensors" ] || "$random_model_bin" --network "netvlad:vgg16-w1/8@112" --seed 1 --out "$out/random-vgg16.safetensors"
-models=("shipped:models/shipped/place.safetensors" "random:$out/random-place.safetensors"
+models=("shipped:models/shipped/place.safetensors" "random:$out/random-place-160.safetensors"
         "vgg16:models/shipped/place-vgg16.safetensors" "random-vgg16:$out/random-vgg16.safetensors")
 
 declare -A worlds=([rig-birch-curvy]="--world config/worlds/held-out-rig-birch-curvy.toml"

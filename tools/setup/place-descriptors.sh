@@ -6,12 +6,12 @@
 #   tools/setup/train-shipped-models.sh makes).
 descriptors=out/lens
 mkdir -p "$descriptors"
-[ -f "$descriptors/random-place.safetensors" ] || "$random_model_bin" --network "netvlad-p0:mobilenetv2" --seed 1 --out "$descriptors/random-place.safetensors"
+[ -f "$descriptors/random-place-160.safetensors" ] || "$random_model_bin" --network "netvlad-p0:mobilenetv2@160" --seed 1 --out "$descriptors/random-place-160.safetensors"
 [ -f "$descriptors/random-vgg16.safetensors" ] || "$random_model_bin" --network "netvlad:vgg16-w1/8@112" --seed 1 --out "$descriptors/random-vgg16.safetensors"
 if [ ! -f "$descriptors/orb-vlad.safetensors" ]; then
   [ -f out/train/mined-fs/manifest.json ] || { echo "run tools/setup/train-shipped-models.sh first (out/train/mined-fs)" >&2; exit 1; }
   "$bin" --log-level warn train baseline orb-vlad --data out/train/mined-fs --seed 1 --out "$descriptors/orb-vlad.safetensors"
 fi
 # shellcheck disable=SC2034  # used by the scripts that source this one
-models=(models/shipped/place.safetensors "$descriptors/random-place.safetensors" models/shipped/place-vgg16.safetensors
+models=(models/shipped/place.safetensors "$descriptors/random-place-160.safetensors" models/shipped/place-vgg16.safetensors
         "$descriptors/random-vgg16.safetensors" "$descriptors/orb-vlad.safetensors")

@@ -83,8 +83,10 @@ for step in "${steps[@]}"; do
       # The int8 model the vehicle runs, calibrated on training worlds.
       int8=$out/place-scale.int8.safetensors
       [ -f "$int8" ] || "$bin" --log-level warn quantize "$model" --calib "${train_runs[@]:0:3}" --out "$int8"
-      eval_models=("$model" "$int8" "$kmeans" models/shipped/place.safetensors "$descriptors/random-place.safetensors"
-                   "$descriptors/orb-vlad.safetensors")
+      # The same network as the trained one, random weights.
+      random=$out/random-${network//[:@\/]/-}.safetensors
+      [ -f "$random" ] || "$random_model_bin" --network "$network" --seed 1 --out "$random"
+      eval_models=("$model" "$int8" "$kmeans" models/shipped/place.safetensors "$random" "$descriptors/orb-vlad.safetensors")
       "$bin" --log-level warn eval place --images tests/data/rtabmap_loop_samples/images \
         --pairs tests/data/rtabmap_loop_samples/gt_loop_pairs.csv --model "${eval_models[@]}" \
         --out "$out/place-rtabmap" > "$out/place-rtabmap.txt"
