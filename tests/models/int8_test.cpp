@@ -479,10 +479,10 @@ struct CalibratedTinyMobileNet {
 // The mean inputs the calibrator reports are the means of the tensors it saw, channel by channel.
 TEST(BiasCorrection, ChannelMeansAreTheMeansOfTheCalibrationTensors) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(41);
-  const CalibratedTinyMobileNet c(rng, 3);
-  const NetworkDescription& network = c.network;
-  const std::vector<FeatureMap>& inputs = c.inputs;
-  const auto means = c.calibrator.channel_means();
+  const CalibratedTinyMobileNet net(rng, 3);
+  const NetworkDescription& network = net.network;
+  const std::vector<FeatureMap>& inputs = net.inputs;
+  const auto means = net.calibrator.channel_means();
   ASSERT_EQ(means.count("input"), 1U);
   ASSERT_EQ(means.count("netvlad.input"), 1U);
   const std::vector<float>& m = means.at("input");
@@ -510,10 +510,10 @@ TEST(BiasCorrection, ChannelMeansAreTheMeansOfTheCalibrationTensors) {
 // 1x1, 3x3 and depthwise convs and the NetVLAD assignment and projection.
 TEST(BiasCorrection, EachCorrectedLayerKeepsTheFp32OutputOfItsMeanInput) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(42);
-  const CalibratedTinyMobileNet c(rng, 4);
-  const NetworkDescription& network = c.network;
-  const auto& weights = c.weights;
-  const Calibrator& calibrator = c.calibrator;
+  const CalibratedTinyMobileNet net(rng, 4);
+  const NetworkDescription& network = net.network;
+  const auto& weights = net.weights;
+  const Calibrator& calibrator = net.calibrator;
   const auto means = calibrator.channel_means();
   const auto corrected = corrected_biases(network, weights, means, kPortableWeightBits);
 
@@ -560,9 +560,9 @@ TEST(BiasCorrection, EachCorrectedLayerKeepsTheFp32OutputOfItsMeanInput) {
 // Without the mean inputs nothing is corrected and the file says so; with them it says so too.
 TEST(BiasCorrection, TheFileRecordsWhetherBiasesWereCorrected) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(43);
-  const CalibratedTinyMobileNet c(rng, 2);
+  const CalibratedTinyMobileNet net(rng, 2);
   for (const bool correct : {false, true}) {
-    auto params = quantization_from_json(c.quantize(correct).metadata.quantization, c.network);
+    auto params = quantization_from_json(net.quantize(correct).metadata.quantization, net.network);
     ASSERT_TRUE(params) << params.message();
     EXPECT_EQ(params->calibration.bias_correction, correct);
   }
@@ -572,11 +572,11 @@ TEST(BiasCorrection, TheFileRecordsWhetherBiasesWereCorrected) {
 // channel, is smaller with bias correction than without, on inputs it was not calibrated on.
 TEST(BiasCorrection, ShrinksTheMeanErrorOfTheBackboneOutput) {
   std::mt19937_64 rng = retrace::testing::seeded_rng(44);
-  const CalibratedTinyMobileNet c(rng, 16);
-  const auto held_out = random_inputs(rng, c.network, 8);
-  const std::string last = lower(c.network.backbone).layers.back().name;
+  const CalibratedTinyMobileNet net(rng, 16);
+  const auto held_out = random_inputs(rng, net.network, 8);
+  const std::string last = lower(net.network.backbone).layers.back().name;
   const auto bias_error = [&](bool correct) {
-    const QuantizedModel q = c.quantize(correct);
+    const QuantizedModel q = net.quantize(correct);
     auto bytes = serialise_safetensors(q.tensors, metadata_to_strings(q.metadata));
     EXPECT_TRUE(bytes);
     auto file = ModelFile::from_bytes(std::move(*bytes), "q.safetensors");
@@ -587,7 +587,7 @@ TEST(BiasCorrection, ShrinksTheMeanErrorOfTheBackboneOutput) {
     for (const FeatureMap& input : held_out) {
       Intermediates a;
       Intermediates b;
-      EXPECT_TRUE(c.fp32.encode(input, &a));
+      EXPECT_TRUE(net.fp32.encode(input, &a));
       EXPECT_TRUE(engine->encode(input, &b));
       const FeatureMap& x = a.at(last);
       const FeatureMap& y = b.at(last);
