@@ -9,8 +9,9 @@
 #         a reboot) and it goes on where it stopped, until EPOCHS epochs are done;
 # eval    `retrace eval place` of the model, its int8 file, its k-means start (no step taken), the
 #         shipped one, the same network with random weights and ORB-VLAD on the real RTAB-Map images,
+#         the validation styles (config/worlds/validation-style-*.toml, seed 5: may inform a choice),
 #         held-out draws (seeds 1001, 1002) and the held-out styles
-#         (config/worlds/held-out-style-*.toml), `--every 2`, with chance per row.
+#         (config/worlds/held-out-style-*.toml: may not), `--every 2`, with chance per row.
 # Every step skips what is already made, so the script is safe to rerun. Environment (defaults):
 #   RETRACE_SCALE_WORLDS=40 RETRACE_SCALE_VAL=2 RETRACE_SCALE_MINUTES=120 RETRACE_SCALE_EPOCHS=30
 #   RETRACE_SCALE_OUT=out/scale RETRACE_SCALE_NETWORK=netvlad-p0:mobilenetv2
@@ -92,6 +93,16 @@ for step in "${steps[@]}"; do
         --out "$out/place-rtabmap" > "$out/place-rtabmap.txt"
       echo "== place rtabmap (real images)"
       grep -E '^(model|place|random|orb)' "$out/place-rtabmap.txt"
+      # Validation styles (config/worlds/validation-style-*.toml): outside the distribution like the
+      # held-out styles, but looking at them is allowed, so they may weigh in a choice of model.
+      for style in config/worlds/validation-style-*.toml; do
+        name=$(basename "$style" .toml)
+        synth "$style" 5 "$out/$name"
+        "$bin" --log-level warn eval place --db "$out/$name" --query "$out/$name" --every 2 --model "${eval_models[@]}" \
+          --out "$out/place-$name" > "$out/place-$name.txt"
+        echo "== place $name (validation style)"
+        grep -E '^(model|place|random|orb)' "$out/place-$name.txt"
+      done
       held_out=()
       for seed in 1001 1002; do
         synth "$world" "$seed" "$out/rf-$seed"
