@@ -10,7 +10,6 @@
 #include <algorithm>
 #include <cmath>
 #include <ctime>
-#include <fstream>
 #include <memory>
 #include <optional>
 #include <random>
@@ -27,6 +26,7 @@
 
 #include "pipeline/keyframe_database.h"
 #include "platform/clock.h"
+#include "platform/file_io.h"
 #include "platform/result.h"
 #include "platform/telemetry.h"
 #include "tools/bench/bench_command.h"
@@ -425,13 +425,12 @@ void add_bench_database_command(CLI::App& bench, int& exit_code) {
     }
     fmt::print("{}", format_results(*result, o));
     if (!o.json.empty()) {
-      std::ofstream file(o.json);
       const std::string command =
           fmt::format("retrace bench database --dim {} --sizes {} --queries {} --top {} --seed {} --threads {}", o.dim,
                       fmt::join(o.sizes, ","), o.queries, o.top, o.seed, o.threads);
-      file << results_json(*result, o, command).dump(2) << "\n";
-      if (!file) {
-        fmt::print(stderr, "{}: cannot write the results\n", o.json);
+      if (auto s = platform::write_file_atomically(o.json, results_json(*result, o, command).dump(2) + "\n");
+          !s) {
+        fmt::print(stderr, "{}\n", s.message());
         exit_code = 1;
         return;
       }

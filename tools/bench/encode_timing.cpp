@@ -2,13 +2,13 @@
 
 #include <algorithm>
 #include <chrono>
-#include <fstream>
 
 #include <fmt/format.h>
 
 #include "models/int8/quantize.h"
 #include "models/random_model.h"
 #include "models/reference/reference_engine.h"
+#include "platform/file_io.h"
 
 namespace retrace::tools::bench {
 
@@ -88,10 +88,7 @@ platform::Status report_encode(const std::string& title, const std::vector<Timin
     if (!t.detail.empty() && t.threads == kernel_threads) fmt::print("  {} {}: {}\n", t.subject, t.part, t.detail);
   }
   if (json_path.empty()) return {};
-  std::ofstream out(json_path);
-  out << j.dump(2) << "\n";
-  if (!out) return platform::make_error("{}: cannot write", json_path);
-  return {};
+  return platform::write_file_atomically(json_path, j.dump(2) + "\n");
 }
 
 }  // namespace retrace::tools::bench

@@ -5,7 +5,6 @@
 // separate binary, built only when libtorch is found (as retrace-train), because `retrace` is the
 // vehicle binary and never links libtorch.
 #include <cmath>
-#include <fstream>
 
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
@@ -14,6 +13,7 @@
 
 #include "models/engine.h"
 #include "models/random_model.h"
+#include "platform/file_io.h"
 #include "tools/bench/encode_timing.h"
 #include "tools/train/torch_network.h"
 
@@ -104,12 +104,8 @@ platform::Status run_train_step(const TorchBenchOptions& o) {
                                {"p99_ms", r.timing.p99_ms},
                                {"ratio_to_first", ratio}});
   }
-  if (!o.json.empty()) {
-    std::ofstream out(o.json);
-    out << json.dump(2) << "\n";
-    if (!out) return platform::make_error("{}: could not write the results", o.json);
-  }
-  return {};
+  if (o.json.empty()) return {};
+  return platform::write_file_atomically(o.json, json.dump(2) + "\n");
 }
 
 platform::Status run(const TorchBenchOptions& o) {
