@@ -2,11 +2,12 @@
 // and a calibration set (as `retrace quantize` makes one), and the cosine of two descriptors.
 #pragma once
 
-#include <gtest/gtest.h>
-
 #include <cmath>
 #include <random>
+#include <string>
 #include <vector>
+
+#include <gtest/gtest.h>
 
 #include "models/int8/quantize.h"
 #include "models/model_file.h"
@@ -24,6 +25,14 @@ inline std::vector<FeatureMap> random_inputs(std::mt19937_64& rng, const Network
     inputs.push_back(std::move(m));
   }
   return inputs;
+}
+
+// The file `retrace quantize` would write for `q`, loaded back (the loader's checks included).
+inline platform::Result<ModelFile> loaded_int8_file(const int8::QuantizedModel& q,
+                                                    const std::string& label = "int8.safetensors") {
+  auto bytes = serialise_safetensors(q.tensors, metadata_to_strings(q.metadata));
+  if (!bytes) return bytes.error();
+  return ModelFile::from_bytes(std::move(*bytes), label);
 }
 
 struct Quantized {
@@ -45,9 +54,7 @@ inline Quantized make_quantized(const NetworkDescription& network, const std::ve
   EXPECT_TRUE(ranges) << ranges.message();
   auto q = int8::quantize_model(default_metadata(network), weights, *ranges, {}, weight_bits);
   EXPECT_TRUE(q) << q.message();
-  auto bytes = serialise_safetensors(q->tensors, metadata_to_strings(q->metadata));
-  EXPECT_TRUE(bytes) << bytes.message();
-  auto file = ModelFile::from_bytes(std::move(*bytes), "int8.safetensors");
+  auto file = loaded_int8_file(*q);
   EXPECT_TRUE(file) << file.message();
   return {std::move(*fp32), std::move(*file)};
 }

@@ -275,6 +275,7 @@ TEST(QuantizeRoundTrip, WeightsPerOutputChannelSymmetric) {
 // --- Whole networks -------------------------------------------------------------------------
 
 using testing::cosine;
+using testing::loaded_int8_file;
 using testing::make_quantized;
 using testing::Quantized;
 using testing::random_inputs;
@@ -576,10 +577,7 @@ TEST(BiasCorrection, ShrinksTheMeanErrorOfTheBackboneOutput) {
   const auto held_out = random_inputs(rng, net.network, 8);
   const std::string last = lower(net.network.backbone).layers.back().name;
   const auto bias_error = [&](bool correct) {
-    const QuantizedModel q = net.quantize(correct);
-    auto bytes = serialise_safetensors(q.tensors, metadata_to_strings(q.metadata));
-    EXPECT_TRUE(bytes);
-    auto file = ModelFile::from_bytes(std::move(*bytes), "q.safetensors");
+    auto file = loaded_int8_file(net.quantize(correct));
     EXPECT_TRUE(file) << file.message();
     auto engine = Int8ReferenceEngine::create(*file);
     EXPECT_TRUE(engine) << engine.message();
@@ -667,10 +665,7 @@ TEST(Int8Reference, MobileNetV2LayersEqualNaiveIntegerLayers) {
   ranges->at("backbone.conv1") = {0.0F, 15.0F};
   auto quantized_model = quantize_model(default_metadata(network), weights, *ranges, {});
   ASSERT_TRUE(quantized_model) << quantized_model.message();
-  auto bytes =
-      serialise_safetensors(quantized_model->tensors, metadata_to_strings(quantized_model->metadata));
-  ASSERT_TRUE(bytes) << bytes.message();
-  auto file = ModelFile::from_bytes(std::move(*bytes), "mobilenet-int8.safetensors");
+  auto file = loaded_int8_file(*quantized_model, "mobilenet-int8.safetensors");
   ASSERT_TRUE(file) << file.message();
   auto engine = Int8ReferenceEngine::create(*file);
   ASSERT_TRUE(engine) << engine.message();

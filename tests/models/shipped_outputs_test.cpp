@@ -24,6 +24,7 @@
 #include "models/model_file.h"
 #include "models/preprocess.h"
 #include "models/reference/reference_engine.h"
+#include "tests/models/int8_fixture.h"
 
 namespace retrace::models {
 namespace {
@@ -95,10 +96,7 @@ Outputs run(const std::string& path) {
   auto quantized = int8::quantize_model(*file, *ranges, {});
   EXPECT_TRUE(quantized) << quantized.message();
   if (!quantized) return out;
-  auto bytes = serialise_safetensors(quantized->tensors, metadata_to_strings(quantized->metadata));
-  EXPECT_TRUE(bytes) << bytes.message();
-  if (!bytes) return out;
-  auto int8_file = ModelFile::from_bytes(std::move(*bytes), "int8");
+  auto int8_file = testing::loaded_int8_file(*quantized, "int8");
   EXPECT_TRUE(int8_file) << int8_file.message();
   if (!int8_file) return out;
   auto int8 = int8::Int8ReferenceEngine::create(*int8_file);
@@ -194,9 +192,7 @@ TEST(ShippedOutputs, TheShippedPlaceModelsInt8DescriptorsTrackFp32WithBiasCorrec
     const auto means = correct ? calibrator.channel_means() : std::map<std::string, std::vector<float>>{};
     auto q = int8::quantize_model(*file, *ranges, {}, kPortableWeightBits, means);
     EXPECT_TRUE(q) << q.message();
-    auto bytes = serialise_safetensors(q->tensors, metadata_to_strings(q->metadata));
-    EXPECT_TRUE(bytes) << bytes.message();
-    auto int8_file = ModelFile::from_bytes(std::move(*bytes), "int8");
+    auto int8_file = testing::loaded_int8_file(*q, "int8");
     EXPECT_TRUE(int8_file) << int8_file.message();
     auto int8 = int8::Int8ReferenceEngine::create(*int8_file);
     EXPECT_TRUE(int8) << int8.message();
@@ -205,13 +201,7 @@ TEST(ShippedOutputs, TheShippedPlaceModelsInt8DescriptorsTrackFp32WithBiasCorrec
       auto a = fp32->encode(input);
       auto b = int8->encode(input);
       EXPECT_TRUE(a && b);
-      double ab = 0, aa = 0, bb = 0;
-      for (std::size_t k = 0; k < a->size(); ++k) {
-        ab += static_cast<double>((*a)[k]) * (*b)[k];
-        aa += static_cast<double>((*a)[k]) * (*a)[k];
-        bb += static_cast<double>((*b)[k]) * (*b)[k];
-      }
-      sum += ab / std::sqrt(aa * bb);
+      sum += testing::cosine(*a, *b);
     }
     return sum / static_cast<double>(held_out.size());
   };
