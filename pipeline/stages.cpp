@@ -35,12 +35,6 @@ std::vector<detail::Half> to_half(std::span<const float> values) { return {value
 // Whether two views face the same way, from how the vehicle drove and where the two cameras point
 // on it: the same camera (or two pointing the same way) faces as the vehicle drove; a rear view
 // and a front view face the same way on an opposite pass. Unknown cameras: as the vehicle drove.
-// The heading of a pose between two vehicle frames (x forward, y left, z up): its yaw about z.
-double planar_yaw(const platform::Pose& pose) {
-  const Eigen::Matrix3d R = pose.rotation();
-  return std::atan2(R(1, 0), R(0, 0));
-}
-
 Direction view_relation(Direction vehicle, const RigCamera* query, const RigCamera* match) {
   if (vehicle == Direction::kUnknown || query == nullptr || match == nullptr) return vehicle;
   const Eigen::Vector3d axis_query = query->T_vehicle_cam.q * Eigen::Vector3d::UnitZ();
@@ -152,33 +146,28 @@ MatchStage::MatchStage(const MatchOptions& match, const ConfidenceOptions& confi
       database_(dimension),
       confidence_(confidence),
       verification_(verification),
+      pose_prior_(verification.prior),
+      pnp_(verification),
+      ground_(verification.ground),
+      odometry_(verification, session),
       sequence_(verification) {
   if (camera != nullptr) camera_ = *camera;
+  rig_ = RigCameras(camera_, {});
 }
 
 void MatchStage::preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
                          std::vector<float> branch, KeyframeGeometry geometry) {
   database_.add_quantized({ref.keyframe, ref.session, ref.s_m, ref.t_ns, ref.camera}, codes, scale);
   row_of_[key(ref.session, ref.keyframe, ref.camera)] = rows_.size();
-  rows_.push_back({ref, to_half(branch), std::move(geometry)});
+  rows_.push_back({ref, to_half(branch), std::move(geometry), std::nullopt});
 }
 
 void MatchStage::add_row(const KeyframeRef& ref, std::span<const float> descriptor,
-                         std::span<const float> branch, KeyframeGeometry geometry) {
+                         std::span<const float> branch, KeyframeGeometry geometry,
+                         std::optional<platform::PlanarPose> odometry) {
   database_.add({ref.keyframe, ref.session, ref.s_m, ref.t_ns, ref.camera}, descriptor);
   row_of_[key(ref.session, ref.keyframe, ref.camera)] = rows_.size();
-  rows_.push_back({ref, to_half(branch), std::move(geometry)});
-}
-
-const RigCamera* MatchStage::rig_camera(int camera) const {
-  const auto found = std::ranges::find_if(rig_, [&](const RigCamera& c) { return c.camera == camera; });
-  return found == rig_.end() ? nullptr : &*found;
-}
-
-const PinholeCamera* MatchStage::model_of(int camera) const {
-  if (rig_.empty()) return camera_ ? &*camera_ : nullptr;  // one camera: every row is the keyframe camera's
-  const RigCamera* c = rig_camera(camera);
-  return c != nullptr ? &c->model : nullptr;
+  rows_.push_back({ref, to_half(branch), std::move(geometry), odometry});
 }
 
 void MatchStage::preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches,
@@ -199,15 +188,14 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
     const auto query_row = row_of_.find(key(session_, c.query, c.query_camera));
     const auto match_row = row_of_.find(key(c.match_session, c.match, c.match_camera));
     if (query_row == row_of_.end() || match_row == row_of_.end()) continue;  // cannot happen: both were added
-    const Row& query = rows_[query_row->second];
-    const Row& match = rows_[match_row->second];
+    const DatabaseRow& query = rows_[query_row->second];
+    const DatabaseRow& match = rows_[match_row->second];
     LoopClosureEvent event;
     event.query = query.ref;
     event.match = match.ref;
     event.score = c.score;
     event.direction = decision.direction;
-    event.view =
-        view_relation(decision.direction, rig_camera(query.ref.camera), rig_camera(match.ref.camera));
+    event.view = view_relation(decision.direction, rig_.camera(query.ref.camera), rig_.camera(match.ref.camera));
     event.accepted = decision.verdict == Verdict::kAccepted;
     event.reason = decision.reason;
     Check check;
@@ -267,10 +255,134 @@ std::size_t MatchStage::bytes_per_keyframe() const {
   std::size_t bytes = 0;
   const std::size_t views = std::min(rows_.size(), views_per_keyframe_);
   for (std::size_t i = rows_.size() - views; i < rows_.size(); ++i) {
-    bytes += database_.bytes_per_row() + sizeof(Row) + rows_[i].branch.size() * sizeof(detail::Half) +
+    bytes += database_.bytes_per_row() + sizeof(DatabaseRow) + rows_[i].branch.size() * sizeof(detail::Half) +
              rows_[i].geometry.bytes() + index;
   }
   return bytes;
+}
+
+Candidate MatchStage::candidate_of(const Query& query, const ViewCandidate& h) const {
+  const auto& info = database_.info(h.hit.row);
+  Candidate candidate;
+  candidate.query = query.keyframe.ref.keyframe;
+  candidate.query_s = query.keyframe.ref.s_m;
+  candidate.match = info.id;
+  candidate.match_session = info.session;
+  candidate.match_s = info.s_m;
+  candidate.score = h.hit.score();
+  candidate.query_camera = query.views[h.view].camera;
+  candidate.match_camera = info.camera;
+  return candidate;
+}
+
+std::string MatchStage::odometry_verdict(const Query& query, const ViewCandidate& hit,
+                                         const platform::Pose& pose_vehicle) const {
+  DatabaseRow query_view = query.row;
+  query_view.ref.camera = query.views[hit.view].camera;
+  return odometry_.disagreement(query_view, rows_[hit.hit.row], pose_vehicle);
+}
+
+void MatchStage::record_verified(const Query& query, const DatabaseRow& match, const platform::Pose& pose_vehicle) {
+  odometry_.record(query.keyframe.ref, match.ref, pose_vehicle);
+  pose_prior_.anchor(query.row, match, pose_vehicle);
+}
+
+std::optional<MatchStage::Verified> MatchStage::verify_pnp_candidates(const Query& query,
+                                                                      std::span<const ViewCandidate> hits,
+                                                                      Check& check) {
+  for (const auto& h : hits) {
+    const DatabaseRow& row = rows_[h.hit.row];
+    auto result = pnp_.check(query.views[h.view], row, rig_);
+    if (!result) continue;
+    if (result->verified && result->T_match_query_vehicle) {
+      std::string conflict = odometry_verdict(query, h, *result->T_match_query_vehicle);
+      if (!conflict.empty()) {
+        result->verified = false;
+        result->reason = std::move(conflict);
+      }
+    }
+    if (check.failure.empty() || result->verified) {
+      check.verification = {"pnp", result->matches, result->inliers, 0, 0};
+      check.failure = result->reason;
+    }
+    if (!result->verified) continue;
+    Verified verified{candidate_of(query, h), Direction::kSame};
+    check.pose = result->T_match_query;
+    if (result->T_match_query_vehicle) {
+      check.pose_vehicle = result->T_match_query_vehicle;
+      verified.direction = vehicle_direction(*result->T_match_query_vehicle);
+      record_verified(query, row, *result->T_match_query_vehicle);
+    }
+    return verified;
+  }
+  return std::nullopt;
+}
+
+std::optional<MatchStage::Verified> MatchStage::verify_ground_candidates(const Query& query,
+                                                                         std::span<const ViewCandidate> hits,
+                                                                         Check& check) {
+  // Loop tracking first: where the last verified closure and odometry put this query's match;
+  // then the place model's nearest, up to ground.candidates checks in all (each costs milliseconds).
+  const GroundCheckOptions& g = verification_.ground;
+  std::vector<ViewCandidate> ground_hits;
+  if (odometry_.last_verified() && database_.size() >= static_cast<std::size_t>(options_.min_database)) {
+    ground_hits = tracked_candidates(*odometry_.last_verified(), query.keyframe.ref, database_, query.views,
+                                     g.track_window_m, g.track_tol_m, options_.exclude_recent_m);
+  }
+  for (const auto& h : hits) {
+    const bool known = std::ranges::any_of(
+        ground_hits, [&](const ViewCandidate& k) { return k.view == h.view && k.hit.row == h.hit.row; });
+    if (!known) ground_hits.push_back(h);
+  }
+  int tried = 0;
+  std::string ground_failure;  // the first check's reason, for the event when none verifies
+  for (const auto& h : ground_hits) {
+    const DatabaseRow& row = rows_[h.hit.row];
+    if (tried >= g.candidates) break;
+    auto ground = ground_.check(query.keyframe.ref, query.views[h.view], row, rig_);
+    if (!ground) continue;
+    ++tried;
+    if (ground->verified) {
+      std::string conflict = odometry_verdict(query, h, *ground->T_match_query_vehicle);
+      if (!conflict.empty()) {
+        ground->verified = false;
+        ground->reason = std::move(conflict);
+      }
+    }
+    if (!ground->verified && ground_failure.empty()) ground_failure = ground->reason;
+    if (!ground->verified) continue;
+    check.verification = {"ground", ground->matches, ground->inliers, 0, 0};
+    check.failure.clear();
+    check.pose = ground->T_match_query;
+    check.pose_vehicle = ground->T_match_query_vehicle;
+    check.pose_source = "ground";
+    check.view = Direction::kOpposite;
+    record_verified(query, row, *ground->T_match_query_vehicle);
+    return Verified{candidate_of(query, h), vehicle_direction(*ground->T_match_query_vehicle)};
+  }
+  if (!ground_failure.empty()) {
+    check.failure += (check.failure.empty() ? "road surface: " : "; road surface: ") + ground_failure;
+  }
+  return std::nullopt;
+}
+
+std::optional<MatchStage::Verified> MatchStage::verify_prior_same(const Query& query,
+                                                                  std::span<const ViewCandidate> tried,
+                                                                  Check& check) {
+  // The same-facing keyframes where dead reckoning puts the vehicle, whatever their descriptor
+  // scores: PnP on each that the descriptor did not already offer.
+  std::vector<ViewCandidate> hits;
+  for (const auto& p : pose_prior_.candidates(query.row, rows_, rig_, false, options_.exclude_recent_m)) {
+    const bool known = std::ranges::any_of(tried, [&](const ViewCandidate& h) { return h.view == 0 && h.hit.row == p.row; });
+    if (!known) hits.push_back({0, database_.score_row(query.views[0].descriptor, p.row)});
+  }
+  if (hits.empty()) return std::nullopt;
+  Check prior_check;
+  auto verified = verify_pnp_candidates(query, hits, prior_check);
+  if (verified) {
+    check = std::move(prior_check);
+  }
+  return verified;
 }
 
 MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
@@ -278,187 +390,38 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   MatchedKeyframe out;
   out.ref = keyframe.ref;
 
-  // The keyframe's views: the keyframe camera's, then the rig's other cameras'.
-  struct View {
-    int camera;
-    std::span<const float> descriptor;
-    const KeyframeGeometry* geometry;
-  };
-  if (keyframe.ref.odometry_yaw_rad) {
-    // Dead reckoning between keyframes a couple of metres apart: the chord at the mean heading.
-    const double yaw = *keyframe.ref.odometry_yaw_rad;
-    Eigen::Vector2d xy = Eigen::Vector2d::Zero();
-    if (last_dead_reckoned_) {
-      const DeadReckoned& last = *last_dead_reckoned_;
-      const double mid = last.yaw_rad + 0.5 * std::remainder(yaw - last.yaw_rad, 2 * M_PI);
-      xy = last.xy + (keyframe.ref.s_m - last.s_m) * Eigen::Vector2d(std::cos(mid), std::sin(mid));
-    }
-    last_dead_reckoned_ = DeadReckoned{keyframe.ref.s_m, yaw, xy};
-    odometry_xy_[keyframe.ref.keyframe] = xy;
-  }
-  std::vector<View> views{{keyframe.ref.camera, keyframe.descriptor, &keyframe.geometry}};
+  std::optional<platform::PlanarPose> odometry;
+  if (keyframe.ref.odometry_yaw_rad) odometry = dead_reckoning_.advance(keyframe.ref.s_m, *keyframe.ref.odometry_yaw_rad);
+  std::vector<QueryView> views{{keyframe.ref.camera, keyframe.descriptor, &keyframe.geometry}};
   for (const auto& v : keyframe.views) views.push_back({v.camera, v.descriptor, &v.geometry});
   views_per_keyframe_ = views.size();
+  const Query query{keyframe, views, DatabaseRow{keyframe.ref, {}, {}, odometry}};
 
   // Search before adding, so a keyframe never matches itself: every view against every view of the
   // database (a rear view now may find a front view then).
-  struct ViewHit {
-    std::size_t view;
-    SearchHit hit;
-  };
-  std::vector<ViewHit> hits;
+  std::vector<ViewCandidate> hits;
   out.database_ready = database_.size() >= static_cast<std::size_t>(options_.min_database);
   if (out.database_ready) {
     const SearchFilter filter{session_, keyframe.ref.s_m, options_.exclude_recent_m};
-    for (std::size_t v = 0; v < views.size(); ++v) {
-      for (const auto& hit :
-           database_.search(views[v].descriptor, gating() ? verification_.candidates : 1, filter)) {
-        hits.push_back({v, hit});
-      }
-    }
+    hits = descriptor_candidates(database_, views, filter, gating() ? verification_.candidates : 1,
+                                 confidence_.options().tau);
   }
-  const double tau = confidence_.options().tau;
-  std::erase_if(hits, [&](const ViewHit& h) { return h.hit.score() < tau; });
-  // Best score first across the views; one view keeps the database's order.
-  std::ranges::stable_sort(hits,
-                           [](const ViewHit& a, const ViewHit& b) { return a.hit.score() > b.hit.score(); });
 
-  auto candidate_of = [&](const ViewHit& h) {
-    const auto& info = database_.info(h.hit.row);
-    Candidate candidate;
-    candidate.query = keyframe.ref.keyframe;
-    candidate.query_s = keyframe.ref.s_m;
-    candidate.match = info.id;
-    candidate.match_session = info.session;
-    candidate.match_s = info.s_m;
-    candidate.score = h.hit.score();
-    candidate.query_camera = views[h.view].camera;
-    candidate.match_camera = info.camera;
-    return candidate;
-  };
-
-  // Geometry first: the nearest keyframes, best score first, until one verifies.
+  // The verifiers, each over its candidates, until one proves a candidate.
   Check check;
-  std::optional<Candidate> verified;
-  Direction verified_direction = Direction::kSame;
+  std::optional<Verified> verified;
   keyframe.stamps.verify_start = platform::now_ns();
-  if (gating()) {
-    for (const auto& h : hits) {
-      const View& view = views[h.view];
-      const Row& row = rows_[h.hit.row];
-      auto result = verify_views(*view.geometry, view.camera, row.geometry, row.ref.camera);
-      if (!result) continue;
-      const RigCamera* q = rig_camera(view.camera);
-      const RigCamera* m = rig_camera(row.ref.camera);
-      std::optional<platform::Pose> pose_vehicle;
-      if (result->verified && q != nullptr && m != nullptr) {
-        pose_vehicle = m->T_vehicle_cam * result->T_match_query * q->T_vehicle_cam.inverse();
-        KeyframeRef query_view = keyframe.ref;
-        query_view.camera = view.camera;
-        std::string conflict = odometry_disagrees(query_view, row.ref, *pose_vehicle);
-        if (!conflict.empty()) {
-          result->verified = false;
-          result->reason = std::move(conflict);
-        }
-      }
-      if (check.failure.empty() || result->verified) {
-        check.verification = {"pnp", result->matches, result->inliers, 0, 0};
-        check.failure = result->reason;
-      }
-      if (result->verified) {
-        verified = candidate_of(h);
-        check.pose = result->T_match_query;
-        if (pose_vehicle) {
-          check.pose_vehicle = pose_vehicle;
-          // The query vehicle's forward axis in the match vehicle's frame: backwards is an opposite pass.
-          verified_direction =
-              (pose_vehicle->q * Eigen::Vector3d::UnitX()).x() < 0 ? Direction::kOpposite : Direction::kSame;
-          last_verified_ = VerifiedClosure{keyframe.ref, row.ref, planar_yaw(*pose_vehicle)};
-        }
-        break;
-      }
-    }
-  }
-  // The road surface next, for the candidates PnP could not verify: two views facing opposite ways.
-  if (gating() && !verified && verification_.ground.enabled) {
-    // Loop tracking first: where the last verified closure and odometry put this query's match;
-    // then the place model's nearest, up to ground.candidates checks in all (each costs milliseconds).
-    const GroundCheckOptions& g = verification_.ground;
-    std::vector<ViewHit> ground_hits;
-    if (last_verified_ && g.track_window_m > 0 && out.database_ready) {
-      const VerifiedClosure& last = *last_verified_;
-      const double travelled = keyframe.ref.s_m - last.query.s_m;
-      if (last.query.session == keyframe.ref.session && travelled >= 0 && travelled <= g.track_window_m) {
-        // An opposite pass recedes along the matched session while the query advances.
-        const bool receding = std::cos(last.yaw_rad) < 0;
-        const double predicted = last.match.s_m + (receding ? -travelled : travelled);
-        const double recent_from = keyframe.ref.s_m - options_.exclude_recent_m;
-        std::vector<std::pair<double, std::size_t>> near;  // |s - predicted|, row
-        for (std::size_t row = 0; row < database_.size(); ++row) {
-          const auto& info = database_.info(row);
-          if (info.session != last.match.session || std::abs(info.s_m - predicted) > g.track_tol_m) continue;
-          if (info.session == session_ && info.s_m > recent_from) continue;
-          near.emplace_back(std::abs(info.s_m - predicted), row);
-        }
-        std::ranges::sort(near);
-        for (const auto& [offset, row] : near) {
-          for (std::size_t v = 0; v < views.size(); ++v) {
-            ground_hits.push_back({v, database_.score_row(views[v].descriptor, row)});
-          }
-        }
-      }
-    }
-    for (const auto& h : hits) {
-      const bool known = std::ranges::any_of(
-          ground_hits, [&](const ViewHit& k) { return k.view == h.view && k.hit.row == h.hit.row; });
-      if (!known) ground_hits.push_back(h);
-    }
-    int tried = 0;
-    std::string ground_failure;  // the first check's reason, for the event when none verifies
-    for (const auto& h : ground_hits) {
-      const View& view = views[h.view];
-      const Row& row = rows_[h.hit.row];
-      if (tried >= g.candidates) break;
-      auto ground = check_ground(keyframe.ref, *view.geometry, view.camera, row);
-      if (!ground) continue;
-      ++tried;
-      std::optional<platform::Pose> pose_vehicle = ground->result.T_match_query_vehicle;
-      if (ground->result.verified) {
-        KeyframeRef query_view = keyframe.ref;
-        query_view.camera = view.camera;
-        std::string conflict = odometry_disagrees(query_view, row.ref, *pose_vehicle);
-        if (!conflict.empty()) {
-          ground->result.verified = false;
-          ground->result.reason = std::move(conflict);
-        }
-      }
-      if (!ground->result.verified && ground_failure.empty()) ground_failure = ground->result.reason;
-      if (ground->result.verified) {
-        verified = candidate_of(h);
-        check.verification = {"ground", ground->result.matches, ground->result.inliers, 0, 0};
-        check.failure.clear();
-        check.pose = ground->T_match_query;
-        check.pose_vehicle = pose_vehicle;
-        check.pose_source = "ground";
-        check.view = Direction::kOpposite;
-        verified_direction =
-            (pose_vehicle->q * Eigen::Vector3d::UnitX()).x() < 0 ? Direction::kOpposite : Direction::kSame;
-        last_verified_ = VerifiedClosure{keyframe.ref, row.ref, planar_yaw(*pose_vehicle)};
-        break;
-      }
-    }
-    if (!verified && !ground_failure.empty()) {
-      check.failure += (check.failure.empty() ? "road surface: " : "; road surface: ") + ground_failure;
-    }
-  }
+  if (gating()) verified = verify_pnp_candidates(query, hits, check);
+  if (gating() && !verified && verification_.ground.enabled) verified = verify_ground_candidates(query, hits, check);
+  if (gating() && !verified && out.database_ready) verified = verify_prior_same(query, hits, check);
   keyframe.stamps.verify_end = platform::now_ns();
 
   const std::size_t first_row = database_.size();
-  add_row(keyframe.ref, keyframe.descriptor, keyframe.branch, std::move(keyframe.geometry));
+  add_row(keyframe.ref, keyframe.descriptor, keyframe.branch, std::move(keyframe.geometry), odometry);
   for (auto& v : keyframe.views) {
     KeyframeRef ref = keyframe.ref;
     ref.camera = v.camera;
-    add_row(ref, v.descriptor, {}, std::move(v.geometry));
+    add_row(ref, v.descriptor, {}, std::move(v.geometry), odometry);
   }
   if (on_added_) {
     std::vector<AddedRow> added;
@@ -470,17 +433,17 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   }
 
   std::vector<Decision> decisions;
-  const auto primary_best = std::ranges::find_if(hits, [](const ViewHit& h) { return h.view == 0; });
+  const auto primary_best = std::ranges::find_if(hits, [](const ViewCandidate& h) { return h.view == 0; });
   if (verified) {
     checks_[keyframe.ref.keyframe] = std::move(check);
     const Check& c = checks_[keyframe.ref.keyframe];
-    decisions = confidence_.verified(*verified,
+    decisions = confidence_.verified(verified->candidate,
                                      fmt::format("verified: {} {} inliers", c.verification.inliers,
                                                  c.pose_source == "ground" ? "road-surface" : "PnP"),
-                                     verified_direction);
+                                     verified->direction);
   } else if (primary_best != hits.end()) {
     // Unverified, the keyframe camera's best hit goes to confidence sharing (as with one camera).
-    const Candidate candidate = candidate_of(*primary_best);
+    const Candidate candidate = candidate_of(query, *primary_best);
     sequence_.remember(candidate);
     checks_[keyframe.ref.keyframe] = std::move(check);
     decisions = confidence_.judge(candidate);
@@ -491,98 +454,6 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   out.stamps = keyframe.stamps;
   out.stamps.match_end = platform::now_ns();
   return out;
-}
-
-std::string MatchStage::odometry_disagrees(const KeyframeRef& query, const KeyframeRef& match,
-                                           const platform::Pose& pose_vehicle) const {
-  std::string conflict = odometry_conflict(query, match, pose_vehicle);
-  return conflict.empty() ? heading_conflict(query, match, pose_vehicle) : conflict;
-}
-
-std::string MatchStage::odometry_conflict(const KeyframeRef& query, const KeyframeRef& match,
-                                          const platform::Pose& pose_vehicle) const {
-  if (verification_.odometry_window_m <= 0 || query.session != session_ || match.session != session_)
-    return "";
-  const double travelled = query.s_m - match.s_m;
-  if (travelled < 0 || travelled > verification_.odometry_window_m || !match.odometry_yaw_rad) return "";
-  const auto q = odometry_xy_.find(query.keyframe);
-  const auto m = odometry_xy_.find(match.keyframe);
-  if (q == odometry_xy_.end() || m == odometry_xy_.end()) return "";
-  const Eigen::Vector2d predicted = Eigen::Rotation2Dd(-*match.odometry_yaw_rad) * (q->second - m->second);
-  const double off = (pose_vehicle.t.head<2>() - predicted).norm();
-  const double tolerance = verification_.odometry_tol_abs_m + verification_.odometry_tol_rel * travelled;
-  if (off <= tolerance) return "";
-  return fmt::format(
-      "the pose puts the query vehicle {:.1f} m from where dead reckoning over {:.1f} m of travel puts it "
-      "({:.1f} m from the match vehicle), more than odometry_tol_abs_m + odometry_tol_rel x travel = {:.1f} "
-      "m",
-      off, travelled, predicted.norm(), tolerance);
-}
-
-std::string MatchStage::heading_conflict(const KeyframeRef& query, const KeyframeRef& match,
-                                         const platform::Pose& pose) const {
-  if (!last_verified_ || verification_.consistency_yaw_deg <= 0) return "";
-  const VerifiedClosure& last = *last_verified_;
-  const double travelled = query.s_m - last.query.s_m;
-  if (travelled > verification_.consistency_window_m || match.session != last.match.session) return "";
-  if (!query.odometry_yaw_rad || !last.query.odometry_yaw_rad || !match.odometry_yaw_rad ||
-      !last.match.odometry_yaw_rad) {
-    return "";  // no yaw-rate signal, or a match from the map
-  }
-  // Both vehicles turned by what their odometry says since the last closure: its heading, carried over.
-  const double predicted = last.yaw_rad + (*query.odometry_yaw_rad - *last.query.odometry_yaw_rad) -
-                           (*match.odometry_yaw_rad - *last.match.odometry_yaw_rad);
-  const double error_deg = std::abs(std::remainder(planar_yaw(pose) - predicted, 2 * M_PI)) * 180.0 / M_PI;
-  if (error_deg <= verification_.consistency_yaw_deg) return "";
-  return fmt::format(
-      "the PnP pose's heading is {:.0f} deg off what the closure of keyframe {} to {} and odometry give "
-      "({:.1f} m of travel since), more than consistency_yaw_deg {}",
-      error_deg, last.query.keyframe, last.match.keyframe, travelled, verification_.consistency_yaw_deg);
-}
-
-std::optional<MatchStage::GroundCheck> MatchStage::check_ground(const KeyframeRef& query_ref,
-                                                                const KeyframeGeometry& query,
-                                                                int query_camera, const Row& match) const {
-  if (query.ground.empty() || match.geometry.ground.empty()) return std::nullopt;
-  const RigCamera* q = rig_camera(query_camera);
-  const RigCamera* m = rig_camera(match.ref.camera);
-  if (q == nullptr || m == nullptr) return std::nullopt;
-  // Odometry knows, within a session, which way both vehicles faced: views it says face the same
-  // way are PnP's, and skipping them keeps the check off most candidates (it costs milliseconds each).
-  if (query_ref.odometry_yaw_rad && match.ref.odometry_yaw_rad && match.ref.session == query_ref.session) {
-    auto axis_yaw = [](const RigCamera& c) {
-      const Eigen::Vector3d axis = c.T_vehicle_cam.q * Eigen::Vector3d::UnitZ();
-      return std::atan2(axis.y(), axis.x());
-    };
-    const double between =
-        (*query_ref.odometry_yaw_rad + axis_yaw(*q)) - (*match.ref.odometry_yaw_rad + axis_yaw(*m));
-    if (std::abs(std::remainder(between, 2 * M_PI)) < M_PI / 2) return std::nullopt;
-  }
-  GroundCheck out{register_ground(query.ground, match.geometry.ground, verification_.ground), {}};
-  if (!out.result.verified) return out;
-  out.T_match_query = m->T_vehicle_cam.inverse() * out.result.T_match_query_vehicle * q->T_vehicle_cam;
-  // The query camera's axis in the match camera's frame: a same-facing pair is PnP's to verify.
-  if ((out.T_match_query.q * Eigen::Vector3d::UnitZ()).z() > 0) {
-    out.result.verified = false;
-    out.result.reason = "the road surface matches, but the views face the same way (PnP's case)";
-  }
-  return out;
-}
-
-std::optional<VerificationResult> MatchStage::verify_views(const KeyframeGeometry& query, int query_camera,
-                                                           const KeyframeGeometry& match,
-                                                           int match_camera) const {
-  if (query.empty() || match.empty()) return std::nullopt;
-  // PnP needs 3-D points on one side: the match's stereo points, or else the query's (a monocular
-  // view in the database against a stereo view now), the pose then inverted.
-  const bool reverse =
-      match.with_depth < verification_.min_inliers && query.with_depth >= verification_.min_inliers;
-  const PinholeCamera* model = model_of(reverse ? match_camera : query_camera);
-  if (model == nullptr) return std::nullopt;
-  if (!reverse) return verify_pnp(query, match, *model, verification_);
-  auto result = verify_pnp(match, query, *model, verification_);
-  if (result.verified) result.T_match_query = result.T_match_query.inverse();
-  return result;
 }
 
 MatchedKeyframe MatchStage::finish(const StageStamps& stamps) {

@@ -20,12 +20,15 @@
 #include "models/engine.h"
 #include "models/model_file.h"
 #include "models/pose_scaling.h"
+#include "pipeline/candidate_sources.h"
 #include "pipeline/confidence_sharing.h"
 #include "pipeline/events.h"
 #include "pipeline/half.h"
 #include "pipeline/keyframe_database.h"
+#include "pipeline/match_rows.h"
 #include "pipeline/pipeline_config.h"
 #include "pipeline/verification.h"
+#include "pipeline/verifiers.h"
 #include "platform/clock.h"
 #include "platform/result.h"
 
@@ -131,7 +134,7 @@ class MatchStage {
   // every view in the database, and a closure between two cameras gets relative_pose_vehicle. Without
   // it, only the keyframe camera's model (the constructor's) is known and views of other cameras
   // are not verified.
-  void set_rig(std::vector<RigCamera> cameras) { rig_ = std::move(cameras); }
+  void set_rig(std::vector<RigCamera> cameras) { rig_ = RigCameras(camera_, std::move(cameras)); }
 
   void preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
                std::vector<float> branch, KeyframeGeometry geometry = {});
@@ -166,84 +169,64 @@ class MatchStage {
   std::size_t bytes_per_keyframe() const;
 
  private:
-  struct Row {
-    KeyframeRef ref;
-    // The pose regressor's branch vector in fp16: it is most of what a keyframe costs in memory
-    // (VGG16 conv5 at 224², 25 088 values: 49 KiB instead of 98), and the regressor head sees it
-    // quantized to int8 anyway. docs/benchmarks.md measures what it changes in the poses.
-    std::vector<detail::Half> branch;
-    KeyframeGeometry geometry;  // empty for keyframes preloaded from the map
-  };
   struct Check {  // what verification said about a query's best hits
     ClosureVerification verification;
     std::string failure;                 // why the best hit did not verify ("" if it did, or was not tried)
     std::optional<platform::Pose> pose;  // the geometric pose of a verified candidate
     std::optional<platform::Pose> pose_vehicle;  // the same between the vehicle poses (a calibrated rig)
-    std::string pose_source = "pnp";             // "pnp" or "ground" (the road-surface check)
+    std::string pose_source = "pnp";             // "pnp", "ground" (the road surface) or "structure"
     Direction view = Direction::kSame;           // which way the verified views face
   };
-  // The road-surface check of a query view (of keyframe `query_ref`) against a database row: the
-  // vehicle and camera poses when it verifies and the two views face opposite ways (same-facing
-  // views have PnP, which is finer); the result says why not otherwise. nullopt: not tried.
-  struct GroundCheck {
-    GroundResult result;
-    platform::Pose T_match_query;  // cameras
+  // A candidate a verifier proved, and which way the vehicles drove by its pose.
+  struct Verified {
+    Candidate candidate;
+    Direction direction = Direction::kSame;
   };
-  std::optional<GroundCheck> check_ground(const KeyframeRef& query_ref, const KeyframeGeometry& query,
-                                          int query_camera, const Row& match) const;
+  // One query keyframe as the checks see it: its views and its own row (not in the database yet).
+  struct Query {
+    const EncodedKeyframe& keyframe;
+    std::span<const QueryView> views;
+    DatabaseRow row;  // ref, odometry; no branch or geometry
+  };
+
   // Sessions below 2^20, cameras below 16, keyframes below 2^40.
   static std::uint64_t key(std::uint32_t session, std::uint64_t keyframe, int camera) {
     return (static_cast<std::uint64_t>(session) << 44) | (static_cast<std::uint64_t>(camera & 0xF) << 40) |
            keyframe;
   }
-  const RigCamera* rig_camera(int camera) const;
-  // Why a verified pose T_vehicle(match)⁻¹·T_vehicle(query) disagrees with the last verified closure
-  // and odometry on heading (VerificationOptions::consistency_yaw_deg), or "".
-  // Why a verified pose (between the two vehicles) disagrees with odometry: its position within a
-  // session, else its heading since the last verified closure ("" if neither says so).
-  std::string odometry_disagrees(const KeyframeRef& query, const KeyframeRef& match,
-                                 const platform::Pose& pose_vehicle) const;
-  // Why a verified pose disagrees with where dead reckoning puts the query vehicle relative to the
-  // match vehicle, within a session and odometry_window_m of travel ("" if it agrees or is not known).
-  std::string odometry_conflict(const KeyframeRef& query, const KeyframeRef& match,
-                                const platform::Pose& pose_vehicle) const;
-  std::string heading_conflict(const KeyframeRef& query, const KeyframeRef& match,
-                               const platform::Pose& pose) const;
-  // PnP between a view of the query and a database row, whichever side has the 3-D points; nullopt
-  // when neither has features or the camera model is unknown.
-  std::optional<VerificationResult> verify_views(const KeyframeGeometry& query, int query_camera,
-                                                 const KeyframeGeometry& match, int match_camera) const;
-  const PinholeCamera* model_of(int camera) const;
+  Candidate candidate_of(const Query& query, const ViewCandidate& hit) const;
+  // The verifiers in turn, each over its candidates, until one proves a candidate (and odometry
+  // agrees with its pose): PnP on the descriptor's nearest keyframes, the road surface on tracked
+  // and nearest ones, PnP on the same-facing keyframes the pose prior names.
+  std::optional<Verified> verify_pnp_candidates(const Query& query, std::span<const ViewCandidate> hits, Check& check);
+  std::optional<Verified> verify_ground_candidates(const Query& query, std::span<const ViewCandidate> hits,
+                                                   Check& check);
+  std::optional<Verified> verify_prior_same(const Query& query, std::span<const ViewCandidate> tried, Check& check);
+  // A verified pose's vehicle part: rejected (reason) when odometry disagrees, else recorded.
+  std::string odometry_verdict(const Query& query, const ViewCandidate& hit, const platform::Pose& pose_vehicle) const;
+  void record_verified(const Query& query, const DatabaseRow& match, const platform::Pose& pose_vehicle);
   void add_row(const KeyframeRef& ref, std::span<const float> descriptor, std::span<const float> branch,
-               KeyframeGeometry geometry);
+               KeyframeGeometry geometry, std::optional<platform::PlanarPose> odometry = std::nullopt);
   void settle(const std::vector<Decision>& decisions, MatchedKeyframe& out);
-  bool gating() const { return verification_.enabled && camera_.has_value(); }
+  bool gating() const { return verification_.enabled && rig_.calibrated(); }
 
   MatchOptions options_;
   std::uint32_t session_;
   KeyframeDatabase database_;
   ConfidenceSharing confidence_;
-  std::vector<Row> rows_;                          // parallel to database_ rows
+  std::vector<DatabaseRow> rows_;  // parallel to database_ rows
   std::unordered_map<std::uint64_t, std::size_t> row_of_;
   AddedCallback on_added_;
   VerificationOptions verification_;
   std::optional<PinholeCamera> camera_;
-  std::vector<RigCamera> rig_;
+  RigCameras rig_;
   std::size_t views_per_keyframe_ = 1;
-  struct VerifiedClosure {
-    KeyframeRef query, match;
-    double yaw_rad = 0;  // heading of the query vehicle in the match vehicle's frame
-  };
-  std::optional<VerifiedClosure> last_verified_;
-  // This session's dead-reckoned vehicle positions at its keyframes (integrated from the keyframes'
-  // travelled distance and odometry heading), by keyframe id; none without a yaw-rate signal.
-  std::unordered_map<std::uint64_t, Eigen::Vector2d> odometry_xy_;
-  struct DeadReckoned {
-    double s_m;
-    double yaw_rad;
-    Eigen::Vector2d xy;
-  };
-  std::optional<DeadReckoned> last_dead_reckoned_;
+  // Candidate sources and verifiers (candidate_sources.h, verifiers.h), each with its own state.
+  DeadReckoning dead_reckoning_;
+  PosePrior pose_prior_;
+  PnpVerifier pnp_;
+  GroundVerifier ground_;
+  OdometryConsistency odometry_;
   RecedingSequence sequence_;
   std::unordered_map<std::uint64_t, Check> checks_;  // by query keyframe, until its verdict settles
 };

@@ -69,6 +69,49 @@ double refine_disparity(const cv::Mat& left, const cv::Mat& right, cv::Point2f p
 
 }  // namespace
 
+platform::Status load_options(const platform::ConfigTable& table, PosePriorOptions& o) {
+  if (auto s = table.reject_unknown({"enabled", "abs_m", "rel", "yaw_abs_deg", "yaw_rel_deg_per_m",
+                                     "max_radius_m", "opposite_candidates", "same_candidates",
+                                     "opposite_ahead_m"});
+      !s) {
+    return s;
+  }
+  for (auto status :
+       {table.get("enabled", o.enabled), table.get("abs_m", o.abs_m), table.get("rel", o.rel),
+        table.get("yaw_abs_deg", o.yaw_abs_deg), table.get("yaw_rel_deg_per_m", o.yaw_rel_deg_per_m),
+        table.get("max_radius_m", o.max_radius_m), table.get("opposite_candidates", o.opposite_candidates),
+        table.get("same_candidates", o.same_candidates), table.get("opposite_ahead_m", o.opposite_ahead_m)}) {
+    if (!status) return status;
+  }
+  auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
+    if (ok) return {};
+    return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
+  };
+  for (auto s : {check(o.abs_m >= 0 && o.abs_m <= 50, "abs_m", "a distance 0..50 m"),
+                 check(o.rel >= 0 && o.rel <= 1, "rel", "a share of the travel 0..1"),
+                 check(o.yaw_abs_deg >= 0 && o.yaw_abs_deg <= 90, "yaw_abs_deg", "an angle 0..90 deg"),
+                 check(o.yaw_rel_deg_per_m >= 0 && o.yaw_rel_deg_per_m <= 10, "yaw_rel_deg_per_m",
+                       "0..10 deg a metre"),
+                 check(o.max_radius_m > 0 && o.max_radius_m <= 500, "max_radius_m", "a distance 0..500 m"),
+                 check(o.opposite_candidates >= 0 && o.opposite_candidates <= 20, "opposite_candidates",
+                       "an integer 0..20"),
+                 check(o.same_candidates >= 0 && o.same_candidates <= 20, "same_candidates", "an integer 0..20"),
+                 check(o.opposite_ahead_m >= 0 && o.opposite_ahead_m <= 50, "opposite_ahead_m",
+                       "a distance 0..50 m")}) {
+    if (!s) return s;
+  }
+  return {};
+}
+
+std::string describe(const PosePriorOptions& o) {
+  if (!o.enabled) return "pose prior off";
+  return fmt::format(
+      "pose prior: {} m + {} x travel, {} deg + {} deg/m, up to {} m; {} opposite-facing keyframes ({} m ahead), "
+      "{} same-facing",
+      o.abs_m, o.rel, o.yaw_abs_deg, o.yaw_rel_deg_per_m, o.max_radius_m, o.opposite_candidates,
+      o.opposite_ahead_m, o.same_candidates);
+}
+
 platform::Status load_options(const platform::ConfigTable& table, VerificationOptions& options) {
   if (auto s = table.reject_unknown({"enabled",
                                      "features",
@@ -91,7 +134,9 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
                                      "odometry_window_m",
                                      "odometry_tol_abs_m",
                                      "odometry_tol_rel",
-                                     "ground"});
+                                     "ground",
+                                     "prior",
+                                     "evidence"});
       !s) {
     return s;
   }
@@ -128,6 +173,16 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
     auto ground = table.table("ground");
     if (!ground.ok()) return ground.error();
     if (auto s = load_options(*ground, options.ground); !s) return s;
+  }
+  if (table.contains("prior")) {
+    auto prior = table.table("prior");
+    if (!prior.ok()) return prior.error();
+    if (auto s = load_options(*prior, options.prior); !s) return s;
+  }
+  if (table.contains("evidence")) {
+    auto evidence = table.table("evidence");
+    if (!evidence.ok()) return evidence.error();
+    if (auto s = load_options(*evidence, options.evidence); !s) return s;
   }
   auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
     if (ok) return {};
@@ -173,7 +228,7 @@ std::string describe(const VerificationOptions& o) {
              o.sequence_max_gap_m, o.sequence_min_matches, o.sequence_tol_abs_m, o.sequence_tol_rel,
              o.accept_opposite ? "accept" : "reject", o.consistency_window_m, o.consistency_yaw_deg,
              o.odometry_window_m, o.odometry_tol_abs_m, o.odometry_tol_rel) +
-         "; " + describe(o.ground);
+         "; " + describe(o.ground) + "; " + describe(o.prior) + "; " + describe(o.evidence);
 }
 
 std::size_t KeyframeGeometry::bytes() const {

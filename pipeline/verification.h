@@ -19,6 +19,7 @@
 
 #include "pipeline/confidence_sharing.h"
 #include "pipeline/ground_check.h"
+#include "pipeline/opposite_evidence.h"
 #include "platform/config.h"
 #include "platform/geometry.h"
 #include "platform/result.h"
@@ -45,6 +46,29 @@ struct StereoGeometry {
   PinholeCamera left;
   double baseline_m = 0;  // 0: monocular, no depth
 };
+
+// The pose prior, a candidate source (candidate_sources.h, [verification.prior]).
+struct PosePriorOptions {
+  bool enabled = true;
+  // Position uncertainty: abs_m + rel x travel (since the anchoring closure, or between the two
+  // keyframes without one): the position check's 2 m + 10 % (verification.h), which dead
+  // reckoning with a 2 % wheel-scale error and a wandering yaw-rate bias stays inside.
+  double abs_m = 2.0;
+  double rel = 0.1;
+  // Heading uncertainty: yaw_abs_deg + yaw_rel_deg_per_m x the same travel (a 0.002 rad/s gyro bias
+  // at 2.5 m/s is 0.05 deg a metre).
+  double yaw_abs_deg = 5.0;
+  double yaw_rel_deg_per_m = 0.1;
+  double max_radius_m = 30.0;  // a prior wider than this says too little: no candidates from it
+  int opposite_candidates = 2;  // opposite-facing keyframes tried per query (the structure check)
+  int same_candidates = 2;      // same-facing keyframes tried per query (PnP)
+  // Where the best opposite-facing keyframe sits: this far ahead of the query vehicle (two vehicles
+  // facing each other see most of the same roadside then; the paper's backward window is 2-11 m).
+  double opposite_ahead_m = 6.0;
+};
+
+platform::Status load_options(const platform::ConfigTable& table, PosePriorOptions& options);
+std::string describe(const PosePriorOptions& options);
 
 struct VerificationOptions {
   bool enabled = true;               // false: candidates go through confidence sharing only (as before)
@@ -90,6 +114,10 @@ struct VerificationOptions {
   // The road-surface check of candidates that PnP cannot verify, opposite views above all
   // ([verification.ground], ground_check.h).
   GroundCheckOptions ground;
+  // Candidates from where dead reckoning puts the vehicle ([verification.prior]).
+  PosePriorOptions prior;
+  // What an opposite-view closure needs besides its own check ([verification.evidence]).
+  OppositeEvidenceOptions evidence;
 };
 
 platform::Status load_options(const platform::ConfigTable& table, VerificationOptions& options);

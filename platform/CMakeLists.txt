@@ -4,6 +4,7 @@ add_library(retrace_platform
   config.cpp
   file_io.cpp
   geometry.cpp
+  planar_pose.cpp
   log.cpp
   service_notify.cpp
   telemetry.cpp

@@ -1,0 +1,115 @@
+#include "pipeline/candidate_sources.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include <fmt/format.h>
+
+namespace retrace::pipeline {
+
+std::vector<ViewCandidate> descriptor_candidates(const KeyframeDatabase& database, std::span<const QueryView> views,
+                                                 const SearchFilter& filter, int per_view, double tau) {
+  std::vector<ViewCandidate> hits;
+  for (std::size_t v = 0; v < views.size(); ++v) {
+    for (const auto& hit : database.search(views[v].descriptor, per_view, filter)) hits.push_back({v, hit});
+  }
+  std::erase_if(hits, [&](const ViewCandidate& h) { return h.hit.score() < tau; });
+  std::ranges::stable_sort(
+      hits, [](const ViewCandidate& a, const ViewCandidate& b) { return a.hit.score() > b.hit.score(); });
+  return hits;
+}
+
+platform::PlanarPose DeadReckoning::advance(double s_m, double yaw_rad) {
+  platform::PlanarPose pose{0, 0, yaw_rad};
+  if (last_) {
+    const double mid = last_->pose.yaw_rad + 0.5 * platform::wrap_angle(yaw_rad - last_->pose.yaw_rad);
+    pose.x = last_->pose.x + (s_m - last_->s_m) * std::cos(mid);
+    pose.y = last_->pose.y + (s_m - last_->s_m) * std::sin(mid);
+  }
+  last_ = Last{s_m, pose};
+  return pose;
+}
+
+std::vector<ViewCandidate> tracked_candidates(const VerifiedClosure& last, const KeyframeRef& query,
+                                              const KeyframeDatabase& database, std::span<const QueryView> views,
+                                              double window_m, double tol_m, double exclude_recent_m) {
+  std::vector<ViewCandidate> out;
+  const double travelled = query.s_m - last.query.s_m;
+  if (window_m <= 0 || last.query.session != query.session || travelled < 0 || travelled > window_m) return out;
+  // An opposite pass recedes along the matched session while the query advances.
+  const bool receding = std::cos(last.yaw_rad) < 0;
+  const double predicted = last.match.s_m + (receding ? -travelled : travelled);
+  const double recent_from = query.s_m - exclude_recent_m;
+  std::vector<std::pair<double, std::size_t>> near;  // |s - predicted|, row
+  for (std::size_t row = 0; row < database.size(); ++row) {
+    const auto& info = database.info(row);
+    if (info.session != last.match.session || std::abs(info.s_m - predicted) > tol_m) continue;
+    if (info.session == query.session && info.s_m > recent_from) continue;
+    near.emplace_back(std::abs(info.s_m - predicted), row);
+  }
+  std::ranges::sort(near);
+  for (const auto& [offset, row] : near) {
+    for (std::size_t v = 0; v < views.size(); ++v) out.push_back({v, database.score_row(views[v].descriptor, row)});
+  }
+  return out;
+}
+
+void PosePrior::anchor(const DatabaseRow& query, const DatabaseRow& match, const platform::Pose& T_match_query_vehicle) {
+  if (!query.odometry || !match.odometry || query.ref.session != match.ref.session) return;
+  const platform::PlanarPose corrected = *match.odometry * platform::PlanarPose::from_pose(T_match_query_vehicle);
+  anchor_ = Anchor{query.ref.s_m, match.ref.s_m, corrected * query.odometry->inverse()};
+}
+
+std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std::span<const DatabaseRow> rows,
+                                                  const RigCameras& rig, bool opposite, double exclude_recent_m) const {
+  std::vector<PriorCandidate> out;
+  const int wanted = opposite ? options_.opposite_candidates : options_.same_candidates;
+  const RigCamera* query_camera = rig.camera(query.ref.camera);
+  if (!options_.enabled || wanted <= 0 || !query.odometry || query_camera == nullptr) return out;
+  const platform::PlanarPose predicted = anchor_ ? anchor_->correction * *query.odometry : *query.odometry;
+  const double query_axis = predicted.yaw_rad + axis_yaw(*query_camera);
+  struct Placed {
+    double cost;
+    PriorCandidate candidate;
+    double s_m;
+  };
+  std::vector<Placed> placed;
+  for (std::size_t row = 0; row < rows.size(); ++row) {
+    const DatabaseRow& r = rows[row];
+    if (!r.odometry || r.ref.session != query.ref.session || r.ref.s_m > query.ref.s_m - exclude_recent_m) continue;
+    const RigCamera* match_camera = rig.camera(r.ref.camera);
+    if (match_camera == nullptr) continue;
+    // Which way the two cameras look, by odometry: opposite checks want views that face each other.
+    const double between = std::abs(platform::wrap_angle(query_axis - (r.odometry->yaw_rad + axis_yaw(*match_camera))));
+    if (opposite ? between < 2 * M_PI / 3 : between > M_PI / 3) continue;
+    const double travel = anchor_ ? std::abs(query.ref.s_m - anchor_->query_s_m) + std::abs(r.ref.s_m - anchor_->match_s_m)
+                                  : std::abs(query.ref.s_m - r.ref.s_m);
+    const double radius = options_.abs_m + options_.rel * travel;
+    if (radius > options_.max_radius_m) continue;
+    const platform::PlanarPose T_match_query = r.odometry->inverse() * predicted;
+    // Facing each other, the match vehicle is best opposite_ahead_m ahead of the query; facing the
+    // same way, as close as can be.
+    const double cost =
+        opposite ? (T_match_query.inverse().translation() - Eigen::Vector2d(options_.opposite_ahead_m, 0)).norm()
+                 : T_match_query.translation().norm();
+    // Views that cannot overlap even at the edge of the window are no candidates: same-facing ones
+    // farther than the view-overlap rule's 5 m, opposite ones beyond what a local map spans.
+    constexpr double kSameOverlapM = 5.0, kOppositeOverlapM = 12.0;
+    if (cost > radius + (opposite ? kOppositeOverlapM : kSameOverlapM)) continue;
+    const double yaw_tol = (options_.yaw_abs_deg + options_.yaw_rel_deg_per_m * travel) * M_PI / 180.0;
+    placed.push_back({cost, {row, T_match_query, radius, yaw_tol}, r.ref.s_m});
+  }
+  std::ranges::stable_sort(placed, [](const Placed& a, const Placed& b) { return a.cost < b.cost; });
+  // Neighbouring keyframes hold nearly the same local map: candidates at least 4 m of travel apart.
+  constexpr double kSpacingM = 4.0;
+  std::vector<double> taken;
+  for (const Placed& p : placed) {
+    if (static_cast<int>(out.size()) >= wanted) break;
+    if (std::ranges::any_of(taken, [&](double s) { return std::abs(s - p.s_m) < kSpacingM; })) continue;
+    taken.push_back(p.s_m);
+    out.push_back(p.candidate);
+  }
+  return out;
+}
+
+}  // namespace retrace::pipeline
