@@ -13,6 +13,7 @@ add_library(retrace_pipeline
   pipeline_config.cpp
   run_state.cpp
   stages.cpp
+  structure_check.cpp
   verification.cpp
   verifiers.cpp
 )
