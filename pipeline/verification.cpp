@@ -233,17 +233,18 @@ std::string describe(const VerificationOptions& o) {
 
 std::size_t KeyframeGeometry::bytes() const {
   return pixels.capacity() * sizeof(cv::Point2f) + points.capacity() * sizeof(cv::Point3f) +
-         descriptors.total() * descriptors.elemSize() + ground.bytes();
+         descriptors.total() * descriptors.elemSize() + ground.bytes() + structure.bytes();
 }
 
 namespace {
 constexpr char kGeometryMagic[4] = {'R', 'G', 'E', 'O'};
 constexpr std::uint32_t kGeometryMagicWord = 0x4F454752;  // "RGEO" little-endian
-constexpr std::uint32_t kGeometryVersion = 2;             // 1: without the road-surface features
+constexpr std::uint32_t kGeometryVersion = 3;  // 1: without the road-surface features, 2: without structure
 constexpr std::size_t kGeometryHeader = 12;
 constexpr std::size_t kDescriptorBytes = 32;
 constexpr std::size_t kFeatureBytes = 5 * sizeof(float) + kDescriptorBytes;
 constexpr std::size_t kGroundFeatureBytes = 2 * sizeof(float) + kDescriptorBytes;
+constexpr std::size_t kLandmarkBytes = 3 * sizeof(float);
 
 void put_u32(std::vector<std::uint8_t>& out, std::uint32_t v) {
   for (int i = 0; i < 4; ++i) out.push_back(static_cast<std::uint8_t>(v >> (8 * i)));
@@ -269,7 +270,7 @@ std::vector<std::uint8_t> serialise(const KeyframeGeometry& g) {
   std::vector<std::uint8_t> out;
   if (g.empty()) return out;
   out.reserve(kGeometryHeader + g.pixels.size() * kFeatureBytes + 4 +
-              g.ground.points.size() * kGroundFeatureBytes);
+              g.ground.points.size() * kGroundFeatureBytes + 4 + g.structure.landmarks.size() * kLandmarkBytes);
   put_u32(out, kGeometryMagicWord);
   put_u32(out, kGeometryVersion);
   put_u32(out, static_cast<std::uint32_t>(g.pixels.size()));
@@ -286,6 +287,10 @@ std::vector<std::uint8_t> serialise(const KeyframeGeometry& g) {
     const std::uint8_t* d = g.ground.descriptors.ptr<std::uint8_t>(static_cast<int>(i));
     for (std::size_t k = 0; k < kDescriptorBytes; ++k) out.push_back(d[k]);
   }
+  put_u32(out, static_cast<std::uint32_t>(g.structure.landmarks.size()));
+  for (const Landmark& l : g.structure.landmarks) {
+    for (float f : {l.x, l.y, l.weight}) put_float(out, f);
+  }
   return out;
 }
 
@@ -297,13 +302,14 @@ platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> 
                                 bytes.size());
   }
   const std::uint32_t version = get_u32(bytes.data() + 4);
-  if (version != 1 && version != kGeometryVersion) {
-    return platform::make_error("keyframe geometry: version {} is not supported (expected 1 or {})", version,
+  if (version < 1 || version > kGeometryVersion) {
+    return platform::make_error("keyframe geometry: version {} is not supported (expected 1 to {})", version,
                                 kGeometryVersion);
   }
   const std::uint64_t count = get_u32(bytes.data() + 8);
   const std::uint64_t features_end = kGeometryHeader + count * kFeatureBytes;
   std::uint64_t ground_count = 0;
+  std::uint64_t landmark_count = 0;
   if (version == 1) {
     if (bytes.size() != features_end) {
       return platform::make_error("keyframe geometry: {} features need {} bytes, the blob has {}", count,
@@ -316,11 +322,27 @@ platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> 
           features_end + 4, bytes.size());
     }
     ground_count = get_u32(bytes.data() + features_end);
-    const std::uint64_t expected = features_end + 4 + ground_count * kGroundFeatureBytes;
-    if (bytes.size() != expected) {
+    const std::uint64_t ground_end = features_end + 4 + ground_count * kGroundFeatureBytes;
+    if (version == 2 && bytes.size() != ground_end) {
       return platform::make_error(
           "keyframe geometry: {} features and {} road-surface features need {} bytes, the blob has {}", count,
-          ground_count, expected, bytes.size());
+          ground_count, ground_end, bytes.size());
+    }
+    if (version >= 3) {
+      if (bytes.size() < ground_end + 4) {
+        return platform::make_error(
+            "keyframe geometry: {} features, {} road-surface features and the structure count need {} bytes, "
+            "the blob has {}",
+            count, ground_count, ground_end + 4, bytes.size());
+      }
+      landmark_count = get_u32(bytes.data() + ground_end);
+      const std::uint64_t expected = ground_end + 4 + landmark_count * kLandmarkBytes;
+      if (bytes.size() != expected) {
+        return platform::make_error(
+            "keyframe geometry: {} features, {} road-surface features and {} structure landmarks need {} bytes, "
+            "the blob has {}",
+            count, ground_count, landmark_count, expected, bytes.size());
+      }
     }
   }
   g.pixels.reserve(count);
@@ -340,10 +362,11 @@ platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> 
     if (v[4] > 0) ++g.with_depth;
     std::memcpy(g.descriptors.ptr<std::uint8_t>(static_cast<int>(i)), p + 20, kDescriptorBytes);
   }
-  if (ground_count == 0) return g;
+  if (version == 1) return g;
   p += 4;
   g.ground.points.reserve(ground_count);
-  g.ground.descriptors.create(static_cast<int>(ground_count), static_cast<int>(kDescriptorBytes), CV_8U);
+  if (ground_count > 0)
+    g.ground.descriptors.create(static_cast<int>(ground_count), static_cast<int>(kDescriptorBytes), CV_8U);
   for (std::uint64_t i = 0; i < ground_count; ++i, p += kGroundFeatureBytes) {
     const float x = get_float(p);
     const float y = get_float(p + 4);
@@ -352,6 +375,18 @@ platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> 
     }
     g.ground.points.emplace_back(x, y);
     std::memcpy(g.ground.descriptors.ptr<std::uint8_t>(static_cast<int>(i)), p + 8, kDescriptorBytes);
+  }
+  if (version == 2) return g;
+  p += 4;
+  g.structure.landmarks.reserve(landmark_count);
+  for (std::uint64_t i = 0; i < landmark_count; ++i, p += kLandmarkBytes) {
+    const Landmark l{get_float(p), get_float(p + 4), get_float(p + 8)};
+    if (!std::isfinite(l.x) || !std::isfinite(l.y) || !std::isfinite(l.weight) || l.weight < 0) {
+      return platform::make_error("keyframe geometry: structure landmark {}: a value is not finite or the weight "
+                                  "is negative",
+                                  i);
+    }
+    g.structure.landmarks.push_back(l);
   }
   return g;
 }

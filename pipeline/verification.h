@@ -20,6 +20,7 @@
 #include "pipeline/confidence_sharing.h"
 #include "pipeline/ground_check.h"
 #include "pipeline/opposite_evidence.h"
+#include "pipeline/structure_check.h"
 #include "platform/config.h"
 #include "platform/geometry.h"
 #include "platform/result.h"
@@ -131,17 +132,19 @@ struct KeyframeGeometry {
   std::vector<cv::Point3f> points;  // parallel to pixels; z = 0 where there is no depth
   int with_depth = 0;
   GroundFeatures ground;  // the road-surface check's (empty: none)
+  LandmarkSet structure;  // the structure check's, this keyframe's own observations (empty: none)
 
-  bool empty() const { return pixels.empty() && ground.empty(); }
+  bool empty() const { return pixels.empty() && ground.empty() && structure.empty(); }
   // Heap bytes this keyframe's geometry holds (the memory figures count it per keyframe).
   std::size_t bytes() const;
 };
 
-// The geometry as bytes, for the map (docs/map-format.md): "RGEO", a little-endian u32 version (2)
+// The geometry as bytes, for the map (docs/map-format.md): "RGEO", a little-endian u32 version (3)
 // and feature count, then per feature 5 float32 (pixel x, y; point x, y, z) and its 32-byte
 // descriptor; then a u32 count of road-surface features and per feature 2 float32 (ground x, y)
-// and its descriptor. Version 1 (no road-surface part) still parses. parse_geometry() checks every
-// length and value and says what is wrong.
+// and its descriptor; then a u32 count of structure landmarks and per landmark 3 float32 (x, y,
+// weight). Versions 1 (no road-surface part) and 2 (no structure part) still parse.
+// parse_geometry() checks every length and value and says what is wrong.
 std::vector<std::uint8_t> serialise(const KeyframeGeometry& geometry);
 platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> bytes);
 

@@ -392,5 +392,44 @@ TEST(StructureOptions, ConfigErrorsNameTheKey) {
   EXPECT_NE(describe(loaded).find("min_inliers=14"), std::string::npos) << describe(loaded);
 }
 
+TEST(KeyframeGeometryBlob, StructureLandmarksRoundTripAndVersions1And2StillParse) {
+  KeyframeGeometry g;
+  g.structure.landmarks = {{1.5F, -2.25F, 7.0F}, {12.0F, 3.5F, 0.5F}};
+  EXPECT_FALSE(g.empty()) << "landmarks alone are geometry";
+  EXPECT_GE(g.bytes(), 2 * sizeof(Landmark));
+  const auto bytes = serialise(g);
+  ASSERT_EQ(bytes[4], 3) << "version 3";
+  auto back = parse_geometry(bytes);
+  ASSERT_TRUE(back.ok()) << back.message();
+  ASSERT_EQ(back->structure.landmarks.size(), 2u);
+  EXPECT_EQ(back->structure.landmarks[1].x, 12.0F);
+  EXPECT_EQ(back->structure.landmarks[1].y, 3.5F);
+  EXPECT_EQ(back->structure.landmarks[1].weight, 0.5F);
+  EXPECT_TRUE(back->ground.empty());
+  // Every truncation is refused; a cut in the structure part names it.
+  for (std::size_t n = 1; n < bytes.size(); ++n) EXPECT_FALSE(parse_geometry(std::span(bytes).first(n))) << n;
+  auto cut = parse_geometry(std::span(bytes).first(bytes.size() - 1));
+  EXPECT_NE(cut.message().find("structure"), std::string::npos) << cut.message();
+  auto bad_weight = bytes;
+  const float minus = -1.0F;
+  std::memcpy(bad_weight.data() + bytes.size() - 4, &minus, sizeof minus);
+  EXPECT_NE(parse_geometry(bad_weight).message().find("structure landmark 1"), std::string::npos);
+  // Version 2 (maps written before the structure check): features and road-surface features, no
+  // structure count after them. Version 1: the features alone.
+  const std::vector<std::uint8_t> v2 = {'R', 'G', 'E', 'O', 2, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
+  auto old2 = parse_geometry(v2);
+  ASSERT_TRUE(old2.ok()) << old2.message();
+  EXPECT_TRUE(old2->structure.empty());
+  auto v2_long = v2;
+  v2_long.insert(v2_long.end(), {0, 0, 0, 0});
+  EXPECT_FALSE(parse_geometry(v2_long).ok()) << "a version-2 blob has no structure part";
+  const std::vector<std::uint8_t> v1 = {'R', 'G', 'E', 'O', 1, 0, 0, 0, 0, 0, 0, 0};
+  auto old1 = parse_geometry(v1);
+  ASSERT_TRUE(old1.ok()) << old1.message();
+  EXPECT_TRUE(old1->structure.empty());
+  const std::vector<std::uint8_t> v4 = {'R', 'G', 'E', 'O', 4, 0, 0, 0, 0, 0, 0, 0};
+  EXPECT_FALSE(parse_geometry(v4).ok());
+}
+
 }  // namespace
 }  // namespace retrace::pipeline

@@ -128,8 +128,9 @@ TEST(Verification, AMonocularKeyframeCannotBeVerified) {
 
 TEST(KeyframeGeometryBlob, RoundTripsAndRefusesEveryTruncationAndBadValue) {
   const cv::Mat left = texture(6);
-  const KeyframeGeometry g = extract_geometry(left, right_of(left), rig(), VerificationOptions{});
+  KeyframeGeometry g = extract_geometry(left, right_of(left), rig(), VerificationOptions{});
   ASSERT_GT(g.with_depth, 0);
+  g.structure.landmarks = {{3.0F, -1.5F, 9.0F}, {7.25F, 4.0F, 3.5F}};
   const auto bytes = serialise(g);
   auto back = parse_geometry(bytes);
   ASSERT_TRUE(back) << back.message();
@@ -137,6 +138,9 @@ TEST(KeyframeGeometryBlob, RoundTripsAndRefusesEveryTruncationAndBadValue) {
   EXPECT_EQ(back->points, g.points);
   EXPECT_EQ(back->with_depth, g.with_depth);
   EXPECT_EQ(cv::norm(back->descriptors, g.descriptors, cv::NORM_HAMMING), 0.0);
+  ASSERT_EQ(back->structure.landmarks.size(), 2u);
+  EXPECT_EQ(back->structure.landmarks[1].x, 7.25F);
+  EXPECT_EQ(back->structure.landmarks[1].weight, 3.5F);
   EXPECT_TRUE(parse_geometry({})->empty()) << "no geometry stored is no geometry";
 
   for (std::size_t n = 1; n < bytes.size(); n += 97) {
