@@ -270,7 +270,8 @@ std::vector<std::uint8_t> serialise(const KeyframeGeometry& g) {
   std::vector<std::uint8_t> out;
   if (g.empty()) return out;
   out.reserve(kGeometryHeader + g.pixels.size() * kFeatureBytes + 4 +
-              g.ground.points.size() * kGroundFeatureBytes + 4 + g.structure.landmarks.size() * kLandmarkBytes);
+              g.ground.points.size() * kGroundFeatureBytes + 4 +
+              g.structure.landmarks.size() * kLandmarkBytes);
   put_u32(out, kGeometryMagicWord);
   put_u32(out, kGeometryVersion);
   put_u32(out, static_cast<std::uint32_t>(g.pixels.size()));
@@ -339,7 +340,8 @@ platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> 
       const std::uint64_t expected = ground_end + 4 + landmark_count * kLandmarkBytes;
       if (bytes.size() != expected) {
         return platform::make_error(
-            "keyframe geometry: {} features, {} road-surface features and {} structure landmarks need {} bytes, "
+            "keyframe geometry: {} features, {} road-surface features and {} structure landmarks need {} "
+            "bytes, "
             "the blob has {}",
             count, ground_count, landmark_count, expected, bytes.size());
       }
@@ -382,9 +384,10 @@ platform::Result<KeyframeGeometry> parse_geometry(std::span<const std::uint8_t> 
   for (std::uint64_t i = 0; i < landmark_count; ++i, p += kLandmarkBytes) {
     const Landmark l{get_float(p), get_float(p + 4), get_float(p + 8)};
     if (!std::isfinite(l.x) || !std::isfinite(l.y) || !std::isfinite(l.weight) || l.weight < 0) {
-      return platform::make_error("keyframe geometry: structure landmark {}: a value is not finite or the weight "
-                                  "is negative",
-                                  i);
+      return platform::make_error(
+          "keyframe geometry: structure landmark {}: a value is not finite or the weight "
+          "is negative",
+          i);
     }
     g.structure.landmarks.push_back(l);
   }
