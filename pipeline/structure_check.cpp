@@ -72,8 +72,8 @@ struct Viewpoint {
 // along the ray, with r from the spread. (Block matching widens a foreground edge by up to half a
 // block, but on the test's rendered stems of 0.1-0.3 m at 8-10 m the spread gave r to 10 %, the
 // grid window cutting off as much as the widening adds.)
-LandmarkSet peaks(const Grid& grid, const cv::Mat& evidence, double min_evidence, const StructureOptions& options,
-                  const std::optional<Viewpoint>& view = std::nullopt) {
+LandmarkSet peaks(const Grid& grid, const cv::Mat& evidence, double min_evidence,
+                  const StructureOptions& options, const std::optional<Viewpoint>& view = std::nullopt) {
   LandmarkSet out;
   const int reach = std::max(1, static_cast<int>(std::lround(options.landmark_radius_m / grid.cell)));
   cv::Mat dilated;
@@ -153,24 +153,73 @@ bool distinct(double yaw_a, const Eigen::Vector2d& t_a, double yaw_b, const Eige
   return (t_a - t_b).norm() > kDistinctM || std::abs(wrap(yaw_a - yaw_b)) > kDistinctYawRad;
 }
 
+// The match landmarks bucketed on a grid of `cell` (at least the largest gate asked of it), so
+// that a query landmark's nearest within the gate is among the 3 x 3 cells around it: refining 30
+// hypotheses of 150 x 150 landmarks by brute force took 5 ms, this a fifth of it.
+class PointIndex {
+ public:
+  PointIndex(const std::vector<Eigen::Vector2d>& points, double cell) : points_(points), cell_(cell) {
+    Eigen::Vector2d lo = points.front(), hi = points.front();
+    for (const auto& p : points) {
+      lo = lo.cwiseMin(p);
+      hi = hi.cwiseMax(p);
+    }
+    origin_ = lo;
+    cols_ = static_cast<int>((hi.x() - lo.x()) / cell) + 1;
+    rows_ = static_cast<int>((hi.y() - lo.y()) / cell) + 1;
+    start_.assign(static_cast<std::size_t>(cols_ * rows_) + 1, 0);
+    for (const auto& p : points) ++start_[static_cast<std::size_t>(cell_of(p)) + 1];
+    for (std::size_t k = 1; k < start_.size(); ++k) start_[k] += start_[k - 1];
+    order_.resize(points.size());
+    std::vector<int> fill(start_.begin(), start_.end() - 1);
+    for (std::size_t j = 0; j < points.size(); ++j)
+      order_[static_cast<std::size_t>(fill[static_cast<std::size_t>(cell_of(points[j]))]++)] =
+          static_cast<int>(j);
+  }
+  // The nearest point within `gate` (<= cell) of p, or -1; its squared distance in d2.
+  int nearest(const Eigen::Vector2d& p, double gate, double& d2) const {
+    const int c = static_cast<int>(std::floor((p.x() - origin_.x()) / cell_));
+    const int r = static_cast<int>(std::floor((p.y() - origin_.y()) / cell_));
+    int best = -1;
+    d2 = gate * gate;
+    for (int rr = std::max(0, r - 1); rr <= std::min(rows_ - 1, r + 1); ++rr) {
+      for (int cc = std::max(0, c - 1); cc <= std::min(cols_ - 1, c + 1); ++cc) {
+        const auto k = static_cast<std::size_t>(rr * cols_ + cc);
+        for (int n = start_[k]; n < start_[k + 1]; ++n) {
+          const int j = order_[static_cast<std::size_t>(n)];
+          const double e = (p - points_[static_cast<std::size_t>(j)]).squaredNorm();
+          if (e <= d2) {
+            d2 = e;
+            best = j;
+          }
+        }
+      }
+    }
+    return best;
+  }
+
+ private:
+  int cell_of(const Eigen::Vector2d& p) const {
+    return static_cast<int>((p.y() - origin_.y()) / cell_) * cols_ +
+           static_cast<int>((p.x() - origin_.x()) / cell_);
+  }
+  const std::vector<Eigen::Vector2d>& points_;
+  double cell_;
+  Eigen::Vector2d origin_;
+  int cols_ = 1, rows_ = 1;
+  std::vector<int> start_, order_;
+};
+
 // Inliers of (yaw, t) one to one: each query landmark's nearest match landmark within `gate`, and
 // of several query landmarks wanting one match landmark the nearest.
-Fit inliers_of(const std::vector<Eigen::Vector2d>& q, const std::vector<Eigen::Vector2d>& m, double yaw,
-               const Eigen::Vector2d& t, double gate) {
+Fit inliers_of(const std::vector<Eigen::Vector2d>& q, const std::vector<Eigen::Vector2d>& m,
+               const PointIndex& index, double yaw, const Eigen::Vector2d& t, double gate) {
   const Eigen::Rotation2Dd R(yaw);
   std::vector<int> taker(m.size(), -1);
   std::vector<double> taken_d2(m.size(), gate * gate);
   for (std::size_t i = 0; i < q.size(); ++i) {
-    const Eigen::Vector2d p = R * q[i] + t;
-    int best = -1;
-    double best_d2 = gate * gate;
-    for (std::size_t j = 0; j < m.size(); ++j) {
-      const double d2 = (p - m[j]).squaredNorm();
-      if (d2 <= best_d2) {
-        best_d2 = d2;
-        best = static_cast<int>(j);
-      }
-    }
+    double best_d2 = 0;
+    const int best = index.nearest(R * q[i] + t, gate, best_d2);
     if (best >= 0 && best_d2 <= taken_d2[static_cast<std::size_t>(best)]) {
       taker[static_cast<std::size_t>(best)] = static_cast<int>(i);
       taken_d2[static_cast<std::size_t>(best)] = best_d2;
@@ -189,9 +238,9 @@ Fit inliers_of(const std::vector<Eigen::Vector2d>& q, const std::vector<Eigen::V
 
 // A hypothesis refined on its inliers (2-D Kabsch, scale fixed at 1), three rounds: the first with
 // a gate twice the inlier distance, since the search's cells are that coarse.
-Fit refine(const std::vector<Eigen::Vector2d>& q, const std::vector<Eigen::Vector2d>& m, const Hypothesis& h,
-           double max_error_m) {
-  Fit fit = inliers_of(q, m, h.yaw, h.t, 2 * max_error_m);
+Fit refine(const std::vector<Eigen::Vector2d>& q, const std::vector<Eigen::Vector2d>& m,
+           const PointIndex& index, const Hypothesis& h, double max_error_m) {
+  Fit fit = inliers_of(q, m, index, h.yaw, h.t, 2 * max_error_m);
   for (int round = 0; round < 3 && fit.pairs.size() >= 2; ++round) {
     Eigen::Vector2d cq = Eigen::Vector2d::Zero(), cm = Eigen::Vector2d::Zero();
     for (const auto& [i, j] : fit.pairs) {
@@ -207,7 +256,7 @@ Fit refine(const std::vector<Eigen::Vector2d>& q, const std::vector<Eigen::Vecto
       sxy += a.x() * b.y() - a.y() * b.x();
     }
     const double yaw = std::atan2(sxy, sxx);
-    fit = inliers_of(q, m, yaw, cm - Eigen::Rotation2Dd(yaw) * cq, max_error_m);
+    fit = inliers_of(q, m, index, yaw, cm - Eigen::Rotation2Dd(yaw) * cq, max_error_m);
   }
   return fit;
 }
@@ -238,10 +287,14 @@ std::vector<Hypothesis> search(const std::vector<Eigen::Vector2d>& q, const std:
   const int n = std::max(1, static_cast<int>(std::ceil(2 * half / cell)));
   const double x0 = centre.x() - half, y0 = centre.y() - half;
   std::vector<std::uint16_t> votes(static_cast<std::size_t>(n) * static_cast<std::size_t>(n));
-  std::vector<int> touched;
+  std::vector<int> touched, twice;  // cells voted for, and of them those voted for twice
   const double step = options.yaw_step_deg * kDeg;
   const int steps = static_cast<int>(std::floor(yaw_span / step + 1e-9));
-  const double radius2 = half * half;
+  const auto mid = static_cast<float>(half / cell), mid2 = mid * mid;
+  std::vector<std::pair<float, float>> scaled;
+  scaled.reserve(m.size());
+  for (const auto& p : m)
+    scaled.emplace_back(static_cast<float>((p.x() - x0) / cell), static_cast<float>((p.y() - y0) / cell));
   std::vector<Hypothesis> out;
   std::vector<Eigen::Vector2d> rotated(q.size());
   for (int k = -steps; k <= steps; ++k) {
@@ -250,22 +303,27 @@ std::vector<Hypothesis> search(const std::vector<Eigen::Vector2d>& q, const std:
     const double yaw = yaw0 + k * step;
     const Eigen::Rotation2Dd R(yaw);
     for (std::size_t i = 0; i < q.size(); ++i) rotated[i] = R * q[i];
-    std::fill(votes.begin(), votes.end(), 0);
+    // Only the cells voted for are cleared: without a prior the grid is 100 times the votes.
+    for (int idx : touched) votes[static_cast<std::size_t>(idx)] = 0;
     touched.clear();
+    twice.clear();
+    // In cell units from the grid's corner, single precision: the loop runs a million times.
     for (const auto& rq : rotated) {
-      for (const auto& mj : m) {
-        const double tx = mj.x() - rq.x(), ty = mj.y() - rq.y();
-        if (prior && (tx - centre.x()) * (tx - centre.x()) + (ty - centre.y()) * (ty - centre.y()) > radius2)
-          continue;
-        const int c = static_cast<int>((tx - x0) / cell);
-        const int r = static_cast<int>((ty - y0) / cell);
-        if (tx < x0 || ty < y0 || c >= n || r >= n) continue;
+      const auto qx = static_cast<float>(rq.x() / cell), qy = static_cast<float>(rq.y() / cell);
+      for (const auto& [mx, my] : scaled) {
+        const float tx = mx - qx, ty = my - qy;
+        if (prior && (tx - mid) * (tx - mid) + (ty - mid) * (ty - mid) > mid2) continue;
+        if (tx < 0 || ty < 0) continue;
+        const int c = static_cast<int>(tx), r = static_cast<int>(ty);
+        if (c >= n || r >= n) continue;
         const int idx = r * n + c;
-        if (++votes[static_cast<std::size_t>(idx)] == 2) touched.push_back(idx);
+        const int count = ++votes[static_cast<std::size_t>(idx)];
+        if (count == 1) touched.push_back(idx);
+        if (count == 2) twice.push_back(idx);
       }
     }
-    Hypothesis top[3];
-    for (int idx : touched) {
+    Hypothesis top[3];  // strongest first
+    for (int idx : twice) {
       const int r = idx / n, c = idx % n;
       int sum = 0;
       for (int dr = -1; dr <= 1; ++dr) {
@@ -274,6 +332,7 @@ std::vector<Hypothesis> search(const std::vector<Eigen::Vector2d>& q, const std:
             sum += votes[static_cast<std::size_t>((r + dr) * n + c + dc)];
         }
       }
+      if (sum <= top[2].votes) continue;  // the common case, decided without the distances below
       const Hypothesis h{yaw, Eigen::Vector2d(x0 + (c + 0.5) * cell, y0 + (r + 0.5) * cell), sum};
       // Insert into the top three, keeping them kDistinctM apart (a peak's neighbours are not
       // other hypotheses).
@@ -290,17 +349,15 @@ std::vector<Hypothesis> search(const std::vector<Eigen::Vector2d>& q, const std:
         }
         if (h.votes > top[weakest].votes) top[weakest] = h;
       }
-      std::sort(std::begin(top), std::end(top), [](const Hypothesis& a, const Hypothesis& b) {
-        return a.votes > b.votes;
-      });
+      std::sort(std::begin(top), std::end(top),
+                [](const Hypothesis& a, const Hypothesis& b) { return a.votes > b.votes; });
     }
     for (const Hypothesis& h : top) {
       if (h.votes > 0) out.push_back(h);
     }
   }
-  std::stable_sort(out.begin(), out.end(), [](const Hypothesis& a, const Hypothesis& b) {
-    return a.votes > b.votes;
-  });
+  std::stable_sort(out.begin(), out.end(),
+                   [](const Hypothesis& a, const Hypothesis& b) { return a.votes > b.votes; });
   return out;
 }
 
@@ -318,8 +375,8 @@ std::string window(const StructurePrior& p) {
 
 platform::Status load_options(const platform::ConfigTable& table, StructureOptions& options) {
   if (auto s = table.reject_unknown({"enabled", "min_height_m", "max_height_m", "min_range_m", "max_range_m",
-                                     "cell_m", "landmark_radius_m", "accumulate_m", "max_landmarks", "slice_m",
-                                     "min_evidence", "max_error_m", "min_inliers", "min_spread_m",
+                                     "cell_m", "landmark_radius_m", "accumulate_m", "max_landmarks",
+                                     "slice_m", "min_evidence", "max_error_m", "min_inliers", "min_spread_m",
                                      "ambiguity_ratio", "yaw_step_deg"});
       !s) {
     return s;
@@ -328,11 +385,13 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
        {table.get("enabled", options.enabled), table.get("min_height_m", options.min_height_m),
         table.get("max_height_m", options.max_height_m), table.get("min_range_m", options.min_range_m),
         table.get("max_range_m", options.max_range_m), table.get("cell_m", options.cell_m),
-        table.get("landmark_radius_m", options.landmark_radius_m), table.get("accumulate_m", options.accumulate_m),
-        table.get("max_landmarks", options.max_landmarks), table.get("slice_m", options.slice_m),
-        table.get("min_evidence", options.min_evidence), table.get("max_error_m", options.max_error_m),
-        table.get("min_inliers", options.min_inliers), table.get("min_spread_m", options.min_spread_m),
-        table.get("ambiguity_ratio", options.ambiguity_ratio), table.get("yaw_step_deg", options.yaw_step_deg)}) {
+        table.get("landmark_radius_m", options.landmark_radius_m),
+        table.get("accumulate_m", options.accumulate_m), table.get("max_landmarks", options.max_landmarks),
+        table.get("slice_m", options.slice_m), table.get("min_evidence", options.min_evidence),
+        table.get("max_error_m", options.max_error_m), table.get("min_inliers", options.min_inliers),
+        table.get("min_spread_m", options.min_spread_m),
+        table.get("ambiguity_ratio", options.ambiguity_ratio),
+        table.get("yaw_step_deg", options.yaw_step_deg)}) {
     if (!status) return status;
   }
   auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
@@ -350,7 +409,8 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
            check(options.cell_m >= 0.02 && options.cell_m <= 1, "cell_m", "a cell size 0.02..1 m"),
            check(options.landmark_radius_m >= options.cell_m && options.landmark_radius_m <= 5,
                  "landmark_radius_m", "a radius cell_m..5 m"),
-           check(options.accumulate_m >= 0 && options.accumulate_m <= 100, "accumulate_m", "a distance 0..100 m"),
+           check(options.accumulate_m >= 0 && options.accumulate_m <= 100, "accumulate_m",
+                 "a distance 0..100 m"),
            check(options.max_landmarks >= 10 && options.max_landmarks <= 2000, "max_landmarks",
                  "an integer 10..2000"),
            // A slice thinner than a few stereo rows says nothing; 64 slices is a 32-bit word twice over.
@@ -377,8 +437,8 @@ std::string describe(const StructureOptions& o) {
       "max_landmarks={} slice={} m min_evidence={} max_error={} m min_inliers={} min_spread={} m "
       "ambiguity_ratio={} yaw_step={} deg",
       o.enabled, o.min_height_m, o.max_height_m, o.min_range_m, o.max_range_m, o.cell_m, o.landmark_radius_m,
-      o.accumulate_m, o.max_landmarks, o.slice_m, o.min_evidence, o.max_error_m, o.min_inliers, o.min_spread_m,
-      o.ambiguity_ratio, o.yaw_step_deg);
+      o.accumulate_m, o.max_landmarks, o.slice_m, o.min_evidence, o.max_error_m, o.min_inliers,
+      o.min_spread_m, o.ambiguity_ratio, o.yaw_step_deg);
 }
 
 platform::Pose to_pose(const PlanarPose& T) {
@@ -401,8 +461,10 @@ LandmarkSet extract_structure(const cv::Mat& left, const cv::Mat& right, const S
     cv::cvtColor(right, gray_right, cv::COLOR_BGR2GRAY);
   }
   // Block matching, not semi-global: a stem is a textured vertical band that a 9 x 9 block finds
-  // on its own, and SGBM's smoothness costs ten times the time on one core. The disparity range
-  // reaches min_range_m (a nearer point could not be told from a wrong match anyway).
+  // on its own, and SGBM costs two to three times the time on one core. The disparity range reaches
+  // a depth of min_range_m (the range is horizontal, the depth along the axis: about the same for a
+  // camera pitched a few degrees); each 16 px of it costs about a fifth of the matching. (Matching
+  // at half height, the rows this samples, was a fifth faster and verified a quarter fewer pairs.)
   const PinholeCamera& cam = rig.left;
   const double fb = cam.fx * rig.baseline_m;
   const int max_disparity =
@@ -418,8 +480,8 @@ LandmarkSet extract_structure(const cv::Mat& left, const cv::Mat& right, const S
   const Eigen::Vector2d foot = T_vehicle_cam.t.head<2>();
   const double R = options.max_range_m;
   Grid raw(foot.x() - R, foot.y() - R, foot.x() + R, foot.y() + R, options.cell_m);
-  const int slices = std::max(1, static_cast<int>(std::ceil((options.max_height_m - options.min_height_m) /
-                                                            options.slice_m)));
+  const int slices = std::max(
+      1, static_cast<int>(std::ceil((options.max_height_m - options.min_height_m) / options.slice_m)));
   std::vector<cv::Mat> occupancy(static_cast<std::size_t>(slices));
   for (auto& o : occupancy) o = cv::Mat::zeros(raw.weight.size(), CV_32F);
   const Eigen::Matrix3d Rvc = T_vehicle_cam.rotation();
@@ -443,7 +505,8 @@ LandmarkSet extract_structure(const cv::Mat& left, const cv::Mat& right, const S
       if (!raw.index(p.x(), p.y(), row, col)) continue;
       const float w = static_cast<float>(std::min(1.0, kNearM * kNearM / (z * z)));
       raw.add(p.x(), p.y(), w);
-      const int slice = std::min(slices - 1, static_cast<int>((p.z() - options.min_height_m) / options.slice_m));
+      const int slice =
+          std::min(slices - 1, static_cast<int>((p.z() - options.min_height_m) / options.slice_m));
       occupancy[static_cast<std::size_t>(slice)].at<float>(row, col) += w;
     }
   }
@@ -465,7 +528,8 @@ LocalLandmarkMap::LocalLandmarkMap(const StructureOptions& options) : options_(o
 void LocalLandmarkMap::add(double s_m, const PlanarPose& T_odom_vehicle, const LandmarkSet& observed) {
   if (!keyframes_.empty() && s_m < keyframes_.back().s_m) keyframes_.clear();
   keyframes_.push_back({s_m, T_odom_vehicle, observed});
-  while (keyframes_.size() > 1 && keyframes_.front().s_m < s_m - options_.accumulate_m) keyframes_.pop_front();
+  while (keyframes_.size() > 1 && keyframes_.front().s_m < s_m - options_.accumulate_m)
+    keyframes_.pop_front();
 }
 
 LandmarkSet LocalLandmarkMap::snapshot() const {
@@ -501,11 +565,12 @@ LandmarkSet LocalLandmarkMap::snapshot() const {
 }
 
 StructureResult register_structure(const LandmarkSet& query, const LandmarkSet& match,
-                                   const std::optional<StructurePrior>& prior, const StructureOptions& options) {
+                                   const std::optional<StructurePrior>& prior,
+                                   const StructureOptions& options) {
   StructureResult result;
   if (query.landmarks.size() < 2 || match.landmarks.size() < 2) {
-    result.reason = fmt::format("{} query and {} match landmarks: nothing to register", query.landmarks.size(),
-                                match.landmarks.size());
+    result.reason = fmt::format("{} query and {} match landmarks: nothing to register",
+                                query.landmarks.size(), match.landmarks.size());
     return result;
   }
   auto points = [](const LandmarkSet& s) {
@@ -516,6 +581,7 @@ StructureResult register_structure(const LandmarkSet& query, const LandmarkSet& 
   };
   const std::vector<Eigen::Vector2d> q = points(query), m = points(match);
   const std::vector<Hypothesis> hypotheses = search(q, m, prior, options);
+  const PointIndex index(m, 2 * options.max_error_m);
 
   // Refine the strongest kRefined (each costs tens of microseconds), skipping one that starts where
   // a refined one did; keep the best inside the window and the best distinct from it. The second
@@ -529,12 +595,13 @@ StructureResult register_structure(const LandmarkSet& query, const LandmarkSet& 
   for (const Hypothesis& h : hypotheses) {
     if (static_cast<int>(started.size()) >= kRefined) break;
     if (std::any_of(started.begin(), started.end(), [&](const Hypothesis* s) {
-          return (s->t - h.t).norm() < 1.0 && std::abs(wrap(s->yaw - h.yaw)) < 2.5 * options.yaw_step_deg * kDeg;
+          return (s->t - h.t).norm() < 1.0 &&
+                 std::abs(wrap(s->yaw - h.yaw)) < 2.5 * options.yaw_step_deg * kDeg;
         })) {
       continue;
     }
     started.push_back(&h);
-    Fit fit = refine(q, m, h, options.max_error_m);
+    Fit fit = refine(q, m, index, h, options.max_error_m);
     if (prior && !inside(*prior, fit.yaw, fit.t)) {
       ++outside_window;  // refinement walked out of the window: the window said no
       continue;
@@ -542,9 +609,9 @@ StructureResult register_structure(const LandmarkSet& query, const LandmarkSet& 
     fits.push_back(std::move(fit));
   }
   if (fits.empty()) {
-    result.reason = prior ? fmt::format("no hypothesis inside {} ({} refined outside it)", window(*prior),
-                                        outside_window)
-                          : std::string("no hypothesis");
+    result.reason =
+        prior ? fmt::format("no hypothesis inside {} ({} refined outside it)", window(*prior), outside_window)
+              : std::string("no hypothesis");
     return result;
   }
   std::stable_sort(fits.begin(), fits.end(), [](const Fit& a, const Fit& b) {
@@ -563,20 +630,23 @@ StructureResult register_structure(const LandmarkSet& query, const LandmarkSet& 
   for (const auto& pair : best.pairs) centre += m[static_cast<std::size_t>(pair.second)];
   if (!best.pairs.empty()) centre /= static_cast<double>(best.pairs.size());
   double spread = 0;
-  for (const auto& pair : best.pairs) spread += (m[static_cast<std::size_t>(pair.second)] - centre).squaredNorm();
+  for (const auto& pair : best.pairs)
+    spread += (m[static_cast<std::size_t>(pair.second)] - centre).squaredNorm();
   result.spread_m = best.pairs.empty() ? 0.0 : std::sqrt(spread / static_cast<double>(best.pairs.size()));
   result.T_match_query_vehicle = to_pose({best.t.x(), best.t.y(), best.yaw});
 
   const std::string where = prior ? " inside " + window(*prior) : std::string();
   if (result.inliers < options.min_inliers) {
-    result.reason = fmt::format("{} landmark inliers{} (of {} query, {} match landmarks), fewer than min_inliers {}",
-                                result.inliers, where, q.size(), m.size(), options.min_inliers);
+    result.reason =
+        fmt::format("{} landmark inliers{} (of {} query, {} match landmarks), fewer than min_inliers {}",
+                    result.inliers, where, q.size(), m.size(), options.min_inliers);
     return result;
   }
   // Inliers bunched in one spot (a log pile's few ends) fix the rotation poorly.
   if (result.spread_m < options.min_spread_m) {
-    result.reason = fmt::format("{} landmark inliers within {:.2f} m of their centroid, less than min_spread_m {}",
-                                result.inliers, result.spread_m, options.min_spread_m);
+    result.reason =
+        fmt::format("{} landmark inliers within {:.2f} m of their centroid, less than min_spread_m {}",
+                    result.inliers, result.spread_m, options.min_spread_m);
     return result;
   }
   // Another place fits about as well: the layout repeats, or neither fit is more than chance.

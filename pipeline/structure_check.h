@@ -1,12 +1,12 @@
-// The structure check of opposite-view candidates (docs/verification.md, "Opposite views: the
-// structure beside the road"). Two vehicles on one forest road that face each other see the same
-// stems, rocks, stumps and log piles from opposite sides; no descriptor matches a stem's front to
-// its back, but the layout of the stems seen from above is the same from either end. So each
-// keyframe's stereo pair gives the 3-D points above the ground, projected onto the ground plane as
-// a few landmarks (vertical columns of points: stems); a local map gathers them over the last
-// metres of travel by dead reckoning; and two local maps are registered by a rigid 2-D search over
-// (x, y, yaw): a metric planar pose between the two vehicles and an inlier count, whichever way
-// either camera looks.
+// The structure check of opposite-view candidates: the sibling of the road-surface check
+// (ground_check.h, docs/verification.md) for the stems beside the road. Two vehicles on one forest
+// road that face each other see the same stems, rocks, stumps and log piles from opposite sides; no
+// descriptor matches a stem's front to its back, but the layout of the stems seen from above is the
+// same from either end. So each keyframe's stereo pair gives the 3-D points above the ground,
+// projected onto the ground plane as a few landmarks (vertical columns of points: stems); a local
+// map gathers them over the last metres of travel by dead reckoning; and two local maps are
+// registered by a rigid 2-D search over (x, y, yaw): a metric planar pose between the two vehicles
+// and an inlier count, whichever way either camera looks.
 //
 // The vehicle frame's z = 0 is the ground (docs/hardware.md): a camera mounted 2.5 m up has
 // T_vehicle_cam.t.z = 2.5. Heights are measured from that plane; a road over a few metres nearly is
@@ -148,6 +148,7 @@ struct StructureResult {
 // max_error_m, searched within the prior's window when there is one (over every yaw and shift
 // otherwise, about ten times slower).
 StructureResult register_structure(const LandmarkSet& query, const LandmarkSet& match,
-                                   const std::optional<StructurePrior>& prior, const StructureOptions& options);
+                                   const std::optional<StructurePrior>& prior,
+                                   const StructureOptions& options);
 
 }  // namespace retrace::pipeline

@@ -82,8 +82,8 @@ Scene forest(unsigned seed) {
     const double side = i % 2 == 0 ? 1.0 : -1.0;
     s.stems.push_back({x(rng), side * y(rng), r(rng), phase(rng)});
   }
-  s.ground = noise_texture(static_cast<int>((kMaxY - kMinY) / kTexel), static_cast<int>((kMaxX - kMinX) / kTexel),
-                           seed, 40000, 12);
+  s.ground = noise_texture(static_cast<int>((kMaxY - kMinY) / kTexel),
+                           static_cast<int>((kMaxX - kMinX) / kTexel), seed, 40000, 12);
   s.bark = noise_texture(static_cast<int>(kStemHeight / kTexel), 2000, seed + 1000, 6000, 4);
   cv::blur(s.bark, s.bark, cv::Size(1, 9));  // bark furrows run up the stem
   return s;
@@ -107,8 +107,9 @@ std::uint8_t sample(const cv::Mat& texture, double col, double row) {
   if (r < 0 || r + 1 >= texture.rows) return 128;
   const int c0 = ((c % texture.cols) + texture.cols) % texture.cols, c1 = (c0 + 1) % texture.cols;
   const double a = col - c, b = row - r;
-  const double v = (1 - a) * (1 - b) * texture.at<std::uint8_t>(r, c0) + a * (1 - b) * texture.at<std::uint8_t>(r, c1) +
-                   (1 - a) * b * texture.at<std::uint8_t>(r + 1, c0) + a * b * texture.at<std::uint8_t>(r + 1, c1);
+  const double v =
+      (1 - a) * (1 - b) * texture.at<std::uint8_t>(r, c0) + a * (1 - b) * texture.at<std::uint8_t>(r, c1) +
+      (1 - a) * b * texture.at<std::uint8_t>(r + 1, c0) + a * b * texture.at<std::uint8_t>(r + 1, c1);
   return static_cast<std::uint8_t>(std::lround(v));
 }
 
@@ -126,9 +127,9 @@ cv::Mat render(const Scene& scene, const platform::Pose& T_world_cam) {
     if (std::hypot(s.x - o.x(), s.y - o.y()) > 40) continue;
     double lo = 1e9, hi = -1e9;
     for (int corner = 0; corner < 8; ++corner) {
-      const Eigen::Vector3d p = T_cam_world * Eigen::Vector3d(s.x + (corner & 1 ? s.r : -s.r),
-                                                              s.y + (corner & 2 ? s.r : -s.r),
-                                                              corner & 4 ? kStemHeight : 0.0);
+      const Eigen::Vector3d p =
+          T_cam_world * Eigen::Vector3d(s.x + (corner & 1 ? s.r : -s.r), s.y + (corner & 2 ? s.r : -s.r),
+                                        corner & 4 ? kStemHeight : 0.0);
       if (p.z() < 0.05) {
         lo = -1e9;
         hi = 1e9;
@@ -147,7 +148,8 @@ cv::Mat render(const Scene& scene, const platform::Pose& T_world_cam) {
     for (int u = 0; u < fine.cols; ++u) {
       const std::vector<const Stem*>& near = by_column[static_cast<std::size_t>(u)];
       const double pu = (u + 0.5) / kSuper - 0.5, pv = (v + 0.5) / kSuper - 0.5;
-      const Eigen::Vector3d ray = T_world_cam.q * Eigen::Vector3d((pu - c.cx) / c.fx, (pv - c.cy) / c.fy, 1.0);
+      const Eigen::Vector3d ray =
+          T_world_cam.q * Eigen::Vector3d((pu - c.cx) / c.fx, (pv - c.cy) / c.fy, 1.0);
       double best = ray.z() < -1e-6 ? -o.z() / ray.z() : 1e9;
       const Stem* hit = nullptr;
       const double a = ray.x() * ray.x() + ray.y() * ray.y();
@@ -179,7 +181,8 @@ cv::Mat render(const Scene& scene, const platform::Pose& T_world_cam) {
   return out;
 }
 
-LandmarkSet observe(const Scene& scene, const platform::Pose& T_world_vehicle, const StructureOptions& options) {
+LandmarkSet observe(const Scene& scene, const platform::Pose& T_world_vehicle,
+                    const StructureOptions& options) {
   return extract_structure(render(scene, T_world_vehicle * front_camera()),
                            render(scene, T_world_vehicle * right_camera()), rig(), front_camera(), options);
 }
@@ -196,7 +199,8 @@ LandmarkSet drive_to(const Scene& scene, const PlanarPose& end, const StructureO
   LocalLandmarkMap map(options);
   for (int k = 4; k >= 0; --k) {
     const double back = 3.0 * k;
-    const PlanarPose at{end.x - back * std::cos(end.yaw_rad), end.y - back * std::sin(end.yaw_rad), end.yaw_rad};
+    const PlanarPose at{end.x - back * std::cos(end.yaw_rad), end.y - back * std::sin(end.yaw_rad),
+                        end.yaw_rad};
     map.add(12.0 - back, at, observe(scene, to_pose(at), options));
   }
   return cache[key] = map.snapshot();
@@ -259,12 +263,12 @@ TEST(StructureCheck, TwoVehiclesFacingEachOtherGetTheirPlanarPose) {
   ASSERT_TRUE(r.verified) << r.reason;
   EXPECT_GE(r.inliers, options.min_inliers + 6);
   const auto [metres, degrees] = error_of(r, truth);
-  EXPECT_LT(metres, 0.1);
+  EXPECT_LT(metres, 0.06);  // 0.016 m, 0.23 deg here (0.036 m, 0.04 deg facing the same way)
   EXPECT_LT(degrees, 0.5);
   // Without a prior the whole plane and every yaw is searched, and the answer is the same.
   const StructureResult free = register_structure(query, match, std::nullopt, options);
   ASSERT_TRUE(free.verified) << free.reason;
-  EXPECT_LT(error_of(free, truth).first, 0.1);
+  EXPECT_LT(error_of(free, truth).first, 0.06);
 }
 
 TEST(StructureCheck, TwoVehiclesFacingTheSameWayGetTheirPlanarPose) {
@@ -276,7 +280,7 @@ TEST(StructureCheck, TwoVehiclesFacingTheSameWayGetTheirPlanarPose) {
                                                prior_around(truth, -2.0, 10.0, 20.0), options);
   ASSERT_TRUE(r.verified) << r.reason;
   const auto [metres, degrees] = error_of(r, truth);
-  EXPECT_LT(metres, 0.1);
+  EXPECT_LT(metres, 0.06);  // 0.036 m, 0.04 deg here
   EXPECT_LT(degrees, 0.5);
 }
 
@@ -285,7 +289,8 @@ TEST(StructureCheck, AnotherStemLayoutDoesNotVerify) {
   const LandmarkSet match = drive_to(scene_a(), {0, 0, 0}, options);
   const platform::Pose truth = planar(8.0, 0.4, M_PI);
   const LandmarkSet elsewhere = drive_to(forest(2), {8.0, 0.4, M_PI}, options);
-  const StructureResult other = register_structure(elsewhere, match, prior_around(truth, 0, 10.0, 20.0), options);
+  const StructureResult other =
+      register_structure(elsewhere, match, prior_around(truth, 0, 10.0, 20.0), options);
   EXPECT_FALSE(other.verified) << other.inliers << " inliers";
   EXPECT_FALSE(other.reason.empty());
   EXPECT_FALSE(register_structure(elsewhere, match, std::nullopt, options).verified);
@@ -337,7 +342,8 @@ TEST(LocalLandmarkMap, AStemSeenFromSeveralKeyframesIsOneLandmarkInTheNewestFram
     const Eigen::Vector3d seen = T_vehicle_odom * Eigen::Vector3d(stem.x(), stem.y(), 0);
     const double jitter = 0.04 * ((k % 3) - 1);
     LandmarkSet observed;
-    observed.landmarks.push_back({static_cast<float>(seen.x() + jitter), static_cast<float>(seen.y() - jitter), 8});
+    observed.landmarks.push_back(
+        {static_cast<float>(seen.x() + jitter), static_cast<float>(seen.y() - jitter), 8});
     observed.landmarks.push_back({static_cast<float>(5.0 + k), static_cast<float>(-6.0 - k), 4});
     map.add(2.0 * k, at, observed);
     newest = at;
