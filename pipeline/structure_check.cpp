@@ -286,7 +286,9 @@ std::vector<Hypothesis> search(const std::vector<Eigen::Vector2d>& q, const std:
   }
   const int n = std::max(1, static_cast<int>(std::ceil(2 * half / cell)));
   const double x0 = centre.x() - half, y0 = centre.y() - half;
-  std::vector<std::uint16_t> votes(static_cast<std::size_t>(n) * static_cast<std::size_t>(n));
+  // A border of one empty cell round the n x n cells, so a 3 x 3 sum needs no bounds checks.
+  const int stride = n + 2;
+  std::vector<std::uint16_t> votes(static_cast<std::size_t>(stride) * static_cast<std::size_t>(stride));
   std::vector<int> touched, twice;  // cells voted for, and of them those voted for twice
   const double step = options.yaw_step_deg * kDeg;
   const int steps = static_cast<int>(std::floor(yaw_span / step + 1e-9));
@@ -316,7 +318,7 @@ std::vector<Hypothesis> search(const std::vector<Eigen::Vector2d>& q, const std:
         if (tx < 0 || ty < 0) continue;
         const int c = static_cast<int>(tx), r = static_cast<int>(ty);
         if (c >= n || r >= n) continue;
-        const int idx = r * n + c;
+        const int idx = (r + 1) * stride + c + 1;
         const int count = ++votes[static_cast<std::size_t>(idx)];
         if (count == 1) touched.push_back(idx);
         if (count == 2) twice.push_back(idx);
@@ -324,14 +326,12 @@ std::vector<Hypothesis> search(const std::vector<Eigen::Vector2d>& q, const std:
     }
     Hypothesis top[3];  // strongest first
     for (int idx : twice) {
-      const int r = idx / n, c = idx % n;
-      int sum = 0;
-      for (int dr = -1; dr <= 1; ++dr) {
-        for (int dc = -1; dc <= 1; ++dc) {
-          if (r + dr >= 0 && r + dr < n && c + dc >= 0 && c + dc < n)
-            sum += votes[static_cast<std::size_t>((r + dr) * n + c + dc)];
-        }
-      }
+      const int r = idx / stride - 1, c = idx % stride - 1;
+      const std::uint16_t* above = votes.data() + idx - stride;
+      const std::uint16_t* here = votes.data() + idx;
+      const std::uint16_t* below = votes.data() + idx + stride;
+      const int sum =
+          above[-1] + above[0] + above[1] + here[-1] + here[0] + here[1] + below[-1] + below[0] + below[1];
       if (sum <= top[2].votes) continue;  // the common case, decided without the distances below
       const Hypothesis h{yaw, Eigen::Vector2d(x0 + (c + 0.5) * cell, y0 + (r + 0.5) * cell), sum};
       // Insert into the top three, keeping them kDistinctM apart (a peak's neighbours are not
@@ -580,7 +580,23 @@ StructureResult register_structure(const LandmarkSet& query, const LandmarkSet& 
     return out;
   };
   const std::vector<Eigen::Vector2d> q = points(query), m = points(match);
-  const std::vector<Hypothesis> hypotheses = search(q, m, prior, options);
+  // The search votes with the strongest kVoters of each side (the ones most keyframes saw, the
+  // likeliest to be in both maps), refinement counts all: the votes grow with the product, and
+  // 150 x 150 landmarks took 6 ms to search, 64 x 64 of them 1.7 ms. On the tuning runs (70
+  // landmarks a map on average) 64 voters verified as many pairs as all.
+  constexpr std::size_t kVoters = 64;
+  auto strongest = [&](const LandmarkSet& s) {
+    std::vector<std::size_t> order(s.landmarks.size());
+    for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
+    std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
+      return s.landmarks[a].weight > s.landmarks[b].weight;
+    });
+    order.resize(std::min(order.size(), kVoters));
+    std::vector<Eigen::Vector2d> out;
+    for (std::size_t i : order) out.emplace_back(s.landmarks[i].x, s.landmarks[i].y);
+    return out;
+  };
+  const std::vector<Hypothesis> hypotheses = search(strongest(query), strongest(match), prior, options);
   const PointIndex index(m, 2 * options.max_error_m);
 
   // Refine the strongest kRefined (each costs tens of microseconds), skipping one that starts where

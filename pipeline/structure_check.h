@@ -51,8 +51,8 @@ struct StructureOptions {
   // for (see extract_structure).
   double landmark_radius_m = 0.6;
   // Travel a local map gathers. Two local maps share the structure between the two vehicles and
-  // beside their past tracks; 24 m of it (over which dead reckoning drifts by centimetres) verified
-  // 62 % of the tuning runs' opposite pairs 3-12 m apart, 12 m 20 %.
+  // beside their past tracks; with 24 m of it (over which dead reckoning drifts by centimetres)
+  // 61 % of the tuning runs' opposite pairs 3-12 m apart verified, with 12 m 20 % (min_inliers 12).
   double accumulate_m = 24.0;
   int max_landmarks = 160;  // strongest kept, of one keyframe and of a local map
   // A cell's evidence is the number of height slices of slice_m it is occupied in (a stem is a
@@ -62,10 +62,11 @@ struct StructureOptions {
   // Inlier distance. The tuning runs' verified poses are 0.14 m RMS off; 0.35 m let chance
   // alignments of two unrelated maps gather a third more inliers.
   double max_error_m = 0.25;
-  // On the tuning runs, unrelated maps reached 13 inliers in a 10 m, 20 deg window, a distinct
-  // second hypothesis with at least 0.6 of that; true pairs 12-22 with a second of a third. The
-  // count and the ratio together refused all 5936 unrelated pairs (11 also did: one step of margin).
-  int min_inliers = 12;
+  // On the tuning runs, unrelated maps reached 13 inliers in a 10 m, 20 deg window, with a distinct
+  // second hypothesis of at least 0.6 of that; true pairs 12-22 with a second of a third. With the
+  // ratio, 11 let a place 47 m off through (12 inliers, second 7), 12 refused all 5936 unrelated
+  // pairs; 13 keeps one step of margin and verifies 54 % of the opposite pairs (12: 61 %).
+  int min_inliers = 13;
   double min_spread_m = 1.5;  // RMS of the inliers about their centroid
   // A distinct second hypothesis (translation more than 2 m or yaw more than 10 deg from the best)
   // with at least ratio x the best's inliers: the layout repeats (a plantation's rows), or the best
