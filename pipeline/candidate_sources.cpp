@@ -57,7 +57,8 @@ std::vector<ViewCandidate> tracked_candidates(const VerifiedClosure& last, const
 void PosePrior::anchor(const DatabaseRow& query, const DatabaseRow& match, const platform::Pose& T_match_query_vehicle) {
   if (!query.odometry || !match.odometry || query.ref.session != match.ref.session) return;
   const platform::PlanarPose corrected = *match.odometry * platform::PlanarPose::from_pose(T_match_query_vehicle);
-  anchor_ = Anchor{query.ref.s_m, match.ref.s_m, corrected * query.odometry->inverse()};
+  if (anchors_.size() == kAnchors) anchors_.erase(anchors_.begin());
+  anchors_.push_back(Anchor{query.ref.s_m, match.ref.s_m, corrected * query.odometry->inverse()});
 }
 
 std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std::span<const DatabaseRow> rows,
@@ -66,8 +67,7 @@ std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std:
   const int wanted = opposite ? options_.opposite_candidates : options_.same_candidates;
   const RigCamera* query_camera = rig.camera(query.ref.camera);
   if (!options_.enabled || wanted <= 0 || !query.odometry || query_camera == nullptr) return out;
-  const platform::PlanarPose predicted = anchor_ ? anchor_->correction * *query.odometry : *query.odometry;
-  const double query_axis = predicted.yaw_rad + axis_yaw(*query_camera);
+  const double query_axis_on_vehicle = axis_yaw(*query_camera);
   struct Placed {
     double cost;
     PriorCandidate candidate;
@@ -79,11 +79,22 @@ std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std:
     if (!r.odometry || r.ref.session != query.ref.session || r.ref.s_m > query.ref.s_m - exclude_recent_m) continue;
     const RigCamera* match_camera = rig.camera(r.ref.camera);
     if (match_camera == nullptr) continue;
+    // The anchor that knows this row best: the least travel between it and the two keyframes
+    // (none: dead reckoning alone, over the travel between them).
+    double travel = std::abs(query.ref.s_m - r.ref.s_m);
+    const Anchor* best = nullptr;
+    for (const Anchor& a : anchors_) {
+      const double t = std::abs(query.ref.s_m - a.query_s_m) + std::abs(r.ref.s_m - a.match_s_m);
+      if (t < travel) {
+        travel = t;
+        best = &a;
+      }
+    }
+    const platform::PlanarPose predicted = best != nullptr ? best->correction * *query.odometry : *query.odometry;
     // Which way the two cameras look, by odometry: opposite checks want views that face each other.
-    const double between = std::abs(platform::wrap_angle(query_axis - (r.odometry->yaw_rad + axis_yaw(*match_camera))));
+    const double between = std::abs(platform::wrap_angle(predicted.yaw_rad + query_axis_on_vehicle -
+                                                         (r.odometry->yaw_rad + axis_yaw(*match_camera))));
     if (opposite ? between < 2 * M_PI / 3 : between > M_PI / 3) continue;
-    const double travel = anchor_ ? std::abs(query.ref.s_m - anchor_->query_s_m) + std::abs(r.ref.s_m - anchor_->match_s_m)
-                                  : std::abs(query.ref.s_m - r.ref.s_m);
     const double radius = options_.abs_m + options_.rel * travel;
     if (radius > options_.max_radius_m) continue;
     const platform::PlanarPose T_match_query = r.odometry->inverse() * predicted;

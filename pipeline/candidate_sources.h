@@ -72,7 +72,9 @@ class PosePrior {
   explicit PosePrior(const PosePriorOptions& options) : options_(options) {}
 
   // An accepted metric closure of a query of this session to a keyframe of this session: from now
-  // on the query's pose is dead reckoning corrected by it.
+  // on the query's pose is dead reckoning corrected by it, for the keyframes near its match. The
+  // last kAnchors closures are kept: on a third pass one ties the query to the first pass, another
+  // to the second, and each row takes the anchor that knows it best (the least travel between).
   void anchor(const DatabaseRow& query, const DatabaseRow& match, const platform::Pose& T_match_query_vehicle);
 
   // The rows of this session that the prior puts inside its uncertainty and whose views face the
@@ -89,8 +91,9 @@ class PosePrior {
     double match_s_m = 0;
     platform::PlanarPose correction;  // corrected = correction * dead reckoned
   };
+  static constexpr std::size_t kAnchors = 16;
   PosePriorOptions options_;
-  std::optional<Anchor> anchor_;
+  std::vector<Anchor> anchors_;  // oldest first
 };
 
 }  // namespace retrace::pipeline

@@ -55,7 +55,7 @@ struct LoopClosureEvent {
   // The same closure between the two vehicle poses, T_vehicle(match)⁻¹ · T_vehicle(query): the
   // camera extrinsics composed in. Present with relative_pose when the rig is calibrated.
   std::optional<platform::Pose> relative_pose_vehicle{};
-  std::string pose_source;                      // "pnp", "regressor", or "" (none)
+  std::string pose_source;  // "pnp", "ground", "structure", "regressor", or "" (none)
   ClosureVerification verification;
   std::map<std::string, double> latency_ms;     // per stage, plus "total"
 };

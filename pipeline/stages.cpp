@@ -95,6 +95,14 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
   if (rig_ && verification_.enabled) {
     out.geometry = extract_geometry(image, job.partner, *rig_, verification_);
     out.geometry.ground = ground_features(job.ref.camera, image);
+    // What stands beside the road, from the stereo pair: the structure check's observations
+    // (the match stage gathers them into the local landmark map).
+    const auto camera =
+        std::ranges::find_if(rig_cameras_, [&](const RigCamera& r) { return r.camera == job.ref.camera; });
+    if (verification_.structure.enabled && camera != rig_cameras_.end() && !job.partner.empty()) {
+      out.geometry.structure =
+          extract_structure(image, job.partner, *rig_, camera->T_vehicle_cam, verification_.structure);
+    }
   }
   for (auto& view : job.views) {
     EncodedView encoded;
@@ -150,7 +158,9 @@ MatchStage::MatchStage(const MatchOptions& match, const ConfidenceOptions& confi
       pnp_(verification),
       ground_(verification.ground),
       odometry_(verification, session),
-      sequence_(verification) {
+      sequence_(verification),
+      local_map_(verification.structure),
+      evidence_(verification.evidence) {
   if (camera != nullptr) camera_ = *camera;
   rig_ = RigCameras(camera_, {});
 }
@@ -282,9 +292,10 @@ std::string MatchStage::odometry_verdict(const Query& query, const ViewCandidate
   return odometry_.disagreement(query_view, rows_[hit.hit.row], pose_vehicle);
 }
 
-void MatchStage::record_verified(const Query& query, const DatabaseRow& match, const platform::Pose& pose_vehicle) {
-  odometry_.record(query.keyframe.ref, match.ref, pose_vehicle);
-  pose_prior_.anchor(query.row, match, pose_vehicle);
+void MatchStage::record_verified(const DatabaseRow& query, const DatabaseRow& match,
+                                 const platform::Pose& pose_vehicle) {
+  odometry_.record(query.ref, match.ref, pose_vehicle);
+  pose_prior_.anchor(query, match, pose_vehicle);
 }
 
 std::optional<MatchStage::Verified> MatchStage::verify_pnp_candidates(const Query& query,
@@ -311,29 +322,31 @@ std::optional<MatchStage::Verified> MatchStage::verify_pnp_candidates(const Quer
     if (result->T_match_query_vehicle) {
       check.pose_vehicle = result->T_match_query_vehicle;
       verified.direction = vehicle_direction(*result->T_match_query_vehicle);
-      record_verified(query, row, *result->T_match_query_vehicle);
+      record_verified(query.row, row, *result->T_match_query_vehicle);
     }
     return verified;
   }
   return std::nullopt;
 }
 
-std::optional<MatchStage::Verified> MatchStage::verify_ground_candidates(const Query& query,
-                                                                         std::span<const ViewCandidate> hits,
-                                                                         Check& check) {
+std::optional<MatchStage::GroundVerified> MatchStage::verify_ground_candidates(
+    const Query& query, std::span<const ViewCandidate> hits, std::span<const PriorCandidate> prior, Check& check) {
   // Loop tracking first: where the last verified closure and odometry put this query's match;
-  // then the place model's nearest, up to ground.candidates checks in all (each costs milliseconds).
+  // then the keyframes the pose prior names, then the place model's nearest, up to
+  // ground.candidates checks in all (each costs milliseconds).
   const GroundCheckOptions& g = verification_.ground;
   std::vector<ViewCandidate> ground_hits;
   if (odometry_.last_verified() && database_.size() >= static_cast<std::size_t>(options_.min_database)) {
     ground_hits = tracked_candidates(*odometry_.last_verified(), query.keyframe.ref, database_, query.views,
                                      g.track_window_m, g.track_tol_m, options_.exclude_recent_m);
   }
-  for (const auto& h : hits) {
+  auto offer = [&](const ViewCandidate& h) {
     const bool known = std::ranges::any_of(
         ground_hits, [&](const ViewCandidate& k) { return k.view == h.view && k.hit.row == h.hit.row; });
     if (!known) ground_hits.push_back(h);
-  }
+  };
+  for (const auto& p : prior) offer({0, database_.score_row(query.views[0].descriptor, p.row)});
+  for (const auto& h : hits) offer(h);
   int tried = 0;
   std::string ground_failure;  // the first check's reason, for the event when none verifies
   for (const auto& h : ground_hits) {
@@ -357,8 +370,7 @@ std::optional<MatchStage::Verified> MatchStage::verify_ground_candidates(const Q
     check.pose_vehicle = ground->T_match_query_vehicle;
     check.pose_source = "ground";
     check.view = Direction::kOpposite;
-    record_verified(query, row, *ground->T_match_query_vehicle);
-    return Verified{candidate_of(query, h), vehicle_direction(*ground->T_match_query_vehicle)};
+    return GroundVerified{{candidate_of(query, h), vehicle_direction(*ground->T_match_query_vehicle)}, h.hit.row};
   }
   if (!ground_failure.empty()) {
     check.failure += (check.failure.empty() ? "road surface: " : "; road surface: ") + ground_failure;
@@ -366,23 +378,134 @@ std::optional<MatchStage::Verified> MatchStage::verify_ground_candidates(const Q
   return std::nullopt;
 }
 
+std::optional<MatchStage::Hypothesis> MatchStage::verify_structure(const Query& query,
+                                                                   std::span<const PriorCandidate> prior,
+                                                                   std::string& failure) const {
+  const RigCamera* qc = rig_.camera(query.views[0].camera);
+  if (query.structure.empty() || qc == nullptr || !query.row.odometry) return std::nullopt;
+  std::optional<Hypothesis> best;
+  for (const PriorCandidate& p : prior) {
+    const DatabaseRow& row = rows_[p.row];
+    const RigCamera* mc = rig_.camera(row.ref.camera);
+    if (mc == nullptr || !row.odometry) continue;
+    const LandmarkSet match_map = structure_map(p.row);
+    if (match_map.empty()) continue;
+    StructureOptions options = verification_.structure;
+    if (p.radius_m <= verification_.prior.relaxed_max_radius_m) options.min_inliers = options.relaxed_min_inliers;
+    StructureResult result =
+        register_structure(query.structure, match_map, StructurePrior{p.T_match_query, p.radius_m, p.yaw_tol_rad},
+                           options);
+    const ViewCandidate hit{0, database_.score_row(query.views[0].descriptor, p.row)};
+    if (result.verified) {
+      std::string conflict = odometry_verdict(query, hit, result.T_match_query_vehicle);
+      if (!conflict.empty()) {
+        result.verified = false;
+        result.reason = std::move(conflict);
+      }
+    }
+    if (!result.verified) {
+      if (failure.empty()) failure = fmt::format("structure against keyframe {}: {}", row.ref.keyframe, result.reason);
+      continue;
+    }
+    if (best && best->check.verification.inliers >= result.inliers) continue;
+    Hypothesis h;
+    h.check.verification = {"structure", static_cast<int>(query.structure.landmarks.size()), result.inliers, 0, 0};
+    h.check.pose_vehicle = result.T_match_query_vehicle;
+    h.check.pose = mc->T_vehicle_cam.inverse() * result.T_match_query_vehicle * qc->T_vehicle_cam;
+    h.check.pose_source = "structure";
+    h.check.view = Direction::kOpposite;
+    h.hypothesis.candidate = candidate_of(query, hit);
+    h.hypothesis.source = "structure";
+    h.hypothesis.query_odometry = *query.row.odometry;
+    h.hypothesis.located = *row.odometry * platform::PlanarPose::from_pose(result.T_match_query_vehicle);
+    best = std::move(h);
+  }
+  return best;
+}
+
+LandmarkSet MatchStage::structure_map(std::size_t row) const {
+  const DatabaseRow& centre = rows_[row];
+  if (!centre.odometry) return centre.geometry.structure;
+  const double half = 0.5 * verification_.structure.accumulate_m;
+  const platform::PlanarPose T_centre_odom = centre.odometry->inverse();
+  std::vector<PlacedLandmarks> placed;
+  auto near = [&](std::size_t i) {
+    const DatabaseRow& r = rows_[i];
+    return r.ref.session == centre.ref.session && std::abs(r.ref.s_m - centre.ref.s_m) <= half;
+  };
+  std::size_t first = row;
+  while (first > 0 && near(first - 1)) --first;
+  for (std::size_t i = first; i < rows_.size() && near(i); ++i) {
+    const DatabaseRow& r = rows_[i];
+    if (r.ref.camera != centre.ref.camera || !r.odometry || r.geometry.structure.empty()) continue;
+    placed.push_back({T_centre_odom * *r.odometry, &r.geometry.structure});
+  }
+  return merge_landmarks(placed, verification_.structure);
+}
+
+void MatchStage::settle_opposite(std::vector<EvidenceVerdict> verdicts, MatchedKeyframe& out) {
+  for (auto& v : verdicts) {
+    const Candidate& c = v.hypothesis.candidate;
+    Check check;
+    if (auto found = held_checks_.find(c.query); found != held_checks_.end()) {
+      check = std::move(found->second);
+      held_checks_.erase(found);
+    }
+    const auto query_row = row_of_.find(key(session_, c.query, c.query_camera));
+    const auto match_row = row_of_.find(key(c.match_session, c.match, c.match_camera));
+    if (v.accepted && check.pose_vehicle && query_row != row_of_.end() && match_row != row_of_.end()) {
+      record_verified(rows_[query_row->second], rows_[match_row->second], *check.pose_vehicle);
+      checks_[c.query] = std::move(check);
+      settle(confidence_.verified(c, v.reason, Direction::kOpposite), out);
+      continue;
+    }
+    // A refused closure publishes no pose; what its check found stays in `verification`.
+    check.pose.reset();
+    check.pose_vehicle.reset();
+    check.pose_source.clear();
+    checks_[c.query] = std::move(check);
+    settle({Decision{c, Verdict::kRejected, Direction::kOpposite, v.reason}}, out);
+  }
+}
+
 std::optional<MatchStage::Verified> MatchStage::verify_prior_same(const Query& query,
                                                                   std::span<const ViewCandidate> tried,
                                                                   Check& check) {
   // The same-facing keyframes where dead reckoning puts the vehicle, whatever their descriptor
-  // scores: PnP on each that the descriptor did not already offer.
-  std::vector<ViewCandidate> hits;
+  // scores: PnP on each that the descriptor did not already offer. Where the prior is tight (an
+  // accepted closure a few metres back anchors it), it is evidence of its own: a PnP pose with
+  // fewer inliers than min_inliers is accepted when it lands inside the prior's window, which a
+  // pose fitted to a look-alike does not (docs/verification.md, "The pose prior").
+  const PosePriorOptions& o = verification_.prior;
+  std::vector<std::pair<ViewCandidate, PriorCandidate>> candidates;
   for (const auto& p : pose_prior_.candidates(query.row, rows_, rig_, false, options_.exclude_recent_m)) {
-    const bool known = std::ranges::any_of(tried, [&](const ViewCandidate& h) { return h.view == 0 && h.hit.row == p.row; });
-    if (!known) hits.push_back({0, database_.score_row(query.views[0].descriptor, p.row)});
+    const bool known =
+        std::ranges::any_of(tried, [&](const ViewCandidate& h) { return h.view == 0 && h.hit.row == p.row; });
+    const bool relaxed = o.relaxed_min_inliers < verification_.min_inliers && p.radius_m <= o.relaxed_max_radius_m;
+    if (!known || relaxed) candidates.emplace_back(ViewCandidate{0, database_.score_row(query.views[0].descriptor, p.row)}, p);
   }
-  if (hits.empty()) return std::nullopt;
-  Check prior_check;
-  auto verified = verify_pnp_candidates(query, hits, prior_check);
-  if (verified) {
-    check = std::move(prior_check);
+  for (const auto& [h, p] : candidates) {
+    const DatabaseRow& row = rows_[h.hit.row];
+    const bool relaxed = o.relaxed_min_inliers < verification_.min_inliers && p.radius_m <= o.relaxed_max_radius_m;
+    auto result = pnp_.check(query.views[h.view], row, rig_, relaxed ? o.relaxed_min_inliers : verification_.min_inliers);
+    if (!result || !result->verified || !result->T_match_query_vehicle) continue;
+    if (result->inliers < verification_.min_inliers) {
+      const platform::PlanarPose measured = platform::PlanarPose::from_pose(*result->T_match_query_vehicle);
+      const double off_m = (measured.translation() - p.T_match_query.translation()).norm();
+      const double off_rad = std::abs(platform::wrap_angle(measured.yaw_rad - p.T_match_query.yaw_rad));
+      if (off_m > p.radius_m || off_rad > p.yaw_tol_rad) continue;
+    }
+    if (!odometry_verdict(query, h, *result->T_match_query_vehicle).empty()) continue;
+    check.verification = {"pnp", result->matches, result->inliers, 0, 0};
+    check.failure.clear();
+    check.pose_source = "pnp";
+    check.view = Direction::kSame;
+    check.pose = result->T_match_query;
+    check.pose_vehicle = result->T_match_query_vehicle;
+    record_verified(query.row, row, *result->T_match_query_vehicle);
+    return Verified{candidate_of(query, h), vehicle_direction(*result->T_match_query_vehicle)};
   }
-  return verified;
+  return std::nullopt;
 }
 
 MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
@@ -395,7 +518,13 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   std::vector<QueryView> views{{keyframe.ref.camera, keyframe.descriptor, &keyframe.geometry}};
   for (const auto& v : keyframe.views) views.push_back({v.camera, v.descriptor, &v.geometry});
   views_per_keyframe_ = views.size();
-  const Query query{keyframe, views, DatabaseRow{keyframe.ref, {}, {}, odometry}};
+  Query query{keyframe, views, DatabaseRow{keyframe.ref, {}, {}, odometry}, {}};
+  if (odometry && gating() && verification_.structure.enabled) {
+    // The keyframe's own structure joins the local landmark map (the row and the map store keep its
+    // own observations; a database keyframe's map is made from its neighbours when it is a candidate).
+    local_map_.add(keyframe.ref.s_m, *odometry, keyframe.geometry.structure);
+    query.structure = local_map_.snapshot();
+  }
 
   // Search before adding, so a keyframe never matches itself: every view against every view of the
   // database (a rear view now may find a front view then).
@@ -407,13 +536,48 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
                                  confidence_.options().tau);
   }
 
-  // The verifiers, each over its candidates, until one proves a candidate.
+  // The verifiers, each over its candidates, until one proves a candidate: same-facing views by PnP
+  // (the descriptor's nearest, then the pose prior's); then the opposite-facing keyframes the pose
+  // prior names, by the structure beside the road and the road surface, whose hypotheses the
+  // look-alike rule settles.
   Check check;
   std::optional<Verified> verified;
+  std::optional<Hypothesis> opposite, second_opposite;
   keyframe.stamps.verify_start = platform::now_ns();
   if (gating()) verified = verify_pnp_candidates(query, hits, check);
-  if (gating() && !verified && verification_.ground.enabled) verified = verify_ground_candidates(query, hits, check);
   if (gating() && !verified && out.database_ready) verified = verify_prior_same(query, hits, check);
+  // Opposite-facing keyframes are checked also when a same-facing one verified: a keyframe on a
+  // third pass has a same- and an opposite-direction revisit, and a pose graph takes both.
+  if (gating()) {
+    const std::vector<PriorCandidate> prior =
+        out.database_ready ? pose_prior_.candidates(query.row, rows_, rig_, true, options_.exclude_recent_m)
+                           : std::vector<PriorCandidate>{};
+    std::string structure_failure;
+    if (verification_.structure.enabled) opposite = verify_structure(query, prior, structure_failure);
+    if (verification_.ground.enabled && !verified) {
+      Check ground_check = check;
+      if (auto g = verify_ground_candidates(query, hits, prior, ground_check)) {
+        const DatabaseRow& row = rows_[g->row];
+        if (query.row.odometry && row.odometry && row.ref.session == session_) {
+          Hypothesis h{{g->verified.candidate, "ground", *query.row.odometry,
+                        *row.odometry * platform::PlanarPose::from_pose(*ground_check.pose_vehicle)},
+                       std::move(ground_check)};
+          (opposite ? second_opposite : opposite) = std::move(h);
+        } else {
+          // Without dead reckoning on both sides no second check can agree: the road surface
+          // alone decides, as before the look-alike rule (docs/verification.md).
+          record_verified(query.row, row, *ground_check.pose_vehicle);
+          check = std::move(ground_check);
+          verified = g->verified;
+        }
+      } else {
+        check = std::move(ground_check);
+      }
+    }
+    if (!verified && !opposite && !structure_failure.empty()) {
+      check.failure += (check.failure.empty() ? "" : "; ") + structure_failure;
+    }
+  }
   keyframe.stamps.verify_end = platform::now_ns();
 
   const std::size_t first_row = database_.size();
@@ -432,6 +596,19 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
     on_added_(keyframe, added);
   }
 
+  // The look-alike rule: this keyframe's opposite hypothesis (held, or settled at once), and the
+  // held ones of earlier keyframes it confirms, contradicts or lets lapse.
+  std::vector<EvidenceVerdict> opposite_verdicts;
+  if (opposite) {
+    held_checks_[keyframe.ref.keyframe] = opposite->check;
+    opposite_verdicts =
+        evidence_.offer(keyframe.ref.s_m, std::move(opposite->hypothesis),
+                        second_opposite ? std::optional<OppositeHypothesis>(std::move(second_opposite->hypothesis))
+                                        : std::nullopt);
+  } else if (gating()) {
+    opposite_verdicts = evidence_.offer(keyframe.ref.s_m, std::nullopt);
+  }
+
   std::vector<Decision> decisions;
   const auto primary_best = std::ranges::find_if(hits, [](const ViewCandidate& h) { return h.view == 0; });
   if (verified) {
@@ -441,6 +618,9 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
                                      fmt::format("verified: {} {} inliers", c.verification.inliers,
                                                  c.pose_source == "ground" ? "road-surface" : "PnP"),
                                      verified->direction);
+  } else if (opposite) {
+    // This keyframe's verdict is the look-alike rule's; its descriptor hit is not judged again.
+    decisions = confidence_.advance(keyframe.ref.s_m);
   } else if (primary_best != hits.end()) {
     // Unverified, the keyframe camera's best hit goes to confidence sharing (as with one camera).
     const Candidate candidate = candidate_of(query, *primary_best);
@@ -451,6 +631,7 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
     decisions = confidence_.advance(keyframe.ref.s_m);
   }
   settle(decisions, out);
+  settle_opposite(std::move(opposite_verdicts), out);
   out.stamps = keyframe.stamps;
   out.stamps.match_end = platform::now_ns();
   return out;
@@ -460,6 +641,7 @@ MatchedKeyframe MatchStage::finish(const StageStamps& stamps) {
   MatchedKeyframe out;
   out.stamps = stamps;
   settle(confidence_.finish(), out);
+  settle_opposite(evidence_.finish(), out);
   return out;
 }
 

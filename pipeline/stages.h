@@ -182,11 +182,18 @@ class MatchStage {
     Candidate candidate;
     Direction direction = Direction::kSame;
   };
+  // A verified opposite view (the structure beside the road, the road surface), before the
+  // look-alike rule (opposite_evidence.h) has settled it.
+  struct Hypothesis {
+    OppositeHypothesis hypothesis;
+    Check check;
+  };
   // One query keyframe as the checks see it: its views and its own row (not in the database yet).
   struct Query {
     const EncodedKeyframe& keyframe;
     std::span<const QueryView> views;
     DatabaseRow row;  // ref, odometry; no branch or geometry
+    LandmarkSet structure;  // the local landmark map of its last metres of travel (structure_check.h)
   };
 
   // Sessions below 2^20, cameras below 16, keyframes below 2^40.
@@ -199,12 +206,27 @@ class MatchStage {
   // agrees with its pose): PnP on the descriptor's nearest keyframes, the road surface on tracked
   // and nearest ones, PnP on the same-facing keyframes the pose prior names.
   std::optional<Verified> verify_pnp_candidates(const Query& query, std::span<const ViewCandidate> hits, Check& check);
-  std::optional<Verified> verify_ground_candidates(const Query& query, std::span<const ViewCandidate> hits,
-                                                   Check& check);
+  // The road surface on tracked, prior and nearest keyframes: the verified pair, its row and pose.
+  struct GroundVerified {
+    Verified verified;
+    std::size_t row = 0;
+  };
+  std::optional<GroundVerified> verify_ground_candidates(const Query& query, std::span<const ViewCandidate> hits,
+                                                         std::span<const PriorCandidate> prior, Check& check);
+  // The structure check on the opposite-facing keyframes the pose prior names: the hypothesis with
+  // the most inliers; the first failure's reason in `failure` when none verifies.
+  std::optional<Hypothesis> verify_structure(const Query& query, std::span<const PriorCandidate> prior,
+                                             std::string& failure) const;
+  // A database keyframe's landmark map: its session's keyframes within accumulate_m / 2 of travel
+  // before and after it, by dead reckoning (all in the past of any query that may match it).
+  LandmarkSet structure_map(std::size_t row) const;
+  // The look-alike rule's verdicts as events; accepted ones also become localised neighbours and
+  // anchor the pose prior.
+  void settle_opposite(std::vector<EvidenceVerdict> verdicts, MatchedKeyframe& out);
   std::optional<Verified> verify_prior_same(const Query& query, std::span<const ViewCandidate> tried, Check& check);
   // A verified pose's vehicle part: rejected (reason) when odometry disagrees, else recorded.
   std::string odometry_verdict(const Query& query, const ViewCandidate& hit, const platform::Pose& pose_vehicle) const;
-  void record_verified(const Query& query, const DatabaseRow& match, const platform::Pose& pose_vehicle);
+  void record_verified(const DatabaseRow& query, const DatabaseRow& match, const platform::Pose& pose_vehicle);
   void add_row(const KeyframeRef& ref, std::span<const float> descriptor, std::span<const float> branch,
                KeyframeGeometry geometry, std::optional<platform::PlanarPose> odometry = std::nullopt);
   void settle(const std::vector<Decision>& decisions, MatchedKeyframe& out);
@@ -228,7 +250,10 @@ class MatchStage {
   GroundVerifier ground_;
   OdometryConsistency odometry_;
   RecedingSequence sequence_;
-  std::unordered_map<std::uint64_t, Check> checks_;  // by query keyframe, until its verdict settles
+  LocalLandmarkMap local_map_;  // this session's structure over the last metres of travel
+  OppositeEvidence evidence_;
+  std::unordered_map<std::uint64_t, Check> checks_;       // by query keyframe, until its verdict settles
+  std::unordered_map<std::uint64_t, Check> held_checks_;  // of opposite hypotheses the rule still holds
 };
 
 class RegressStage {

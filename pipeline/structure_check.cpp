@@ -376,7 +376,7 @@ std::string window(const StructurePrior& p) {
 platform::Status load_options(const platform::ConfigTable& table, StructureOptions& options) {
   if (auto s = table.reject_unknown({"enabled", "min_height_m", "max_height_m", "min_range_m", "max_range_m",
                                      "cell_m", "landmark_radius_m", "accumulate_m", "max_landmarks",
-                                     "slice_m", "min_evidence", "max_error_m", "min_inliers", "min_spread_m",
+                                     "slice_m", "min_evidence", "max_error_m", "min_inliers", "relaxed_min_inliers", "min_spread_m",
                                      "ambiguity_ratio", "yaw_step_deg"});
       !s) {
     return s;
@@ -389,6 +389,7 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
         table.get("accumulate_m", options.accumulate_m), table.get("max_landmarks", options.max_landmarks),
         table.get("slice_m", options.slice_m), table.get("min_evidence", options.min_evidence),
         table.get("max_error_m", options.max_error_m), table.get("min_inliers", options.min_inliers),
+        table.get("relaxed_min_inliers", options.relaxed_min_inliers),
         table.get("min_spread_m", options.min_spread_m),
         table.get("ambiguity_ratio", options.ambiguity_ratio),
         table.get("yaw_step_deg", options.yaw_step_deg)}) {
@@ -420,6 +421,8 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
            check(options.max_error_m > 0 && options.max_error_m <= 2, "max_error_m", "a distance 0..2 m"),
            // Two landmarks fix a planar pose; fewer than 6 agreeing says nothing about a place.
            check(options.min_inliers >= 6, "min_inliers", "an integer >= 6"),
+           check(options.relaxed_min_inliers >= 6 && options.relaxed_min_inliers <= options.min_inliers,
+                 "relaxed_min_inliers", "an integer 6..min_inliers"),
            check(options.min_spread_m >= 0, "min_spread_m", "a distance >= 0"),
            check(options.ambiguity_ratio > 0 && options.ambiguity_ratio <= 1, "ambiguity_ratio",
                  "a ratio in (0, 1]"),
@@ -434,18 +437,11 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
 std::string describe(const StructureOptions& o) {
   return fmt::format(
       "structure check: enabled={} height={}..{} m range={}..{} m cell={} m radius={} m accumulate={} m "
-      "max_landmarks={} slice={} m min_evidence={} max_error={} m min_inliers={} min_spread={} m "
+      "max_landmarks={} slice={} m min_evidence={} max_error={} m min_inliers={} (relaxed {}) min_spread={} m "
       "ambiguity_ratio={} yaw_step={} deg",
       o.enabled, o.min_height_m, o.max_height_m, o.min_range_m, o.max_range_m, o.cell_m, o.landmark_radius_m,
-      o.accumulate_m, o.max_landmarks, o.slice_m, o.min_evidence, o.max_error_m, o.min_inliers,
+      o.accumulate_m, o.max_landmarks, o.slice_m, o.min_evidence, o.max_error_m, o.min_inliers, o.relaxed_min_inliers,
       o.min_spread_m, o.ambiguity_ratio, o.yaw_step_deg);
-}
-
-platform::Pose to_pose(const PlanarPose& T) {
-  platform::Pose out;
-  out.t = Eigen::Vector3d(T.x, T.y, 0.0);
-  out.q = Eigen::Quaterniond(Eigen::AngleAxisd(T.yaw_rad, Eigen::Vector3d::UnitZ()));
-  return out;
 }
 
 LandmarkSet extract_structure(const cv::Mat& left, const cv::Mat& right, const StereoGeometry& rig,
@@ -534,16 +530,23 @@ void LocalLandmarkMap::add(double s_m, const PlanarPose& T_odom_vehicle, const L
 
 LandmarkSet LocalLandmarkMap::snapshot() const {
   if (keyframes_.empty()) return {};
-  // Every observation in the newest keyframe's frame; then the same peak finding as one keyframe's,
-  // on the summed observation weights: a stem seen from ten keyframes is one peak of ten times the
-  // weight, and a spurious landmark of one keyframe stays weak.
-  const platform::Pose T_newest_odom = to_pose(keyframes_.back().T_odom_vehicle).inverse();
+  const PlanarPose T_newest_odom = keyframes_.back().T_odom_vehicle.inverse();
+  std::vector<PlacedLandmarks> placed;
+  placed.reserve(keyframes_.size());
+  for (const Keyframe& k : keyframes_) placed.push_back({T_newest_odom * k.T_odom_vehicle, &k.observed});
+  return merge_landmarks(placed, options_);
+}
+
+LandmarkSet merge_landmarks(std::span<const PlacedLandmarks> keyframes, const StructureOptions& options) {
+  // Every observation in the target frame; then the same peak finding as one keyframe's, on the
+  // summed observation weights: a stem seen from ten keyframes is one peak of ten times the weight,
+  // and a spurious landmark of one keyframe stays weak.
   std::vector<Landmark> all;
   double min_x = 0, min_y = 0, max_x = 0, max_y = 0;
-  for (const Keyframe& k : keyframes_) {
-    const platform::Pose T = T_newest_odom * to_pose(k.T_odom_vehicle);
-    for (const Landmark& l : k.observed.landmarks) {
-      const Eigen::Vector3d p = T * Eigen::Vector3d(l.x, l.y, 0.0);
+  for (const PlacedLandmarks& k : keyframes) {
+    if (k.landmarks == nullptr) continue;
+    for (const Landmark& l : k.landmarks->landmarks) {
+      const Eigen::Vector2d p = k.T_frame_keyframe * Eigen::Vector2d(l.x, l.y);
       all.push_back({static_cast<float>(p.x()), static_cast<float>(p.y()), l.weight});
       min_x = std::min(min_x, p.x());
       min_y = std::min(min_y, p.y());
@@ -552,16 +555,16 @@ LandmarkSet LocalLandmarkMap::snapshot() const {
     }
   }
   if (all.empty()) return {};
-  const double margin = options_.landmark_radius_m + options_.cell_m;
-  Grid grid(min_x - margin, min_y - margin, max_x + margin, max_y + margin, options_.cell_m);
+  const double margin = options.landmark_radius_m + options.cell_m;
+  Grid grid(min_x - margin, min_y - margin, max_x + margin, max_y + margin, options.cell_m);
   for (const Landmark& l : all) grid.add(l.x, l.y, l.weight);
   // Observations of one stem scatter by the stereo noise and the odometry drift, a few cells: a
   // Gaussian over the merge radius gathers them into one peak.
   cv::Mat evidence;
-  const double sigma = 0.5 * options_.landmark_radius_m / options_.cell_m;
+  const double sigma = 0.5 * options.landmark_radius_m / options.cell_m;
   cv::GaussianBlur(grid.weight, evidence, cv::Size(0, 0), sigma);
   evidence *= static_cast<float>(2 * M_PI * sigma * sigma);  // back to summed weight
-  return peaks(grid, evidence, options_.min_evidence, options_);
+  return peaks(grid, evidence, options.min_evidence, options);
 }
 
 StructureResult register_structure(const LandmarkSet& query, const LandmarkSet& match,
@@ -649,7 +652,7 @@ StructureResult register_structure(const LandmarkSet& query, const LandmarkSet& 
   for (const auto& pair : best.pairs)
     spread += (m[static_cast<std::size_t>(pair.second)] - centre).squaredNorm();
   result.spread_m = best.pairs.empty() ? 0.0 : std::sqrt(spread / static_cast<double>(best.pairs.size()));
-  result.T_match_query_vehicle = to_pose({best.t.x(), best.t.y(), best.yaw});
+  result.T_match_query_vehicle = PlanarPose{best.t.x(), best.t.y(), best.yaw}.to_pose();
 
   const std::string where = prior ? " inside " + window(*prior) : std::string();
   if (result.inliers < options.min_inliers) {

@@ -19,6 +19,7 @@
 #include <cstddef>
 #include <deque>
 #include <optional>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -26,6 +27,7 @@
 
 #include "platform/config.h"
 #include "platform/geometry.h"
+#include "platform/planar_pose.h"
 #include "platform/result.h"
 
 namespace retrace::pipeline {
@@ -67,6 +69,13 @@ struct StructureOptions {
   // ratio, 11 let a place 47 m off through (12 inliers, second 7), 12 refused all 5936 unrelated
   // pairs; 13 keeps one step of margin and verifies 54 % of the opposite pairs (12: 61 %).
   int min_inliers = 13;
+  // Inside a prior window no wider than the pose prior's relaxed_max_radius_m (an accepted closure
+  // a few metres back anchors it), a few dozen times smaller than the 10 m, 20 deg one above, chance
+  // gathers far fewer inliers, and the look-alike rule also wants the pose within a metre or so of
+  // what that closure predicts (opposite_evidence.h). 7 there: on the tuning runs (the demo run,
+  // forest-small-twice seed 9, forest-small seed 5) it closed a fifth more opposite revisits than 9,
+  // every accepted closure still right by its pose.
+  int relaxed_min_inliers = 7;
   double min_spread_m = 1.5;  // RMS of the inliers about their centroid
   // A distinct second hypothesis (translation more than 2 m or yaw more than 10 deg from the best)
   // with at least ratio x the best's inliers: the layout repeats (a plantation's rows), or the best
@@ -96,11 +105,8 @@ struct LandmarkSet {
 LandmarkSet extract_structure(const cv::Mat& left, const cv::Mat& right, const StereoGeometry& rig,
                               const platform::Pose& T_vehicle_cam, const StructureOptions& options);
 
-// The pose of one vehicle frame in another, planar: p_a = R(yaw_rad) p_b + (x, y).
-struct PlanarPose {
-  double x = 0, y = 0, yaw_rad = 0;
-};
-platform::Pose to_pose(const PlanarPose& T);
+// The pose of one vehicle frame in another, planar (platform/planar_pose.h).
+using platform::PlanarPose;
 
 // Accumulates keyframes' structure along dead reckoning (the odometry frame: integrated travelled
 // distance along the yaw-rate heading); snapshot() gives the landmarks of the last accumulate_m
@@ -125,6 +131,17 @@ class LocalLandmarkMap {
   StructureOptions options_;
   std::deque<Keyframe> keyframes_;
 };
+
+// One keyframe's landmarks and where that keyframe's vehicle frame sits in the frame they are
+// merged into.
+struct PlacedLandmarks {
+  PlanarPose T_frame_keyframe;
+  const LandmarkSet* landmarks = nullptr;
+};
+// The landmarks of several keyframes in one frame, a stem that several saw one landmark (what
+// LocalLandmarkMap::snapshot() does with the last accumulate_m metres; the match stage also builds
+// a database keyframe's map from the keyframes before and after it).
+LandmarkSet merge_landmarks(std::span<const PlacedLandmarks> keyframes, const StructureOptions& options);
 
 // Where dead reckoning expects the query vehicle in the match vehicle's frame.
 struct StructurePrior {

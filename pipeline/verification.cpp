@@ -72,7 +72,7 @@ double refine_disparity(const cv::Mat& left, const cv::Mat& right, cv::Point2f p
 platform::Status load_options(const platform::ConfigTable& table, PosePriorOptions& o) {
   if (auto s = table.reject_unknown({"enabled", "abs_m", "rel", "yaw_abs_deg", "yaw_rel_deg_per_m",
                                      "max_radius_m", "opposite_candidates", "same_candidates",
-                                     "opposite_ahead_m"});
+                                     "opposite_ahead_m", "relaxed_min_inliers", "relaxed_max_radius_m"});
       !s) {
     return s;
   }
@@ -80,7 +80,8 @@ platform::Status load_options(const platform::ConfigTable& table, PosePriorOptio
        {table.get("enabled", o.enabled), table.get("abs_m", o.abs_m), table.get("rel", o.rel),
         table.get("yaw_abs_deg", o.yaw_abs_deg), table.get("yaw_rel_deg_per_m", o.yaw_rel_deg_per_m),
         table.get("max_radius_m", o.max_radius_m), table.get("opposite_candidates", o.opposite_candidates),
-        table.get("same_candidates", o.same_candidates), table.get("opposite_ahead_m", o.opposite_ahead_m)}) {
+        table.get("same_candidates", o.same_candidates), table.get("opposite_ahead_m", o.opposite_ahead_m),
+        table.get("relaxed_min_inliers", o.relaxed_min_inliers), table.get("relaxed_max_radius_m", o.relaxed_max_radius_m)}) {
     if (!status) return status;
   }
   auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
@@ -97,7 +98,10 @@ platform::Status load_options(const platform::ConfigTable& table, PosePriorOptio
                        "an integer 0..20"),
                  check(o.same_candidates >= 0 && o.same_candidates <= 20, "same_candidates", "an integer 0..20"),
                  check(o.opposite_ahead_m >= 0 && o.opposite_ahead_m <= 50, "opposite_ahead_m",
-                       "a distance 0..50 m")}) {
+                       "a distance 0..50 m"),
+                 check(o.relaxed_min_inliers >= 6, "relaxed_min_inliers", "an integer >= 6"),
+                 check(o.relaxed_max_radius_m >= 0 && o.relaxed_max_radius_m <= 20, "relaxed_max_radius_m",
+                       "a distance 0..20 m")}) {
     if (!s) return s;
   }
   return {};
@@ -107,9 +111,9 @@ std::string describe(const PosePriorOptions& o) {
   if (!o.enabled) return "pose prior off";
   return fmt::format(
       "pose prior: {} m + {} x travel, {} deg + {} deg/m, up to {} m; {} opposite-facing keyframes ({} m ahead), "
-      "{} same-facing",
+      "{} same-facing (PnP with {} inliers inside a window up to {} m)",
       o.abs_m, o.rel, o.yaw_abs_deg, o.yaw_rel_deg_per_m, o.max_radius_m, o.opposite_candidates,
-      o.opposite_ahead_m, o.same_candidates);
+      o.opposite_ahead_m, o.same_candidates, o.relaxed_min_inliers, o.relaxed_max_radius_m);
 }
 
 platform::Status load_options(const platform::ConfigTable& table, VerificationOptions& options) {
@@ -136,6 +140,7 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
                                      "odometry_tol_rel",
                                      "ground",
                                      "prior",
+                                     "structure",
                                      "evidence"});
       !s) {
     return s;
@@ -178,6 +183,11 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
     auto prior = table.table("prior");
     if (!prior.ok()) return prior.error();
     if (auto s = load_options(*prior, options.prior); !s) return s;
+  }
+  if (table.contains("structure")) {
+    auto structure = table.table("structure");
+    if (!structure.ok()) return structure.error();
+    if (auto s = load_options(*structure, options.structure); !s) return s;
   }
   if (table.contains("evidence")) {
     auto evidence = table.table("evidence");
@@ -228,7 +238,7 @@ std::string describe(const VerificationOptions& o) {
              o.sequence_max_gap_m, o.sequence_min_matches, o.sequence_tol_abs_m, o.sequence_tol_rel,
              o.accept_opposite ? "accept" : "reject", o.consistency_window_m, o.consistency_yaw_deg,
              o.odometry_window_m, o.odometry_tol_abs_m, o.odometry_tol_rel) +
-         "; " + describe(o.ground) + "; " + describe(o.prior) + "; " + describe(o.evidence);
+         "; " + describe(o.ground) + "; " + describe(o.prior) + "; " + describe(o.structure) + "; " + describe(o.evidence);
 }
 
 std::size_t KeyframeGeometry::bytes() const {

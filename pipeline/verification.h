@@ -66,6 +66,12 @@ struct PosePriorOptions {
   // Where the best opposite-facing keyframe sits: this far ahead of the query vehicle (two vehicles
   // facing each other see most of the same roadside then; the paper's backward window is 2-11 m).
   double opposite_ahead_m = 6.0;
+  // Where the prior is at most relaxed_max_radius_m wide (an accepted closure a few metres back
+  // anchors it), a same-facing PnP pose inside its window needs only relaxed_min_inliers: a pose
+  // fitted to a look-alike lands anywhere, not within metres of where odometry and the last closure
+  // put the vehicle. PnP on wrong candidates keeps at most 6 inliers (docs/verification.md).
+  int relaxed_min_inliers = 8;
+  double relaxed_max_radius_m = 4.0;
 };
 
 platform::Status load_options(const platform::ConfigTable& table, PosePriorOptions& options);
@@ -117,6 +123,8 @@ struct VerificationOptions {
   GroundCheckOptions ground;
   // Candidates from where dead reckoning puts the vehicle ([verification.prior]).
   PosePriorOptions prior;
+  // The structure check of opposite-view candidates ([verification.structure], structure_check.h).
+  StructureOptions structure;
   // What an opposite-view closure needs besides its own check ([verification.evidence]).
   OppositeEvidenceOptions evidence;
 };

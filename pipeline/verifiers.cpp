@@ -34,16 +34,18 @@ Direction vehicle_direction(const platform::Pose& T_match_query_vehicle) {
 }
 
 std::optional<ViewCheck> PnpVerifier::check(const QueryView& query, const DatabaseRow& match,
-                                            const RigCameras& rig) const {
+                                            const RigCameras& rig, std::optional<int> min_inliers) const {
+  VerificationOptions options = options_;
+  if (min_inliers) options.min_inliers = *min_inliers;
   const KeyframeGeometry& q = *query.geometry;
   const KeyframeGeometry& m = match.geometry;
   if (q.empty() || m.empty()) return std::nullopt;
   // PnP needs 3-D points on one side: the match's stereo points, or else the query's (a monocular
   // view in the database against a stereo view now), the pose then inverted.
-  const bool reverse = m.with_depth < options_.min_inliers && q.with_depth >= options_.min_inliers;
+  const bool reverse = m.with_depth < options.min_inliers && q.with_depth >= options.min_inliers;
   const PinholeCamera* model = rig.model_of(reverse ? match.ref.camera : query.camera);
   if (model == nullptr) return std::nullopt;
-  VerificationResult result = reverse ? verify_pnp(m, q, *model, options_) : verify_pnp(q, m, *model, options_);
+  VerificationResult result = reverse ? verify_pnp(m, q, *model, options) : verify_pnp(q, m, *model, options);
   if (reverse && result.verified) result.T_match_query = result.T_match_query.inverse();
   ViewCheck out{"pnp", result.verified, result.matches, result.inliers, result.T_match_query, std::nullopt,
                 std::move(result.reason)};

@@ -41,7 +41,9 @@ class PnpVerifier {
   explicit PnpVerifier(const VerificationOptions& options) : options_(options) {}
   // PnP between a query view and a row, whichever side has the 3-D points; nullopt when either has
   // no features or the camera model is unknown.
-  std::optional<ViewCheck> check(const QueryView& query, const DatabaseRow& match, const RigCameras& rig) const;
+  // `min_inliers` overrides the options' (the pose prior's relaxed check).
+  std::optional<ViewCheck> check(const QueryView& query, const DatabaseRow& match, const RigCameras& rig,
+                                 std::optional<int> min_inliers = std::nullopt) const;
 
  private:
   VerificationOptions options_;

@@ -187,7 +187,7 @@ LandmarkSet observe(const Scene& scene, const platform::Pose& T_world_vehicle,
                            render(scene, T_world_vehicle * right_camera()), rig(), front_camera(), options);
 }
 
-platform::Pose planar(double x, double y, double yaw_rad) { return to_pose({x, y, yaw_rad}); }
+platform::Pose planar(double x, double y, double yaw_rad) { return PlanarPose{x, y, yaw_rad}.to_pose(); }
 
 // A drive's local map: keyframes every 3 m over the 12 m before `end`, driving along its heading,
 // the odometry frame being the world's (dead reckoning without drift).
@@ -201,7 +201,7 @@ LandmarkSet drive_to(const Scene& scene, const PlanarPose& end, const StructureO
     const double back = 3.0 * k;
     const PlanarPose at{end.x - back * std::cos(end.yaw_rad), end.y - back * std::sin(end.yaw_rad),
                         end.yaw_rad};
-    map.add(12.0 - back, at, observe(scene, to_pose(at), options));
+    map.add(12.0 - back, at, observe(scene, at.to_pose(), options));
   }
   return cache[key] = map.snapshot();
 }
@@ -258,7 +258,7 @@ TEST(StructureCheck, TwoVehiclesFacingEachOtherGetTheirPlanarPose) {
   const PlanarPose then{0, 0, 0}, now{8.0, 0.4, 177.0 * M_PI / 180.0};
   const LandmarkSet match = drive_to(scene, then, options);
   const LandmarkSet query = drive_to(scene, now, options);
-  const platform::Pose truth = to_pose(then).inverse() * to_pose(now);
+  const platform::Pose truth = then.to_pose().inverse() * now.to_pose();
   const StructureResult r = register_structure(query, match, prior_around(truth, 3.0, 10.0, 20.0), options);
   ASSERT_TRUE(r.verified) << r.reason;
   EXPECT_GE(r.inliers, options.min_inliers + 6);
@@ -275,7 +275,7 @@ TEST(StructureCheck, TwoVehiclesFacingTheSameWayGetTheirPlanarPose) {
   const Scene& scene = scene_a();
   const StructureOptions options;
   const PlanarPose then{0, 0, 0}, now{6.0, -0.3, 4.0 * M_PI / 180.0};
-  const platform::Pose truth = to_pose(then).inverse() * to_pose(now);
+  const platform::Pose truth = then.to_pose().inverse() * now.to_pose();
   const StructureResult r = register_structure(drive_to(scene, now, options), drive_to(scene, then, options),
                                                prior_around(truth, -2.0, 10.0, 20.0), options);
   ASSERT_TRUE(r.verified) << r.reason;
@@ -303,7 +303,7 @@ TEST(StructureCheck, ATruePoseOutsideThePriorWindowIsRefusedAndTheReasonSaysSo) 
   const PlanarPose then{0, 0, 0}, now{8.0, 0.4, 177.0 * M_PI / 180.0};
   const LandmarkSet match = drive_to(scene, then, options);
   const LandmarkSet query = drive_to(scene, now, options);
-  const platform::Pose truth = to_pose(then).inverse() * to_pose(now);
+  const platform::Pose truth = then.to_pose().inverse() * now.to_pose();
   // Dead reckoning says 6 m farther along than the truth, and trusts itself to 3 m.
   const StructureResult far = register_structure(query, match, prior_around(truth, 6.0, 3.0, 20.0), options);
   EXPECT_FALSE(far.verified);
@@ -320,7 +320,7 @@ TEST(StructureCheck, ALatticeOfStemsIsAmbiguousAndRefused) {
   const Scene scene = lattice();
   const StructureOptions options;
   const PlanarPose then{0, 0, 0}, now{8.0, 0.0, M_PI};
-  const platform::Pose truth = to_pose(then).inverse() * to_pose(now);
+  const platform::Pose truth = then.to_pose().inverse() * now.to_pose();
   const StructureResult r = register_structure(drive_to(scene, now, options), drive_to(scene, then, options),
                                                prior_around(truth, 0, 10.0, 20.0), options);
   EXPECT_FALSE(r.verified) << r.inliers << " vs " << r.second_inliers;
@@ -338,7 +338,7 @@ TEST(LocalLandmarkMap, AStemSeenFromSeveralKeyframesIsOneLandmarkInTheNewestFram
   PlanarPose newest;
   for (int k = 0; k < 6; ++k) {
     const PlanarPose at{2.0 * k, 0.05 * k * k, 0.05 * k};
-    const platform::Pose T_vehicle_odom = to_pose(at).inverse();
+    const platform::Pose T_vehicle_odom = at.to_pose().inverse();
     const Eigen::Vector3d seen = T_vehicle_odom * Eigen::Vector3d(stem.x(), stem.y(), 0);
     const double jitter = 0.04 * ((k % 3) - 1);
     LandmarkSet observed;
@@ -349,7 +349,7 @@ TEST(LocalLandmarkMap, AStemSeenFromSeveralKeyframesIsOneLandmarkInTheNewestFram
     newest = at;
   }
   const LandmarkSet snapshot = map.snapshot();
-  const Eigen::Vector3d expected = to_pose(newest).inverse() * Eigen::Vector3d(stem.x(), stem.y(), 0);
+  const Eigen::Vector3d expected = newest.to_pose().inverse() * Eigen::Vector3d(stem.x(), stem.y(), 0);
   int at_stem = 0;
   for (const Landmark& l : snapshot.landmarks) {
     if (std::hypot(l.x - expected.x(), l.y - expected.y()) < options.landmark_radius_m) {

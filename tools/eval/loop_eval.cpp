@@ -138,10 +138,10 @@ platform::Result<pipeline::LoopClosureEvent> loop_closure(const json& j, const s
   if (j.contains("pose_source")) {  // optional (docs/events.md); older logs lack it
     const json& p = j["pose_source"];
     const std::string value = p.is_string() ? p.get<std::string>() : "?";
-    if (value != "pnp" && value != "essential" && value != "ground" && value != "regressor" &&
-        value != "none") {
+    if (value != "pnp" && value != "essential" && value != "ground" && value != "structure" &&
+        value != "regressor" && value != "none") {
       return field_error(source, line, "pose_source",
-                         "\"pnp\", \"essential\", \"ground\", \"regressor\" or \"none\"");
+                         "\"pnp\", \"essential\", \"ground\", \"structure\", \"regressor\" or \"none\"");
     }
     e.pose_source = value == "none" ? "" : value;  // "" is "none" in memory (pipeline/events.h)
   }
