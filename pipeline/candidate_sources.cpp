@@ -7,8 +7,9 @@
 
 namespace retrace::pipeline {
 
-std::vector<ViewCandidate> descriptor_candidates(const KeyframeDatabase& database, std::span<const QueryView> views,
-                                                 const SearchFilter& filter, int per_view, double tau) {
+std::vector<ViewCandidate> descriptor_candidates(const KeyframeDatabase& database,
+                                                 std::span<const QueryView> views, const SearchFilter& filter,
+                                                 int per_view, double tau) {
   std::vector<ViewCandidate> hits;
   for (std::size_t v = 0; v < views.size(); ++v) {
     for (const auto& hit : database.search(views[v].descriptor, per_view, filter)) hits.push_back({v, hit});
@@ -31,11 +32,13 @@ platform::PlanarPose DeadReckoning::advance(double s_m, double yaw_rad) {
 }
 
 std::vector<ViewCandidate> tracked_candidates(const VerifiedClosure& last, const KeyframeRef& query,
-                                              const KeyframeDatabase& database, std::span<const QueryView> views,
-                                              double window_m, double tol_m, double exclude_recent_m) {
+                                              const KeyframeDatabase& database,
+                                              std::span<const QueryView> views, double window_m, double tol_m,
+                                              double exclude_recent_m) {
   std::vector<ViewCandidate> out;
   const double travelled = query.s_m - last.query.s_m;
-  if (window_m <= 0 || last.query.session != query.session || travelled < 0 || travelled > window_m) return out;
+  if (window_m <= 0 || last.query.session != query.session || travelled < 0 || travelled > window_m)
+    return out;
   // An opposite pass recedes along the matched session while the query advances.
   const bool receding = std::cos(last.yaw_rad) < 0;
   const double predicted = last.match.s_m + (receding ? -travelled : travelled);
@@ -49,20 +52,24 @@ std::vector<ViewCandidate> tracked_candidates(const VerifiedClosure& last, const
   }
   std::ranges::sort(near);
   for (const auto& [offset, row] : near) {
-    for (std::size_t v = 0; v < views.size(); ++v) out.push_back({v, database.score_row(views[v].descriptor, row)});
+    for (std::size_t v = 0; v < views.size(); ++v)
+      out.push_back({v, database.score_row(views[v].descriptor, row)});
   }
   return out;
 }
 
-void PosePrior::anchor(const DatabaseRow& query, const DatabaseRow& match, const platform::Pose& T_match_query_vehicle) {
+void PosePrior::anchor(const DatabaseRow& query, const DatabaseRow& match,
+                       const platform::Pose& T_match_query_vehicle) {
   if (!query.odometry || !match.odometry || query.ref.session != match.ref.session) return;
-  const platform::PlanarPose corrected = *match.odometry * platform::PlanarPose::from_pose(T_match_query_vehicle);
+  const platform::PlanarPose corrected =
+      *match.odometry * platform::PlanarPose::from_pose(T_match_query_vehicle);
   if (anchors_.size() == kAnchors) anchors_.erase(anchors_.begin());
   anchors_.push_back(Anchor{query.ref.s_m, match.ref.s_m, corrected * query.odometry->inverse()});
 }
 
 std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std::span<const DatabaseRow> rows,
-                                                  const RigCameras& rig, bool opposite, double exclude_recent_m) const {
+                                                  const RigCameras& rig, bool opposite,
+                                                  double exclude_recent_m) const {
   std::vector<PriorCandidate> out;
   const int wanted = opposite ? options_.opposite_candidates : options_.same_candidates;
   const RigCamera* query_camera = rig.camera(query.ref.camera);
@@ -76,7 +83,8 @@ std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std:
   std::vector<Placed> placed;
   for (std::size_t row = 0; row < rows.size(); ++row) {
     const DatabaseRow& r = rows[row];
-    if (!r.odometry || r.ref.session != query.ref.session || r.ref.s_m > query.ref.s_m - exclude_recent_m) continue;
+    if (!r.odometry || r.ref.session != query.ref.session || r.ref.s_m > query.ref.s_m - exclude_recent_m)
+      continue;
     const RigCamera* match_camera = rig.camera(r.ref.camera);
     if (match_camera == nullptr) continue;
     // The anchor that knows this row best: the least travel between it and the two keyframes
@@ -90,7 +98,8 @@ std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std:
         best = &a;
       }
     }
-    const platform::PlanarPose predicted = best != nullptr ? best->correction * *query.odometry : *query.odometry;
+    const platform::PlanarPose predicted =
+        best != nullptr ? best->correction * *query.odometry : *query.odometry;
     // Which way the two cameras look, by odometry: opposite checks want views that face each other.
     const double between = std::abs(platform::wrap_angle(predicted.yaw_rad + query_axis_on_vehicle -
                                                          (r.odometry->yaw_rad + axis_yaw(*match_camera))));
@@ -101,8 +110,9 @@ std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std:
     // Facing each other, the match vehicle is best opposite_ahead_m ahead of the query; facing the
     // same way, as close as can be.
     const double cost =
-        opposite ? (T_match_query.inverse().translation() - Eigen::Vector2d(options_.opposite_ahead_m, 0)).norm()
-                 : T_match_query.translation().norm();
+        opposite
+            ? (T_match_query.inverse().translation() - Eigen::Vector2d(options_.opposite_ahead_m, 0)).norm()
+            : T_match_query.translation().norm();
     // Views that cannot overlap even at the edge of the window are no candidates: same-facing ones
     // farther than the view-overlap rule's 5 m, opposite ones beyond what a local map spans.
     constexpr double kSameOverlapM = 5.0, kOppositeOverlapM = 12.0;

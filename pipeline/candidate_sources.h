@@ -27,8 +27,9 @@ namespace retrace::pipeline {
 
 // The descriptor's candidates: each view's `per_view` nearest rows, those scoring at least `tau`,
 // best score first across views (one view keeps the database's order).
-std::vector<ViewCandidate> descriptor_candidates(const KeyframeDatabase& database, std::span<const QueryView> views,
-                                                 const SearchFilter& filter, int per_view, double tau);
+std::vector<ViewCandidate> descriptor_candidates(const KeyframeDatabase& database,
+                                                 std::span<const QueryView> views, const SearchFilter& filter,
+                                                 int per_view, double tau);
 
 // Integrates keyframes' travelled distance along their odometry heading into planar poses in the
 // session's odometry frame: between keyframes a couple of metres apart, the chord at the mean heading.
@@ -55,8 +56,9 @@ struct VerifiedClosure {
 // odometry put the query's match (receding along the matched session for an opposite pass),
 // nearest first, every query view against each.
 std::vector<ViewCandidate> tracked_candidates(const VerifiedClosure& last, const KeyframeRef& query,
-                                              const KeyframeDatabase& database, std::span<const QueryView> views,
-                                              double window_m, double tol_m, double exclude_recent_m);
+                                              const KeyframeDatabase& database,
+                                              std::span<const QueryView> views, double window_m, double tol_m,
+                                              double exclude_recent_m);
 
 // A candidate from the pose prior: a database row and where the prior expects the query vehicle
 // in that row's vehicle frame, with how sure it is.
@@ -75,7 +77,8 @@ class PosePrior {
   // on the query's pose is dead reckoning corrected by it, for the keyframes near its match. The
   // last kAnchors closures are kept: on a third pass one ties the query to the first pass, another
   // to the second, and each row takes the anchor that knows it best (the least travel between).
-  void anchor(const DatabaseRow& query, const DatabaseRow& match, const platform::Pose& T_match_query_vehicle);
+  void anchor(const DatabaseRow& query, const DatabaseRow& match,
+              const platform::Pose& T_match_query_vehicle);
 
   // The rows of this session that the prior puts inside its uncertainty and whose views face the
   // query's way (`opposite` false) or back at it (`opposite` true), best placed first, at most the

@@ -5,6 +5,8 @@
 
 #include <fmt/format.h>
 
+#include "platform/config_check.h"
+
 namespace retrace::pipeline {
 namespace {
 constexpr std::size_t kLocalisedHistory = 64;
@@ -24,20 +26,27 @@ platform::Status load_options(const platform::ConfigTable& table, ConfidenceOpti
                       table.get("relocalise_support", options.relocalise_support)}) {
     if (!status) return status;
   }
-  auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
-    if (ok) return {};
-    return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
-  };
-  if (auto s = check(options.tau_strong >= options.tau, "tau_strong", "a value >= tau"); !s) return s;
-  if (auto s = check(options.neighbours >= 1, "neighbours", "an integer >= 1"); !s) return s;
-  if (auto s = check(options.min_agree >= 1, "min_agree", "an integer >= 1"); !s) return s;
-  if (auto s = check(options.neighbour_window_m > 0, "neighbour_window_m", "a positive distance"); !s) return s;
-  if (auto s = check(options.tol_abs_m >= 0, "tol_abs_m", "a distance >= 0"); !s) return s;
-  if (auto s = check(options.tol_rel >= 0, "tol_rel", "a ratio >= 0"); !s) return s;
-  if (auto s = check(options.relocalise_support >= 0, "relocalise_support", "an integer >= 0 (0: never)"); !s) {
+  if (auto s =
+          platform::expect_value(table, options.tau_strong >= options.tau, "tau_strong", "a value >= tau");
+      !s)
+    return s;
+  if (auto s = platform::expect_value(table, options.neighbours >= 1, "neighbours", "an integer >= 1"); !s)
+    return s;
+  if (auto s = platform::expect_value(table, options.min_agree >= 1, "min_agree", "an integer >= 1"); !s)
+    return s;
+  if (auto s = platform::expect_value(table, options.neighbour_window_m > 0, "neighbour_window_m",
+                                      "a positive distance");
+      !s)
+    return s;
+  if (auto s = platform::expect_value(table, options.tol_abs_m >= 0, "tol_abs_m", "a distance >= 0"); !s)
+    return s;
+  if (auto s = platform::expect_value(table, options.tol_rel >= 0, "tol_rel", "a ratio >= 0"); !s) return s;
+  if (auto s = platform::expect_value(table, options.relocalise_support >= 0, "relocalise_support",
+                                      "an integer >= 0 (0: never)");
+      !s) {
     return s;
   }
-  return check(options.max_tentative >= 1, "max_tentative", "an integer >= 1");
+  return platform::expect_value(table, options.max_tentative >= 1, "max_tentative", "an integer >= 1");
 }
 
 std::string describe(const ConfidenceOptions& o) {

@@ -12,6 +12,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "pipeline/verification.h"
+#include "platform/config_check.h"
 
 namespace retrace::pipeline {
 namespace {
@@ -162,29 +163,30 @@ platform::Status load_options(const platform::ConfigTable& table, GroundCheckOpt
         table.get("track_tol_m", options.track_tol_m)}) {
     if (!status) return status;
   }
-  auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
-    if (ok) return {};
-    return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
-  };
   const double cells = (options.far_m - options.near_m) * 2 * options.half_width_m /
                        std::max(options.cell_m * options.cell_m, 1e-12);
   for (auto s :
-       {check(options.features >= 50 && options.features <= 20000, "features", "an integer 50..20000"),
-        check(options.cell_m >= 0.005 && options.cell_m <= 0.5, "cell_m", "a cell size 0.005..0.5 m"),
-        check(options.near_m >= 0, "near_m", "a distance >= 0"),
-        check(options.far_m > options.near_m && options.far_m <= 100, "far_m",
-              "a distance > near_m, <= 100 m"),
-        check(options.half_width_m > 0 && options.half_width_m <= 50, "half_width_m", "a distance 0..50 m"),
+       {platform::expect_value(table, options.features >= 50 && options.features <= 20000, "features",
+                               "an integer 50..20000"),
+        platform::expect_value(table, options.cell_m >= 0.005 && options.cell_m <= 0.5, "cell_m",
+                               "a cell size 0.005..0.5 m"),
+        platform::expect_value(table, options.near_m >= 0, "near_m", "a distance >= 0"),
+        platform::expect_value(table, options.far_m > options.near_m && options.far_m <= 100, "far_m",
+                               "a distance > near_m, <= 100 m"),
+        platform::expect_value(table, options.half_width_m > 0 && options.half_width_m <= 50, "half_width_m",
+                               "a distance 0..50 m"),
         // A bird's-eye view of more than 4 megapixels would cost more than the rest of a keyframe.
-        check(cells <= 4e6, "cell_m", "a cell size that keeps the view under 4 million cells"),
-        check(options.ratio > 0 && options.ratio <= 1, "ratio", "a ratio in (0, 1]"),
-        check(options.candidates >= 1 && options.candidates <= 50, "candidates", "an integer 1..50"),
+        platform::expect_value(table, cells <= 4e6, "cell_m",
+                               "a cell size that keeps the view under 4 million cells"),
+        platform::expect_value(table, options.ratio > 0 && options.ratio <= 1, "ratio", "a ratio in (0, 1]"),
+        platform::expect_value(table, options.candidates >= 1 && options.candidates <= 50, "candidates",
+                               "an integer 1..50"),
         // A 2-D rigid pose needs 2 points; fewer than 8 inliers says nothing about a place.
-        check(options.min_inliers >= 8, "min_inliers", "an integer >= 8"),
-        check(options.max_error_m > 0, "max_error_m", "a positive distance"),
-        check(options.min_spread_m >= 0, "min_spread_m", "a distance >= 0"),
-        check(options.track_window_m >= 0, "track_window_m", "a distance >= 0"),
-        check(options.track_tol_m > 0, "track_tol_m", "a positive distance")}) {
+        platform::expect_value(table, options.min_inliers >= 8, "min_inliers", "an integer >= 8"),
+        platform::expect_value(table, options.max_error_m > 0, "max_error_m", "a positive distance"),
+        platform::expect_value(table, options.min_spread_m >= 0, "min_spread_m", "a distance >= 0"),
+        platform::expect_value(table, options.track_window_m >= 0, "track_window_m", "a distance >= 0"),
+        platform::expect_value(table, options.track_tol_m > 0, "track_tol_m", "a positive distance")}) {
     if (!s) return s;
   }
   return {};

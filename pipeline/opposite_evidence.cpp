@@ -5,10 +5,13 @@
 
 #include <fmt/format.h>
 
+#include "platform/config_check.h"
+
 namespace retrace::pipeline {
 
 platform::Status load_options(const platform::ConfigTable& table, OppositeEvidenceOptions& o) {
-  if (auto s = table.reject_unknown({"confirm_m", "track_m", "agree_abs_m", "agree_rel", "agree_yaw_deg"}); !s) {
+  if (auto s = table.reject_unknown({"confirm_m", "track_m", "agree_abs_m", "agree_rel", "agree_yaw_deg"});
+      !s) {
     return s;
   }
   for (auto status : {table.get("confirm_m", o.confirm_m), table.get("track_m", o.track_m),
@@ -16,15 +19,16 @@ platform::Status load_options(const platform::ConfigTable& table, OppositeEviden
                       table.get("agree_yaw_deg", o.agree_yaw_deg)}) {
     if (!status) return status;
   }
-  auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
-    if (ok) return {};
-    return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
-  };
-  for (auto s : {check(o.confirm_m >= 0 && o.confirm_m <= 100, "confirm_m", "a distance 0..100 m"),
-                 check(o.track_m >= 0 && o.track_m <= 500, "track_m", "a distance 0..500 m"),
-                 check(o.agree_abs_m > 0 && o.agree_abs_m <= 20, "agree_abs_m", "a distance 0..20 m"),
-                 check(o.agree_rel >= 0 && o.agree_rel <= 1, "agree_rel", "a share of the travel 0..1"),
-                 check(o.agree_yaw_deg > 0 && o.agree_yaw_deg <= 90, "agree_yaw_deg", "an angle 0..90 deg")}) {
+  for (auto s :
+       {platform::expect_value(table, o.confirm_m >= 0 && o.confirm_m <= 100, "confirm_m",
+                               "a distance 0..100 m"),
+        platform::expect_value(table, o.track_m >= 0 && o.track_m <= 500, "track_m", "a distance 0..500 m"),
+        platform::expect_value(table, o.agree_abs_m > 0 && o.agree_abs_m <= 20, "agree_abs_m",
+                               "a distance 0..20 m"),
+        platform::expect_value(table, o.agree_rel >= 0 && o.agree_rel <= 1, "agree_rel",
+                               "a share of the travel 0..1"),
+        platform::expect_value(table, o.agree_yaw_deg > 0 && o.agree_yaw_deg <= 90, "agree_yaw_deg",
+                               "an angle 0..90 deg")}) {
     if (!s) return s;
   }
   return {};
@@ -39,10 +43,12 @@ std::string describe(const OppositeEvidenceOptions& o) {
 
 bool OppositeEvidence::agree(const OppositeHypothesis& earlier, const OppositeHypothesis& later) const {
   if (earlier.candidate.match_session != later.candidate.match_session) return false;
-  const platform::PlanarPose carried = earlier.located * earlier.query_odometry.inverse() * later.query_odometry;
+  const platform::PlanarPose carried =
+      earlier.located * earlier.query_odometry.inverse() * later.query_odometry;
   const double travel = std::abs(later.candidate.query_s - earlier.candidate.query_s);
   const double off_m = (carried.translation() - later.located.translation()).norm();
-  const double off_deg = std::abs(platform::wrap_angle(carried.yaw_rad - later.located.yaw_rad)) * 180.0 / M_PI;
+  const double off_deg =
+      std::abs(platform::wrap_angle(carried.yaw_rad - later.located.yaw_rad)) * 180.0 / M_PI;
   return off_m <= options_.agree_abs_m + options_.agree_rel * travel && off_deg <= options_.agree_yaw_deg;
 }
 
@@ -53,10 +59,11 @@ void OppositeEvidence::accept(OppositeHypothesis h, std::string reason, std::vec
 
 void OppositeEvidence::lapse_before(double query_s_m, std::vector<EvidenceVerdict>& out) {
   while (!held_.empty() && held_.front().candidate.query_s < query_s_m) {
-    out.push_back({std::move(held_.front()), false,
-                   fmt::format("opposite-direction closure not confirmed: no second check agreed with it within "
-                               "{} m of travel",
-                               options_.confirm_m)});
+    out.push_back(
+        {std::move(held_.front()), false,
+         fmt::format("opposite-direction closure not confirmed: no second check agreed with it within "
+                     "{} m of travel",
+                     options_.confirm_m)});
     held_.erase(held_.begin());
   }
 }
@@ -65,18 +72,20 @@ std::vector<EvidenceVerdict> OppositeEvidence::offer(double query_s_m, std::opti
                                                      std::optional<OppositeHypothesis> second) {
   std::vector<EvidenceVerdict> out;
   lapse_before(query_s_m - options_.confirm_m, out);
-  if (last_accepted_ && query_s_m - last_accepted_->candidate.query_s > options_.track_m) last_accepted_.reset();
+  if (last_accepted_ && query_s_m - last_accepted_->candidate.query_s > options_.track_m)
+    last_accepted_.reset();
   if (!h) return out;
   if (last_accepted_) {
     const std::uint64_t by = last_accepted_->candidate.query;
     const double back = query_s_m - last_accepted_->candidate.query_s;
     if (agree(*last_accepted_, *h)) {
-      std::string reason = fmt::format("verified: {}, agrees with the opposite closure of keyframe {} ({:.1f} m back)",
-                                       h->source, by, back);
+      std::string reason =
+          fmt::format("verified: {}, agrees with the opposite closure of keyframe {} ({:.1f} m back)",
+                      h->source, by, back);
       accept(std::move(*h), std::move(reason), out);
     } else {
-      std::string reason = fmt::format("{} check contradicts the opposite closure of keyframe {} ({:.1f} m back)",
-                                       h->source, by, back);
+      std::string reason = fmt::format(
+          "{} check contradicts the opposite closure of keyframe {} ({:.1f} m back)", h->source, by, back);
       out.push_back({std::move(*h), false, std::move(reason)});
     }
     return out;
@@ -95,17 +104,18 @@ std::vector<EvidenceVerdict> OppositeEvidence::offer(double query_s_m, std::opti
     const std::string confirmed_source = confirmed.source;
     for (std::size_t j = 0; j < held_.size(); ++j) {
       if (j == i) continue;
-      out.push_back({std::move(held_[j]), false,
-                     fmt::format("opposite-direction closure contradicted: the closures of keyframes {} and {} "
-                                 "agree with each other and not with it",
-                                 confirmed_query, h->candidate.query)});
+      out.push_back(
+          {std::move(held_[j]), false,
+           fmt::format("opposite-direction closure contradicted: the closures of keyframes {} and {} "
+                       "agree with each other and not with it",
+                       confirmed_query, h->candidate.query)});
     }
     held_.clear();
     const std::uint64_t later_query = h->candidate.query;
     const std::string later_source = h->source;
     accept(std::move(confirmed),
-           fmt::format("verified: {}, confirmed by the {} check of keyframe {}", confirmed_source, later_source,
-                       later_query),
+           fmt::format("verified: {}, confirmed by the {} check of keyframe {}", confirmed_source,
+                       later_source, later_query),
            out);
     std::string reason = fmt::format("verified: {}, agrees with the {} check of keyframe {}", later_source,
                                      confirmed_source, confirmed_query);

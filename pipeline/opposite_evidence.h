@@ -78,7 +78,7 @@ class OppositeEvidence {
   void accept(OppositeHypothesis h, std::string reason, std::vector<EvidenceVerdict>& out);
 
   OppositeEvidenceOptions options_;
-  std::vector<OppositeHypothesis> held_;    // oldest first
+  std::vector<OppositeHypothesis> held_;  // oldest first
   std::optional<OppositeHypothesis> last_accepted_;
 };
 

@@ -481,13 +481,17 @@ std::optional<MatchStage::Verified> MatchStage::verify_prior_same(const Query& q
   for (const auto& p : pose_prior_.candidates(query.row, rows_, rig_, false, options_.exclude_recent_m)) {
     const bool known =
         std::ranges::any_of(tried, [&](const ViewCandidate& h) { return h.view == 0 && h.hit.row == p.row; });
-    const bool relaxed = o.relaxed_min_inliers < verification_.min_inliers && p.radius_m <= o.relaxed_max_radius_m;
-    if (!known || relaxed) candidates.emplace_back(ViewCandidate{0, database_.score_row(query.views[0].descriptor, p.row)}, p);
+    const bool relaxed =
+        o.relaxed_min_inliers < verification_.min_inliers && p.radius_m <= o.relaxed_max_radius_m;
+    if (!known || relaxed)
+      candidates.emplace_back(ViewCandidate{0, database_.score_row(query.views[0].descriptor, p.row)}, p);
   }
   for (const auto& [h, p] : candidates) {
     const DatabaseRow& row = rows_[h.hit.row];
-    const bool relaxed = o.relaxed_min_inliers < verification_.min_inliers && p.radius_m <= o.relaxed_max_radius_m;
-    auto result = pnp_.check(query.views[h.view], row, rig_, relaxed ? o.relaxed_min_inliers : verification_.min_inliers);
+    const bool relaxed =
+        o.relaxed_min_inliers < verification_.min_inliers && p.radius_m <= o.relaxed_max_radius_m;
+    auto result = pnp_.check(query.views[h.view], row, rig_,
+                             relaxed ? o.relaxed_min_inliers : verification_.min_inliers);
     if (!result || !result->verified || !result->T_match_query_vehicle) continue;
     if (result->inliers < verification_.min_inliers) {
       const platform::PlanarPose measured = platform::PlanarPose::from_pose(*result->T_match_query_vehicle);
@@ -514,7 +518,8 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   out.ref = keyframe.ref;
 
   std::optional<platform::PlanarPose> odometry;
-  if (keyframe.ref.odometry_yaw_rad) odometry = dead_reckoning_.advance(keyframe.ref.s_m, *keyframe.ref.odometry_yaw_rad);
+  if (keyframe.ref.odometry_yaw_rad)
+    odometry = dead_reckoning_.advance(keyframe.ref.s_m, *keyframe.ref.odometry_yaw_rad);
   std::vector<QueryView> views{{keyframe.ref.camera, keyframe.descriptor, &keyframe.geometry}};
   for (const auto& v : keyframe.views) views.push_back({v.camera, v.descriptor, &v.geometry});
   views_per_keyframe_ = views.size();
@@ -601,10 +606,10 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   std::vector<EvidenceVerdict> opposite_verdicts;
   if (opposite) {
     held_checks_[keyframe.ref.keyframe] = opposite->check;
-    opposite_verdicts =
-        evidence_.offer(keyframe.ref.s_m, std::move(opposite->hypothesis),
-                        second_opposite ? std::optional<OppositeHypothesis>(std::move(second_opposite->hypothesis))
-                                        : std::nullopt);
+    opposite_verdicts = evidence_.offer(
+        keyframe.ref.s_m, std::move(opposite->hypothesis),
+        second_opposite ? std::optional<OppositeHypothesis>(std::move(second_opposite->hypothesis))
+                        : std::nullopt);
   } else if (gating()) {
     opposite_verdicts = evidence_.offer(keyframe.ref.s_m, std::nullopt);
   }

@@ -9,6 +9,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "pipeline/verification.h"
+#include "platform/config_check.h"
 
 namespace retrace::pipeline {
 namespace {
@@ -374,10 +375,10 @@ std::string window(const StructurePrior& p) {
 }  // namespace
 
 platform::Status load_options(const platform::ConfigTable& table, StructureOptions& options) {
-  if (auto s = table.reject_unknown({"enabled", "min_height_m", "max_height_m", "min_range_m", "max_range_m",
-                                     "cell_m", "landmark_radius_m", "accumulate_m", "max_landmarks",
-                                     "slice_m", "min_evidence", "max_error_m", "min_inliers", "relaxed_min_inliers", "min_spread_m",
-                                     "ambiguity_ratio", "yaw_step_deg"});
+  if (auto s = table.reject_unknown(
+          {"enabled", "min_height_m", "max_height_m", "min_range_m", "max_range_m", "cell_m",
+           "landmark_radius_m", "accumulate_m", "max_landmarks", "slice_m", "min_evidence", "max_error_m",
+           "min_inliers", "relaxed_min_inliers", "min_spread_m", "ambiguity_ratio", "yaw_step_deg"});
       !s) {
     return s;
   }
@@ -395,39 +396,42 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
         table.get("yaw_step_deg", options.yaw_step_deg)}) {
     if (!status) return status;
   }
-  auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
-    if (ok) return {};
-    return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
-  };
   const double slices = (options.max_height_m - options.min_height_m) / std::max(options.slice_m, 1e-9);
   for (auto s : {
-           check(options.min_height_m >= 0, "min_height_m", "a height >= 0"),
-           check(options.max_height_m > options.min_height_m && options.max_height_m <= 20, "max_height_m",
-                 "a height > min_height_m, <= 20 m"),
-           check(options.min_range_m >= 0.3, "min_range_m", "a distance >= 0.3 m"),
-           check(options.max_range_m > options.min_range_m && options.max_range_m <= 50, "max_range_m",
-                 "a distance > min_range_m, <= 50 m"),
-           check(options.cell_m >= 0.02 && options.cell_m <= 1, "cell_m", "a cell size 0.02..1 m"),
-           check(options.landmark_radius_m >= options.cell_m && options.landmark_radius_m <= 5,
-                 "landmark_radius_m", "a radius cell_m..5 m"),
-           check(options.accumulate_m >= 0 && options.accumulate_m <= 100, "accumulate_m",
-                 "a distance 0..100 m"),
-           check(options.max_landmarks >= 10 && options.max_landmarks <= 2000, "max_landmarks",
-                 "an integer 10..2000"),
+           platform::expect_value(table, options.min_height_m >= 0, "min_height_m", "a height >= 0"),
+           platform::expect_value(table,
+                                  options.max_height_m > options.min_height_m && options.max_height_m <= 20,
+                                  "max_height_m", "a height > min_height_m, <= 20 m"),
+           platform::expect_value(table, options.min_range_m >= 0.3, "min_range_m", "a distance >= 0.3 m"),
+           platform::expect_value(table,
+                                  options.max_range_m > options.min_range_m && options.max_range_m <= 50,
+                                  "max_range_m", "a distance > min_range_m, <= 50 m"),
+           platform::expect_value(table, options.cell_m >= 0.02 && options.cell_m <= 1, "cell_m",
+                                  "a cell size 0.02..1 m"),
+           platform::expect_value(
+               table, options.landmark_radius_m >= options.cell_m && options.landmark_radius_m <= 5,
+               "landmark_radius_m", "a radius cell_m..5 m"),
+           platform::expect_value(table, options.accumulate_m >= 0 && options.accumulate_m <= 100,
+                                  "accumulate_m", "a distance 0..100 m"),
+           platform::expect_value(table, options.max_landmarks >= 10 && options.max_landmarks <= 2000,
+                                  "max_landmarks", "an integer 10..2000"),
            // A slice thinner than a few stereo rows says nothing; 64 slices is a 32-bit word twice over.
-           check(options.slice_m >= 0.05 && slices <= 64, "slice_m",
-                 "a height 0.05 m .. (max_height_m - min_height_m) / 64"),
-           check(options.min_evidence > 0, "min_evidence", "a positive number of slices"),
-           check(options.max_error_m > 0 && options.max_error_m <= 2, "max_error_m", "a distance 0..2 m"),
+           platform::expect_value(table, options.slice_m >= 0.05 && slices <= 64, "slice_m",
+                                  "a height 0.05 m .. (max_height_m - min_height_m) / 64"),
+           platform::expect_value(table, options.min_evidence > 0, "min_evidence",
+                                  "a positive number of slices"),
+           platform::expect_value(table, options.max_error_m > 0 && options.max_error_m <= 2, "max_error_m",
+                                  "a distance 0..2 m"),
            // Two landmarks fix a planar pose; fewer than 6 agreeing says nothing about a place.
-           check(options.min_inliers >= 6, "min_inliers", "an integer >= 6"),
-           check(options.relaxed_min_inliers >= 6 && options.relaxed_min_inliers <= options.min_inliers,
-                 "relaxed_min_inliers", "an integer 6..min_inliers"),
-           check(options.min_spread_m >= 0, "min_spread_m", "a distance >= 0"),
-           check(options.ambiguity_ratio > 0 && options.ambiguity_ratio <= 1, "ambiguity_ratio",
-                 "a ratio in (0, 1]"),
-           check(options.yaw_step_deg >= 0.1 && options.yaw_step_deg <= 5, "yaw_step_deg",
-                 "an angle 0.1..5 deg"),
+           platform::expect_value(table, options.min_inliers >= 6, "min_inliers", "an integer >= 6"),
+           platform::expect_value(
+               table, options.relaxed_min_inliers >= 6 && options.relaxed_min_inliers <= options.min_inliers,
+               "relaxed_min_inliers", "an integer 6..min_inliers"),
+           platform::expect_value(table, options.min_spread_m >= 0, "min_spread_m", "a distance >= 0"),
+           platform::expect_value(table, options.ambiguity_ratio > 0 && options.ambiguity_ratio <= 1,
+                                  "ambiguity_ratio", "a ratio in (0, 1]"),
+           platform::expect_value(table, options.yaw_step_deg >= 0.1 && options.yaw_step_deg <= 5,
+                                  "yaw_step_deg", "an angle 0.1..5 deg"),
        }) {
     if (!s) return s;
   }

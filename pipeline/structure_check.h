@@ -67,8 +67,10 @@ struct StructureOptions {
   // On the tuning runs, unrelated maps reached 13 inliers in a 10 m, 20 deg window, with a distinct
   // second hypothesis of at least 0.6 of that; true pairs 12-22 with a second of a third. With the
   // ratio, 11 let a place 47 m off through (12 inliers, second 7), 12 refused all 5936 unrelated
-  // pairs; 13 keeps one step of margin and verifies 54 % of the opposite pairs (12: 61 %).
-  int min_inliers = 13;
+  // pairs. A hypothesis is only accepted when a second check agrees (opposite_evidence.h), so 12:
+  // on the pipeline's tuning runs it closed the first revisit of the pines world (recall 0.42 ->
+  // 0.61) where 13 never got started, and no run accepted a wrong closure.
+  int min_inliers = 12;
   // Inside a prior window no wider than the pose prior's relaxed_max_radius_m (an accepted closure
   // a few metres back anchors it), a few dozen times smaller than the 10 m, 20 deg one above, chance
   // gathers far fewer inliers, and the look-alike rule also wants the pose within a metre or so of

@@ -11,6 +11,8 @@
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "platform/config_check.h"
+
 namespace retrace::pipeline {
 namespace {
 
@@ -81,27 +83,28 @@ platform::Status load_options(const platform::ConfigTable& table, PosePriorOptio
         table.get("yaw_abs_deg", o.yaw_abs_deg), table.get("yaw_rel_deg_per_m", o.yaw_rel_deg_per_m),
         table.get("max_radius_m", o.max_radius_m), table.get("opposite_candidates", o.opposite_candidates),
         table.get("same_candidates", o.same_candidates), table.get("opposite_ahead_m", o.opposite_ahead_m),
-        table.get("relaxed_min_inliers", o.relaxed_min_inliers), table.get("relaxed_max_radius_m", o.relaxed_max_radius_m)}) {
+        table.get("relaxed_min_inliers", o.relaxed_min_inliers),
+        table.get("relaxed_max_radius_m", o.relaxed_max_radius_m)}) {
     if (!status) return status;
   }
-  auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
-    if (ok) return {};
-    return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
-  };
-  for (auto s : {check(o.abs_m >= 0 && o.abs_m <= 50, "abs_m", "a distance 0..50 m"),
-                 check(o.rel >= 0 && o.rel <= 1, "rel", "a share of the travel 0..1"),
-                 check(o.yaw_abs_deg >= 0 && o.yaw_abs_deg <= 90, "yaw_abs_deg", "an angle 0..90 deg"),
-                 check(o.yaw_rel_deg_per_m >= 0 && o.yaw_rel_deg_per_m <= 10, "yaw_rel_deg_per_m",
-                       "0..10 deg a metre"),
-                 check(o.max_radius_m > 0 && o.max_radius_m <= 500, "max_radius_m", "a distance 0..500 m"),
-                 check(o.opposite_candidates >= 0 && o.opposite_candidates <= 20, "opposite_candidates",
-                       "an integer 0..20"),
-                 check(o.same_candidates >= 0 && o.same_candidates <= 20, "same_candidates", "an integer 0..20"),
-                 check(o.opposite_ahead_m >= 0 && o.opposite_ahead_m <= 50, "opposite_ahead_m",
-                       "a distance 0..50 m"),
-                 check(o.relaxed_min_inliers >= 6, "relaxed_min_inliers", "an integer >= 6"),
-                 check(o.relaxed_max_radius_m >= 0 && o.relaxed_max_radius_m <= 20, "relaxed_max_radius_m",
-                       "a distance 0..20 m")}) {
+  for (auto s :
+       {platform::expect_value(table, o.abs_m >= 0 && o.abs_m <= 50, "abs_m", "a distance 0..50 m"),
+        platform::expect_value(table, o.rel >= 0 && o.rel <= 1, "rel", "a share of the travel 0..1"),
+        platform::expect_value(table, o.yaw_abs_deg >= 0 && o.yaw_abs_deg <= 90, "yaw_abs_deg",
+                               "an angle 0..90 deg"),
+        platform::expect_value(table, o.yaw_rel_deg_per_m >= 0 && o.yaw_rel_deg_per_m <= 10,
+                               "yaw_rel_deg_per_m", "0..10 deg a metre"),
+        platform::expect_value(table, o.max_radius_m > 0 && o.max_radius_m <= 500, "max_radius_m",
+                               "a distance 0..500 m"),
+        platform::expect_value(table, o.opposite_candidates >= 0 && o.opposite_candidates <= 20,
+                               "opposite_candidates", "an integer 0..20"),
+        platform::expect_value(table, o.same_candidates >= 0 && o.same_candidates <= 20, "same_candidates",
+                               "an integer 0..20"),
+        platform::expect_value(table, o.opposite_ahead_m >= 0 && o.opposite_ahead_m <= 50, "opposite_ahead_m",
+                               "a distance 0..50 m"),
+        platform::expect_value(table, o.relaxed_min_inliers >= 6, "relaxed_min_inliers", "an integer >= 6"),
+        platform::expect_value(table, o.relaxed_max_radius_m >= 0 && o.relaxed_max_radius_m <= 20,
+                               "relaxed_max_radius_m", "a distance 0..20 m")}) {
     if (!s) return s;
   }
   return {};
@@ -110,7 +113,8 @@ platform::Status load_options(const platform::ConfigTable& table, PosePriorOptio
 std::string describe(const PosePriorOptions& o) {
   if (!o.enabled) return "pose prior off";
   return fmt::format(
-      "pose prior: {} m + {} x travel, {} deg + {} deg/m, up to {} m; {} opposite-facing keyframes ({} m ahead), "
+      "pose prior: {} m + {} x travel, {} deg + {} deg/m, up to {} m; {} opposite-facing keyframes ({} m "
+      "ahead), "
       "{} same-facing (PnP with {} inliers inside a window up to {} m)",
       o.abs_m, o.rel, o.yaw_abs_deg, o.yaw_rel_deg_per_m, o.max_radius_m, o.opposite_candidates,
       o.opposite_ahead_m, o.same_candidates, o.relaxed_min_inliers, o.relaxed_max_radius_m);
@@ -194,32 +198,39 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
     if (!evidence.ok()) return evidence.error();
     if (auto s = load_options(*evidence, options.evidence); !s) return s;
   }
-  auto check = [&](bool ok, std::string_view key, std::string_view expected) -> platform::Status {
-    if (ok) return {};
-    return platform::make_error("{}: key '{}': expected {}", table.where(key), table.path(key), expected);
-  };
   for (auto s :
-       {check(options.features >= 50 && options.features <= 20000, "features", "an integer 50..20000"),
-        check(options.candidates >= 1 && options.candidates <= 50, "candidates", "an integer 1..50"),
+       {platform::expect_value(table, options.features >= 50 && options.features <= 20000, "features",
+                               "an integer 50..20000"),
+        platform::expect_value(table, options.candidates >= 1 && options.candidates <= 50, "candidates",
+                               "an integer 1..50"),
         // PnP needs 4 points; fewer than 6 inliers says nothing about a place.
-        check(options.min_inliers >= 6, "min_inliers", "an integer >= 6"),
-        check(options.max_reprojection_px > 0, "max_reprojection_px", "a positive pixel distance"),
-        check(options.ratio > 0 && options.ratio <= 1, "ratio", "a ratio in (0, 1]"),
-        check(options.max_hamming >= 1 && options.max_hamming <= 256, "max_hamming", "an integer 1..256"),
-        check(options.stereo_max_row_px >= 0, "stereo_max_row_px", "a pixel distance >= 0"),
-        check(options.min_depth_m > 0, "min_depth_m", "a positive distance"),
-        check(options.max_depth_m > options.min_depth_m, "max_depth_m", "a distance > min_depth_m"),
-        check(options.sequence_min_m >= 0, "sequence_min_m", "a distance >= 0"),
-        check(options.sequence_max_gap_m > 0, "sequence_max_gap_m", "a positive distance"),
-        check(options.sequence_min_matches >= 1, "sequence_min_matches", "an integer >= 1"),
-        check(options.sequence_tol_abs_m >= 0, "sequence_tol_abs_m", "a distance >= 0"),
-        check(options.sequence_tol_rel >= 0, "sequence_tol_rel", "a ratio >= 0"),
-        check(options.consistency_window_m >= 0, "consistency_window_m", "a distance >= 0"),
-        check(options.consistency_yaw_deg >= 0 && options.consistency_yaw_deg <= 180, "consistency_yaw_deg",
-              "an angle 0..180 degrees"),
-        check(options.odometry_window_m >= 0, "odometry_window_m", "a distance >= 0"),
-        check(options.odometry_tol_abs_m >= 0, "odometry_tol_abs_m", "a distance >= 0"),
-        check(options.odometry_tol_rel >= 0, "odometry_tol_rel", "a ratio >= 0")}) {
+        platform::expect_value(table, options.min_inliers >= 6, "min_inliers", "an integer >= 6"),
+        platform::expect_value(table, options.max_reprojection_px > 0, "max_reprojection_px",
+                               "a positive pixel distance"),
+        platform::expect_value(table, options.ratio > 0 && options.ratio <= 1, "ratio", "a ratio in (0, 1]"),
+        platform::expect_value(table, options.max_hamming >= 1 && options.max_hamming <= 256, "max_hamming",
+                               "an integer 1..256"),
+        platform::expect_value(table, options.stereo_max_row_px >= 0, "stereo_max_row_px",
+                               "a pixel distance >= 0"),
+        platform::expect_value(table, options.min_depth_m > 0, "min_depth_m", "a positive distance"),
+        platform::expect_value(table, options.max_depth_m > options.min_depth_m, "max_depth_m",
+                               "a distance > min_depth_m"),
+        platform::expect_value(table, options.sequence_min_m >= 0, "sequence_min_m", "a distance >= 0"),
+        platform::expect_value(table, options.sequence_max_gap_m > 0, "sequence_max_gap_m",
+                               "a positive distance"),
+        platform::expect_value(table, options.sequence_min_matches >= 1, "sequence_min_matches",
+                               "an integer >= 1"),
+        platform::expect_value(table, options.sequence_tol_abs_m >= 0, "sequence_tol_abs_m",
+                               "a distance >= 0"),
+        platform::expect_value(table, options.sequence_tol_rel >= 0, "sequence_tol_rel", "a ratio >= 0"),
+        platform::expect_value(table, options.consistency_window_m >= 0, "consistency_window_m",
+                               "a distance >= 0"),
+        platform::expect_value(table, options.consistency_yaw_deg >= 0 && options.consistency_yaw_deg <= 180,
+                               "consistency_yaw_deg", "an angle 0..180 degrees"),
+        platform::expect_value(table, options.odometry_window_m >= 0, "odometry_window_m", "a distance >= 0"),
+        platform::expect_value(table, options.odometry_tol_abs_m >= 0, "odometry_tol_abs_m",
+                               "a distance >= 0"),
+        platform::expect_value(table, options.odometry_tol_rel >= 0, "odometry_tol_rel", "a ratio >= 0")}) {
     if (!s) return s;
   }
   return {};
@@ -238,7 +249,8 @@ std::string describe(const VerificationOptions& o) {
              o.sequence_max_gap_m, o.sequence_min_matches, o.sequence_tol_abs_m, o.sequence_tol_rel,
              o.accept_opposite ? "accept" : "reject", o.consistency_window_m, o.consistency_yaw_deg,
              o.odometry_window_m, o.odometry_tol_abs_m, o.odometry_tol_rel) +
-         "; " + describe(o.ground) + "; " + describe(o.prior) + "; " + describe(o.structure) + "; " + describe(o.evidence);
+         "; " + describe(o.ground) + "; " + describe(o.prior) + "; " + describe(o.structure) + "; " +
+         describe(o.evidence);
 }
 
 std::size_t KeyframeGeometry::bytes() const {

@@ -30,7 +30,8 @@ double axis_yaw(const RigCamera& camera) {
 }
 
 Direction vehicle_direction(const platform::Pose& T_match_query_vehicle) {
-  return (T_match_query_vehicle.q * Eigen::Vector3d::UnitX()).x() < 0 ? Direction::kOpposite : Direction::kSame;
+  return (T_match_query_vehicle.q * Eigen::Vector3d::UnitX()).x() < 0 ? Direction::kOpposite
+                                                                      : Direction::kSame;
 }
 
 std::optional<ViewCheck> PnpVerifier::check(const QueryView& query, const DatabaseRow& match,
@@ -47,8 +48,8 @@ std::optional<ViewCheck> PnpVerifier::check(const QueryView& query, const Databa
   if (model == nullptr) return std::nullopt;
   VerificationResult result = reverse ? verify_pnp(m, q, *model, options) : verify_pnp(q, m, *model, options);
   if (reverse && result.verified) result.T_match_query = result.T_match_query.inverse();
-  ViewCheck out{"pnp", result.verified, result.matches, result.inliers, result.T_match_query, std::nullopt,
-                std::move(result.reason)};
+  ViewCheck out{"pnp",        result.verified,         result.matches, result.inliers, result.T_match_query,
+                std::nullopt, std::move(result.reason)};
   const RigCamera* qc = rig.camera(query.camera);
   const RigCamera* mc = rig.camera(match.ref.camera);
   if (out.verified && qc != nullptr && mc != nullptr) {
@@ -72,7 +73,8 @@ std::optional<ViewCheck> GroundVerifier::check(const KeyframeRef& query_ref, con
     if (std::abs(std::remainder(between, 2 * M_PI)) < M_PI / 2) return std::nullopt;
   }
   GroundResult result = register_ground(q_ground, match.geometry.ground, options_);
-  ViewCheck out{"ground", result.verified, result.matches, result.inliers, {}, std::nullopt, std::move(result.reason)};
+  ViewCheck out{"ground", result.verified, result.matches,          result.inliers,
+                {},       std::nullopt,    std::move(result.reason)};
   if (!out.verified) return out;
   out.T_match_query_vehicle = result.T_match_query_vehicle;
   out.T_match_query = m->T_vehicle_cam.inverse() * result.T_match_query_vehicle * q->T_vehicle_cam;
@@ -97,7 +99,8 @@ void OdometryConsistency::record(const KeyframeRef& query, const KeyframeRef& ma
 
 std::string OdometryConsistency::position_conflict(const DatabaseRow& query, const DatabaseRow& match,
                                                    const platform::Pose& pose_vehicle) const {
-  if (options_.odometry_window_m <= 0 || query.ref.session != session_ || match.ref.session != session_) return "";
+  if (options_.odometry_window_m <= 0 || query.ref.session != session_ || match.ref.session != session_)
+    return "";
   const double travelled = query.ref.s_m - match.ref.s_m;
   if (travelled < 0 || travelled > options_.odometry_window_m || !match.ref.odometry_yaw_rad) return "";
   if (!query.odometry || !match.odometry) return "";

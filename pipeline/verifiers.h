@@ -54,8 +54,8 @@ class GroundVerifier {
   explicit GroundVerifier(const GroundCheckOptions& options) : options_(options) {}
   // The road surface between a query view and a row; nullopt: not tried (no road-surface features,
   // cameras unknown, or odometry says the two views face the same way, which is PnP's case).
-  std::optional<ViewCheck> check(const KeyframeRef& query_ref, const QueryView& query, const DatabaseRow& match,
-                                 const RigCameras& rig) const;
+  std::optional<ViewCheck> check(const KeyframeRef& query_ref, const QueryView& query,
+                                 const DatabaseRow& match, const RigCameras& rig) const;
 
  private:
   GroundCheckOptions options_;
@@ -72,7 +72,8 @@ class OdometryConsistency {
   // session, else its heading since the last verified closure ("" if neither says so).
   std::string disagreement(const DatabaseRow& query, const DatabaseRow& match,
                            const platform::Pose& T_match_query_vehicle) const;
-  void record(const KeyframeRef& query, const KeyframeRef& match, const platform::Pose& T_match_query_vehicle);
+  void record(const KeyframeRef& query, const KeyframeRef& match,
+              const platform::Pose& T_match_query_vehicle);
   const std::optional<VerifiedClosure>& last_verified() const { return last_verified_; }
 
  private:

@@ -134,7 +134,9 @@ TEST(PosePrior, AnAnchoringClosureCorrectsDriftedDeadReckoningAndNarrowsTheWindo
   auto before = prior.candidates(query, drifted, rig(), true, 10.0);
   ASSERT_FALSE(before.empty());
   const platform::PlanarPose truth_before = rows[before[0].row].odometry->inverse() * *rows.back().odometry;
-  EXPECT_GT(std::hypot(before[0].T_match_query.x - truth_before.x, before[0].T_match_query.y - truth_before.y), 2.0);
+  EXPECT_GT(
+      std::hypot(before[0].T_match_query.x - truth_before.x, before[0].T_match_query.y - truth_before.y),
+      2.0);
 
   // A closure a few keyframes earlier measured the true pose of keyframe 30 (x = 22) in keyframe 8's frame.
   const std::size_t q = 30, m = 8;
@@ -142,7 +144,8 @@ TEST(PosePrior, AnAnchoringClosureCorrectsDriftedDeadReckoningAndNarrowsTheWindo
   auto after = prior.candidates(query, drifted, rig(), true, 10.0);
   ASSERT_FALSE(after.empty());
   const platform::PlanarPose truth_after = rows[after[0].row].odometry->inverse() * *rows.back().odometry;
-  EXPECT_LT(std::hypot(after[0].T_match_query.x - truth_after.x, after[0].T_match_query.y - truth_after.y), 0.05);
+  EXPECT_LT(std::hypot(after[0].T_match_query.x - truth_after.x, after[0].T_match_query.y - truth_after.y),
+            0.05);
   EXPECT_NEAR(platform::wrap_angle(after[0].T_match_query.yaw_rad - truth_after.yaw_rad), 0, 1e-6);
   // The window: 2 m + 10 % of the travel since the anchor on both sides, not since the match.
   EXPECT_LT(after[0].radius_m, before[0].radius_m - 2.0);
@@ -185,7 +188,8 @@ TEST(OdometryConsistency, RefusesAPoseDeadReckoningContradictsAndAHeadingTheLast
   const platform::Pose agreeing = platform::PlanarPose{20.0, 0.5, 0}.to_pose();
   EXPECT_EQ(consistency.disagreement(query, match, agreeing), "");
   const platform::Pose far = platform::PlanarPose{1.0, 0.0, 0}.to_pose();  // "1 m apart"
-  EXPECT_NE(consistency.disagreement(query, match, far).find("dead reckoning over 20.0 m"), std::string::npos);
+  EXPECT_NE(consistency.disagreement(query, match, far).find("dead reckoning over 20.0 m"),
+            std::string::npos);
 
   // The heading check: after a closure at heading 0, one 3 m later at 40 deg is refused.
   const DatabaseRow next_query = row(6, 33.0, {33, 0, 0});

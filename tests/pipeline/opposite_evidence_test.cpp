@@ -93,7 +93,8 @@ TEST(OppositeEvidence, AnAcceptedClosureVouchesForAgreeingOnesAndRefusesALookAli
   EXPECT_NE(look_alike[0].reason.find("contradicts the opposite closure of keyframe 3"), std::string::npos)
       << look_alike[0].reason;
   // Beyond track_m of travel the accepted closure no longer speaks: a new hypothesis is held.
-  EXPECT_TRUE(evidence.offer(104 + options.track_m + 1, at(5, 104 + options.track_m + 1, "structure", 8.0)).empty());
+  EXPECT_TRUE(
+      evidence.offer(104 + options.track_m + 1, at(5, 104 + options.track_m + 1, "structure", 8.0)).empty());
 }
 
 TEST(OppositeEvidence, AHeldHypothesisThatTwoLaterOnesContradictIsRefused) {

@@ -16,7 +16,9 @@
 namespace retrace::tools {
 namespace {
 
-std::string source_path(const std::string& relative) { return std::string(RETRACE_SOURCE_DIR) + "/" + relative; }
+std::string source_path(const std::string& relative) {
+  return std::string(RETRACE_SOURCE_DIR) + "/" + relative;
+}
 
 // The accepted closures of one direction, as `retrace eval loop` scores a stepped replay's events.
 nlohmann::json accepted_closures(const std::string& config, const std::string& direction) {
@@ -24,12 +26,13 @@ nlohmann::json accepted_closures(const std::string& config, const std::string& d
   testing::ScratchDir dir("opposite_closures");
   const std::string events = dir.file("events.jsonl");
   std::string output;
-  int rc = testing::run_command(fmt::format("'{}' --log-level warn replay '{}' --config '{}' --fast --stepped --events '{}'",
-                                            binary, testing::forest_small_dir(), source_path(config), events),
-                                &output);
+  int rc = testing::run_command(
+      fmt::format("'{}' --log-level warn replay '{}' --config '{}' --fast --stepped --events '{}'", binary,
+                  testing::forest_small_dir(), source_path(config), events),
+      &output);
   EXPECT_EQ(rc, 0) << output;
-  rc = testing::run_command(fmt::format("'{}' --log-level warn eval loop '{}' '{}' --out '{}'", binary, events,
-                                        testing::forest_small_dir(), dir.file("loop")),
+  rc = testing::run_command(fmt::format("'{}' --log-level warn eval loop '{}' '{}' --out '{}'", binary,
+                                        events, testing::forest_small_dir(), dir.file("loop")),
                             &output);
   EXPECT_EQ(rc, 0) << output;
   std::ifstream in(dir.file("loop") + "/loop_eval.json");
