@@ -99,9 +99,12 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
     // (the match stage gathers them into the local landmark map).
     const auto camera =
         std::ranges::find_if(rig_cameras_, [&](const RigCamera& r) { return r.camera == job.ref.camera; });
-    if (verification_.structure.enabled && camera != rig_cameras_.end() && !job.partner.empty()) {
+    const bool due = !structure_s_m_ || job.ref.s_m < *structure_s_m_ ||
+                     job.ref.s_m - *structure_s_m_ >= verification_.structure.every_m;
+    if (verification_.structure.enabled && due && camera != rig_cameras_.end() && !job.partner.empty()) {
       out.geometry.structure =
           extract_structure(image, job.partner, *rig_, camera->T_vehicle_cam, verification_.structure);
+      structure_s_m_ = job.ref.s_m;
     }
   }
   for (auto& view : job.views) {

@@ -114,6 +114,7 @@ class EncodeStage {
   VerificationOptions verification_;
   std::vector<RigCamera> rig_cameras_;
   std::map<int, std::optional<GroundProjector>> projectors_;  // by camera; nullopt: not calibrated
+  std::optional<double> structure_s_m_;  // travelled distance of the last structure extraction
 };
 
 // Keyframe database + neighbour confidence sharing + verification. The current session's keyframes

@@ -378,7 +378,8 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
   if (auto s = table.reject_unknown(
           {"enabled", "min_height_m", "max_height_m", "min_range_m", "max_range_m", "cell_m",
            "landmark_radius_m", "accumulate_m", "max_landmarks", "slice_m", "min_evidence", "max_error_m",
-           "min_inliers", "relaxed_min_inliers", "min_spread_m", "ambiguity_ratio", "yaw_step_deg"});
+           "min_inliers", "relaxed_min_inliers", "min_spread_m", "ambiguity_ratio", "yaw_step_deg",
+                                     "every_m"});
       !s) {
     return s;
   }
@@ -393,7 +394,7 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
         table.get("relaxed_min_inliers", options.relaxed_min_inliers),
         table.get("min_spread_m", options.min_spread_m),
         table.get("ambiguity_ratio", options.ambiguity_ratio),
-        table.get("yaw_step_deg", options.yaw_step_deg)}) {
+        table.get("yaw_step_deg", options.yaw_step_deg), table.get("every_m", options.every_m)}) {
     if (!status) return status;
   }
   const double slices = (options.max_height_m - options.min_height_m) / std::max(options.slice_m, 1e-9);
@@ -432,6 +433,8 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
                                   "ambiguity_ratio", "a ratio in (0, 1]"),
            platform::expect_value(table, options.yaw_step_deg >= 0.1 && options.yaw_step_deg <= 5,
                                   "yaw_step_deg", "an angle 0.1..5 deg"),
+           platform::expect_value(table, options.every_m >= 0 && options.every_m <= 0.5 * options.accumulate_m,
+                                  "every_m", "a distance 0 .. accumulate_m / 2"),
        }) {
     if (!s) return s;
   }
@@ -442,10 +445,10 @@ std::string describe(const StructureOptions& o) {
   return fmt::format(
       "structure check: enabled={} height={}..{} m range={}..{} m cell={} m radius={} m accumulate={} m "
       "max_landmarks={} slice={} m min_evidence={} max_error={} m min_inliers={} (relaxed {}) min_spread={} m "
-      "ambiguity_ratio={} yaw_step={} deg",
+      "ambiguity_ratio={} yaw_step={} deg every={} m",
       o.enabled, o.min_height_m, o.max_height_m, o.min_range_m, o.max_range_m, o.cell_m, o.landmark_radius_m,
       o.accumulate_m, o.max_landmarks, o.slice_m, o.min_evidence, o.max_error_m, o.min_inliers, o.relaxed_min_inliers,
-      o.min_spread_m, o.ambiguity_ratio, o.yaw_step_deg);
+      o.min_spread_m, o.ambiguity_ratio, o.yaw_step_deg, o.every_m);
 }
 
 LandmarkSet extract_structure(const cv::Mat& left, const cv::Mat& right, const StereoGeometry& rig,

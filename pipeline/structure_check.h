@@ -84,6 +84,11 @@ struct StructureOptions {
   // is no more than chance. Refuse.
   double ambiguity_ratio = 0.6;
   double yaw_step_deg = 1.0;  // the search's yaw resolution (at 14 m, 1 deg is 0.24 m)
+  // Landmarks are extracted from a keyframe when the vehicle travelled at least this far since the
+  // last extraction: a local map gathers 24 m, and stereo block matching is the costliest step of a
+  // keyframe after the network (12 ms), so at ten keyframes a second (a keyframe every frame) one in
+  // several is enough. With the shipped 2 m keyframe spacing every keyframe extracts.
+  double every_m = 1.0;
 };
 
 platform::Status load_options(const platform::ConfigTable& table, StructureOptions& options);

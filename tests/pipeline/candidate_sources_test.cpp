@@ -11,27 +11,14 @@
 
 #include "pipeline/verifiers.h"
 #include "platform/planar_pose.h"
+#include "tests/pipeline/rig_fixture.h"
 
 namespace retrace::pipeline {
 namespace {
 
 constexpr double kDeg = M_PI / 180.0;
 
-// A forward camera on the vehicle's x axis (x right, y down, z forward), 2.5 m up.
-RigCamera front_camera() {
-  Eigen::Matrix3d R;
-  R.col(0) = -Eigen::Vector3d::UnitY();
-  R.col(1) = -Eigen::Vector3d::UnitZ();
-  R.col(2) = Eigen::Vector3d::UnitX();
-  RigCamera c;
-  c.camera = 0;
-  c.model = {320, 320, 319.5, 239.5, {0, 0, 0, 0, 0}};
-  c.T_vehicle_cam.q = Eigen::Quaterniond(R);
-  c.T_vehicle_cam.t = {1.0, 0.0, 2.5};
-  return c;
-}
-
-RigCameras rig() { return RigCameras(front_camera().model, {front_camera()}); }
+RigCameras rig() { return fixture::front_rig(); }
 
 DatabaseRow row(std::uint64_t id, double s_m, platform::PlanarPose odometry, std::uint32_t session = 1) {
   DatabaseRow r;
