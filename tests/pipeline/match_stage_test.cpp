@@ -76,3 +76,107 @@ TEST(MatchStage, HandsTheRegressorTheBranchVectorsInHalfPrecision) {
 
 }  // namespace
 }  // namespace retrace::pipeline
+
+namespace retrace::pipeline {
+namespace {
+
+// The match stage's decision on what confidence sharing accepted but no geometry proved
+// (MatchStage::settle), one outcome each: keyframes without features, so no check can verify, a
+// first pass along s = 0..20 m and a second one back over it from s = 100 m.
+std::vector<float> between(std::size_t dim, std::size_t place, float share) {
+  std::vector<float> v(dim, 0.0F);
+  v[place] = share;
+  v[dim - 1] = std::sqrt(1.0F - share * share);  // a direction no keyframe has
+  return v;
+}
+
+struct SettleRun {
+  std::vector<LoopClosureEvent> events;
+};
+
+// `stride`: keyframes of the first pass between two queries of the second (their travel too).
+SettleRun drive_back(bool accept_opposite, int back_keyframes, int stride = 1) {
+  constexpr std::size_t kDim = 32;
+  MatchOptions match;
+  match.min_database = 1;
+  VerificationOptions verification;
+  verification.accept_opposite = accept_opposite;
+  const PinholeCamera cam{320, 320, 319.5, 239.5, {0, 0, 0, 0, 0}};
+  MatchStage stage(match, ConfidenceOptions{}, kDim, 1, verification, &cam);
+  for (std::uint64_t k = 0; k <= 10; ++k) {
+    std::vector<float> d(kDim, 0.0F);
+    d[k] = 1.0F;
+    stage.process(keyframe(k, 2.0 * static_cast<double>(k), d, {}));
+  }
+  SettleRun run;
+  // Back: each query's nearest keyframe recedes along the first pass (score 0.8, under tau_strong).
+  for (int i = 0; i < back_keyframes; ++i) {
+    const auto out =
+        stage.process(keyframe(20 + static_cast<std::uint64_t>(i), 100.0 + 2.0 * stride * i,
+                               between(kDim, static_cast<std::size_t>(10 - stride * i), 0.8F), {}));
+    run.events.insert(run.events.end(), out.closures.begin(), out.closures.end());
+  }
+  return run;
+}
+
+TEST(MatchStageSettle, AnOppositeAcceptanceWithoutAReceedingSequenceIsRejectedAndRevoked) {
+  // Two queries 4 m apart (matches 4 m apart, so confidence sharing knows the direction): the
+  // first is tentative, the second confirms it; a run of two over 4 m is no receding sequence.
+  const SettleRun run = drive_back(false, 2, 2);
+  ASSERT_EQ(run.events.size(), 2u);
+  for (const auto& e : run.events) {
+    EXPECT_FALSE(e.accepted);
+    EXPECT_EQ(e.view, Direction::kOpposite);
+    EXPECT_EQ(e.verification.method, "sequence");
+    EXPECT_NE(e.reason.find("without a receding sequence"), std::string::npos) << e.reason;
+  }
+}
+
+TEST(MatchStageSettle, AReceedingSequenceBacksAnOppositeClosureThatIsHeldBackByDefaultAndAcceptedOnRequest) {
+  const SettleRun held = drive_back(false, 5);
+  const auto backed = std::ranges::find_if(
+      held.events, [](const LoopClosureEvent& e) { return e.reason.find("held back") != std::string::npos; });
+  ASSERT_NE(backed, held.events.end()) << "no sequence-backed opposite candidate";
+  EXPECT_FALSE(backed->accepted);
+  EXPECT_GE(backed->verification.sequence_matches, 3);
+  EXPECT_TRUE(std::ranges::none_of(held.events, [](const LoopClosureEvent& e) { return e.accepted; }));
+
+  const SettleRun published = drive_back(true, 5);
+  const auto accepted =
+      std::ranges::find_if(published.events, [](const LoopClosureEvent& e) { return e.accepted; });
+  ASSERT_NE(accepted, published.events.end());
+  EXPECT_EQ(accepted->direction, Direction::kOpposite);
+  EXPECT_EQ(accepted->verification.method, "sequence");
+  EXPECT_GE(accepted->verification.sequence_m, 6.0);
+}
+
+TEST(MatchStageSettle, AStrongScoreThatGeometryCannotProveIsRejectedAndVouchesForNothing) {
+  constexpr std::size_t kDim = 32;
+  MatchOptions match;
+  match.min_database = 1;
+  const PinholeCamera cam{320, 320, 319.5, 239.5, {0, 0, 0, 0, 0}};
+  MatchStage stage(match, ConfidenceOptions{}, kDim, 1, VerificationOptions{}, &cam);
+  std::vector<float> place(kDim, 0.0F);
+  place[3] = 1.0F;
+  stage.process(keyframe(0, 0.0, place, {}));
+  // The same place 100 m on, score 1 >= tau_strong: confidence sharing accepts it alone, but with
+  // verification on and nothing to verify with, the acceptance is overruled.
+  const MatchedKeyframe out = stage.process(keyframe(1, 100.0, place, {}));
+  ASSERT_EQ(out.closures.size(), 1u);
+  EXPECT_FALSE(out.closures[0].accepted);
+  EXPECT_NE(out.closures[0].reason.find("not verified geometrically: no features to check"),
+            std::string::npos)
+      << out.closures[0].reason;
+  // Revoked: a next query that agrees with it (2 m on, the same keyframe, score 0.8) is judged
+  // without it as a neighbour, so it is held as tentative and settles nothing now. Had the overruled
+  // acceptance stayed a neighbour, confidence sharing would accept this one at once, and the event
+  // (overruled again) would be here.
+  std::vector<float> next(kDim, 0.0F);
+  next[3] = 0.8F;
+  next[kDim - 1] = 0.6F;
+  const MatchedKeyframe after = stage.process(keyframe(2, 102.0, next, {}));
+  EXPECT_TRUE(after.closures.empty()) << after.closures.size() << " events: " << after.closures[0].reason;
+}
+
+}  // namespace
+}  // namespace retrace::pipeline
