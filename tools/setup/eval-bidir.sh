@@ -41,6 +41,7 @@ for name in demo repeating-branch clear-cut heath spruce; do
     --events "$results/$name.events.jsonl" > "$results/$name.replay.txt"
   score "$name" "$results/$name.events.jsonl"
 done
+rm -f "$results/clear-cut-next.events.jsonl"
 cp "$results/clear-cut.map" "$results/clear-cut-next.map"
 "$bin" --log-level warn replay "$out/clear-cut-next" --config "$config" --fast --map "$results/clear-cut-next.map" \
   --events "$results/clear-cut-next.events.jsonl" > "$results/clear-cut-next.replay.txt"
