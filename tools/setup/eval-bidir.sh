@@ -19,7 +19,8 @@ worlds=("demo config/worlds/forest-small-twice.toml 1"
         "clear-cut config/worlds/held-out-bidir-clear-cut.toml 22"
         "heath config/worlds/held-out-bidir-heath-out-and-back.toml 23"
         "spruce config/worlds/held-out-bidir-spruce-corridor.toml 24"
-        "clear-cut-next config/worlds/held-out-bidir-clear-cut-next-shift.toml 22")
+        "clear-cut-next config/worlds/held-out-bidir-clear-cut-next-shift.toml 22"
+        "ground-out-and-back config/worlds/held-out-ground-out-and-back.toml 14")
 for entry in "${worlds[@]}"; do
   read -r name world seed <<< "$entry"
   [ -f "$out/$name/recording.yaml" ] || "$bin" --log-level warn synth --world "$world" --seed "$seed" --out "$out/$name"
@@ -32,7 +33,7 @@ score() {  # name events
   "$bin" --log-level warn eval loop "$2" "$out/$1" --out "$results/$1.loop" > "$results/$1.loop.txt"
   "$bin" --log-level warn eval drift "$2" "$out/$1" --out "$results/$1.drift" > "$results/$1.drift.txt" 2>&1 || true
 }
-for name in demo repeating-branch clear-cut heath spruce; do
+for name in demo repeating-branch clear-cut heath spruce ground-out-and-back; do
   rm -f "$results/$name.events.jsonl" "$results/$name.map"
   # The clear-cut's first shift leaves its map for the next shift.
   map_args=()
@@ -51,7 +52,7 @@ python3 - "$results" <<'PY'
 import json, re, sys, pathlib
 results = pathlib.Path(sys.argv[1])
 print(f"{'run':18} {'direction':9} {'accepted':>8} {'pose ok':>7} {'precision':>9} {'with truth':>10} {'recall':>6}   ATE RMSE (m)")
-for name in ["demo", "repeating-branch", "clear-cut", "heath", "spruce", "clear-cut-next"]:
+for name in ["demo", "repeating-branch", "clear-cut", "heath", "spruce", "ground-out-and-back", "clear-cut-next"]:
     loop = results / f"{name}.loop" / "loop_eval.json"
     if not loop.exists():
         continue
