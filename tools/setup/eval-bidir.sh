@@ -4,7 +4,8 @@
 # before any tuning on them) and the README demo, each replayed with one config (default
 # config/replay.toml, the shipped default) and scored by `retrace eval loop` (pose rule) and
 # `retrace eval drift`; then the clear-cut's next shift (deep snow, low sun, fog) against the first
-# shift's map.
+# shift's map; and held-out-ground-out-and-back (seed 14), an earlier held-out world driven out and
+# back.
 #   eval-bidir.sh [CONFIG [OUT]]     RETRACE_BIN=path/to/retrace uses an existing build.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
