@@ -118,7 +118,7 @@ std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std:
     constexpr double kSameOverlapM = 5.0, kOppositeOverlapM = 12.0;
     if (cost > radius + (opposite ? kOppositeOverlapM : kSameOverlapM)) continue;
     const double yaw_tol = (options_.yaw_abs_deg + options_.yaw_rel_deg_per_m * travel) * M_PI / 180.0;
-    placed.push_back({cost, {row, T_match_query, radius, yaw_tol}, r.ref.s_m});
+    placed.push_back({cost, {row, T_match_query, radius, yaw_tol, radius <= options_.relaxed_max_radius_m}, r.ref.s_m});
   }
   std::ranges::stable_sort(placed, [](const Placed& a, const Placed& b) { return a.cost < b.cost; });
   // Neighbouring keyframes hold nearly the same local map: candidates at least 4 m of travel apart.

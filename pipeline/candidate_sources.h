@@ -67,6 +67,9 @@ struct PriorCandidate {
   platform::PlanarPose T_match_query;  // vehicle frames
   double radius_m = 0;
   double yaw_tol_rad = 0;
+  // The window is at most relaxed_max_radius_m (an accepted closure a few metres back anchors it):
+  // then it is evidence of its own, and the verifiers need fewer inliers inside it.
+  bool tight = false;
 };
 
 class PosePrior {

@@ -394,7 +394,7 @@ std::optional<MatchStage::Hypothesis> MatchStage::verify_structure(const Query& 
     const LandmarkSet match_map = structure_map(p.row);
     if (match_map.empty()) continue;
     StructureOptions options = verification_.structure;
-    if (p.radius_m <= verification_.prior.relaxed_max_radius_m) options.min_inliers = options.relaxed_min_inliers;
+    if (p.tight) options.min_inliers = options.relaxed_min_inliers;
     StructureResult result =
         register_structure(query.structure, match_map, StructurePrior{p.T_match_query, p.radius_m, p.yaw_tol_rad},
                            options);
@@ -484,17 +484,15 @@ std::optional<MatchStage::Verified> MatchStage::verify_prior_same(const Query& q
   for (const auto& p : pose_prior_.candidates(query.row, rows_, rig_, false, options_.exclude_recent_m)) {
     const bool known =
         std::ranges::any_of(tried, [&](const ViewCandidate& h) { return h.view == 0 && h.hit.row == p.row; });
-    const bool relaxed =
-        o.relaxed_min_inliers < verification_.min_inliers && p.radius_m <= o.relaxed_max_radius_m;
+    const bool relaxed = p.tight && o.relaxed_min_inliers < verification_.min_inliers;
     if (!known || relaxed)
       candidates.emplace_back(ViewCandidate{0, database_.score_row(query.views[0].descriptor, p.row)}, p);
   }
   for (const auto& [h, p] : candidates) {
     const DatabaseRow& row = rows_[h.hit.row];
-    const bool relaxed =
-        o.relaxed_min_inliers < verification_.min_inliers && p.radius_m <= o.relaxed_max_radius_m;
     auto result = pnp_.check(query.views[h.view], row, rig_,
-                             relaxed ? o.relaxed_min_inliers : verification_.min_inliers);
+                             p.tight ? std::min(o.relaxed_min_inliers, verification_.min_inliers)
+                                     : verification_.min_inliers);
     if (!result || !result->verified || !result->T_match_query_vehicle) continue;
     if (result->inliers < verification_.min_inliers) {
       const platform::PlanarPose measured = platform::PlanarPose::from_pose(*result->T_match_query_vehicle);

@@ -178,25 +178,16 @@ platform::Status load_options(const platform::ConfigTable& table, VerificationOp
                                 table.where("opposite"), table.path("opposite"), opposite);
   }
   options.accept_opposite = opposite == "accept";
-  if (table.contains("ground")) {
-    auto ground = table.table("ground");
-    if (!ground.ok()) return ground.error();
-    if (auto s = load_options(*ground, options.ground); !s) return s;
-  }
-  if (table.contains("prior")) {
-    auto prior = table.table("prior");
-    if (!prior.ok()) return prior.error();
-    if (auto s = load_options(*prior, options.prior); !s) return s;
-  }
-  if (table.contains("structure")) {
-    auto structure = table.table("structure");
-    if (!structure.ok()) return structure.error();
-    if (auto s = load_options(*structure, options.structure); !s) return s;
-  }
-  if (table.contains("evidence")) {
-    auto evidence = table.table("evidence");
-    if (!evidence.ok()) return evidence.error();
-    if (auto s = load_options(*evidence, options.evidence); !s) return s;
+  // The sub-tables, each with its own loader: [verification.ground], .prior, .structure, .evidence.
+  auto load_table = [&](std::string_view key, auto& sub) -> platform::Status {
+    if (!table.contains(key)) return {};
+    auto t = table.table(key);
+    if (!t.ok()) return t.error();
+    return load_options(*t, sub);
+  };
+  for (auto s : {load_table("ground", options.ground), load_table("prior", options.prior),
+                 load_table("structure", options.structure), load_table("evidence", options.evidence)}) {
+    if (!s) return s;
   }
   for (auto s :
        {platform::expect_value(table, options.features >= 50 && options.features <= 20000, "features",

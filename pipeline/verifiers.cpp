@@ -70,7 +70,7 @@ std::optional<ViewCheck> GroundVerifier::check(const KeyframeRef& query_ref, con
   if (query_ref.odometry_yaw_rad && match.ref.odometry_yaw_rad && match.ref.session == query_ref.session) {
     const double between =
         (*query_ref.odometry_yaw_rad + axis_yaw(*q)) - (*match.ref.odometry_yaw_rad + axis_yaw(*m));
-    if (std::abs(std::remainder(between, 2 * M_PI)) < M_PI / 2) return std::nullopt;
+    if (std::abs(platform::wrap_angle(between)) < M_PI / 2) return std::nullopt;
   }
   GroundResult result = register_ground(q_ground, match.geometry.ground, options_);
   ViewCheck out{"ground", result.verified, result.matches,          result.inliers,
@@ -129,7 +129,7 @@ std::string OdometryConsistency::heading_conflict(const KeyframeRef& query, cons
   // Both vehicles turned by what their odometry says since the last closure: its heading, carried over.
   const double predicted = last.yaw_rad + (*query.odometry_yaw_rad - *last.query.odometry_yaw_rad) -
                            (*match.odometry_yaw_rad - *last.match.odometry_yaw_rad);
-  const double error_deg = std::abs(std::remainder(planar_yaw(pose) - predicted, 2 * M_PI)) * 180.0 / M_PI;
+  const double error_deg = std::abs(platform::wrap_angle(planar_yaw(pose) - predicted)) * 180.0 / M_PI;
   if (error_deg <= options_.consistency_yaw_deg) return "";
   return fmt::format(
       "the PnP pose's heading is {:.0f} deg off what the closure of keyframe {} to {} and odometry give "

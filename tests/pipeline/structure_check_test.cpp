@@ -252,13 +252,21 @@ TEST(StructureCheck, OneKeyframeSeesItsStemsWhereTheyStand) {
   EXPECT_GE(far_on_axis, 0.7 * far);
 }
 
-TEST(StructureCheck, TwoVehiclesFacingEachOtherGetTheirPlanarPose) {
-  const Scene& scene = scene_a();
-  const StructureOptions options;
+// Two vehicles of scene A facing each other 8 m apart: their local maps and the true planar pose
+// of the query vehicle in the match vehicle's frame.
+struct FacingPair {
+  LandmarkSet match, query;
+  platform::Pose truth;
+};
+FacingPair facing_pair(const StructureOptions& options) {
   const PlanarPose then{0, 0, 0}, now{8.0, 0.4, 177.0 * M_PI / 180.0};
-  const LandmarkSet match = drive_to(scene, then, options);
-  const LandmarkSet query = drive_to(scene, now, options);
-  const platform::Pose truth = then.to_pose().inverse() * now.to_pose();
+  return {drive_to(scene_a(), then, options), drive_to(scene_a(), now, options),
+          then.to_pose().inverse() * now.to_pose()};
+}
+
+TEST(StructureCheck, TwoVehiclesFacingEachOtherGetTheirPlanarPose) {
+  const StructureOptions options;
+  const auto [match, query, truth] = facing_pair(options);
   const StructureResult r = register_structure(query, match, prior_around(truth, 3.0, 10.0, 20.0), options);
   ASSERT_TRUE(r.verified) << r.reason;
   EXPECT_GE(r.inliers, options.min_inliers + 6);
@@ -298,12 +306,8 @@ TEST(StructureCheck, AnotherStemLayoutDoesNotVerify) {
 }
 
 TEST(StructureCheck, ATruePoseOutsideThePriorWindowIsRefusedAndTheReasonSaysSo) {
-  const Scene& scene = scene_a();
   const StructureOptions options;
-  const PlanarPose then{0, 0, 0}, now{8.0, 0.4, 177.0 * M_PI / 180.0};
-  const LandmarkSet match = drive_to(scene, then, options);
-  const LandmarkSet query = drive_to(scene, now, options);
-  const platform::Pose truth = then.to_pose().inverse() * now.to_pose();
+  const auto [match, query, truth] = facing_pair(options);
   // Dead reckoning says 6 m farther along than the truth, and trusts itself to 3 m.
   const StructureResult far = register_structure(query, match, prior_around(truth, 6.0, 3.0, 20.0), options);
   EXPECT_FALSE(far.verified);
