@@ -394,7 +394,7 @@ std::optional<MatchStage::Hypothesis> MatchStage::verify_structure(const Query& 
     const LandmarkSet match_map = structure_map(p.row);
     if (match_map.empty()) continue;
     StructureOptions options = verification_.structure;
-    if (p.tight) options.min_inliers = options.relaxed_min_inliers;
+    options.min_inliers = p.tight ? options.relaxed_min_inliers : window_min_inliers(options, p.radius_m, p.yaw_tol_rad);
     StructureResult result =
         register_structure(query.structure, match_map, StructurePrior{p.T_match_query, p.radius_m, p.yaw_tol_rad},
                            options);

@@ -378,8 +378,9 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
   if (auto s = table.reject_unknown(
           {"enabled", "min_height_m", "max_height_m", "min_range_m", "max_range_m", "cell_m",
            "landmark_radius_m", "accumulate_m", "max_landmarks", "slice_m", "min_evidence", "max_error_m",
-           "min_inliers", "relaxed_min_inliers", "min_spread_m", "ambiguity_ratio", "yaw_step_deg",
-                                     "every_m"});
+           "min_inliers", "relaxed_min_inliers", "window_reference_m", "window_reference_yaw_deg",
+           "window_inliers_per_log", "small_window_min_inliers", "min_spread_m", "ambiguity_ratio",
+           "yaw_step_deg", "every_m"});
       !s) {
     return s;
   }
@@ -392,6 +393,10 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
         table.get("slice_m", options.slice_m), table.get("min_evidence", options.min_evidence),
         table.get("max_error_m", options.max_error_m), table.get("min_inliers", options.min_inliers),
         table.get("relaxed_min_inliers", options.relaxed_min_inliers),
+        table.get("window_reference_m", options.window_reference_m),
+        table.get("window_reference_yaw_deg", options.window_reference_yaw_deg),
+        table.get("window_inliers_per_log", options.window_inliers_per_log),
+        table.get("small_window_min_inliers", options.small_window_min_inliers),
         table.get("min_spread_m", options.min_spread_m),
         table.get("ambiguity_ratio", options.ambiguity_ratio),
         table.get("yaw_step_deg", options.yaw_step_deg), table.get("every_m", options.every_m)}) {
@@ -428,6 +433,15 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
            platform::expect_value(
                table, options.relaxed_min_inliers >= 6 && options.relaxed_min_inliers <= options.min_inliers,
                "relaxed_min_inliers", "an integer 6..min_inliers"),
+           platform::expect_value(table, options.window_reference_m > 0 && options.window_reference_m <= 50,
+                                  "window_reference_m", "a radius 0..50 m"),
+           platform::expect_value(table,
+                                  options.window_reference_yaw_deg > 0 && options.window_reference_yaw_deg <= 180,
+                                  "window_reference_yaw_deg", "an angle 0..180 deg"),
+           platform::expect_value(table, options.window_inliers_per_log >= 0 && options.window_inliers_per_log <= 10,
+                                  "window_inliers_per_log", "a number 0..10"),
+           platform::expect_value(table, options.small_window_min_inliers >= options.relaxed_min_inliers,
+                                  "small_window_min_inliers", "an integer >= relaxed_min_inliers"),
            platform::expect_value(table, options.min_spread_m >= 0, "min_spread_m", "a distance >= 0"),
            platform::expect_value(table, options.ambiguity_ratio > 0 && options.ambiguity_ratio <= 1,
                                   "ambiguity_ratio", "a ratio in (0, 1]"),
@@ -444,11 +458,20 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
 std::string describe(const StructureOptions& o) {
   return fmt::format(
       "structure check: enabled={} height={}..{} m range={}..{} m cell={} m radius={} m accumulate={} m "
-      "max_landmarks={} slice={} m min_evidence={} max_error={} m min_inliers={} (relaxed {}) min_spread={} m "
-      "ambiguity_ratio={} yaw_step={} deg every={} m",
+      "max_landmarks={} slice={} m min_evidence={} max_error={} m min_inliers={} (relaxed {}; in windows under "
+      "{} m, {} deg down by {} a factor e, to {}) min_spread={} m ambiguity_ratio={} yaw_step={} deg every={} m",
       o.enabled, o.min_height_m, o.max_height_m, o.min_range_m, o.max_range_m, o.cell_m, o.landmark_radius_m,
       o.accumulate_m, o.max_landmarks, o.slice_m, o.min_evidence, o.max_error_m, o.min_inliers, o.relaxed_min_inliers,
+      o.window_reference_m, o.window_reference_yaw_deg, o.window_inliers_per_log, o.small_window_min_inliers,
       o.min_spread_m, o.ambiguity_ratio, o.yaw_step_deg, o.every_m);
+}
+
+int window_min_inliers(const StructureOptions& o, double radius_m, double yaw_tol_rad) {
+  const double reference = o.window_reference_m * o.window_reference_m * o.window_reference_yaw_deg;
+  const double window = std::max(radius_m, 1e-3) * std::max(radius_m, 1e-3) * std::max(yaw_tol_rad * 180.0 / M_PI, 1e-3);
+  const double fewer = o.window_inliers_per_log * std::max(0.0, std::log(reference / window));
+  const int floor = std::min(o.small_window_min_inliers, o.min_inliers);
+  return std::max(floor, static_cast<int>(std::ceil(o.min_inliers - fewer - 1e-9)));
 }
 
 LandmarkSet extract_structure(const cv::Mat& left, const cv::Mat& right, const StereoGeometry& rig,

@@ -78,6 +78,17 @@ struct StructureOptions {
   // forest-small-twice seed 9, forest-small seed 5) it closed a fifth more opposite revisits than 9,
   // every accepted closure still right by its pose.
   int relaxed_min_inliers = 7;
+  // An unanchored window smaller than the reference one (window_reference_m, window_reference_yaw_deg:
+  // where min_inliers was chosen) holds fewer chance alignments: the search tries a number of poses
+  // proportional to radius^2 x yaw tolerance, and the most inliers chance gathers grows with the log
+  // of that number. So there min_inliers drops by window_inliers_per_log for each factor e the
+  // window is smaller, down to small_window_min_inliers; a wider window keeps min_inliers. This is
+  // what lets an out-and-back drive start: its first opposite revisits come right after the turn,
+  // a few tens of metres of travel apart, in windows of 5-8 m where true pairs gather 9-11.
+  double window_reference_m = 10.0;
+  double window_reference_yaw_deg = 20.0;
+  double window_inliers_per_log = 1.7;
+  int small_window_min_inliers = 9;
   double min_spread_m = 1.5;  // RMS of the inliers about their centroid
   // A distinct second hypothesis (translation more than 2 m or yaw more than 10 deg from the best)
   // with at least ratio x the best's inliers: the layout repeats (a plantation's rows), or the best
@@ -93,6 +104,11 @@ struct StructureOptions {
 
 platform::Status load_options(const platform::ConfigTable& table, StructureOptions& options);
 std::string describe(const StructureOptions& options);
+
+// The inliers a registration needs inside an unanchored prior window of radius_m and yaw_tol_rad
+// (see window_inliers_per_log): min_inliers for the reference window or a wider one, fewer for a
+// smaller one, never under small_window_min_inliers (nor over min_inliers).
+int window_min_inliers(const StructureOptions& options, double radius_m, double yaw_tol_rad);
 
 struct Landmark {
   float x = 0, y = 0;  // vehicle frame, metres

@@ -23,6 +23,7 @@ constexpr int kWidth = 640;
 constexpr int kHeight = 480;
 constexpr double kBaseline = 0.3;
 constexpr double kStemHeight = 6.0;
+constexpr double kDeg = M_PI / 180.0;
 // The ground texture's extent (metres, world frame) and resolution.
 constexpr double kMinX = -30.0, kMaxX = 40.0, kMinY = -16.0, kMaxY = 16.0, kTexel = 0.02;
 
@@ -400,6 +401,33 @@ TEST(StructureOptions, ConfigErrorsNameTheKey) {
   EXPECT_EQ(loaded.min_inliers, 14);
   EXPECT_FALSE(loaded.enabled);
   EXPECT_NE(describe(loaded).find("min_inliers=14"), std::string::npos) << describe(loaded);
+}
+
+TEST(StructureOptions, ASmallerUnanchoredWindowNeedsFewerInliersDownToItsFloor) {
+  StructureOptions o;  // min_inliers 12 at the 10 m, 20 deg reference window
+  o.window_inliers_per_log = 1.0;
+  o.small_window_min_inliers = 8;
+  const double reference_yaw = o.window_reference_yaw_deg * kDeg;
+  EXPECT_EQ(window_min_inliers(o, 10.0, reference_yaw), 12);
+  EXPECT_EQ(window_min_inliers(o, 25.0, 2 * reference_yaw), 12) << "a wider window keeps min_inliers";
+  // e^3 times smaller a search: three fewer. A radius e^-1 x and a yaw tolerance e^-1 x is e^-3.
+  EXPECT_EQ(window_min_inliers(o, 10.0 / M_E, reference_yaw / M_E), 9);
+  // Half way there rounds up: needing fewer is the risk, so the count errs high.
+  EXPECT_EQ(window_min_inliers(o, 10.0 / std::exp(0.75), reference_yaw), 11);
+  EXPECT_EQ(window_min_inliers(o, 0.5, 1.0 * kDeg), 8) << "never under small_window_min_inliers";
+  o.min_inliers = 7;
+  o.relaxed_min_inliers = 6;
+  EXPECT_EQ(window_min_inliers(o, 0.5, 1.0 * kDeg), 7) << "nor over min_inliers";
+  o.window_inliers_per_log = 0;
+  o.min_inliers = 12;
+  EXPECT_EQ(window_min_inliers(o, 3.0, 5.0 * kDeg), 12) << "0 a factor e: min_inliers everywhere";
+  // The floor may not undercut the anchored windows' count, and the config says which key is wrong.
+  auto config = platform::Config::parse("[structure]\nsmall_window_min_inliers = 6\n", "test.toml");
+  ASSERT_TRUE(config.ok());
+  StructureOptions loaded;
+  const auto status = load_options(*config->root().table("structure"), loaded);
+  ASSERT_FALSE(status);
+  EXPECT_NE(status.message().find("small_window_min_inliers"), std::string::npos) << status.message();
 }
 
 TEST(KeyframeGeometryBlob, StructureLandmarksRoundTripAndVersions1And2StillParse) {
