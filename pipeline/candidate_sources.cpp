@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include <fmt/format.h>
 
@@ -60,16 +61,17 @@ std::vector<ViewCandidate> tracked_candidates(const VerifiedClosure& last, const
 
 void PosePrior::anchor(const DatabaseRow& query, const DatabaseRow& match,
                        const platform::Pose& T_match_query_vehicle) {
-  if (!query.odometry || !match.odometry || query.ref.session != match.ref.session) return;
+  if (!query.odometry || !match.odometry) return;
   const platform::PlanarPose corrected =
       *match.odometry * platform::PlanarPose::from_pose(T_match_query_vehicle);
   if (anchors_.size() == kAnchors) anchors_.erase(anchors_.begin());
-  anchors_.push_back(Anchor{query.ref.s_m, match.ref.s_m, corrected * query.odometry->inverse()});
+  anchors_.push_back(
+      Anchor{match.ref.session, query.ref.s_m, match.ref.s_m, corrected * query.odometry->inverse()});
 }
 
 std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std::span<const DatabaseRow> rows,
                                                   const RigCameras& rig, bool opposite,
-                                                  double exclude_recent_m) const {
+                                                  double exclude_recent_m, bool earlier_sessions_only) const {
   std::vector<PriorCandidate> out;
   const int wanted = opposite ? options_.opposite_candidates : options_.same_candidates;
   const RigCamera* query_camera = rig.camera(query.ref.camera);
@@ -83,21 +85,25 @@ std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std:
   std::vector<Placed> placed;
   for (std::size_t row = 0; row < rows.size(); ++row) {
     const DatabaseRow& r = rows[row];
-    if (!r.odometry || r.ref.session != query.ref.session || r.ref.s_m > query.ref.s_m - exclude_recent_m)
+    const bool own_session = r.ref.session == query.ref.session;
+    if (!r.odometry || (own_session && (earlier_sessions_only || r.ref.s_m > query.ref.s_m - exclude_recent_m)))
       continue;
     const RigCamera* match_camera = rig.camera(r.ref.camera);
     if (match_camera == nullptr) continue;
     // The anchor that knows this row best: the least travel between it and the two keyframes
-    // (none: dead reckoning alone, over the travel between them).
-    double travel = std::abs(query.ref.s_m - r.ref.s_m);
+    // (none: dead reckoning alone, over the travel between them, within the session; another
+    // session's odometry frame is unrelated to this one's until a closure ties them).
+    double travel = own_session ? std::abs(query.ref.s_m - r.ref.s_m) : std::numeric_limits<double>::infinity();
     const Anchor* best = nullptr;
     for (const Anchor& a : anchors_) {
+      if (a.match_session != r.ref.session) continue;
       const double t = std::abs(query.ref.s_m - a.query_s_m) + std::abs(r.ref.s_m - a.match_s_m);
       if (t < travel) {
         travel = t;
         best = &a;
       }
     }
+    if (!own_session && best == nullptr) continue;
     const platform::PlanarPose predicted =
         best != nullptr ? best->correction * *query.odometry : *query.odometry;
     // Which way the two cameras look, by odometry: opposite checks want views that face each other.

@@ -76,23 +76,29 @@ class PosePrior {
  public:
   explicit PosePrior(const PosePriorOptions& options) : options_(options) {}
 
-  // An accepted metric closure of a query of this session to a keyframe of this session: from now
-  // on the query's pose is dead reckoning corrected by it, for the keyframes near its match. The
-  // last kAnchors closures are kept: on a third pass one ties the query to the first pass, another
-  // to the second, and each row takes the anchor that knows it best (the least travel between).
+  // An accepted metric closure of a query of this session to a keyframe of this session or of an
+  // earlier one (read from the map with its dead-reckoned pose): from now on the query's pose is
+  // dead reckoning corrected by it, in the match session's odometry frame, for the keyframes near
+  // its match. The last kAnchors closures are kept: on a third pass one ties the query to the first
+  // pass, another to the second, and each row takes the anchor of its session that knows it best
+  // (the least travel between). Rows of an earlier session no closure tied are no candidates.
   void anchor(const DatabaseRow& query, const DatabaseRow& match,
               const platform::Pose& T_match_query_vehicle);
 
-  // The rows of this session that the prior puts inside its uncertainty and whose views face the
+  // The rows of this session, and of the earlier sessions an anchor tied to it, that the prior puts
+  // inside its uncertainty and whose views face the
   // query's way (`opposite` false) or back at it (`opposite` true), best placed first, at most the
   // options' count, the last `exclude_recent_m` of travel left out.
+  // `earlier_sessions_only`: none of the query's own session.
   std::vector<PriorCandidate> candidates(const DatabaseRow& query, std::span<const DatabaseRow> rows,
-                                         const RigCameras& rig, bool opposite, double exclude_recent_m) const;
+                                         const RigCameras& rig, bool opposite, double exclude_recent_m,
+                                         bool earlier_sessions_only = false) const;
 
   const PosePriorOptions& options() const { return options_; }
 
  private:
   struct Anchor {
+    std::uint32_t match_session = 0;
     double query_s_m = 0;
     double match_s_m = 0;
     platform::PlanarPose correction;  // corrected = correction * dead reckoned

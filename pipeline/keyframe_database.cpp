@@ -197,7 +197,8 @@ std::vector<SearchHit> KeyframeDatabase::search(std::span<const float> query, in
   const double recent_from = filter.query_s - filter.exclude_recent_m;
   for (std::size_t row = 0; row < infos_.size(); ++row) {
     const KeyframeInfo& info = infos_[row];
-    if (info.session == filter.current_session && info.s_m > recent_from) continue;
+    if (info.session == filter.current_session && (filter.earlier_sessions_only || info.s_m > recent_from))
+      continue;
     const std::int32_t dot = kDot.kernel(q.data(), codes_.data() + row * stride_, stride_);
     const float d = std::max(0.0f, q_norm_sq + norms_sq_[row] - 2.0f * q_scale * scales_[row] * static_cast<float>(dot));
     const SearchHit hit{row, d};

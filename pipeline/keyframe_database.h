@@ -42,6 +42,7 @@ struct SearchFilter {
   std::uint32_t current_session = 0;
   double query_s = 0;
   double exclude_recent_m = 0;
+  bool earlier_sessions_only = false;  // the map's rows alone, none of the current session's
 };
 
 class KeyframeDatabase {

@@ -84,6 +84,14 @@ CREATE TABLE keyframe_views (
 ALTER TABLE loop_closures ADD COLUMN query_camera INTEGER NOT NULL DEFAULT 0;
 ALTER TABLE loop_closures ADD COLUMN match_camera INTEGER NOT NULL DEFAULT 0;
 )sql",
+    // 3 -> 4: each keyframe's dead-reckoned pose in its session's odometry frame (the pose prior's
+    // candidates across sessions, docs/verification.md). NULL for older rows: those sessions are
+    // searched by their descriptors alone, as before.
+    R"sql(
+ALTER TABLE keyframes ADD COLUMN odometry_x REAL;
+ALTER TABLE keyframes ADD COLUMN odometry_y REAL;
+ALTER TABLE keyframes ADD COLUMN odometry_yaw REAL;
+)sql",
 };
 constexpr int kMigrationCount = static_cast<int>(std::size(kMigrations));
 static_assert(kMigrationCount == MapStore::kSchemaVersion, "one migration per schema version");
@@ -177,6 +185,24 @@ struct MapState {
 };
 
 namespace {
+
+// The three columns of a planar pose from `first` on; NULL for none.
+int bind_odometry(sqlite3_stmt* statement, int first, const std::optional<platform::PlanarPose>& pose) {
+  if (!pose) {
+    return sqlite3_bind_null(statement, first) | sqlite3_bind_null(statement, first + 1) |
+           sqlite3_bind_null(statement, first + 2);
+  }
+  return sqlite3_bind_double(statement, first, pose->x) | sqlite3_bind_double(statement, first + 1, pose->y) |
+         sqlite3_bind_double(statement, first + 2, pose->yaw_rad);
+}
+
+std::optional<platform::PlanarPose> column_odometry(sqlite3_stmt* statement, int first) {
+  for (int c = first; c < first + 3; ++c) {
+    if (sqlite3_column_type(statement, c) == SQLITE_NULL) return std::nullopt;
+  }
+  return platform::PlanarPose{sqlite3_column_double(statement, first), sqlite3_column_double(statement, first + 1),
+                              sqlite3_column_double(statement, first + 2)};
+}
 
 Status bind_ok(MapState& state, int rc, std::string_view what) {
   return rc == SQLITE_OK ? Status{} : Status{state.error(what)};
@@ -281,7 +307,8 @@ Result<MapStore> MapStore::open(const std::string& path) {
        "preparing the session insert"},
       {&state->insert_keyframe,
        "INSERT INTO keyframes (session, keyframe, t_ns, s_m, descriptor, scale, branch, thumbnail, geometry, "
-       "camera) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+       "camera, odometry_x, odometry_y, odometry_yaw) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, "
+       "?13)",
        "preparing the keyframe insert"},
       {&state->insert_view,
        "INSERT INTO keyframe_views (session, keyframe, camera, descriptor, scale, geometry) "
@@ -341,7 +368,8 @@ Status MapStore::add_keyframe(const KeyframeRecord& record) {
                    sqlite3_bind_int64(s, 3, info.t_ns) | sqlite3_bind_double(s, 4, info.s_m) |
                    bind_blob(s, 5, record.codes) | sqlite3_bind_double(s, 6, record.scale) |
                    bind_blob(s, 7, record.branch) | bind_blob(s, 8, record.thumbnail) |
-                   bind_blob(s, 9, record.geometry) | sqlite3_bind_int(s, 10, info.camera);
+                   bind_blob(s, 9, record.geometry) | sqlite3_bind_int(s, 10, info.camera) |
+                   bind_odometry(s, 11, record.odometry);
     if (auto b =
             bind_ok(*state_, rc, fmt::format("binding keyframe {} of session {}", info.id, info.session));
         !b) {
@@ -443,9 +471,11 @@ Status MapBatch::commit() {
 
 Result<MapLoadSummary> MapStore::load_keyframes(KeyframeDatabase& database, const MapLoadFilter& filter,
                                                 std::vector<std::vector<float>>* branches,
-                                                std::vector<KeyframeGeometry>* geometries) {
+                                                std::vector<KeyframeGeometry>* geometries,
+                                                std::vector<std::optional<platform::PlanarPose>>* odometry) {
   auto statement = state_->prepare(
-      "SELECT session, keyframe, t_ns, s_m, descriptor, scale, branch, geometry, camera FROM keyframes "
+      "SELECT session, keyframe, t_ns, s_m, descriptor, scale, branch, geometry, camera, odometry_x, "
+      "odometry_y, odometry_yaw FROM keyframes "
       "WHERE ?1 = 0 OR session < ?1 ORDER BY session, keyframe",
       "preparing the keyframe load");
   if (!statement) return statement.error();
@@ -464,7 +494,7 @@ Result<MapLoadSummary> MapStore::load_keyframes(KeyframeDatabase& database, cons
   // One row of either table into the database: the codes at `codes_column` and the scale after them,
   // the geometry at `geometry_column`, the branch at `branch_column` (-1: none, a view).
   auto add_row = [&](sqlite3_stmt* st, const KeyframeInfo& info, int codes_column, int geometry_column,
-                     int branch_column) -> Status {
+                     int branch_column, const std::optional<platform::PlanarPose>& pose) -> Status {
     const auto* codes = static_cast<const std::int8_t*>(sqlite3_column_blob(st, codes_column));
     const auto length = static_cast<std::size_t>(sqlite3_column_bytes(st, codes_column));
     if (length != dimension) {
@@ -485,6 +515,7 @@ Result<MapLoadSummary> MapStore::load_keyframes(KeyframeDatabase& database, cons
       }
       geometries->push_back(std::move(*geometry));
     }
+    if (odometry != nullptr) odometry->push_back(pose);
     return {};
   };
   int view_rc = sqlite3_step(v);
@@ -496,12 +527,13 @@ Result<MapLoadSummary> MapStore::load_keyframes(KeyframeDatabase& database, cons
     info.t_ns = sqlite3_column_int64(s, 2);
     info.s_m = sqlite3_column_double(s, 3);
     info.camera = sqlite3_column_int(s, 8);
-    if (auto status = add_row(s, info, 4, 7, 6); !status) return status.error();
+    const std::optional<platform::PlanarPose> pose = column_odometry(s, 9);
+    if (auto status = add_row(s, info, 4, 7, 6, pose); !status) return status.error();
     while (view_rc == SQLITE_ROW && static_cast<std::uint32_t>(sqlite3_column_int64(v, 0)) == info.session &&
            static_cast<std::uint64_t>(sqlite3_column_int64(v, 1)) == info.id) {
       KeyframeInfo view = info;
       view.camera = sqlite3_column_int(v, 2);
-      if (auto status = add_row(v, view, 3, 5, -1); !status) return status.error();
+      if (auto status = add_row(v, view, 3, 5, -1, pose); !status) return status.error();
       ++summary.views;
       view_rc = sqlite3_step(v);
     }
@@ -535,9 +567,8 @@ Result<std::vector<SessionInfo>> MapStore::sessions() {
 
 Result<std::optional<StoredKeyframe>> MapStore::read_keyframe(std::uint32_t session, std::uint64_t id) {
   auto statement = state_->prepare(
-      "SELECT t_ns, s_m, descriptor, scale, branch, thumbnail, geometry, camera FROM keyframes WHERE session "
-      "= ?1 "
-      "AND keyframe = ?2",
+      "SELECT t_ns, s_m, descriptor, scale, branch, thumbnail, geometry, camera, odometry_x, odometry_y, "
+      "odometry_yaw FROM keyframes WHERE session = ?1 AND keyframe = ?2",
       "preparing the keyframe read");
   if (!statement) return statement.error();
   sqlite3_stmt* s = statement->get();
@@ -554,6 +585,7 @@ Result<std::optional<StoredKeyframe>> MapStore::read_keyframe(std::uint32_t sess
   k.thumbnail = column_blob<std::uint8_t>(s, 5);
   k.geometry = column_blob<std::uint8_t>(s, 6);
   k.info.camera = sqlite3_column_int(s, 7);
+  k.odometry = column_odometry(s, 8);
   auto views = state_->prepare(
       "SELECT camera, descriptor, scale, geometry FROM keyframe_views WHERE session = ?1 AND keyframe = ?2 "
       "ORDER BY camera",

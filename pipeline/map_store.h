@@ -8,7 +8,7 @@
 // process and a power cut; one that was not is either entirely present or entirely absent, and the
 // file is never corrupt (tests/pipeline/map_store_kill_test.cpp kills a writer at random moments).
 //
-// Layout (schema version 3, docs/map-format.md):
+// Layout (schema version 4, docs/map-format.md):
 //   descriptor  int8 codes, exactly `dimension` bytes, plus the REAL `scale` — the same quantization
 //               as KeyframeDatabase (quantize_int8), so loading needs no float round trip and search
 //               results equal those of the in-memory database that saw the float descriptors.
@@ -16,6 +16,9 @@
 //               so a pose regressed from the map equals one regressed in the session that made it.
 //               fp16 would halve it; at the 1/4-width regressor it is small next to the thumbnail.
 //   thumbnail   the caller's JPEG bytes, stored as they are (never decoded here).
+//   odometry    the keyframe vehicle's dead-reckoned planar pose in its session's odometry frame
+//               (x, y, yaw; NULL where none was known, and in maps older than version 4): what the
+//               pose prior needs to name a later session's candidates once a closure tied the two.
 //
 // Thread-safety: none; callers serialise every call. In a pipeline run two threads write one
 // MapStore under one mutex (pipeline.cpp, Run::attach_map): the match thread commits each keyframe
@@ -35,6 +38,7 @@
 #include "pipeline/keyframe_database.h"
 #include "pipeline/verification.h"
 #include "platform/clock.h"
+#include "platform/planar_pose.h"
 #include "platform/result.h"
 
 namespace retrace::pipeline {
@@ -56,6 +60,7 @@ struct KeyframeRecord {
   std::span<const std::uint8_t> thumbnail; // JPEG bytes (may be empty)
   std::span<const std::uint8_t> geometry;  // serialise(KeyframeGeometry) (may be empty)
   std::span<const ViewRecord> views{};     // the rig's other cameras' views (none: one camera)
+  std::optional<platform::PlanarPose> odometry{};  // dead-reckoned pose in the session's frame
 };
 
 struct StoredView {
@@ -74,8 +79,9 @@ struct StoredKeyframe {
   std::vector<std::uint8_t> thumbnail;
   std::vector<std::uint8_t> geometry;  // serialised KeyframeGeometry (may be empty)
   std::vector<StoredView> views;       // the rig's further views, by camera
+  std::optional<platform::PlanarPose> odometry;
   // A record borrowing this keyframe's data, without its views, e.g. to copy it into another map.
-  KeyframeRecord record() const { return {info, codes, scale, branch, thumbnail, geometry}; }
+  KeyframeRecord record() const { return {info, codes, scale, branch, thumbnail, geometry, {}, odometry}; }
 };
 
 struct SessionInfo {
@@ -121,7 +127,7 @@ class MapBatch {
 
 class MapStore {
  public:
-  static constexpr int kSchemaVersion = 3;
+  static constexpr int kSchemaVersion = 4;
   // PRAGMA application_id of a Retrace map ("RTRC"): tells our file from any other SQLite file.
   static constexpr std::int32_t kApplicationId = 0x52545243;
 
@@ -152,11 +158,13 @@ class MapStore {
   platform::Result<MapBatch> begin_batch();
 
   // Appends the keyframes of the filtered sessions to `database` (in session, id order), and their
-  // branch vectors to `branches` when given (one per keyframe, same order). Fails, naming the
-  // keyframe, if a descriptor's length differs from database.dimension().
-  platform::Result<MapLoadSummary> load_keyframes(KeyframeDatabase& database, const MapLoadFilter& filter,
-                                                  std::vector<std::vector<float>>* branches = nullptr,
-                                                  std::vector<KeyframeGeometry>* geometries = nullptr);
+  // branch vectors to `branches`, their geometry to `geometries` and their dead-reckoned poses to
+  // `odometry` when given (one per database row, same order; a further view takes its keyframe's
+  // pose). Fails, naming the keyframe, if a descriptor's length differs from database.dimension().
+  platform::Result<MapLoadSummary> load_keyframes(
+      KeyframeDatabase& database, const MapLoadFilter& filter, std::vector<std::vector<float>>* branches = nullptr,
+      std::vector<KeyframeGeometry>* geometries = nullptr,
+      std::vector<std::optional<platform::PlanarPose>>* odometry = nullptr);
 
   platform::Result<std::vector<SessionInfo>> sessions();
   platform::Result<std::optional<StoredKeyframe>> read_keyframe(std::uint32_t session, std::uint64_t id);

@@ -385,7 +385,8 @@ class Run {
                             kf.branch,
                             kf.thumbnail_jpeg,
                             geometry[0],
-                            views};
+                            views,
+                            rows[0].odometry};
       map_.add_keyframe(record);
     });
   }
@@ -866,6 +867,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   KeyframeDatabase earlier(static_cast<int>(impl_->place.engine->network().output_size()));
   std::vector<std::vector<float>> earlier_branches;
   std::vector<KeyframeGeometry> earlier_geometry;
+  std::vector<std::optional<platform::PlanarPose>> earlier_odometry;
   std::size_t preloaded_keyframes = 0;  // keyframes, not rows: a rig's keyframe has a row per view
   if (!options_.map.empty()) {
     auto opened = MapStore::open(options_.map);
@@ -874,7 +876,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
     auto id = map->begin_session(inputs.name, "", "place model " + impl_->place.file->label());
     if (!id) return platform::make_error("map {}: {}", options_.map, id.message());
     session = *id;
-    auto loaded = map->load_keyframes(earlier, {session}, &earlier_branches, &earlier_geometry);
+    auto loaded = map->load_keyframes(earlier, {session}, &earlier_branches, &earlier_geometry, &earlier_odometry);
     if (!loaded) return platform::make_error("map {}: {}", options_.map, loaded.message());
     preloaded_keyframes = loaded->total;
     platform::logger("pipeline")->info("map {}: session {}, {} keyframes of {} earlier session(s) loaded",
@@ -906,7 +908,8 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
           trace.get(), impl_->progress, rig, inputs.up_cam);
   run.keep_records(inputs.keep_records);
   run.summary().preloaded_keyframes = preloaded_keyframes;
-  run.match_stage().preload(earlier, std::move(earlier_branches), std::move(earlier_geometry));
+  run.match_stage().preload(earlier, std::move(earlier_branches), std::move(earlier_geometry),
+                            std::move(earlier_odometry));
   if (map) run.attach_map(*map);
   // Replaying fast, a synced camera's frame is always there to read; live, it arrives within a few ms.
   const TimeNs synced_wait = inputs.as_fast_as_possible ? kPollNs : 20 * platform::kNsPerMs;

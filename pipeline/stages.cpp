@@ -169,10 +169,12 @@ MatchStage::MatchStage(const MatchOptions& match, const ConfidenceOptions& confi
 }
 
 void MatchStage::preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
-                         std::vector<float> branch, KeyframeGeometry geometry) {
+                         std::vector<float> branch, KeyframeGeometry geometry,
+                         std::optional<platform::PlanarPose> odometry) {
   database_.add_quantized({ref.keyframe, ref.session, ref.s_m, ref.t_ns, ref.camera}, codes, scale);
+  if (ref.session != session_) has_earlier_sessions_ = true;
   row_of_[key(ref.session, ref.keyframe, ref.camera)] = rows_.size();
-  rows_.push_back({ref, to_half(branch), std::move(geometry), std::nullopt});
+  rows_.push_back({ref, to_half(branch), std::move(geometry), odometry});
 }
 
 void MatchStage::add_row(const KeyframeRef& ref, std::span<const float> descriptor,
@@ -184,12 +186,14 @@ void MatchStage::add_row(const KeyframeRef& ref, std::span<const float> descript
 }
 
 void MatchStage::preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches,
-                         std::vector<KeyframeGeometry> geometry) {
+                         std::vector<KeyframeGeometry> geometry,
+                         std::vector<std::optional<platform::PlanarPose>> odometry) {
   for (std::size_t row = 0; row < loaded.size(); ++row) {
     const auto& info = loaded.info(row);
     preload({info.id, info.t_ns, info.s_m, info.session, info.camera}, loaded.codes(row), loaded.scale(row),
             row < branches.size() ? std::move(branches[row]) : std::vector<float>{},
-            row < geometry.size() ? std::move(geometry[row]) : KeyframeGeometry{});
+            row < geometry.size() ? std::move(geometry[row]) : KeyframeGeometry{},
+            row < odometry.size() ? odometry[row] : std::nullopt);
   }
 }
 
@@ -473,7 +477,7 @@ void MatchStage::settle_opposite(std::vector<EvidenceVerdict> verdicts, MatchedK
 
 std::optional<MatchStage::Verified> MatchStage::verify_prior_same(const Query& query,
                                                                   std::span<const ViewCandidate> tried,
-                                                                  Check& check) {
+                                                                  Check& check, bool earlier_sessions_only) {
   // The same-facing keyframes where dead reckoning puts the vehicle, whatever their descriptor
   // scores: PnP on each that the descriptor did not already offer. Where the prior is tight (an
   // accepted closure a few metres back anchors it), it is evidence of its own: a PnP pose with
@@ -481,7 +485,8 @@ std::optional<MatchStage::Verified> MatchStage::verify_prior_same(const Query& q
   // pose fitted to a look-alike does not (docs/verification.md, "The pose prior").
   const PosePriorOptions& o = verification_.prior;
   std::vector<std::pair<ViewCandidate, PriorCandidate>> candidates;
-  for (const auto& p : pose_prior_.candidates(query.row, rows_, rig_, false, options_.exclude_recent_m)) {
+  for (const auto& p :
+       pose_prior_.candidates(query.row, rows_, rig_, false, options_.exclude_recent_m, earlier_sessions_only)) {
     const bool known =
         std::ranges::any_of(tried, [&](const ViewCandidate& h) { return h.view == 0 && h.hit.row == p.row; });
     const bool relaxed = p.tight && o.relaxed_min_inliers < verification_.min_inliers;
@@ -511,6 +516,14 @@ std::optional<MatchStage::Verified> MatchStage::verify_prior_same(const Query& q
     return Verified{candidate_of(query, h), vehicle_direction(*result->T_match_query_vehicle)};
   }
   return std::nullopt;
+}
+
+std::optional<MatchStage::Verified> MatchStage::verify_map_same(const Query& query, Check& check) {
+  const SearchFilter filter{session_, query.keyframe.ref.s_m, options_.exclude_recent_m, true};
+  const std::vector<ViewCandidate> hits =
+      descriptor_candidates(database_, query.views, filter, verification_.candidates, confidence_.options().tau);
+  if (auto verified = verify_pnp_candidates(query, hits, check)) return verified;
+  return verify_prior_same(query, hits, check, true);
 }
 
 MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
@@ -552,6 +565,13 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   keyframe.stamps.verify_start = platform::now_ns();
   if (gating()) verified = verify_pnp_candidates(query, hits, check);
   if (gating() && !verified && out.database_ready) verified = verify_prior_same(query, hits, check);
+  // A keyframe that closed a loop within its session also looks for one to the map's earlier
+  // sessions: relocalising against them is what the next shift needs (and what ties the two
+  // sessions' frames for the pose prior), and a pose graph takes both.
+  Check map_check;
+  std::optional<Verified> map_verified;
+  if (gating() && verified && verified->candidate.match_session == session_ && has_earlier_sessions_)
+    map_verified = verify_map_same(query, map_check);
   // Opposite-facing keyframes are checked also when a same-facing one verified: a keyframe on a
   // third pass has a same- and an opposite-direction revisit, and a pose graph takes both.
   if (gating()) {
@@ -597,7 +617,8 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
     std::vector<AddedRow> added;
     for (std::size_t row = first_row; row < database_.size(); ++row) {
       added.push_back(
-          {rows_[row].ref.camera, database_.codes(row), database_.scale(row), &rows_[row].geometry});
+          {rows_[row].ref.camera, database_.codes(row), database_.scale(row), &rows_[row].geometry,
+           rows_[row].odometry});
     }
     on_added_(keyframe, added);
   }
@@ -637,6 +658,13 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
     decisions = confidence_.advance(keyframe.ref.s_m);
   }
   settle(decisions, out);
+  if (map_verified) {
+    checks_[keyframe.ref.keyframe] = std::move(map_check);
+    const Check& c = checks_[keyframe.ref.keyframe];
+    settle(confidence_.verified(map_verified->candidate, fmt::format("verified: {} PnP inliers", c.verification.inliers),
+                                map_verified->direction),
+           out);
+  }
   settle_opposite(std::move(opposite_verdicts), out);
   out.stamps = keyframe.stamps;
   out.stamps.match_end = platform::now_ns();

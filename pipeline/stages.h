@@ -120,7 +120,8 @@ class EncodeStage {
 // Keyframe database + neighbour confidence sharing + verification. The current session's keyframes
 // are added after their own search; keyframes of earlier sessions come from the map before the run
 // (preload()). A query is first checked geometrically against its nearest keyframes (PnP on the
-// keyframe's stereo points, verification.h): a verified one is accepted with the PnP pose. Otherwise
+// keyframe's stereo points, verification.h): a verified one is accepted with the PnP pose (and one
+// verified within the session is followed by a try against the map's earlier sessions). Otherwise
 // the best hit goes to confidence sharing, and an acceptance stands only if its direction's check
 // agrees: same-direction views must have verified (they did not), opposite views need a receding
 // sequence (docs/verification.md). Without a camera model (`camera` null) or with verification
@@ -138,11 +139,13 @@ class MatchStage {
   void set_rig(std::vector<RigCamera> cameras) { rig_ = RigCameras(camera_, std::move(cameras)); }
 
   void preload(const KeyframeRef& ref, std::span<const std::int8_t> codes, float scale,
-               std::vector<float> branch, KeyframeGeometry geometry = {});
-  // Every row of `loaded` (keyframes read from the map), with branches[i] and geometry[i] for row i
-  // (or none).
+               std::vector<float> branch, KeyframeGeometry geometry = {},
+               std::optional<platform::PlanarPose> odometry = std::nullopt);
+  // Every row of `loaded` (keyframes read from the map), with branches[i], geometry[i] and
+  // odometry[i] (its dead-reckoned pose in its session) for row i (or none).
   void preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches,
-               std::vector<KeyframeGeometry> geometry = {});
+               std::vector<KeyframeGeometry> geometry = {},
+               std::vector<std::optional<platform::PlanarPose>> odometry = {});
 
   // One database row of the keyframe just added: the keyframe camera's first, then each further
   // view's, with the int8 codes and scale as stored there and the row's geometry.
@@ -151,6 +154,7 @@ class MatchStage {
     std::span<const std::int8_t> codes;
     float scale = 0;
     const KeyframeGeometry* geometry = nullptr;
+    std::optional<platform::PlanarPose> odometry;  // the keyframe's dead-reckoned pose
   };
   // Called after the keyframe and its views are in the database, before its events go downstream:
   // the map store commits it here, so a keyframe event means the keyframe is durable. A failure is
@@ -224,7 +228,11 @@ class MatchStage {
   // The look-alike rule's verdicts as events; accepted ones also become localised neighbours and
   // anchor the pose prior.
   void settle_opposite(std::vector<EvidenceVerdict> verdicts, MatchedKeyframe& out);
-  std::optional<Verified> verify_prior_same(const Query& query, std::span<const ViewCandidate> tried, Check& check);
+  std::optional<Verified> verify_prior_same(const Query& query, std::span<const ViewCandidate> tried, Check& check,
+                                            bool earlier_sessions_only = false);
+  // After a closure within the session: the same-facing keyframes of the map's earlier sessions
+  // (their descriptor's nearest, then the pose prior's), by PnP.
+  std::optional<Verified> verify_map_same(const Query& query, Check& check);
   // A verified pose's vehicle part: rejected (reason) when odometry disagrees, else recorded.
   std::string odometry_verdict(const Query& query, const ViewCandidate& hit, const platform::Pose& pose_vehicle) const;
   void record_verified(const DatabaseRow& query, const DatabaseRow& match, const platform::Pose& pose_vehicle);
@@ -235,6 +243,7 @@ class MatchStage {
 
   MatchOptions options_;
   std::uint32_t session_;
+  bool has_earlier_sessions_ = false;  // rows were preloaded from the map
   KeyframeDatabase database_;
   ConfidenceSharing confidence_;
   std::vector<DatabaseRow> rows_;  // parallel to database_ rows

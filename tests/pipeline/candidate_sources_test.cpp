@@ -138,6 +138,42 @@ TEST(PosePrior, AnAnchoringClosureCorrectsDriftedDeadReckoningAndNarrowsTheWindo
   EXPECT_LT(after[0].radius_m, before[0].radius_m - 2.0);
 }
 
+TEST(PosePrior, AnotherSessionsKeyframesAreCandidatesOnlyOnceAClosureTiedTheTwoFrames) {
+  // Session 1 (from the map) drove out along x, a keyframe every 2 m. Session 2 drives the same
+  // road the same way, 1 m to the left; its dead reckoning starts at its own origin, so in its own
+  // frame it is at (s, 0) heading 0 while the truth is (s + 7, 1) in session 1's frame.
+  std::vector<DatabaseRow> rows;
+  for (int k = 0; k <= 30; ++k) rows.push_back(row(k, 2.0 * k, {2.0 * k, 0, 0}, 1));
+  const platform::PlanarPose truth_of_frame2{7.0, 1.0, 0.0};  // session 2's frame in session 1's
+  for (int k = 0; k <= 10; ++k) rows.push_back(row(k, 2.0 * k, {2.0 * k, 0, 0}, 2));
+  const DatabaseRow& tie_query = rows[31 + 4];  // session 2 at s = 8, truly at x = 15
+  const DatabaseRow& query = rows.back();       // session 2 at s = 20, truly at x = 27
+  PosePrior prior(PosePriorOptions{});
+  // Untied: session 1's odometry frame says nothing of where session 2 is.
+  EXPECT_TRUE(prior.candidates(query, rows, rig(), false, 10.0).empty());
+  // A closure of session 2's keyframe 4 to session 1's keyframe 7 (x = 14) measures the truth.
+  const platform::PlanarPose measured = rows[7].odometry->inverse() * truth_of_frame2 * *tie_query.odometry;
+  prior.anchor(tie_query, rows[7], measured.to_pose());
+  const auto same = prior.candidates(query, rows, rig(), false, 10.0);
+  ASSERT_FALSE(same.empty());
+  for (const PriorCandidate& c : same) EXPECT_EQ(rows[c.row].ref.session, 1u);
+  // The nearest is session 1's keyframe at x = 26 or 28, and the prior puts the query where it truly is.
+  const DatabaseRow& best = rows[same[0].row];
+  const platform::PlanarPose truth = best.odometry->inverse() * truth_of_frame2 * *query.odometry;
+  EXPECT_NEAR(same[0].T_match_query.x, truth.x, 1e-9);
+  EXPECT_NEAR(same[0].T_match_query.y, truth.y, 1e-9);
+  EXPECT_LE(std::abs(best.odometry->x - 27.0), 1.0);
+  // The window: 2 m + 10 % of the travel since the tie on both sides.
+  const double travel = (query.ref.s_m - tie_query.ref.s_m) + std::abs(best.ref.s_m - rows[7].ref.s_m);
+  EXPECT_NEAR(same[0].radius_m, 2.0 + 0.1 * travel, 1e-9);
+  // An anchor within session 2 does not tie session 1: a fresh prior with only that one names none
+  // of session 1's keyframes.
+  PosePrior own(PosePriorOptions{});
+  own.anchor(query, rows[31 + 2], (rows[31 + 2].odometry->inverse() * *query.odometry).to_pose());
+  for (const PriorCandidate& c : own.candidates(query, rows, rig(), false, 10.0))
+    EXPECT_EQ(rows[c.row].ref.session, 2u);
+}
+
 TEST(LoopTracking, PredictsTheRecedingKeyframesAfterAnOppositeClosureAndStopsAfterItsWindow) {
   KeyframeDatabase database(4);
   const std::vector<float> d{1, 0, 0, 0};

@@ -86,6 +86,8 @@ TEST(MapStore, KeyframeGeometryRoundTripsAndAVersionOneMapIsMigrated) {
     ASSERT_TRUE(store.add_keyframe(synthetic_keyframe(7, *session, 0).record()));
   }
   raw_sql(old_path,
+          "ALTER TABLE keyframes DROP COLUMN odometry_x; ALTER TABLE keyframes DROP COLUMN odometry_y; "
+          "ALTER TABLE keyframes DROP COLUMN odometry_yaw; "
           "ALTER TABLE keyframes DROP COLUMN camera; DROP TABLE keyframe_views; "
           "ALTER TABLE loop_closures DROP COLUMN query_camera; ALTER TABLE loop_closures DROP COLUMN "
           "match_camera; "
@@ -183,6 +185,8 @@ TEST(MapStore, ARigsViewsAndClosureCamerasRoundTripAndAVersionTwoMapKeepsItsRows
     ASSERT_TRUE(store.add_loop_closure(e));
   }
   raw_sql(v2,
+          "ALTER TABLE keyframes DROP COLUMN odometry_x; ALTER TABLE keyframes DROP COLUMN odometry_y; "
+          "ALTER TABLE keyframes DROP COLUMN odometry_yaw; "
           "ALTER TABLE keyframes DROP COLUMN camera; DROP TABLE keyframe_views; "
           "ALTER TABLE loop_closures DROP COLUMN query_camera; ALTER TABLE loop_closures DROP COLUMN "
           "match_camera; "
@@ -199,6 +203,65 @@ TEST(MapStore, ARigsViewsAndClosureCamerasRoundTripAndAVersionTwoMapKeepsItsRows
     auto closures = store.loop_closures(1);
     ASSERT_TRUE(closures);
     EXPECT_EQ(closures->size(), 1u);
+    auto integrity = store.integrity_check();
+    ASSERT_TRUE(integrity);
+    EXPECT_EQ(*integrity, "ok");
+  }
+}
+
+TEST(MapStore, DeadReckonedPosesRoundTripPerRowAndAVersionThreeMapHasNone) {
+  testing::ScratchDir dir("map_odometry");
+  const std::string path = dir.file("map.db");
+  const int dim = static_cast<int>(synthetic_keyframe(5, 1, 0).codes.size());
+  const platform::PlanarPose pose{12.5, -3.25, 2.5};
+  // The poses of every database row the map loads.
+  auto load_poses = [&](MapStore& store) {
+    KeyframeDatabase database(dim);
+    std::vector<std::optional<platform::PlanarPose>> odometry;
+    auto summary = store.load_keyframes(database, {}, nullptr, nullptr, &odometry);
+    EXPECT_TRUE(summary) << summary.message();
+    EXPECT_EQ(odometry.size(), database.size());
+    return odometry;
+  };
+  {
+    MapStore store = open_or_die(path);
+    auto session = store.begin_session("s", "", "");
+    ASSERT_TRUE(session);
+    const StoredKeyframe with = synthetic_keyframe(5, *session, 0, dim);
+    KeyframeRecord record = with.record();
+    record.odometry = pose;
+    const StoredView rear{2, synthetic_keyframe(6, *session, 0, dim).codes, 0.5F, {}};
+    const std::vector<ViewRecord> views{{rear.camera, rear.codes, rear.scale, rear.geometry}};
+    record.views = views;
+    ASSERT_TRUE(store.add_keyframe(record));
+    ASSERT_TRUE(store.add_keyframe(synthetic_keyframe(5, *session, 1, dim).record()));  // none known
+  }
+  {
+    MapStore store = open_or_die(path);
+    const auto odometry = load_poses(store);
+    // Three database rows: keyframe 0's camera, its rear view (the keyframe's pose too), keyframe 1.
+    ASSERT_EQ(odometry.size(), 3u);
+    for (std::size_t row : {0u, 1u}) {
+      ASSERT_TRUE(odometry[row]) << "row " << row;
+      EXPECT_EQ(odometry[row]->x, pose.x);
+      EXPECT_EQ(odometry[row]->y, pose.y);
+      EXPECT_EQ(odometry[row]->yaw_rad, pose.yaw_rad);
+    }
+    EXPECT_FALSE(odometry[2]) << "a keyframe stored without a pose reads back without one";
+    auto read = store.read_keyframe(1, 0);
+    ASSERT_TRUE(read && *read);
+    ASSERT_TRUE((*read)->odometry);
+    EXPECT_EQ((*read)->odometry->y, pose.y);
+  }
+  // A version-3 map: it migrates, and its keyframes have no pose (searched by descriptor alone).
+  raw_sql(path,
+          "ALTER TABLE keyframes DROP COLUMN odometry_x; ALTER TABLE keyframes DROP COLUMN odometry_y; "
+          "ALTER TABLE keyframes DROP COLUMN odometry_yaw; UPDATE schema_version SET version = 3");
+  {
+    MapStore store = open_or_die(path);
+    const auto odometry = load_poses(store);
+    ASSERT_EQ(odometry.size(), 3u);
+    for (const auto& o : odometry) EXPECT_FALSE(o);
     auto integrity = store.integrity_check();
     ASSERT_TRUE(integrity);
     EXPECT_EQ(*integrity, "ok");
