@@ -3,7 +3,8 @@
 # (issue 29): the held-out worlds written for it (config/worlds/held-out-bidir-*.toml, committed
 # before any tuning on them) and the README demo, each replayed with one config (default
 # config/replay.toml, the shipped default) and scored by `retrace eval loop` (pose rule) and
-# `retrace eval drift`; then the clear-cut's next shift (deep snow, low sun, fog) against the first
+# `retrace eval drift` (the mixed stand, seed 41, a second out-and-back run added later, before
+# anything ran on it); then the clear-cut's next shift (deep snow, low sun, fog) against the first
 # shift's map; and held-out-ground-out-and-back (seed 14), an earlier held-out world driven out and
 # back.
 #   eval-bidir.sh [CONFIG [OUT]]     RETRACE_BIN=path/to/retrace uses an existing build.
@@ -19,6 +20,7 @@ worlds=("demo config/worlds/forest-small-twice.toml 1"
         "repeating-branch config/worlds/held-out-bidir-repeating-branch.toml 21"
         "clear-cut config/worlds/held-out-bidir-clear-cut.toml 22"
         "heath config/worlds/held-out-bidir-heath-out-and-back.toml 23"
+        "mixed config/worlds/held-out-bidir-mixed-out-and-back.toml 41"
         "spruce config/worlds/held-out-bidir-spruce-corridor.toml 24"
         "clear-cut-next config/worlds/held-out-bidir-clear-cut-next-shift.toml 22"
         "ground-out-and-back config/worlds/held-out-ground-out-and-back.toml 14")
@@ -34,7 +36,7 @@ score() {  # name events
   "$bin" --log-level warn eval loop "$2" "$out/$1" --out "$results/$1.loop" > "$results/$1.loop.txt"
   "$bin" --log-level warn eval drift "$2" "$out/$1" --out "$results/$1.drift" > "$results/$1.drift.txt" 2>&1 || true
 }
-for name in demo repeating-branch clear-cut heath spruce ground-out-and-back; do
+for name in demo repeating-branch clear-cut heath mixed spruce ground-out-and-back; do
   rm -f "$results/$name.events.jsonl" "$results/$name.map"
   # The clear-cut's first shift leaves its map for the next shift.
   map_args=()
@@ -53,7 +55,7 @@ python3 - "$results" <<'PY'
 import json, re, sys, pathlib
 results = pathlib.Path(sys.argv[1])
 print(f"{'run':18} {'direction':9} {'accepted':>8} {'pose ok':>7} {'precision':>9} {'with truth':>10} {'recall':>6}   ATE RMSE (m)")
-for name in ["demo", "repeating-branch", "clear-cut", "heath", "spruce", "ground-out-and-back", "clear-cut-next"]:
+for name in ["demo", "repeating-branch", "clear-cut", "heath", "mixed", "spruce", "ground-out-and-back", "clear-cut-next"]:
     loop = results / f"{name}.loop" / "loop_eval.json"
     if not loop.exists():
         continue
