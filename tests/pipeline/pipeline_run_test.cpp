@@ -1,9 +1,11 @@
 // The pipeline end to end: config loading, and whole runs on the synthetic forest-small recording
 // (stepped and threaded), with a seeded random place model so the test does not depend on training.
 #include <algorithm>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <optional>
 #include <set>
 
 #include <gtest/gtest.h>
@@ -459,13 +461,30 @@ TEST_F(PipelineRun, TheMapKeepsEachKeyframesGeometryForTheNextSessionToVerifyAga
     auto network = models::network_preset("netvlad:vgg16-w1/16@64");  // write_models' place network
     ASSERT_TRUE(network) << network.message();
     std::vector<KeyframeGeometry> geometry;
+    std::vector<std::optional<platform::PlanarPose>> odometry;
     KeyframeDatabase database(static_cast<int>(network->output_size()));
-    auto summary = map->load_keyframes(database, {}, nullptr, &geometry);
+    auto summary = map->load_keyframes(database, {}, nullptr, &geometry, &odometry);
     ASSERT_TRUE(summary) << summary.message();
     ASSERT_EQ(geometry.size(), first.summary.keyframes);
     std::size_t with_depth = 0;
     for (const auto& g : geometry) with_depth += g.with_depth >= VerificationOptions{}.min_inliers ? 1 : 0;
     EXPECT_GE(with_depth, geometry.size() * 3 / 4) << "stereo points of most keyframes are in the map";
+    // And each keyframe's dead-reckoned pose (the pose prior's across sessions): the session's
+    // frame starts at its first keyframe with a heading, and consecutive keyframes lie a chord of
+    // the travelled distance between them apart (no shorter than 0.9 of it at the 2 m spacing).
+    // The recording's first frame (t = 0) comes 25 ms before its first yaw-rate frame, so the first
+    // keyframe has no heading and no pose (docs/verification.md, "Candidates").
+    ASSERT_EQ(odometry.size(), geometry.size());
+    EXPECT_FALSE(odometry[0]);
+    for (std::size_t row = 1; row < odometry.size(); ++row)
+      ASSERT_TRUE(odometry[row]) << "row " << row << ": a keyframe with CAN odometry has a pose";
+    EXPECT_NEAR(std::hypot(odometry[1]->x, odometry[1]->y), 0.0, 1e-9);
+    for (std::size_t row = 2; row < odometry.size(); ++row) {
+      const double travelled = database.info(row).s_m - database.info(row - 1).s_m;
+      const double chord = std::hypot(odometry[row]->x - odometry[row - 1]->x, odometry[row]->y - odometry[row - 1]->y);
+      EXPECT_LE(chord, travelled + 1e-6) << "row " << row;
+      EXPECT_GE(chord, 0.9 * travelled) << "row " << row;
+    }
   }
   auto second = run_on(testing::forest_small_dir(), options, RunMode::kStepped, true, /*calibrated=*/true);
   std::size_t verified_against_first = 0;
