@@ -908,6 +908,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
           trace.get(), impl_->progress, rig, inputs.up_cam);
   run.keep_records(inputs.keep_records);
   run.summary().preloaded_keyframes = preloaded_keyframes;
+  run.summary().engines = describe_engines();
   run.match_stage().preload(earlier, std::move(earlier_branches), std::move(earlier_geometry),
                             std::move(earlier_odometry));
   if (map) run.attach_map(*map);

@@ -131,6 +131,7 @@ struct RunSummary {
   std::uint64_t sink_failures = 0;
   std::uint64_t map_failures = 0;         // keyframes or closures the map could not store
   std::uint64_t preloaded_keyframes = 0;  // from earlier sessions in the map
+  std::string engines;                    // which inference engines ran, and on which ISA (describe_engines)
   double distance_m = 0;
   std::vector<RigCameraCounts> rig_cameras;     // the stereo partner, then pipeline.cameras after the first
   std::vector<KeyframeRef> keyframe_refs;       // every encoded keyframe, in order (RunInputs::keep_records)

@@ -13,6 +13,7 @@
 
 #include "drivers/recording/recording.h"
 #include "drivers/replay/replay_devices.h"
+#include "models/model_file.h"
 #include "models/random_model.h"
 #include "pipeline/map_store.h"
 #include "pipeline/pipeline.h"
@@ -36,6 +37,33 @@ TEST(PipelineConfig, DefaultsWhenSectionsAreAbsent) {
   EXPECT_EQ(options->match.min_database, MatchOptions{}.min_database);
   EXPECT_EQ(options->queue_mode, QueueMode::kAuto);
   EXPECT_TRUE(options->map.empty());
+}
+
+// What the vehicle runs is int8 fixed point (issue 30): every shipped config names the int8 files
+// of models/shipped (made by tools/setup/quantize-shipped-models.sh), and they are int8 models of the
+// fp32 networks beside them.
+TEST(PipelineConfig, EveryShippedConfigRunsTheShippedInt8Models) {
+  const fs::path source(RETRACE_SOURCE_DIR);
+  std::size_t configs = 0;
+  for (const auto& entry : fs::directory_iterator(source / "config")) {
+    const std::string name = entry.path().filename().string();
+    if (entry.path().extension() != ".toml" || name.rfind("stress", 0) == 0 || name.rfind("mine", 0) == 0)
+      continue;  // the stress configs run random full-size VGG16s; the mining configs run no model
+    auto options = load_pipeline_config(entry.path().string());
+    ASSERT_TRUE(options) << options.message();
+    if (options->models.place.empty()) continue;
+    ++configs;
+    for (const std::string* path : {&options->models.place, &options->models.pose}) {
+      const fs::path file(*path);
+      EXPECT_TRUE(file.filename().string().ends_with("-int8.safetensors")) << name << ": " << *path;
+      // vehicle.toml names the installed copy; the file is the one in models/shipped.
+      const fs::path shipped = source / "models" / "shipped" / file.filename();
+      auto model = models::ModelFile::open(shipped.string());
+      ASSERT_TRUE(model) << name << ": " << model.message();
+      EXPECT_TRUE(model->metadata().is_int8()) << shipped;
+    }
+  }
+  EXPECT_GE(configs, 6U) << "replay, replay-ground, replay-rig, replay-rig-fisheye, aravis-fake, vehicle";
 }
 
 TEST(PipelineConfig, ErrorsNameFileLineAndKey) {

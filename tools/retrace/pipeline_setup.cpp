@@ -62,6 +62,7 @@ std::string format_run_summary(const pipeline::RunSummary& s, double wall_s, con
                    c.camera, c.name, c.frame_errors, c.camera_dropped, c.keyframes_without);
   }
   fmt::format_to(line, "travelled distance: {:.1f} m\n", s.distance_m);
+  if (!s.engines.empty()) fmt::format_to(line, "engines: {}\n", s.engines);
   fmt::format_to(line, "keyframes: {} ({} from earlier sessions in the map, {} failed to encode)\n",
                  s.keyframes, s.preloaded_keyframes, s.encode_errors);
   struct Count {

@@ -207,7 +207,7 @@ in_chroot retrace --help
 in_chroot retrace --version
 in_chroot getent passwd retrace >/dev/null || fail "no retrace user"
 [ -f "$chroot_dir/etc/retrace/vehicle.toml" ] || fail "no /etc/retrace/vehicle.toml"
-grep -q '^place = "/usr/share/retrace/models/place.safetensors"' "$chroot_dir/etc/retrace/vehicle.toml" ||
+grep -q '^place = "/usr/share/retrace/models/place-int8.safetensors"' "$chroot_dir/etc/retrace/vehicle.toml" ||
   fail "/etc/retrace/vehicle.toml does not name the installed models"
 unit=$(in_chroot sh -c 'ls /lib/systemd/system/retrace.service /usr/lib/systemd/system/retrace.service 2>/dev/null | head -n 1')
 [ -n "$unit" ] || fail "no retrace.service"

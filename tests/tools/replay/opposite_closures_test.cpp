@@ -4,6 +4,7 @@
 // road-surface check (docs/verification.md). Replayed with the shipped default config and with the
 // road-surface check on, the structure check must close at least one opposite revisit, and no
 // accepted opposite closure may be wrong by its published pose (the pose rule of `retrace eval loop`).
+// Both configs run the shipped int8 models, and the run's summary names the engines.
 #include <fstream>
 #include <string>
 
@@ -31,6 +32,9 @@ nlohmann::json accepted_closures(const std::string& config, const std::string& d
                   testing::forest_small_dir(), source_path(config), events),
       &output);
   EXPECT_EQ(rc, 0) << output;
+  // The shipped configs run the int8 models on oneDNN (issue 30), and the summary says so.
+  EXPECT_NE(output.find("engines: place: int8-onednn"), std::string::npos) << output;
+  EXPECT_NE(output.find("; pose: int8-onednn"), std::string::npos) << output;
   rc = testing::run_command(fmt::format("'{}' --log-level warn eval loop '{}' '{}' --out '{}'", binary,
                                         events, testing::forest_small_dir(), dir.file("loop")),
                             &output);

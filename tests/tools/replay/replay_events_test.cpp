@@ -1,9 +1,10 @@
 // The events a replay produces, before and after a change: forest-small (seed 7, the CTest fixture)
 // replayed `--fast --stepped` (one thread, time order: docs/architecture.md, "Data flow") through
-// the shipped models on the fp32 reference engine, compared line by line with the files checked in
-// beside this test. Two runs: config/replay.toml (the demo's config, PnP verification) and
-// no-verification.toml (confidence sharing alone, so the pose regressor poses the accepted
-// closures). A refactor that changes any event fails here.
+// the shipped models on bit-exact engines (the integer int8 reference for config/replay.toml, which
+// names the int8 files, the fp32 reference for no-verification.toml, which names the fp32 ones),
+// compared line by line with the files checked in beside this test. Two runs: config/replay.toml
+// (the demo's config, PnP verification) and no-verification.toml (confidence sharing alone, so the
+// pose regressor poses the accepted closures). A refactor that changes any event fails here.
 //
 // What is compared: every event with its timing fields removed (`latency_ms`, and the stats
 // events' `deadline_misses`, which count wall-clock latencies), numbers with 6 significant digits
@@ -71,8 +72,10 @@ std::vector<std::string> read_lines(const std::string& path) {
   return lines;
 }
 
-// `exercised`: a text some event must contain, so the run covers what it is there for.
-void expect_events(const std::string& config, const std::string& expected_file,
+// `exercised`: a text some event must contain, so the run covers what it is there for. `engine`:
+// a bit-exact one (the fp32 reference, or the integer int8 reference for the int8 files the shipped
+// configs name), so the events hold on every x86-64 CPU.
+void expect_events(const std::string& config, const std::string& engine, const std::string& expected_file,
                    const std::string& exercised) {
   const std::string binary = testing::retrace_binary();
   if (binary.empty()) GTEST_SKIP() << "RETRACE_BIN not set (run through ctest)";
@@ -81,9 +84,9 @@ void expect_events(const std::string& config, const std::string& expected_file,
   const std::string events = dir.file("events.jsonl");
   std::string output;
   const int rc =
-      testing::run_command(fmt::format("'{}' --log-level warn replay '{}' --config '{}' --engine reference "
+      testing::run_command(fmt::format("'{}' --log-level warn replay '{}' --config '{}' --engine {} "
                                        "--fast --stepped --events '{}'",
-                                       binary, testing::forest_small_dir(), source_path(config), events),
+                                       binary, testing::forest_small_dir(), source_path(config), engine, events),
                            &output);
   ASSERT_EQ(rc, 0) << output;
   const std::vector<std::string> got = normalised_events(events);
@@ -105,11 +108,12 @@ void expect_events(const std::string& config, const std::string& expected_file,
 }
 
 TEST(ReplayEvents, DemoConfigWithPnpVerification) {
-  expect_events("config/replay.toml", "tests/tools/replay/replay.expected.jsonl", R"("method":"pnp")");
+  expect_events("config/replay.toml", "int8-reference", "tests/tools/replay/replay.expected.jsonl",
+                R"("method":"pnp")");
 }
 
 TEST(ReplayEvents, ConfidenceSharingAloneWithThePoseRegressor) {
-  expect_events("tests/tools/replay/no-verification.toml",
+  expect_events("tests/tools/replay/no-verification.toml", "reference",
                 "tests/tools/replay/no-verification.expected.jsonl", R"("pose_source":"regressor")");
 }
 
