@@ -3,7 +3,9 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
+#include <deque>
 
+#include <fcntl.h>
 #include <netdb.h>
 #include <sys/socket.h>
 #include <unistd.h>
@@ -25,20 +27,68 @@ nlohmann::json ref_json(const KeyframeRef& k) {
           {"camera", k.camera}};
 }
 
+// Lines that could not be written (a full disk) wait in a bounded backlog, in order, and go out
+// before the next line; a line partly written is finished first, so the file never holds half a
+// line followed by another. When the backlog is over its bytes the oldest waiting whole line is
+// dropped and counted (lost()).
 class FileSink final : public EventSink {
  public:
-  explicit FileSink(std::FILE* file, std::string path) : file_(file), path_(std::move(path)) {}
-  ~FileSink() override { std::fclose(file_); }
+  FileSink(int fd, std::string path, std::size_t backlog_bytes)
+      : fd_(fd), path_(std::move(path)), backlog_bytes_(backlog_bytes) {}
+  ~FileSink() override {
+    drain();
+    lost_ += waiting_.size();
+    ::close(fd_);
+  }
   void write(std::string_view line) override {
-    if (std::fwrite(line.data(), 1, line.size(), file_) != line.size() || std::fputc('\n', file_) == EOF ||
-        std::fflush(file_) != 0) {
-      count_failure(path_ + ": " + std::strerror(errno));
+    waiting_.push_back({std::string(line) + '\n', false});
+    waiting_bytes_ += waiting_.back().text.size();
+    drain();
+    // Never the front line once it is partly written: its rest must follow what is in the file.
+    const std::size_t droppable = written_of_front_ > 0 ? 1 : 0;
+    while (waiting_bytes_ > backlog_bytes_ && waiting_.size() > droppable + 1) {
+      waiting_bytes_ -= waiting_[droppable].text.size();
+      waiting_.erase(waiting_.begin() + static_cast<std::ptrdiff_t>(droppable));
+      ++lost_;
+    }
+  }
+  void flush() override { drain(); }
+  std::uint64_t pending() const override { return waiting_.size(); }
+  std::uint64_t written_late() const override { return written_late_; }
+  std::uint64_t lost() const override { return lost_; }
+
+ private:
+  struct Line {
+    std::string text;
+    bool waited = false;  // a write of it failed before
+  };
+  void drain() {
+    while (!waiting_.empty()) {
+      Line& line = waiting_.front();
+      const ssize_t n = ::write(fd_, line.text.data() + written_of_front_, line.text.size() - written_of_front_);
+      if (n < 0 && errno == EINTR) continue;
+      if (n <= 0) {
+        count_failure(path_ + ": " + std::strerror(n < 0 ? errno : EIO));
+        for (Line& l : waiting_) l.waited = true;
+        return;
+      }
+      written_of_front_ += static_cast<std::size_t>(n);
+      if (written_of_front_ < line.text.size()) continue;
+      waiting_bytes_ -= line.text.size();
+      if (line.waited) ++written_late_;
+      waiting_.pop_front();
+      written_of_front_ = 0;
     }
   }
 
- private:
-  std::FILE* file_;
+  int fd_;
   std::string path_;
+  std::size_t backlog_bytes_;
+  std::deque<Line> waiting_;
+  std::size_t waiting_bytes_ = 0;
+  std::size_t written_of_front_ = 0;
+  std::uint64_t written_late_ = 0;
+  std::uint64_t lost_ = 0;
 };
 
 class StdoutSink final : public EventSink {
@@ -133,14 +183,21 @@ std::string to_json_line(const DeviceEvent& e) {
   return j.dump();
 }
 
+std::string to_json_line(const WriterHealth& e) {
+  const nlohmann::json j = {{"type", "health"},         {"writer", e.writer},   {"state", e.state},
+                            {"failed_writes", e.failed_writes}, {"pending", e.pending},
+                            {"written_late", e.written_late},   {"lost", e.lost},   {"message", e.message}};
+  return j.dump();
+}
+
 void EventSink::count_failure(std::string_view what) {
   if (failures_++ == 0) platform::logger("events")->warn("event sink failed (further failures counted): {}", what);
 }
 
-platform::Result<std::unique_ptr<EventSink>> open_file_sink(const std::string& path) {
-  std::FILE* file = std::fopen(path.c_str(), "a");
-  if (file == nullptr) return platform::make_error("{}: cannot open events file: {}", path, std::strerror(errno));
-  return std::unique_ptr<EventSink>(new FileSink(file, path));
+platform::Result<std::unique_ptr<EventSink>> open_file_sink(const std::string& path, std::size_t backlog_bytes) {
+  const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644);
+  if (fd < 0) return platform::make_error("{}: cannot open events file: {}", path, std::strerror(errno));
+  return std::unique_ptr<EventSink>(new FileSink(fd, path, backlog_bytes));
 }
 
 std::unique_ptr<EventSink> make_stdout_sink() { return std::make_unique<StdoutSink>(); }

@@ -91,11 +91,24 @@ struct DeviceEvent {
   std::uint64_t errors = 0;   // "back": failed reads during the gap
 };
 
+// What a writer that failed (the map, the events file) has kept and lost (docs/deployment.md, "A
+// full or failing disk"): the "health" event, and the run summary's lines.
+struct WriterHealth {
+  std::string writer;             // "map", or the events file's path
+  std::string state;              // "failing": writes fail and wait; "recovered": all written; "final"
+  std::uint64_t failed_writes = 0;  // attempts that failed (each retry counts)
+  std::uint64_t pending = 0;        // items waiting in the backlog
+  std::uint64_t written_late = 0;   // items written from the backlog after a failure
+  std::uint64_t lost = 0;           // items dropped: the backlog overflowed, or the run ended first
+  std::string message;              // the last failure's reason
+};
+
 // One line of JSON each, without the newline.
 std::string to_json_line(const LoopClosureEvent& event);
 std::string to_json_line(const KeyframeEvent& event);
 std::string to_json_line(const StatsEvent& event);
 std::string to_json_line(const DeviceEvent& event);
+std::string to_json_line(const WriterHealth& event);
 
 // Receives event lines. A sink never blocks the pipeline for long: failures are counted, and the
 // first one is logged.
@@ -109,6 +122,11 @@ class EventSink {
   virtual void write(std::string_view line) = 0;
   virtual void flush() {}
   std::uint64_t failures() const { return failures_; }
+  // A sink that keeps what it could not write (the events file): lines waiting now, lines written
+  // after waiting, lines dropped. 0 for sinks that drop at once (UDP) or never fail (stdout).
+  virtual std::uint64_t pending() const { return 0; }
+  virtual std::uint64_t written_late() const { return 0; }
+  virtual std::uint64_t lost() const { return 0; }
 
  protected:
   void count_failure(std::string_view what);
@@ -117,9 +135,11 @@ class EventSink {
   std::uint64_t failures_ = 0;
 };
 
-// Appends lines to a file (created if absent), flushed after every event so a crash loses at most
-// the line being written.
-platform::Result<std::unique_ptr<EventSink>> open_file_sink(const std::string& path);
+// Appends lines to a file (created if absent), each with one write(2) so a crash loses at most the
+// line being written. Lines a failing disk refuses wait in a backlog of up to `backlog_bytes` and
+// are written, in order, when it takes writes again (docs/deployment.md, "A full or failing disk").
+platform::Result<std::unique_ptr<EventSink>> open_file_sink(const std::string& path,
+                                                            std::size_t backlog_bytes = 16u << 20);
 std::unique_ptr<EventSink> make_stdout_sink();
 // One datagram per event to host:port (IPv4 or IPv6 literal, or a name resolved once at start).
 // Sends never block: a full socket buffer or an unreachable peer drops the event and counts it.

@@ -99,6 +99,8 @@ struct ProgressCounters {
   std::atomic<std::uint64_t> keyframes_done{0};     // emitted or failed to encode
   std::atomic<std::uint64_t> keyframes_dropped{0};  // by drop-oldest queues
   std::atomic<std::uint64_t> device_gaps{0};
+  std::atomic<std::uint64_t> map_pending{0};  // map items waiting in the backlog (a failing disk)
+  std::atomic<std::uint64_t> map_lost{0};
   void reset();
 };
 
@@ -355,9 +357,16 @@ class Run {
     summary_.dropped = dropped();
     summary_.camera_dropped = gaps_.camera_dropped();
     summary_.device_gaps = progress_.device_gaps.load();
+    if (auto health = map_.finish()) events_.write(to_json_line(*health));
     events_.write(to_json_line(stats_event(last_t_ns)));
-    summary_.sink_failures += events_.flush();
-    summary_.map_failures = map_.failures();
+    const EventEmitter::Counts sinks = events_.flush();
+    summary_.sink_failures += sinks.failures;
+    summary_.events_written_late = sinks.written_late;
+    summary_.events_lost = sinks.lost + sinks.pending;  // what still waits at the end is lost with the run
+    const WriterHealth map = map_.health();
+    summary_.map_failures = map.failed_writes;
+    summary_.map_written_late = map.written_late;
+    summary_.map_lost = map.lost;
     summary_.latency = profile_.report();
     memory_.sample(summary_.keyframes_emitted);
     summary_.memory = memory_.report();
@@ -387,7 +396,7 @@ class Run {
                             geometry[0],
                             views,
                             rows[0].odometry};
-      map_.add_keyframe(record);
+      report_map(map_.add_keyframe(record));
     });
   }
 
@@ -433,9 +442,19 @@ class Run {
     }
   }
 
+  // A change of the map's health is an event; its backlog and losses are live counters (the
+  // service's STATUS= line).
+  void report_map(const std::optional<WriterHealth>& health) {
+    if (health) events_.write(to_json_line(*health));
+    if (!map_.attached()) return;
+    const WriterHealth now = map_.health();
+    progress_.map_pending.store(now.pending);
+    progress_.map_lost.store(now.lost);
+  }
+
   void emit_closure(LoopClosureEvent& closure, const std::map<std::string, double>& latency) {
     closure.latency_ms = latency;
-    map_.add_loop_closure(closure);
+    report_map(map_.add_loop_closure(closure));
     events_.write(to_json_line(closure));
     ++(closure.accepted ? summary_.closures_accepted : summary_.closures_rejected);
     if (closure.accepted)
@@ -680,7 +699,8 @@ bool made_progress(const Progress& before, const Progress& now) {
 }
 
 void ProgressCounters::reset() {
-  for (auto* counter : {&frames, &keyframes_selected, &keyframes_done, &keyframes_dropped, &device_gaps}) {
+  for (auto* counter :
+       {&frames, &keyframes_selected, &keyframes_done, &keyframes_dropped, &device_gaps, &map_pending, &map_lost}) {
     counter->store(0);
   }
 }
@@ -688,7 +708,7 @@ void ProgressCounters::reset() {
 Progress Pipeline::progress() const {
   const ProgressCounters& p = impl_->progress;
   return {p.frames.load(), p.keyframes_selected.load(), p.keyframes_done.load() + p.keyframes_dropped.load(),
-          p.device_gaps.load()};
+          p.device_gaps.load(), p.map_pending.load(), p.map_lost.load()};
 }
 
 platform::Status undistort_fisheye_cameras(const drivers::UndistortOptions& lens,

@@ -129,7 +129,14 @@ struct RunSummary {
   std::uint64_t camera_dropped = 0;       // frames the camera lost (gaps in Frame::sequence not due to errors)
   std::uint64_t deadline_misses = 0;      // events later than latency_budget_ms after capture
   std::uint64_t sink_failures = 0;
-  std::uint64_t map_failures = 0;         // keyframes or closures the map could not store
+  std::uint64_t map_failures = 0;         // failed writes to the map (each retry of a waiting item counts)
+  std::uint64_t map_written_late = 0;     // keyframes and closures written after waiting in the backlog
+  std::uint64_t map_lost = 0;             // keyframes and closures never stored (backlog full, or the run ended)
+  std::uint64_t events_written_late = 0;  // event lines written to the events file after waiting
+  std::uint64_t events_lost = 0;          // event lines the events file never got
+  // Whether anything a writer should have kept was lost: `retrace replay`, `record` and `bench`
+  // exit non-zero then (docs/deployment.md, "A full or failing disk").
+  bool lost_anything() const { return map_lost > 0 || events_lost > 0; }
   std::uint64_t preloaded_keyframes = 0;  // from earlier sessions in the map
   std::string engines;                    // which inference engines ran, and on which ISA (describe_engines)
   double distance_m = 0;
@@ -160,6 +167,8 @@ struct Progress {
   std::uint64_t keyframes_selected = 0; // keyframes that entered encode
   std::uint64_t keyframes_settled = 0;  // of those, the ones that left the pipeline (emitted, failed, dropped)
   std::uint64_t device_gaps = 0;        // camera gaps reported ("device" events with status "lost")
+  std::uint64_t map_pending = 0;        // map items waiting for a failing disk to take writes again
+  std::uint64_t map_lost = 0;           // map items lost so far (docs/deployment.md, "A full or failing disk")
 };
 
 // True when the pipeline moved between two snapshots taken a watchdog period apart: frames keep

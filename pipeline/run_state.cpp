@@ -1,5 +1,7 @@
 #include "pipeline/run_state.h"
 
+#include <algorithm>
+
 #include "platform/log.h"
 
 namespace retrace::pipeline {
@@ -40,38 +42,141 @@ void EventEmitter::write(const std::string& line) {
   for (auto& sink : sinks_) sink->write(line);
 }
 
-std::uint64_t EventEmitter::flush() {
+EventEmitter::Counts EventEmitter::flush() {
   std::lock_guard lock(mutex_);
-  std::uint64_t failures = 0;
+  Counts counts;
   for (auto& sink : sinks_) {
     sink->flush();
-    failures += sink->failures();
+    counts.failures += sink->failures();
+    counts.pending += sink->pending();
+    counts.written_late += sink->written_late();
+    counts.lost += sink->lost();
   }
-  return failures;
+  return counts;
 }
 
-void MapWriter::add_keyframe(const KeyframeRecord& record) {
-  if (map_ == nullptr) return;
+std::optional<WriterHealth> MapWriter::add_keyframe(const KeyframeRecord& record) {
+  if (map_ == nullptr) return std::nullopt;
+  // The record borrows its data for the call; a waiting copy owns it.
+  StoredKeyframe owned;
+  owned.info = record.info;
+  owned.codes.assign(record.codes.begin(), record.codes.end());
+  owned.scale = record.scale;
+  owned.branch.assign(record.branch.begin(), record.branch.end());
+  owned.thumbnail.assign(record.thumbnail.begin(), record.thumbnail.end());
+  owned.geometry.assign(record.geometry.begin(), record.geometry.end());
+  owned.odometry = record.odometry;
+  std::size_t bytes = sizeof(StoredKeyframe) + owned.codes.size() + owned.branch.size() * sizeof(float) +
+                      owned.thumbnail.size() + owned.geometry.size();
+  for (const ViewRecord& v : record.views) {
+    owned.views.push_back({v.camera, {v.codes.begin(), v.codes.end()}, v.scale, {v.geometry.begin(), v.geometry.end()}});
+    bytes += sizeof(StoredView) + v.codes.size() + v.geometry.size();
+  }
   std::lock_guard lock(mutex_);
-  if (auto status = map_->add_keyframe(record); !status) failure(status.message());
+  return add(std::move(owned), bytes);
 }
 
-void MapWriter::add_loop_closure(const LoopClosureEvent& closure) {
-  if (map_ == nullptr) return;
+std::optional<WriterHealth> MapWriter::add_loop_closure(const LoopClosureEvent& closure) {
+  if (map_ == nullptr) return std::nullopt;
   std::lock_guard lock(mutex_);
-  if (auto status = map_->add_loop_closure(closure); !status) failure(status.message());
+  return add(closure, sizeof(LoopClosureEvent) + closure.reason.size());
 }
 
-std::uint64_t MapWriter::failures() const {
-  std::lock_guard lock(mutex_);
-  return failures_;
+platform::Status MapWriter::write(const Item& item) {
+  if (const auto* closure = std::get_if<LoopClosureEvent>(&item)) return map_->add_loop_closure(*closure);
+  const auto& k = std::get<StoredKeyframe>(item);
+  std::vector<ViewRecord> views;
+  for (const StoredView& v : k.views) views.push_back({v.camera, v.codes, v.scale, v.geometry});
+  KeyframeRecord record = k.record();
+  record.views = views;
+  return map_->add_keyframe(record);
 }
 
-void MapWriter::failure(const std::string& message) {
-  if (failures_++ == 0) {
+bool MapWriter::drain(bool force) {
+  if (backlog_.empty()) return true;
+  const platform::TimeNs now = platform::now_ns();
+  if (!force && now < next_retry_ns_) return false;
+  while (!backlog_.empty()) {
+    if (auto status = write(backlog_.front().first); !status) {
+      ++health_.failed_writes;
+      health_.message = status.message();
+      retry_s_ = retry_s_ <= 0 ? options_.first_retry_s : std::min(8.0, 2 * retry_s_);
+      next_retry_ns_ = now + static_cast<platform::TimeNs>(retry_s_ * 1e9);
+      return false;
+    }
+    backlog_bytes_ -= backlog_.front().second;
+    backlog_.pop_front();
+    ++health_.written_late;
+  }
+  retry_s_ = 0;
+  return true;
+}
+
+std::optional<WriterHealth> MapWriter::add(Item item, std::size_t bytes) {
+  const bool was_failing = !backlog_.empty();
+  if (drain(false)) {
+    if (auto status = write(item); status) {
+      health_.pending = 0;
+      if (!was_failing) return std::nullopt;
+      platform::logger("pipeline")->info("map {}: takes writes again; {} waiting items written", map_->path(),
+                                         health_.written_late);
+      return report("recovered");
+    } else {
+      ++health_.failed_writes;
+      health_.message = status.message();
+      retry_s_ = options_.first_retry_s;
+      next_retry_ns_ = platform::now_ns() + static_cast<platform::TimeNs>(retry_s_ * 1e9);
+    }
+  }
+  backlog_.emplace_back(std::move(item), bytes);
+  backlog_bytes_ += bytes;
+  std::uint64_t dropped = 0;
+  while (backlog_bytes_ > options_.backlog_bytes && backlog_.size() > 1) {
+    backlog_bytes_ -= backlog_.front().second;
+    backlog_.pop_front();
+    ++dropped;
+  }
+  health_.lost += dropped;
+  health_.pending = backlog_.size();
+  if (!was_failing) {
     platform::logger("pipeline")
-        ->error("map {}: {} (the run goes on without storing)", map_->path(), message);
+        ->error("map {}: {} (the run goes on; what is not written waits, up to {} KiB, and is written when the "
+                "map takes writes again)",
+                map_->path(), health_.message, options_.backlog_bytes >> 10);
+    return report("failing");
   }
+  if (dropped > 0 && !reported_loss_) {
+    reported_loss_ = true;
+    platform::logger("pipeline")
+        ->error("map {}: the backlog is full ({} KiB): the oldest waiting items are dropped, counted in the "
+                "summary",
+                map_->path(), options_.backlog_bytes >> 10);
+    return report("losing");
+  }
+  return std::nullopt;
+}
+
+std::optional<WriterHealth> MapWriter::finish() {
+  if (map_ == nullptr) return std::nullopt;
+  std::lock_guard lock(mutex_);
+  drain(true);
+  health_.lost += backlog_.size();
+  backlog_.clear();
+  backlog_bytes_ = 0;
+  health_.pending = 0;
+  if (health_.failed_writes == 0) return std::nullopt;
+  return report("final");
+}
+
+WriterHealth MapWriter::health() const {
+  std::lock_guard lock(mutex_);
+  return health_;
+}
+
+WriterHealth MapWriter::report(std::string state) const {
+  WriterHealth h = health_;
+  h.state = std::move(state);
+  return h;
 }
 
 StatsTimer::StatsTimer(double interval_s)

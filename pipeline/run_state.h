@@ -12,10 +12,13 @@
 
 #include <atomic>
 #include <cstdint>
+#include <deque>
 #include <memory>
 #include <mutex>
 #include <optional>
 #include <string>
+#include <utility>
+#include <variant>
 #include <vector>
 
 #include "pipeline/events.h"
@@ -60,8 +63,14 @@ class EventEmitter {
  public:
   explicit EventEmitter(std::vector<std::unique_ptr<EventSink>>& sinks) : sinks_(sinks) {}
   void write(const std::string& line);
-  // Flushes every sink; returns their write failures, summed.
-  std::uint64_t flush();
+  struct Counts {
+    std::uint64_t failures = 0;      // failed writes
+    std::uint64_t pending = 0;       // lines still waiting (EventSink::pending)
+    std::uint64_t written_late = 0;  // lines written after waiting
+    std::uint64_t lost = 0;          // lines dropped
+  };
+  // Flushes every sink; returns their counts, summed.
+  Counts flush();
 
  private:
   std::vector<std::unique_ptr<EventSink>>& sinks_;
@@ -70,22 +79,51 @@ class EventEmitter {
 
 // The map store of a run (or none): keyframes from the match thread, loop closures from the sink
 // stage, under one mutex (the store itself is single-threaded). A map that stops taking writes (disk
-// full, I/O error) must not stop loop closure: the first failure is logged, every one counted.
+// full, I/O error) must not stop loop closure, and must not forget: what could not be written waits
+// in a bounded backlog, in order, and is written when the map takes writes again (each write first
+// retries the backlog, at most once per retry interval, which doubles after each failed retry up to
+// 8 s); when the backlog is full the oldest item is dropped and counted. finish() tries once more;
+// what is still waiting then is lost. Each call returns a WriterHealth when the state changed (the
+// first failure, the backlog written out, the first item lost) for the caller to report.
 class MapWriter {
  public:
+  struct Options {
+    std::size_t backlog_bytes = 64u << 20;  // ~600 keyframes of the shipped models, a shift's 20 minutes
+    double first_retry_s = 0.25;            // 0: retry on every write (tests)
+  };
+  MapWriter() : MapWriter(Options{}) {}
+  explicit MapWriter(const Options& options) : options_(options) {}
   void attach(MapStore& map) { map_ = &map; }
   bool attached() const { return map_ != nullptr; }
   // No-ops without a map.
-  void add_keyframe(const KeyframeRecord& record);
-  void add_loop_closure(const LoopClosureEvent& closure);
-  std::uint64_t failures() const;
+  std::optional<WriterHealth> add_keyframe(const KeyframeRecord& record);
+  std::optional<WriterHealth> add_loop_closure(const LoopClosureEvent& closure);
+  // The end of the run: a last try at the backlog. Returns the final state if anything ever failed.
+  std::optional<WriterHealth> finish();
+  WriterHealth health() const;
 
  private:
-  void failure(const std::string& message);  // mutex held
+  using Item = std::variant<StoredKeyframe, LoopClosureEvent>;
+  std::optional<WriterHealth> add(Item item, std::size_t bytes);  // mutex held by the caller
+  platform::Status write(const Item& item);
+  bool drain(bool force);  // true when the backlog is empty afterwards
+  WriterHealth report(std::string state) const;
 
+  Options options_;
   MapStore* map_ = nullptr;
   mutable std::mutex mutex_;
-  std::uint64_t failures_ = 0;
+  std::deque<std::pair<Item, std::size_t>> backlog_;  // with each item's bytes
+  std::size_t backlog_bytes_ = 0;
+  WriterHealth health_ = initial_health();
+  static WriterHealth initial_health() {
+    WriterHealth h;
+    h.writer = "map";
+    h.state = "ok";
+    return h;
+  }
+  bool reported_loss_ = false;
+  double retry_s_ = 0;
+  platform::TimeNs next_retry_ns_ = 0;
 };
 
 // Periodic stats events every `interval_s` of sensor time (<= 0: none), counted from the first

@@ -109,6 +109,12 @@ std::string format_run_summary(const pipeline::RunSummary& s, double wall_s, con
   }
   fmt::format_to(line, "deadline misses: {}, dropped: {}, camera dropped: {}, sink failures: {}\n",
                  s.deadline_misses, s.dropped, s.camera_dropped, s.sink_failures);
+  if (s.map_failures > 0 || s.events_written_late > 0 || s.lost_anything()) {
+    fmt::format_to(line,
+                   "writes that failed: map {} failed writes, {} items written late, {} LOST; events file {} "
+                   "lines written late, {} LOST\n",
+                   s.map_failures, s.map_written_late, s.map_lost, s.events_written_late, s.events_lost);
+  }
   for (const auto& q : s.queues) {
     fmt::format_to(line, "queue {}: capacity {}, policy {}, high water {}, dropped {}\n", q.name, q.capacity,
                    platform::to_string(q.policy), q.high_water, q.dropped);
@@ -116,6 +122,14 @@ std::string format_run_summary(const pipeline::RunSummary& s, double wall_s, con
   fmt::format_to(line, "latency per keyframe:\n{}", platform::format_table(s.latency));
   fmt::format_to(line, "ran for {:.1f} s\n", wall_s);
   return out;
+}
+
+int lost_exit_code(const pipeline::RunSummary& s, std::string_view command) {
+  if (!s.lost_anything()) return 0;
+  std::fflush(stdout);  // the summary first, then why the status is not 0
+  fmt::print(stderr, "{}: the run went on, but {} map items and {} event lines were lost (exit status {})\n",
+             command, s.map_lost, s.events_lost, kExitLost);
+  return kExitLost;
 }
 
 void print_run_summary(const pipeline::RunSummary& summary, double wall_s, const TruthFunction& truth,

@@ -61,4 +61,10 @@ std::string format_run_summary(const pipeline::RunSummary& summary, double wall_
 void print_run_summary(const pipeline::RunSummary& summary, double wall_s, const TruthFunction& truth = {},
                        const std::vector<std::string>& truth_rules = {});
 
+// The exit status of a run that ended: 0, or kExitLost (3) when a writer lost anything it should
+// have kept (RunSummary::lost_anything; docs/deployment.md, "A full or failing disk"), said on stderr
+// by `command`.
+inline constexpr int kExitLost = 3;
+int lost_exit_code(const pipeline::RunSummary& summary, std::string_view command);
+
 }  // namespace retrace::tools

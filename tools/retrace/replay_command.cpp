@@ -233,7 +233,7 @@ int run_pipeline(const drivers::recording::Recording& recording, const ReplayArg
     fmt::print(stderr, "retrace replay: {}\n", summary.message());
     return 1;
   }
-  return 0;
+  return lost_exit_code(*summary, "retrace replay");
 }
 
 // --- bench pipeline ---------------------------------------------------------------------------------
@@ -319,7 +319,7 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
   }
   fmt::print("latency: {}, distribution {}/latency.png, events {}, trace {} (opens in Perfetto)\n", json_path,
              out, args.pipeline.events, args.pipeline.trace);
-  return 0;
+  return lost_exit_code(*summary, "retrace bench pipeline");
 }
 
 int run_replay(const ReplayArgs& args) {

@@ -66,8 +66,11 @@ class ServiceMonitor {
                   platform::ns_to_seconds(period), now.frames, now.keyframes_settled, now.keyframes_selected);
         stalled = true;
       }
-      notifier_.status(fmt::format("frames {}, keyframes {}, camera gaps {}{}", now.frames, now.keyframes_selected,
-                                   now.device_gaps, stalled ? ", stalled" : ""));
+      const std::string map = now.map_pending + now.map_lost == 0
+                                  ? std::string()
+                                  : fmt::format(", map waiting for the disk {}, LOST {}", now.map_pending, now.map_lost);
+      notifier_.status(fmt::format("frames {}, keyframes {}, camera gaps {}{}{}", now.frames, now.keyframes_selected,
+                                   now.device_gaps, map, stalled ? ", stalled" : ""));
       before = now;
     }
   }
