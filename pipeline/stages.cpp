@@ -49,7 +49,18 @@ std::vector<float> to_float(const std::vector<detail::Half>& values) {
 }  // namespace
 
 std::map<std::string, double> latency_breakdown(const StageStamps& s) {
-  return {
+  std::map<std::string, double> encode_steps;
+  platform::TimeNs step_start = s.encode_start;
+  for (const auto& [name, end] : {std::pair{"encode.place", s.place_end}, std::pair{"encode.pose", s.pose_end},
+                                  std::pair{"encode.thumbnail", s.thumbnail_end},
+                                  std::pair{"encode.geometry", s.geometry_end},
+                                  std::pair{"encode.structure", s.structure_end},
+                                  std::pair{"encode.views", s.views_end}}) {
+    if (end == 0) continue;
+    encode_steps[name] = span_ms(step_start, end);
+    step_start = end;
+  }
+  std::map<std::string, double> out = {
       {"select", span_ms(s.capture, s.selected)},
       {"queue_encode", span_ms(s.selected, s.encode_start)},
       {"encode", span_ms(s.encode_start, s.encode_end)},
@@ -60,6 +71,8 @@ std::map<std::string, double> latency_breakdown(const StageStamps& s) {
       {"regress", span_ms(s.regress_start, s.regress_end)},
       {"total", span_ms(s.capture, s.regress_end)},
   };
+  out.merge(encode_steps);
+  return out;
 }
 
 // --- Encode -----------------------------------------------------------------------------------
@@ -82,6 +95,7 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
   auto descriptor = place_.encode(*input);
   if (!descriptor) return platform::make_error("keyframe {}: place model: {}", job.ref.keyframe, descriptor.message());
   out.descriptor = std::move(*descriptor);
+  job.stamps.place_end = platform::now_ns();
   if (pose_ != nullptr) {
     // The regressor often shares the place model's input size; preprocess once then.
     const bool same_input = *pose_preprocessing_ == place_preprocessing_;
@@ -90,11 +104,14 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
     auto branch = pose_->branch_vector(*pose_input);
     if (!branch) return platform::make_error("keyframe {}: pose model: {}", job.ref.keyframe, branch.message());
     out.branch = std::move(*branch);
+    job.stamps.pose_end = platform::now_ns();
   }
   out.thumbnail_jpeg = thumbnail(image);
+  job.stamps.thumbnail_end = platform::now_ns();
   if (rig_ && verification_.enabled) {
     out.geometry = extract_geometry(image, job.partner, *rig_, verification_);
     out.geometry.ground = ground_features(job.ref.camera, image);
+    job.stamps.geometry_end = platform::now_ns();
     // What stands beside the road, from the stereo pair: the structure check's observations
     // (the match stage gathers them into the local landmark map).
     const auto camera =
@@ -105,6 +122,7 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
       out.geometry.structure =
           extract_structure(image, job.partner, *rig_, camera->T_vehicle_cam, verification_.structure);
       structure_s_m_ = job.ref.s_m;
+      job.stamps.structure_end = platform::now_ns();
     }
   }
   for (auto& view : job.views) {
@@ -128,6 +146,7 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
     view.image.release();
     out.views.push_back(std::move(encoded));
   }
+  if (!job.views.empty()) job.stamps.views_end = platform::now_ns();
   job.frame = drivers::Frame{};  // back to the camera's pool before the next stage
   out.stamps = job.stamps;
   out.stamps.encode_end = platform::now_ns();

@@ -40,6 +40,10 @@ struct ReplayArgs {
   bool fast = false;
   bool stepped = false;
   int repeat = 1;  // bench pipeline: passes of the recording, back to back
+  bool alone = true;  // bench pipeline: also the same work alone (a stepped replay), step by step
+  // A measuring pass (bench pipeline's "alone"): no run summary, and nothing written but the
+  // events file (no map, no trace, no stdout or UDP events), whatever the config names.
+  bool quiet = false;
 };
 
 drivers::replay::ReplayOptions replay_options(bool fast, int passes = 1) {
@@ -189,6 +193,12 @@ platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording:
                                                        pipeline::PipelineOptions* options_out = nullptr) {
   auto options = pipeline_options(args.pipeline, recording.info().name);
   if (!options) return options.error();
+  if (args.quiet) {
+    options->map.clear();
+    options->events.to_stdout = false;
+    options->events.udp.clear();
+    options->events.udp_host.clear();
+  }
   if (options_out != nullptr) *options_out = *options;
   auto pipeline = create_pipeline(*options, "replay");
   if (!pipeline) return pipeline.error();
@@ -213,6 +223,7 @@ platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording:
   devices.clock().start();
   auto summary = (*pipeline)->run(inputs, args.stepped ? pipeline::RunMode::kStepped : pipeline::RunMode::kThreaded);
   if (!summary) return summary.error();
+  if (args.quiet) return summary;
   fmt::print("recording: {}\n", args.recording);
   fmt::print("mode: {}, {}", drivers::to_string(replay_options(args.fast).mode),
              args.stepped ? "stepped" : "threaded");
@@ -268,6 +279,27 @@ void print_memory(const pipeline::RunSummary& summary) {
       summary.database_bytes_per_keyframe);
 }
 
+// The p50 of each step of the run beside the same step alone, and their ratio: where the time
+// goes, and how far each step is from what it costs by itself.
+std::string format_against_alone(const platform::LatencyReport& run, const platform::LatencyReport& alone) {
+  auto p50 = [](const platform::LatencyReport& r, const std::string& stage) -> std::optional<double> {
+    for (const auto& [name, s] : r.stages)
+      if (name == stage && s.count > 0) return s.p50_ms;
+    return std::nullopt;
+  };
+  std::string out =
+      "where the time goes, p50 ms: this run against the same work alone (a stepped replay, one stage at a "
+      "time)\nstep                    run    alone   run/alone\n";
+  for (const char* step : {"encode", "encode.place", "encode.pose", "encode.thumbnail", "encode.geometry",
+                           "encode.structure", "encode.views", "match", "verify", "regress"}) {
+    const auto a = p50(run, step), b = p50(alone, step);
+    if (!a || !b) continue;
+    out += fmt::format("{:<18} {:>9.2f} {:>8.2f} {:>10}\n", step, *a, *b,
+                       *b > 0.005 ? fmt::format("{:.2f}", *a / *b) : std::string("-"));
+  }
+  return out;
+}
+
 int run_bench_pipeline(ReplayArgs args, const std::string& out) {
   auto log = platform::logger("bench");
   auto recording = drivers::recording::Recording::open(args.recording);
@@ -311,6 +343,28 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
     }
   }
   print_memory(*summary);
+  if (args.alone) {
+    // The same work alone: a stepped replay runs one stage at a time on one thread, nothing beside
+    // it, as fast as it can; its per-step times are what the run's steps would take without the
+    // other stages competing for the cores (issue 30: each stage against its floor).
+    ReplayArgs alone = args;
+    alone.fast = true;
+    alone.stepped = true;
+    alone.quiet = true;
+    alone.repeat = 1;
+    alone.pipeline.events = out + "/alone-events.jsonl";
+    alone.pipeline.trace.clear();
+    std::filesystem::remove(alone.pipeline.events, ec);
+    auto by_itself = replay_pipeline(*recording, alone);
+    if (!by_itself) {
+      fmt::print(stderr, "retrace bench pipeline: the stepped pass: {}\n", by_itself.message());
+      return 1;
+    }
+    fmt::print("{}", format_against_alone(summary->latency, by_itself->latency));
+    nlohmann::json report = nlohmann::json::parse(std::ifstream(json_path));
+    report["alone"] = nlohmann::json::parse(platform::to_json(by_itself->latency));
+    std::ofstream(json_path) << report.dump() << "\n";
+  }
   const double budget_ms = options.latency_budget_ms;
   const std::string plot = fmt::format("'{}' '{}' '{}' '{}/latency.png' {}", plot_python(), script_path("plot_latency.py"),
                                        args.pipeline.events, out, budget_ms);
@@ -352,6 +406,8 @@ void add_bench_pipeline_command(CLI::App& bench, int& exit_code) {
       ->capture_default_str();
   cmd->add_option("--out", *out, "Folder for latency.json, latency.png, events.jsonl, trace.json")
       ->capture_default_str();
+  cmd->add_flag("!--no-alone", args->alone,
+                "Skip the second, stepped pass that measures each step alone (latency.json \"alone\")");
   cmd->callback([&exit_code, args, out] { exit_code = run_bench_pipeline(*args, *out); });
 }
 

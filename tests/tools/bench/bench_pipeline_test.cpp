@@ -27,27 +27,29 @@ std::string bench(const std::string& binary, const std::string& out, const std::
   return output;
 }
 
-// Keyframe events in out/events.jsonl, and the s_m of each in order.
-std::vector<double> keyframe_distances(const std::string& out) {
-  std::vector<double> s;
+// The keyframe events in out/events.jsonl, in order.
+std::vector<nlohmann::json> keyframe_events_json(const std::string& out) {
+  std::vector<nlohmann::json> keyframes;
   std::ifstream events(out + "/events.jsonl");
   EXPECT_TRUE(events) << out;
   for (std::string line; std::getline(events, line);) {
-    const auto event = nlohmann::json::parse(line);
-    if (event["type"] == "keyframe") s.push_back(event["s_m"].get<double>());
+    auto event = nlohmann::json::parse(line);
+    if (event["type"] == "keyframe") keyframes.push_back(std::move(event));
   }
+  return keyframes;
+}
+
+// The s_m of each keyframe event, in order.
+std::vector<double> keyframe_distances(const std::string& out) {
+  std::vector<double> s;
+  for (const auto& e : keyframe_events_json(out)) s.push_back(e["s_m"].get<double>());
   return s;
 }
 
-// Keyframe events in out/events.jsonl whose capture-to-event latency exceeds `budget_ms`.
+// Keyframe events whose capture-to-event latency exceeds `budget_ms`.
 int keyframes_over(const std::string& out, double budget_ms) {
   int over = 0;
-  std::ifstream events(out + "/events.jsonl");
-  EXPECT_TRUE(events) << out;
-  for (std::string line; std::getline(events, line);) {
-    const auto event = nlohmann::json::parse(line);
-    if (event["type"] == "keyframe" && event["latency_ms"]["total"].get<double>() > budget_ms) ++over;
-  }
+  for (const auto& e : keyframe_events_json(out)) over += e["latency_ms"]["total"].get<double>() > budget_ms ? 1 : 0;
   return over;
 }
 
@@ -81,11 +83,35 @@ TEST(BenchPipeline, ReportsTheLatencyOfEveryKeyframe) {
   // Capture to event includes encoding.
   EXPECT_GE(report["stages"]["capture_to_event"]["p50_ms"].get<double>(),
             report["stages"]["encode"]["p50_ms"].get<double>());
+  // Where encoding's time goes, per keyframe: its steps (the default config runs the place CNN, the
+  // thumbnail, features with stereo depth and, once per metre, the structure's block matching; no
+  // pose branch with verification on, and no further views with one camera) add up to the encode
+  // stage's own span, but for the microseconds of handing the frame back.
+  for (const auto& e : keyframe_events_json(out)) {
+    const auto& ms = e["latency_ms"];
+    double steps = 0;
+    for (const char* step : {"encode.place", "encode.thumbnail", "encode.geometry"}) {
+      ASSERT_TRUE(ms.contains(step)) << step << " in " << ms.dump();
+      steps += ms[step].get<double>();
+    }
+    EXPECT_FALSE(ms.contains("encode.views")) << ms.dump();
+    for (const char* step : {"encode.pose", "encode.structure"}) steps += ms.value(step, 0.0);
+    EXPECT_LE(steps, ms["encode"].get<double>() + 1e-6) << ms.dump();
+    EXPECT_GT(steps, ms["encode"].get<double>() - 0.2) << ms.dump();
+  }
   // A deadline miss is a keyframe whose capture-to-event time exceeds the budget: the report's
   // count is the number of keyframe events whose latency_ms.total says so, whatever the machine's
   // load made those times. Both come from the same measurement, so they agree exactly.
   EXPECT_EQ(report["events"].get<int>(), keyframe_events);
   EXPECT_EQ(report["deadline_misses"].get<int>(), keyframes_over(out, report["budget_ms"].get<double>()));
+  // The same work alone, step by step (a stepped replay): the same keyframes, each step measured.
+  EXPECT_NE(output.find("where the time goes"), std::string::npos) << output;
+  ASSERT_TRUE(report.contains("alone")) << report.dump();
+  for (const char* step : {"encode", "encode.place", "encode.geometry", "match"}) {
+    SCOPED_TRACE(step);
+    EXPECT_EQ(report["alone"]["stages"][step]["count"].get<int>(), keyframe_events);
+    EXPECT_GT(report["alone"]["stages"][step]["p50_ms"].get<double>(), 0.0);
+  }
   EXPECT_TRUE(std::filesystem::exists(out + "/latency.png")) << output;
   EXPECT_GT(std::filesystem::file_size(out + "/trace.json"), 100U);
 }
