@@ -182,5 +182,25 @@ TEST_F(Record, SigintMidRecordLeavesAValidRecording) {
   EXPECT_EQ(number_after(printed, "camera left: "), std::to_string(recording->frames().size())) << printed;
 }
 
+// A full disk (issue 33, docs/deployment.md): a recorder has nothing to go on for, so it stops at
+// the first refused write with the recording valid up to its last complete frame, and says so by
+// its exit status (3). No file may grow past 12 blocks here (`ulimit -f`, SIGXFSZ ignored, so a write
+// fails with EFBIG as on a full disk): the first image already does not fit.
+TEST_F(Record, AFullDiskStopsTheRecordingValidWithExitStatus3) {
+  const std::string binary = testing::retrace_binary();
+  if (binary.empty()) GTEST_SKIP() << "RETRACE_BIN not set";
+  const std::string out = dir_.file("rec");
+  std::string printed;
+  const int rc = testing::run_command(
+      "trap '' XFSZ; ulimit -f 12; exec '" + binary + "' --log-level warn record --config '" + config_ +
+          "' --out '" + out + "' --duration-s 20 --min-free-mb 0",
+      &printed);
+  EXPECT_EQ(rc, 3) << printed;
+  EXPECT_NE(printed.find("stopped: write failed"), std::string::npos) << printed;
+  auto recording = drivers::recording::Recording::open(out);
+  ASSERT_TRUE(recording) << recording.message();
+  for (const auto& frame : recording->frames()) EXPECT_TRUE(std::filesystem::exists(out + "/" + frame.file));
+}
+
 }  // namespace
 }  // namespace retrace::tools
