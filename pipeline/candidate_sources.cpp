@@ -59,6 +59,34 @@ std::vector<ViewCandidate> tracked_candidates(const VerifiedClosure& last, const
   return out;
 }
 
+namespace {
+// Views that cannot overlap even at the edge of the window are no candidates: same-facing ones
+// farther than the view-overlap rule's 5 m, opposite ones beyond what a local map spans.
+constexpr double kSameOverlapM = 5.0, kOppositeOverlapM = 12.0;
+}  // namespace
+
+void RowIndex::add(std::size_t row, const DatabaseRow& r) {
+  if (!r.odometry) return;
+  cells_[{r.ref.session, static_cast<std::int64_t>(std::floor(r.odometry->x / cell_m_)),
+          static_cast<std::int64_t>(std::floor(r.odometry->y / cell_m_))}]
+      .push_back(row);
+  ++rows_;
+}
+
+void RowIndex::near(std::uint32_t session, const Eigen::Vector2d& centre, double radius_m,
+                    std::vector<std::size_t>& out) const {
+  const auto lo_x = static_cast<std::int64_t>(std::floor((centre.x() - radius_m) / cell_m_));
+  const auto hi_x = static_cast<std::int64_t>(std::floor((centre.x() + radius_m) / cell_m_));
+  const auto lo_y = static_cast<std::int64_t>(std::floor((centre.y() - radius_m) / cell_m_));
+  const auto hi_y = static_cast<std::int64_t>(std::floor((centre.y() + radius_m) / cell_m_));
+  for (std::int64_t cx = lo_x; cx <= hi_x; ++cx) {
+    for (std::int64_t cy = lo_y; cy <= hi_y; ++cy) {
+      if (auto found = cells_.find({session, cx, cy}); found != cells_.end())
+        out.insert(out.end(), found->second.begin(), found->second.end());
+    }
+  }
+}
+
 void PosePrior::anchor(const DatabaseRow& query, const DatabaseRow& match,
                        const platform::Pose& T_match_query_vehicle) {
   if (!query.odometry || !match.odometry) return;
@@ -71,7 +99,8 @@ void PosePrior::anchor(const DatabaseRow& query, const DatabaseRow& match,
 
 std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std::span<const DatabaseRow> rows,
                                                   const RigCameras& rig, bool opposite,
-                                                  double exclude_recent_m, bool earlier_sessions_only) const {
+                                                  double exclude_recent_m, bool earlier_sessions_only,
+                                                  const RowIndex* index) const {
   std::vector<PriorCandidate> out;
   const int wanted = opposite ? options_.opposite_candidates : options_.same_candidates;
   const RigCamera* query_camera = rig.camera(query.ref.camera);
@@ -83,7 +112,25 @@ std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std:
     double s_m;
   };
   std::vector<Placed> placed;
-  for (std::size_t row = 0; row < rows.size(); ++row) {
+  // Which rows to look at: every row, or with an index the rows near each position the prior may
+  // predict (dead reckoning alone in the session, and each anchor's correction in its session): a
+  // row the loop below takes is within max_radius_m + what a view reaches + opposite_ahead_m of the
+  // prediction its best anchor makes.
+  std::vector<std::size_t> look_at;
+  if (index != nullptr) {
+    const double reach = options_.max_radius_m + kOppositeOverlapM + options_.opposite_ahead_m;
+    if (!earlier_sessions_only) index->near(query.ref.session, query.odometry->translation(), reach, look_at);
+    for (const Anchor& a : anchors_) {
+      if (earlier_sessions_only && a.match_session == query.ref.session) continue;
+      index->near(a.match_session, (a.correction * *query.odometry).translation(), reach, look_at);
+    }
+    std::ranges::sort(look_at);
+    look_at.erase(std::unique(look_at.begin(), look_at.end()), look_at.end());
+  }
+  const std::size_t count = index != nullptr ? look_at.size() : rows.size();
+  for (std::size_t i = 0; i < count; ++i) {
+    const std::size_t row = index != nullptr ? look_at[i] : i;
+    if (row >= rows.size()) continue;
     const DatabaseRow& r = rows[row];
     const bool own_session = r.ref.session == query.ref.session;
     if (!r.odometry || (own_session && (earlier_sessions_only || r.ref.s_m > query.ref.s_m - exclude_recent_m)))
@@ -119,9 +166,6 @@ std::vector<PriorCandidate> PosePrior::candidates(const DatabaseRow& query, std:
         opposite
             ? (T_match_query.inverse().translation() - Eigen::Vector2d(options_.opposite_ahead_m, 0)).norm()
             : T_match_query.translation().norm();
-    // Views that cannot overlap even at the edge of the window are no candidates: same-facing ones
-    // farther than the view-overlap rule's 5 m, opposite ones beyond what a local map spans.
-    constexpr double kSameOverlapM = 5.0, kOppositeOverlapM = 12.0;
     if (cost > radius + (opposite ? kOppositeOverlapM : kSameOverlapM)) continue;
     const double yaw_tol = (options_.yaw_abs_deg + options_.yaw_rel_deg_per_m * travel) * M_PI / 180.0;
     placed.push_back({cost, {row, T_match_query, radius, yaw_tol, radius <= options_.relaxed_max_radius_m}, r.ref.s_m});

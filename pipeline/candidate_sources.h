@@ -12,9 +12,11 @@
 #pragma once
 
 #include <cstdint>
+#include <map>
 #include <optional>
 #include <span>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include "pipeline/keyframe_database.h"
@@ -60,6 +62,26 @@ std::vector<ViewCandidate> tracked_candidates(const VerifiedClosure& last, const
                                               std::span<const QueryView> views, double window_m, double tol_m,
                                               double exclude_recent_m);
 
+// The database rows by where their vehicle was: per session, a grid of `cell_m` squares over their
+// dead-reckoned positions, so that the pose prior looks at the rows near where it puts the vehicle,
+// not at every row of a map that grows over a season (issue 31). Rows without a dead-reckoned pose
+// are not indexed (the prior cannot place them anyway).
+class RowIndex {
+ public:
+  explicit RowIndex(double cell_m = 16.0) : cell_m_(cell_m) {}
+  void add(std::size_t row, const DatabaseRow& r);
+  // Appends the rows of `session` whose cell touches the square of half-width `radius_m` about
+  // `centre` (a superset of the rows within `radius_m`), in the order they were added.
+  void near(std::uint32_t session, const Eigen::Vector2d& centre, double radius_m, std::vector<std::size_t>& out) const;
+  std::size_t rows() const { return rows_; }
+
+ private:
+  using Cell = std::tuple<std::uint32_t, std::int64_t, std::int64_t>;  // session, column, row
+  double cell_m_;
+  std::map<Cell, std::vector<std::size_t>> cells_;
+  std::size_t rows_ = 0;
+};
+
 // A candidate from the pose prior: a database row and where the prior expects the query vehicle
 // in that row's vehicle frame, with how sure it is.
 struct PriorCandidate {
@@ -89,10 +111,11 @@ class PosePrior {
   // inside its uncertainty and whose views face the
   // query's way (`opposite` false) or back at it (`opposite` true), best placed first, at most the
   // options' count, the last `exclude_recent_m` of travel left out.
-  // `earlier_sessions_only`: none of the query's own session.
+  // `earlier_sessions_only`: none of the query's own session. With `index` (of `rows`) only the rows
+  // near the positions the prior predicts are looked at; the result is the same as without.
   std::vector<PriorCandidate> candidates(const DatabaseRow& query, std::span<const DatabaseRow> rows,
                                          const RigCameras& rig, bool opposite, double exclude_recent_m,
-                                         bool earlier_sessions_only = false) const;
+                                         bool earlier_sessions_only = false, const RowIndex* index = nullptr) const;
 
   const PosePriorOptions& options() const { return options_; }
 

@@ -194,6 +194,7 @@ void MatchStage::preload(const KeyframeRef& ref, std::span<const std::int8_t> co
   if (ref.session != session_) has_earlier_sessions_ = true;
   row_of_[key(ref.session, ref.keyframe, ref.camera)] = rows_.size();
   rows_.push_back({ref, to_half(branch), std::move(geometry), odometry});
+  row_index_.add(rows_.size() - 1, rows_.back());
 }
 
 void MatchStage::add_row(const KeyframeRef& ref, std::span<const float> descriptor,
@@ -202,6 +203,7 @@ void MatchStage::add_row(const KeyframeRef& ref, std::span<const float> descript
   database_.add({ref.keyframe, ref.session, ref.s_m, ref.t_ns, ref.camera}, descriptor);
   row_of_[key(ref.session, ref.keyframe, ref.camera)] = rows_.size();
   rows_.push_back({ref, to_half(branch), std::move(geometry), odometry});
+  row_index_.add(rows_.size() - 1, rows_.back());
 }
 
 void MatchStage::preload(const KeyframeDatabase& loaded, std::vector<std::vector<float>> branches,
@@ -286,7 +288,9 @@ void MatchStage::settle(const std::vector<Decision>& decisions, MatchedKeyframe&
 
 std::size_t MatchStage::bytes_per_keyframe() const {
   // An unordered_map node: the key-value pair and the next pointer, plus its bucket slot.
-  const std::size_t index = sizeof(std::pair<const std::uint64_t, std::size_t>) + 2 * sizeof(void*);
+  // And its entry in the row index (a cell of the grid holds many rows: their vectors' slack aside).
+  const std::size_t index =
+      sizeof(std::pair<const std::uint64_t, std::size_t>) + 2 * sizeof(void*) + sizeof(std::size_t);
   // The last keyframe's rows: one per view of a rig.
   std::size_t bytes = 0;
   const std::size_t views = std::min(rows_.size(), views_per_keyframe_);
@@ -505,7 +509,8 @@ std::optional<MatchStage::Verified> MatchStage::verify_prior_same(const Query& q
   const PosePriorOptions& o = verification_.prior;
   std::vector<std::pair<ViewCandidate, PriorCandidate>> candidates;
   for (const auto& p :
-       pose_prior_.candidates(query.row, rows_, rig_, false, options_.exclude_recent_m, earlier_sessions_only)) {
+       pose_prior_.candidates(query.row, rows_, rig_, false, options_.exclude_recent_m, earlier_sessions_only,
+                                   &row_index_)) {
     const bool known =
         std::ranges::any_of(tried, [&](const ViewCandidate& h) { return h.view == 0 && h.hit.row == p.row; });
     const bool relaxed = p.tight && o.relaxed_min_inliers < verification_.min_inliers;
@@ -595,7 +600,7 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
   // third pass has a same- and an opposite-direction revisit, and a pose graph takes both.
   if (gating()) {
     const std::vector<PriorCandidate> prior =
-        out.database_ready ? pose_prior_.candidates(query.row, rows_, rig_, true, options_.exclude_recent_m)
+        out.database_ready ? pose_prior_.candidates(query.row, rows_, rig_, true, options_.exclude_recent_m, false, &row_index_)
                            : std::vector<PriorCandidate>{};
     std::string structure_failure;
     if (verification_.structure.enabled) opposite = verify_structure(query, prior, structure_failure);

@@ -264,6 +264,7 @@ class MatchStage {
   // Candidate sources and verifiers (candidate_sources.h, verifiers.h), each with its own state.
   DeadReckoning dead_reckoning_;
   PosePrior pose_prior_;
+  RowIndex row_index_;  // rows_ by dead-reckoned position, for the pose prior
   PnpVerifier pnp_;
   GroundVerifier ground_;
   OdometryConsistency odometry_;

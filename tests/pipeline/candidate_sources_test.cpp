@@ -174,6 +174,61 @@ TEST(PosePrior, AnotherSessionsKeyframesAreCandidatesOnlyOnceAClosureTiedTheTwoF
     EXPECT_EQ(rows[c.row].ref.session, 2u);
 }
 
+bool same_candidates(const std::vector<PriorCandidate>& a, const std::vector<PriorCandidate>& b) {
+  if (a.size() != b.size()) return false;
+  for (std::size_t i = 0; i < a.size(); ++i) {
+    if (a[i].row != b[i].row || a[i].radius_m != b[i].radius_m || a[i].T_match_query.x != b[i].T_match_query.x)
+      return false;
+  }
+  return true;
+}
+
+TEST(RowIndex, ThePriorNamesTheSameCandidatesWithTheIndexAsFromEveryRow) {
+  // Two sessions of an out-and-back drive and a long third of unrelated road, every query of the
+  // second session against them, before and after anchors (one within the session, one tying it
+  // to the first).
+  std::vector<DatabaseRow> rows = out_and_back(0);
+  for (int k = 0; k < 400; ++k) rows.push_back(row(k, 2.0 * k, {500.0 + 2.0 * k, 300.0, 0.5}, 3));
+  const std::size_t second_start = rows.size();
+  for (const DatabaseRow& r : out_and_back(0)) {
+    DatabaseRow moved = r;
+    moved.ref.session = 2;
+    moved.odometry = platform::PlanarPose{7.0, -3.0, 0.2} * *r.odometry;
+    moved.ref.odometry_yaw_rad = moved.odometry->yaw_rad;
+    rows.push_back(moved);
+  }
+  RowIndex index(8.0);
+  for (std::size_t i = 0; i < rows.size(); ++i) index.add(i, rows[i]);
+  EXPECT_EQ(index.rows(), rows.size());
+  PosePrior prior(PosePriorOptions{});
+  auto compare_all = [&](const char* when) {
+    int named = 0;
+    for (std::size_t q = second_start; q < rows.size(); ++q) {
+      for (const bool opposite : {false, true}) {
+        for (const bool earlier : {false, true}) {
+          const std::span<const DatabaseRow> seen(rows.data(), q);  // the rows before the query
+          const auto plain = prior.candidates(rows[q], seen, rig(), opposite, 10.0, earlier);
+          const auto indexed = prior.candidates(rows[q], seen, rig(), opposite, 10.0, earlier, &index);
+          EXPECT_TRUE(same_candidates(plain, indexed)) << when << ": query " << q << " opposite " << opposite;
+          named += static_cast<int>(plain.size());
+        }
+      }
+    }
+    return named;
+  };
+  const int untied = compare_all("untied");
+  // Within the session: its keyframe 30 (x = 22 on the way back) to its keyframe 8 (x = 16).
+  prior.anchor(rows[second_start + 30], rows[second_start + 8],
+               (rows[second_start + 8].odometry->inverse() * *rows[second_start + 30].odometry).to_pose());
+  // Across: its keyframe 5 to the first session's keyframe 5 (the same place).
+  const platform::PlanarPose frame2_in_1 = platform::PlanarPose{7.0, -3.0, 0.2}.inverse();
+  prior.anchor(rows[second_start + 5], rows[5],
+               (rows[5].odometry->inverse() * frame2_in_1 * *rows[second_start + 5].odometry).to_pose());
+  const int tied = compare_all("tied");
+  EXPECT_GT(untied, 0);
+  EXPECT_GT(tied, untied) << "the tie to the first session names its keyframes too";
+}
+
 TEST(LoopTracking, PredictsTheRecedingKeyframesAfterAnOppositeClosureAndStopsAfterItsWindow) {
   KeyframeDatabase database(4);
   const std::vector<float> d{1, 0, 0, 0};
