@@ -95,7 +95,9 @@ struct DeviceEvent {
 // full or failing disk"): the "health" event, and the run summary's lines.
 struct WriterHealth {
   std::string writer;             // "map", or the events file's path
-  std::string state;              // "failing": writes fail and wait; "recovered": all written; "final"
+  // "failing": writes fail and wait; "recovered": all written; "losing": the backlog drops its
+  // oldest; "refused": the map refused an item for itself (dropped); "final": the end of the run
+  std::string state;
   std::uint64_t failed_writes = 0;  // attempts that failed (each retry counts)
   std::uint64_t pending = 0;        // items waiting in the backlog
   std::uint64_t written_late = 0;   // items written from the backlog after a failure

@@ -92,6 +92,19 @@ platform::Status MapWriter::write(const Item& item) {
   return map_->add_keyframe(record);
 }
 
+// A write the map refuses for the item itself (a duplicate keyframe, a session never begun: SQLite
+// says "constraint failed"), not for want of space: no retry would take it, and left waiting it
+// would hold up everything after it.
+bool MapWriter::refused_for_itself(const platform::Status& status) {
+  return status.message().find("constraint failed") != std::string::npos;
+}
+
+void MapWriter::drop_refused(const platform::Status& status) {
+  ++health_.lost;
+  platform::logger("pipeline")->error("map {}: {} (dropped and counted: no retry would store it)", map_->path(),
+                                      status.message());
+}
+
 bool MapWriter::drain(bool force) {
   if (backlog_.empty()) return true;
   const platform::TimeNs now = platform::now_ns();
@@ -100,6 +113,12 @@ bool MapWriter::drain(bool force) {
     if (auto status = write(backlog_.front().first); !status) {
       ++health_.failed_writes;
       health_.message = status.message();
+      if (refused_for_itself(status)) {
+        drop_refused(status);
+        backlog_bytes_ -= backlog_.front().second;
+        backlog_.pop_front();
+        continue;
+      }
       retry_s_ = retry_s_ <= 0 ? options_.first_retry_s : std::min(8.0, 2 * retry_s_);
       next_retry_ns_ = now + static_cast<platform::TimeNs>(retry_s_ * 1e9);
       return false;
@@ -121,6 +140,11 @@ std::optional<WriterHealth> MapWriter::add(Item item, std::size_t bytes) {
       platform::logger("pipeline")->info("map {}: takes writes again; {} waiting items written", map_->path(),
                                          health_.written_late);
       return report("recovered");
+    } else if (refused_for_itself(status)) {
+      ++health_.failed_writes;
+      health_.message = status.message();
+      drop_refused(status);
+      return report("refused");
     } else {
       ++health_.failed_writes;
       health_.message = status.message();

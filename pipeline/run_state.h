@@ -82,7 +82,8 @@ class EventEmitter {
 // full, I/O error) must not stop loop closure, and must not forget: what could not be written waits
 // in a bounded backlog, in order, and is written when the map takes writes again (each write first
 // retries the backlog, at most once per retry interval, which doubles after each failed retry up to
-// 8 s); when the backlog is full the oldest item is dropped and counted. finish() tries once more;
+// 8 s); when the backlog is full the oldest item is dropped and counted. An item the map refuses for
+// itself (a duplicate keyframe: not the disk's fault) is dropped and counted at once. finish() tries once more;
 // what is still waiting then is lost. Each call returns a WriterHealth when the state changed (the
 // first failure, the backlog written out, the first item lost) for the caller to report.
 class MapWriter {
@@ -106,6 +107,8 @@ class MapWriter {
   using Item = std::variant<StoredKeyframe, LoopClosureEvent>;
   std::optional<WriterHealth> add(Item item, std::size_t bytes);  // mutex held by the caller
   platform::Status write(const Item& item);
+  static bool refused_for_itself(const platform::Status& status);
+  void drop_refused(const platform::Status& status);  // mutex held
   bool drain(bool force);  // true when the backlog is empty afterwards
   WriterHealth report(std::string state) const;
 

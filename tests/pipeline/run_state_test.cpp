@@ -242,6 +242,28 @@ TEST(MapWriter, AFullBacklogDropsTheOldestAndTheEndOfTheRunLosesWhatStillWaits) 
   EXPECT_EQ(final_state->pending, 0u);
 }
 
+TEST(MapWriter, AnItemTheMapRefusesForItselfIsDroppedAndCountedNotLeftToBlockTheRest) {
+  NewMap fresh("map_writer_poison");
+  ASSERT_TRUE(fresh.store);
+  MapWriter map(MapWriter::Options{.backlog_bytes = 64u << 20, .first_retry_s = 0});
+  map.attach(*fresh.store);
+  const StoredKeyframe first = synthetic_keyframe(1, fresh.session, 0);
+  EXPECT_FALSE(map.add_keyframe(with_session(first, fresh.session)));
+  const auto refused = map.add_keyframe(with_session(first, fresh.session));  // a duplicate (session, id)
+  ASSERT_TRUE(refused);
+  EXPECT_EQ(refused->state, "refused");
+  EXPECT_EQ(refused->lost, 1u);
+  EXPECT_EQ(refused->pending, 0u) << "nothing waits for a retry that cannot help";
+  for (std::uint64_t id = 1; id < 4; ++id)
+    map.add_keyframe(with_session(synthetic_keyframe(1, fresh.session, id), fresh.session));
+  const WriterHealth health = map.health();
+  EXPECT_EQ(health.lost, 1u) << "the duplicate";
+  EXPECT_EQ(health.pending, 0u);
+  KeyframeDatabase database(static_cast<int>(first.codes.size()));
+  ASSERT_TRUE(fresh.store->load_keyframes(database, {}));
+  EXPECT_EQ(database.size(), 4u) << "keyframes 0-3, each once";
+}
+
 std::string read_all(const std::string& path) {
   std::ifstream in(path);
   return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
