@@ -57,29 +57,34 @@ EventEmitter::Counts EventEmitter::flush() {
 
 std::optional<WriterHealth> MapWriter::add_keyframe(const KeyframeRecord& record) {
   if (map_ == nullptr) return std::nullopt;
-  // The record borrows its data for the call; a waiting copy owns it.
-  StoredKeyframe owned;
-  owned.info = record.info;
-  owned.codes.assign(record.codes.begin(), record.codes.end());
-  owned.scale = record.scale;
-  owned.branch.assign(record.branch.begin(), record.branch.end());
-  owned.thumbnail.assign(record.thumbnail.begin(), record.thumbnail.end());
-  owned.geometry.assign(record.geometry.begin(), record.geometry.end());
-  owned.odometry = record.odometry;
-  std::size_t bytes = sizeof(StoredKeyframe) + owned.codes.size() + owned.branch.size() * sizeof(float) +
-                      owned.thumbnail.size() + owned.geometry.size();
-  for (const ViewRecord& v : record.views) {
-    owned.views.push_back({v.camera, {v.codes.begin(), v.codes.end()}, v.scale, {v.geometry.begin(), v.geometry.end()}});
-    bytes += sizeof(StoredView) + v.codes.size() + v.geometry.size();
-  }
+  std::size_t bytes = sizeof(StoredKeyframe) + record.codes.size() + record.branch.size() * sizeof(float) +
+                      record.thumbnail.size() + record.geometry.size();
+  for (const ViewRecord& v : record.views) bytes += sizeof(StoredView) + v.codes.size() + v.geometry.size();
+  // The record borrows its data for the call: it is written as it is, and copied only to wait.
+  auto keep = [&record] {
+    StoredKeyframe owned;
+    owned.info = record.info;
+    owned.codes.assign(record.codes.begin(), record.codes.end());
+    owned.scale = record.scale;
+    owned.branch.assign(record.branch.begin(), record.branch.end());
+    owned.thumbnail.assign(record.thumbnail.begin(), record.thumbnail.end());
+    owned.geometry.assign(record.geometry.begin(), record.geometry.end());
+    owned.odometry = record.odometry;
+    for (const ViewRecord& v : record.views) {
+      owned.views.push_back(
+          {v.camera, {v.codes.begin(), v.codes.end()}, v.scale, {v.geometry.begin(), v.geometry.end()}});
+    }
+    return Item(std::move(owned));
+  };
   std::lock_guard lock(mutex_);
-  return add(std::move(owned), bytes);
+  return add([&] { return map_->add_keyframe(record); }, keep, bytes);
 }
 
 std::optional<WriterHealth> MapWriter::add_loop_closure(const LoopClosureEvent& closure) {
   if (map_ == nullptr) return std::nullopt;
   std::lock_guard lock(mutex_);
-  return add(closure, sizeof(LoopClosureEvent) + closure.reason.size());
+  return add([&] { return map_->add_loop_closure(closure); }, [&closure] { return Item(closure); },
+             sizeof(LoopClosureEvent) + closure.reason.size());
 }
 
 platform::Status MapWriter::write(const Item& item) {
@@ -131,10 +136,11 @@ bool MapWriter::drain(bool force) {
   return true;
 }
 
-std::optional<WriterHealth> MapWriter::add(Item item, std::size_t bytes) {
+std::optional<WriterHealth> MapWriter::add(const std::function<platform::Status()>& write_now,
+                                           const std::function<Item()>& keep, std::size_t bytes) {
   const bool was_failing = !backlog_.empty();
   if (drain(false)) {
-    if (auto status = write(item); status) {
+    if (auto status = write_now(); status) {
       health_.pending = 0;
       if (!was_failing) return std::nullopt;
       platform::logger("pipeline")->info("map {}: takes writes again; {} waiting items written", map_->path(),
@@ -152,7 +158,7 @@ std::optional<WriterHealth> MapWriter::add(Item item, std::size_t bytes) {
       next_retry_ns_ = platform::now_ns() + static_cast<platform::TimeNs>(retry_s_ * 1e9);
     }
   }
-  backlog_.emplace_back(std::move(item), bytes);
+  backlog_.emplace_back(keep(), bytes);
   backlog_bytes_ += bytes;
   std::uint64_t dropped = 0;
   while (backlog_bytes_ > options_.backlog_bytes && backlog_.size() > 1) {

@@ -13,6 +13,7 @@
 #include <atomic>
 #include <cstdint>
 #include <deque>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -105,7 +106,10 @@ class MapWriter {
 
  private:
   using Item = std::variant<StoredKeyframe, LoopClosureEvent>;
-  std::optional<WriterHealth> add(Item item, std::size_t bytes);  // mutex held by the caller
+  // Writes now (when nothing waits and the write succeeds), else keeps keep()'s copy in the
+  // backlog; `bytes` is what the copy costs. Mutex held by the caller.
+  std::optional<WriterHealth> add(const std::function<platform::Status()>& write_now,
+                                  const std::function<Item()>& keep, std::size_t bytes);
   platform::Status write(const Item& item);
   static bool refused_for_itself(const platform::Status& status);
   void drop_refused(const platform::Status& status);  // mutex held
