@@ -321,26 +321,17 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
     fmt::print(stderr, "retrace bench pipeline: {}\n", summary.message());
     return 1;
   }
-  const std::string json_path = out + "/latency.json";
-  {
-    std::ofstream f(json_path);
-    auto report = nlohmann::json::parse(platform::to_json(summary->latency));
-    report["memory"] = memory_json(*summary);
-    report["repeat"] = args.repeat;
-    report["camera_dropped"] = summary->camera_dropped;  // frames lost for want of a buffer (paced)
-    report["rig_cameras"] = nlohmann::json::array();
-    for (const auto& c : summary->rig_cameras) {
-      report["rig_cameras"].push_back({{"camera", c.camera},
-                                       {"name", c.name},
-                                       {"frame_errors", c.frame_errors},
-                                       {"camera_dropped", c.camera_dropped},
-                                       {"keyframes_without", c.keyframes_without}});
-    }
-    f << report.dump() << "\n";
-    if (!f) {
-      fmt::print(stderr, "retrace bench pipeline: {}: write failed\n", json_path);
-      return 1;
-    }
+  auto report = nlohmann::json::parse(platform::to_json(summary->latency));
+  report["memory"] = memory_json(*summary);
+  report["repeat"] = args.repeat;
+  report["camera_dropped"] = summary->camera_dropped;  // frames lost for want of a buffer (paced)
+  report["rig_cameras"] = nlohmann::json::array();
+  for (const auto& c : summary->rig_cameras) {
+    report["rig_cameras"].push_back({{"camera", c.camera},
+                                     {"name", c.name},
+                                     {"frame_errors", c.frame_errors},
+                                     {"camera_dropped", c.camera_dropped},
+                                     {"keyframes_without", c.keyframes_without}});
   }
   print_memory(*summary);
   if (args.alone) {
@@ -361,9 +352,16 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
       return 1;
     }
     fmt::print("{}", format_against_alone(summary->latency, by_itself->latency));
-    nlohmann::json report = nlohmann::json::parse(std::ifstream(json_path));
     report["alone"] = nlohmann::json::parse(platform::to_json(by_itself->latency));
-    std::ofstream(json_path) << report.dump() << "\n";
+  }
+  const std::string json_path = out + "/latency.json";
+  {
+    std::ofstream f(json_path);
+    f << report.dump() << "\n";
+    if (!f) {
+      fmt::print(stderr, "retrace bench pipeline: {}: write failed\n", json_path);
+      return 1;
+    }
   }
   const double budget_ms = options.latency_budget_ms;
   const std::string plot = fmt::format("'{}' '{}' '{}' '{}/latency.png' {}", plot_python(), script_path("plot_latency.py"),
