@@ -41,15 +41,25 @@ std::string describe(const OppositeEvidenceOptions& o) {
       o.confirm_m, o.track_m, o.agree_abs_m, o.agree_rel, o.agree_yaw_deg);
 }
 
-bool OppositeEvidence::agree(const OppositeHypothesis& earlier, const OppositeHypothesis& later) const {
-  if (earlier.candidate.match_session != later.candidate.match_session) return false;
+OppositeEvidence::Offset OppositeEvidence::offset(const OppositeHypothesis& earlier,
+                                                  const OppositeHypothesis& later) const {
   const platform::PlanarPose carried =
       earlier.located * earlier.query_odometry.inverse() * later.query_odometry;
   const double travel = std::abs(later.candidate.query_s - earlier.candidate.query_s);
-  const double off_m = (carried.translation() - later.located.translation()).norm();
-  const double off_deg =
-      std::abs(platform::wrap_angle(carried.yaw_rad - later.located.yaw_rad)) * 180.0 / M_PI;
-  return off_m <= options_.agree_abs_m + options_.agree_rel * travel && off_deg <= options_.agree_yaw_deg;
+  return {(carried.translation() - later.located.translation()).norm(),
+          std::abs(platform::wrap_angle(carried.yaw_rad - later.located.yaw_rad)) * 180.0 / M_PI,
+          options_.agree_abs_m + options_.agree_rel * travel};
+}
+
+bool OppositeEvidence::agree(const OppositeHypothesis& earlier, const OppositeHypothesis& later) const {
+  if (earlier.candidate.match_session != later.candidate.match_session) return false;
+  const Offset o = offset(earlier, later);
+  return o.m <= o.tolerance_m && o.deg <= options_.agree_yaw_deg;
+}
+
+bool OppositeEvidence::tracking_agrees(double query_s_m, const OppositeHypothesis& h) const {
+  return last_accepted_ && query_s_m - last_accepted_->candidate.query_s <= options_.track_m &&
+         agree(*last_accepted_, h);
 }
 
 void OppositeEvidence::accept(OppositeHypothesis h, std::string reason, std::vector<EvidenceVerdict>& out) {
@@ -84,8 +94,11 @@ std::vector<EvidenceVerdict> OppositeEvidence::offer(double query_s_m, std::opti
                       h->source, by, back);
       accept(std::move(*h), std::move(reason), out);
     } else {
+      const Offset o = offset(*last_accepted_, *h);
       std::string reason = fmt::format(
-          "{} check contradicts the opposite closure of keyframe {} ({:.1f} m back)", h->source, by, back);
+          "{} check contradicts the opposite closure of keyframe {} ({:.1f} m back): {:.2f} m and {:.1f} deg "
+          "from where that closure and dead reckoning put the query (agree within {:.2f} m and {} deg)",
+          h->source, by, back, o.m, o.deg, o.tolerance_m, options_.agree_yaw_deg);
       out.push_back({std::move(*h), false, std::move(reason)});
     }
     return out;

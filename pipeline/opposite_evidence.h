@@ -69,8 +69,16 @@ class OppositeEvidence {
   // Whether `later` agrees with `earlier`: dead reckoning from one query to the other carries
   // earlier's location onto later's.
   bool agree(const OppositeHypothesis& earlier, const OppositeHypothesis& later) const;
+  // Whether an accepted closure within track_m vouches for `h` (offer would accept it at once):
+  // of several hypotheses of one keyframe, the match stage offers one the track agrees with.
+  bool tracking_agrees(double query_s_m, const OppositeHypothesis& h) const;
 
  private:
+  struct Offset {
+    double m = 0, deg = 0;   // how far later's location is from where earlier's carries it
+    double tolerance_m = 0;  // agree_abs_m + agree_rel x the travel between them
+  };
+  Offset offset(const OppositeHypothesis& earlier, const OppositeHypothesis& later) const;
   static bool independent(const OppositeHypothesis& a, const OppositeHypothesis& b) {
     return a.source != "ground" || b.source != "ground";
   }

@@ -8,6 +8,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "models/preprocess.h"
+#include "platform/log.h"
 
 namespace retrace::pipeline {
 namespace {
@@ -408,12 +409,12 @@ std::optional<MatchStage::GroundVerified> MatchStage::verify_ground_candidates(
   return std::nullopt;
 }
 
-std::optional<MatchStage::Hypothesis> MatchStage::verify_structure(const Query& query,
-                                                                   std::span<const PriorCandidate> prior,
-                                                                   std::string& failure) const {
+std::vector<MatchStage::Hypothesis> MatchStage::verify_structure(const Query& query,
+                                                                std::span<const PriorCandidate> prior,
+                                                                std::string& failure) const {
+  std::vector<Hypothesis> verified;
   const RigCamera* qc = rig_.camera(query.views[0].camera);
-  if (query.structure.empty() || qc == nullptr || !query.row.odometry) return std::nullopt;
-  std::optional<Hypothesis> best;
+  if (query.structure.empty() || qc == nullptr || !query.row.odometry) return verified;
   for (const PriorCandidate& p : prior) {
     const DatabaseRow& row = rows_[p.row];
     const RigCamera* mc = rig_.camera(row.ref.camera);
@@ -423,9 +424,13 @@ std::optional<MatchStage::Hypothesis> MatchStage::verify_structure(const Query& 
     StructureOptions options = verification_.structure;
     options.min_inliers = p.tight ? options.relaxed_min_inliers : window_min_inliers(options, p.radius_m, p.yaw_tol_rad);
     StructureResult result =
-        register_structure(query.structure, match_map, StructurePrior{p.T_match_query, p.radius_m, p.yaw_tol_rad},
+        register_structure(query.structure, match_map, StructurePrior{p.T_match_query, p.radius_m, p.yaw_tol_rad, p.tight},
                            options);
     const ViewCandidate hit{0, database_.score_row(query.views[0].descriptor, p.row)};
+    trace_->trace("keyframe {} structure against {}:{} (window {:.1f} m{}, needs {}): {} inliers, second {}, {}",
+                  query.keyframe.ref.keyframe, row.ref.session, row.ref.keyframe, p.radius_m, p.tight ? " tight" : "",
+                  options.min_inliers, result.inliers, result.second_inliers,
+                  result.verified ? "verified" : result.reason);
     if (result.verified) {
       std::string conflict = odometry_verdict(query, hit, result.T_match_query_vehicle);
       if (!conflict.empty()) {
@@ -437,7 +442,6 @@ std::optional<MatchStage::Hypothesis> MatchStage::verify_structure(const Query& 
       if (failure.empty()) failure = fmt::format("structure against keyframe {}: {}", row.ref.keyframe, result.reason);
       continue;
     }
-    if (best && best->check.verification.inliers >= result.inliers) continue;
     Hypothesis h;
     h.check.verification = {"structure", static_cast<int>(query.structure.landmarks.size()), result.inliers, 0, 0};
     h.check.pose_vehicle = result.T_match_query_vehicle;
@@ -448,9 +452,13 @@ std::optional<MatchStage::Hypothesis> MatchStage::verify_structure(const Query& 
     h.hypothesis.source = "structure";
     h.hypothesis.query_odometry = *query.row.odometry;
     h.hypothesis.located = *row.odometry * platform::PlanarPose::from_pose(result.T_match_query_vehicle);
-    best = std::move(h);
+    verified.push_back(std::move(h));
   }
-  return best;
+  // Most inliers first; of equals, the prior's better-placed candidate (the order they came in).
+  std::ranges::stable_sort(verified, [](const Hypothesis& a, const Hypothesis& b) {
+    return a.check.verification.inliers > b.check.verification.inliers;
+  });
+  return verified;
 }
 
 LandmarkSet MatchStage::structure_map(std::size_t row) const {
@@ -603,7 +611,17 @@ MatchedKeyframe MatchStage::process(EncodedKeyframe keyframe) {
         out.database_ready ? pose_prior_.candidates(query.row, rows_, rig_, true, options_.exclude_recent_m, false, &row_index_)
                            : std::vector<PriorCandidate>{};
     std::string structure_failure;
-    if (verification_.structure.enabled) opposite = verify_structure(query, prior, structure_failure);
+    trace_->trace("keyframe {}: {} opposite-facing candidates from the pose prior", keyframe.ref.keyframe, prior.size());
+    if (verification_.structure.enabled) {
+      // Of the candidates that verified, the one an accepted closure a few metres back agrees with
+      // (a registration of a few inliers can land on a neighbouring keyframe's place), else the best.
+      std::vector<Hypothesis> structure = verify_structure(query, prior, structure_failure);
+      auto tracked = std::ranges::find_if(structure, [&](const Hypothesis& h) {
+        return evidence_.tracking_agrees(keyframe.ref.s_m, h.hypothesis);
+      });
+      if (tracked == structure.end()) tracked = structure.begin();
+      if (tracked != structure.end()) opposite = std::move(*tracked);
+    }
     if (verification_.ground.enabled && !verified) {
       Check ground_check = check;
       if (auto g = verify_ground_candidates(query, hits, prior, ground_check)) {

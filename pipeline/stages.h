@@ -30,6 +30,7 @@
 #include "pipeline/verification.h"
 #include "pipeline/verifiers.h"
 #include "platform/clock.h"
+#include "platform/log.h"
 #include "platform/result.h"
 
 namespace retrace::pipeline {
@@ -226,9 +227,9 @@ class MatchStage {
   };
   std::optional<GroundVerified> verify_ground_candidates(const Query& query, std::span<const ViewCandidate> hits,
                                                          std::span<const PriorCandidate> prior, Check& check);
-  // The structure check on the opposite-facing keyframes the pose prior names: the hypothesis with
-  // the most inliers; the first failure's reason in `failure` when none verifies.
-  std::optional<Hypothesis> verify_structure(const Query& query, std::span<const PriorCandidate> prior,
+  // The structure check on the opposite-facing keyframes the pose prior names: the hypotheses that
+  // verified, most inliers first; the first failure's reason in `failure`.
+  std::vector<Hypothesis> verify_structure(const Query& query, std::span<const PriorCandidate> prior,
                                              std::string& failure) const;
   // A database keyframe's landmark map: its session's keyframes within accumulate_m / 2 of travel
   // before and after it, by dead reckoning (all in the past of any query that may match it).
@@ -271,6 +272,8 @@ class MatchStage {
   RecedingSequence sequence_;
   LocalLandmarkMap local_map_;  // this session's structure over the last metres of travel
   OppositeEvidence evidence_;
+  // What each check found, at trace level (`--log-level trace`): why a candidate did or did not verify.
+  std::shared_ptr<spdlog::logger> trace_ = platform::logger("match");
   std::unordered_map<std::uint64_t, Check> checks_;       // by query keyframe, until its verdict settles
   std::unordered_map<std::uint64_t, Check> held_checks_;  // of opposite hypotheses the rule still holds
 };

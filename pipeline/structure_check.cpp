@@ -663,15 +663,24 @@ StructureResult register_structure(const LandmarkSet& query, const LandmarkSet& 
               : std::string("no hypothesis");
     return result;
   }
-  std::stable_sort(fits.begin(), fits.end(), [](const Fit& a, const Fit& b) {
-    return a.pairs.size() != b.pairs.size() ? a.pairs.size() > b.pairs.size() : a.rms < b.rms;
+  // Inside a tight window, dead reckoning from the closure that anchors it is good to decimetres
+  // while the window allows metres: of fits with as many inliers the one nearer what the prior
+  // predicts is the best, and a distinct hypothesis the prior puts farther off than the best is not
+  // a rival (a plantation's next row, a period of the layout away, is one such).
+  const bool ranked = prior && prior->tight;
+  auto prior_offset = [&](const Fit& f) {
+    return (f.t - Eigen::Vector2d(prior->T_match_query.x, prior->T_match_query.y)).norm();
+  };
+  std::stable_sort(fits.begin(), fits.end(), [&](const Fit& a, const Fit& b) {
+    if (a.pairs.size() != b.pairs.size()) return a.pairs.size() > b.pairs.size();
+    return ranked ? prior_offset(a) < prior_offset(b) : a.rms < b.rms;
   });
   const Fit& best = fits.front();
   for (std::size_t k = 1; k < fits.size(); ++k) {
-    if (distinct(best.yaw, best.t, fits[k].yaw, fits[k].t)) {
-      result.second_inliers = static_cast<int>(fits[k].pairs.size());
-      break;
-    }
+    if (!distinct(best.yaw, best.t, fits[k].yaw, fits[k].t)) continue;
+    if (ranked && prior_offset(fits[k]) > prior_offset(best)) continue;
+    result.second_inliers = static_cast<int>(fits[k].pairs.size());
+    break;
   }
   result.inliers = static_cast<int>(best.pairs.size());
   result.rms_m = best.rms;

@@ -171,6 +171,10 @@ struct StructurePrior {
   PlanarPose T_match_query;
   double radius_m = 0;     // position uncertainty
   double yaw_tol_rad = 0;  // heading uncertainty
+  // An accepted closure a few metres back anchors the window (the pose prior's tight window): then
+  // the prior ranks the hypotheses too, and a distinct second one farther from what it predicts
+  // than the best does not make the best ambiguous (see register_structure).
+  bool tight = false;
 };
 
 struct StructureResult {

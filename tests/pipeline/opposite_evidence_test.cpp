@@ -2,7 +2,8 @@
 // outcome: a lone hypothesis is held and lapses; two agreeing checks of consecutive keyframes are
 // accepted; two road-surface hypotheses never confirm each other (a repeating texture recedes as
 // consistently as the truth); two checks of one keyframe that agree are accepted at once; an
-// accepted closure vouches for agreeing ones and refuses one a texture period away; a held
+// accepted closure vouches for agreeing ones (and says which of a keyframe's hypotheses it would)
+// and refuses one a texture period away, saying by how much; a held
 // hypothesis that two later ones contradict is refused.
 #include "pipeline/opposite_evidence.h"
 
@@ -92,6 +93,12 @@ TEST(OppositeEvidence, AnAcceptedClosureVouchesForAgreeingOnesAndRefusesALookAli
   EXPECT_FALSE(look_alike[0].accepted);
   EXPECT_NE(look_alike[0].reason.find("contradicts the opposite closure of keyframe 3"), std::string::npos)
       << look_alike[0].reason;
+  // The reason says by how much: the look-alike sits 8 m along the road from the truth.
+  EXPECT_NE(look_alike[0].reason.find("8.00 m and 0.0 deg"), std::string::npos) << look_alike[0].reason;
+  // Before offering, the match stage asks which of a keyframe's hypotheses the track vouches for.
+  EXPECT_TRUE(evidence.tracking_agrees(108, at(6, 108, "structure")));
+  EXPECT_FALSE(evidence.tracking_agrees(108, at(6, 108, "structure", 8.0)));
+  EXPECT_FALSE(evidence.tracking_agrees(104 + options.track_m + 1, at(6, 104 + options.track_m + 1, "structure")));
   // Beyond track_m of travel the accepted closure no longer speaks: a new hypothesis is held.
   EXPECT_TRUE(
       evidence.offer(104 + options.track_m + 1, at(5, 104 + options.track_m + 1, "structure", 8.0)).empty());

@@ -333,6 +333,38 @@ TEST(StructureCheck, ALatticeOfStemsIsAmbiguousAndRefused) {
   EXPECT_NE(r.reason.find("ambiguous"), std::string::npos) << r.reason;
 }
 
+// Inside a tight window (an accepted closure a few metres back anchors it) the prior ranks the
+// hypotheses: the lattice's shifted fits, farther from what the prior predicts than the true one,
+// do not make it ambiguous; a rival the prior puts nearer still does.
+TEST(StructureCheck, ATightPriorPicksTheLatticeShiftItPredicts) {
+  const Scene scene = lattice();
+  StructureOptions options;
+  options.min_inliers = options.relaxed_min_inliers;  // as the match stage asks inside a tight window
+  const PlanarPose then{0, 0, 0}, now{8.0, 0.0, M_PI};
+  const platform::Pose truth = then.to_pose().inverse() * now.to_pose();
+  const LandmarkSet query = drive_to(scene, now, options), match = drive_to(scene, then, options);
+
+  StructurePrior window = prior_around(truth, 0.3, 3.5, 6.0);
+  const StructureResult loose = register_structure(query, match, window, options);
+  EXPECT_FALSE(loose.verified) << loose.inliers << " vs " << loose.second_inliers;
+  EXPECT_NE(loose.reason.find("ambiguous"), std::string::npos) << loose.reason;
+
+  window.tight = true;
+  const StructureResult tight = register_structure(query, match, window, options);
+  ASSERT_TRUE(tight.verified) << tight.reason;
+  EXPECT_LT(error_of(tight, truth).first, 0.3);
+  EXPECT_LT(tight.second_inliers, options.ambiguity_ratio * tight.inliers);
+
+  // The prediction 1.6 m off the truth, 0.9 m from the next column of stems: that shift is the
+  // nearer rival, and the best fit is ambiguous again.
+  StructurePrior off = prior_around(truth, 1.6, 3.5, 6.0);
+  off.tight = true;
+  const StructureResult rival = register_structure(query, match, off, options);
+  EXPECT_FALSE(rival.verified) << rival.inliers << " vs " << rival.second_inliers << ", "
+                               << error_of(rival, truth).first << " m off";
+  EXPECT_NE(rival.reason.find("ambiguous"), std::string::npos) << rival.reason;
+}
+
 TEST(LocalLandmarkMap, AStemSeenFromSeveralKeyframesIsOneLandmarkInTheNewestFrame) {
   StructureOptions options;
   LocalLandmarkMap map(options);
