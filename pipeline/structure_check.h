@@ -37,8 +37,10 @@ struct StereoGeometry;
 struct StructureOptions {
   bool enabled = true;
   // What counts as structure: points this high above the ground (vehicle z; below are the road and
-  // its stereo noise, above are crowns, whose sides differ more than stems') ...
-  double min_height_m = 0.4;
+  // its stereo noise, above are crowns, whose sides differ more than stems') ... With 0.25 m instead
+  // of 0.4 the stumps and rocks of a sparse stand count too: on the tuning runs (with accumulate_m
+  // 28) opposite recall rose on four of five, every accepted closure still right by its pose.
+  double min_height_m = 0.25;
   double max_height_m = 4.0;
   // ... and this far from the camera, horizontally. min_range_m also bounds the disparity search
   // (nearer than 2 m there is rarely a stem in view, and every 16 px of disparity range costs a
@@ -55,7 +57,10 @@ struct StructureOptions {
   // Travel a local map gathers. Two local maps share the structure between the two vehicles and
   // beside their past tracks; with 24 m of it (over which dead reckoning drifts by centimetres)
   // 61 % of the tuning runs' opposite pairs 3-12 m apart verified, with 12 m 20 % (min_inliers 12).
-  double accumulate_m = 24.0;
+  // In the pipeline (docs/results.md, third stop) 28 m closed more opposite revisits on every tuning
+  // run than 24 m; 32 m a few more again but accepted one wrong closure on the demo run (with
+  // min_height_m 0.4), 40 m six: the maps' own drift and chance alignments grow with their length.
+  double accumulate_m = 28.0;
   int max_landmarks = 160;  // strongest kept, of one keyframe and of a local map
   // A cell's evidence is the number of height slices of slice_m it is occupied in (a stem is a
   // vertical column, ground noise and a tuft of grass are not); a landmark needs min_evidence.

@@ -121,7 +121,13 @@ std::string OdometryConsistency::heading_conflict(const KeyframeRef& query, cons
   if (!last_verified_ || options_.consistency_yaw_deg <= 0) return "";
   const VerifiedClosure& last = *last_verified_;
   const double travelled = query.s_m - last.query.s_m;
-  if (travelled > options_.consistency_window_m || match.session != last.match.session) return "";
+  // Both sides near the last closure: odometry yaw carries a heading over a few metres to well under
+  // a degree, not from one end of a matched session to the other (a keyframe that closed an
+  // opposite loop to the far end of the first pass and now a same-direction one to its start).
+  if (travelled > options_.consistency_window_m || match.session != last.match.session ||
+      std::abs(match.s_m - last.match.s_m) > options_.consistency_window_m) {
+    return "";
+  }
   if (!query.odometry_yaw_rad || !last.query.odometry_yaw_rad || !match.odometry_yaw_rad ||
       !last.match.odometry_yaw_rad) {
     return "";  // no yaw-rate signal, or a match from the map

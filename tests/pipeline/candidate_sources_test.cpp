@@ -258,7 +258,7 @@ TEST(LoopTracking, PredictsTheRecedingKeyframesAfterAnOppositeClosureAndStopsAft
   EXPECT_EQ(database.info(advancing[0].hit.row).s_m, 24.0);
 }
 
-TEST(OdometryConsistency, RefusesAPoseDeadReckoningContradictsAndAHeadingTheLastClosureContradicts) {
+TEST(OdometryConsistency, RefusesAPoseDeadReckoningContradictsAndAHeadingTheLastClosureNearItContradicts) {
   VerificationOptions options;
   OdometryConsistency consistency(options, 1);
   const DatabaseRow match = row(1, 10.0, {10, 0, 0});
@@ -280,6 +280,10 @@ TEST(OdometryConsistency, RefusesAPoseDeadReckoningContradictsAndAHeadingTheLast
   heading_only.record(query.ref, match.ref, agreeing);
   EXPECT_NE(heading_only.disagreement(next_query, next_match, turned).find("deg off"), std::string::npos);
   EXPECT_EQ(heading_only.disagreement(next_query, next_match, agreeing), "");
+  // A match far along the matched session from the last closure's (60 m): the yaw rate would carry
+  // the heading over all that travel, so the check does not speak (nor would it for 40 deg).
+  const DatabaseRow far_match = row(30, 70.0, {70, 0, 0});
+  EXPECT_EQ(heading_only.disagreement(next_query, far_match, turned), "");
   ASSERT_TRUE(heading_only.last_verified());
   EXPECT_EQ(heading_only.last_verified()->query.keyframe, 5u);
 }

@@ -22,6 +22,8 @@ worlds=("demo config/worlds/forest-small-twice.toml 1"
         "heath config/worlds/held-out-bidir-heath-out-and-back.toml 23"
         "mixed config/worlds/held-out-bidir-mixed-out-and-back.toml 41"
         "spruce config/worlds/held-out-bidir-spruce-corridor.toml 24"
+        "birch-repeating config/worlds/held-out-bidir-birch-repeating-out-and-back.toml 51"
+        "sparse-spruce config/worlds/held-out-bidir-sparse-spruce-twice.toml 52"
         "clear-cut-next config/worlds/held-out-bidir-clear-cut-next-shift.toml 22"
         "ground-out-and-back config/worlds/held-out-ground-out-and-back.toml 14")
 for entry in "${worlds[@]}"; do
@@ -36,7 +38,7 @@ score() {  # name events
   "$bin" --log-level warn eval loop "$2" "$out/$1" --out "$results/$1.loop" > "$results/$1.loop.txt"
   "$bin" --log-level warn eval drift "$2" "$out/$1" --out "$results/$1.drift" > "$results/$1.drift.txt" 2>&1 || true
 }
-for name in demo repeating-branch clear-cut heath mixed spruce ground-out-and-back; do
+for name in demo repeating-branch clear-cut heath mixed spruce birch-repeating sparse-spruce ground-out-and-back; do
   rm -f "$results/$name.events.jsonl" "$results/$name.map"
   # The clear-cut's first shift leaves its map for the next shift.
   map_args=()
@@ -55,7 +57,8 @@ python3 - "$results" <<'PY'
 import json, re, sys, pathlib
 results = pathlib.Path(sys.argv[1])
 print(f"{'run':18} {'direction':9} {'accepted':>8} {'pose ok':>7} {'precision':>9} {'with truth':>10} {'recall':>6}   ATE RMSE (m)")
-for name in ["demo", "repeating-branch", "clear-cut", "heath", "mixed", "spruce", "ground-out-and-back", "clear-cut-next"]:
+for name in ["demo", "repeating-branch", "clear-cut", "heath", "mixed", "spruce", "birch-repeating", "sparse-spruce",
+             "ground-out-and-back", "clear-cut-next"]:
     loop = results / f"{name}.loop" / "loop_eval.json"
     if not loop.exists():
         continue
