@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <future>
 
 #include <fmt/format.h>
 #include <opencv2/imgcodecs.hpp>
@@ -52,15 +53,18 @@ std::vector<float> to_float(const std::vector<detail::Half>& values) {
 std::map<std::string, double> latency_breakdown(const StageStamps& s) {
   std::map<std::string, double> encode_steps;
   platform::TimeNs step_start = s.encode_start;
+  // The structure's block matching runs beside the other steps: its own span, and after the
+  // features the wait for it ("encode.structure_wait", what it added to the keyframe's encode).
   for (const auto& [name, end] : {std::pair{"encode.place", s.place_end}, std::pair{"encode.pose", s.pose_end},
                                   std::pair{"encode.thumbnail", s.thumbnail_end},
                                   std::pair{"encode.geometry", s.geometry_end},
-                                  std::pair{"encode.structure", s.structure_end},
+                                  std::pair{"encode.structure_wait", s.structure_joined},
                                   std::pair{"encode.views", s.views_end}}) {
     if (end == 0) continue;
     encode_steps[name] = span_ms(step_start, end);
     step_start = end;
   }
+  if (s.structure_end != 0) encode_steps["encode.structure"] = span_ms(s.structure_start, s.structure_end);
   std::map<std::string, double> out = {
       {"select", span_ms(s.capture, s.selected)},
       {"queue_encode", span_ms(s.selected, s.encode_start)},
@@ -91,6 +95,27 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
   EncodedKeyframe out;
   out.ref = job.ref;
   const cv::Mat image = job.frame.image();
+  // What stands beside the road, from the stereo pair: the structure check's observations (the
+  // match stage gathers them into the local landmark map). Block matching is the costliest step
+  // after the CNN and needs nothing the others make, so it runs beside them on a thread of its own;
+  // the keyframe waits for it only after its features (docs/pipeline.md). Declared after `image`:
+  // an early error return waits for it before the images go.
+  std::future<LandmarkSet> structure;
+  const auto camera =
+      std::ranges::find_if(rig_cameras_, [&](const RigCamera& r) { return r.camera == job.ref.camera; });
+  const bool due = !structure_s_m_ || job.ref.s_m < *structure_s_m_ ||
+                   job.ref.s_m - *structure_s_m_ >= verification_.structure.every_m;
+  if (rig_ && verification_.enabled && verification_.structure.enabled && due && camera != rig_cameras_.end() &&
+      !job.partner.empty()) {
+    structure_s_m_ = job.ref.s_m;
+    structure = std::async(verification_.structure.beside ? std::launch::async : std::launch::deferred,
+                           [&, T_vehicle_cam = camera->T_vehicle_cam] {
+      job.stamps.structure_start = platform::now_ns();
+      LandmarkSet landmarks = extract_structure(image, job.partner, *rig_, T_vehicle_cam, verification_.structure);
+      job.stamps.structure_end = platform::now_ns();
+      return landmarks;
+    });
+  }
   auto input = models::preprocess(image, place_preprocessing_);
   if (!input) return platform::make_error("keyframe {}: {}", job.ref.keyframe, input.message());
   auto descriptor = place_.encode(*input);
@@ -113,18 +138,10 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
     out.geometry = extract_geometry(image, job.partner, *rig_, verification_);
     out.geometry.ground = ground_features(job.ref.camera, image);
     job.stamps.geometry_end = platform::now_ns();
-    // What stands beside the road, from the stereo pair: the structure check's observations
-    // (the match stage gathers them into the local landmark map).
-    const auto camera =
-        std::ranges::find_if(rig_cameras_, [&](const RigCamera& r) { return r.camera == job.ref.camera; });
-    const bool due = !structure_s_m_ || job.ref.s_m < *structure_s_m_ ||
-                     job.ref.s_m - *structure_s_m_ >= verification_.structure.every_m;
-    if (verification_.structure.enabled && due && camera != rig_cameras_.end() && !job.partner.empty()) {
-      out.geometry.structure =
-          extract_structure(image, job.partner, *rig_, camera->T_vehicle_cam, verification_.structure);
-      structure_s_m_ = job.ref.s_m;
-      job.stamps.structure_end = platform::now_ns();
-    }
+  }
+  if (structure.valid()) {
+    out.geometry.structure = structure.get();
+    job.stamps.structure_joined = platform::now_ns();
   }
   for (auto& view : job.views) {
     EncodedView encoded;

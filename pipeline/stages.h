@@ -41,10 +41,12 @@ struct StageStamps {
   platform::TimeNs encode_start = 0, encode_end = 0;
   // Inside encode, where its time goes: each step ends at its stamp (0: the step did not run), in
   // this order: the place CNN (with its preprocessing), the pose branch, the thumbnail, the
-  // features with stereo depth (and road-surface features), the structure's block matching, the
-  // rig's further views.
-  platform::TimeNs place_end = 0, pose_end = 0, thumbnail_end = 0, geometry_end = 0, structure_end = 0,
+  // features with stereo depth (and road-surface features), the wait for the structure's block
+  // matching (which runs beside them from structure_start to structure_end), the rig's further
+  // views.
+  platform::TimeNs place_end = 0, pose_end = 0, thumbnail_end = 0, geometry_end = 0, structure_joined = 0,
                    views_end = 0;
+  platform::TimeNs structure_start = 0, structure_end = 0;
   platform::TimeNs match_start = 0, match_end = 0;
   platform::TimeNs verify_start = 0, verify_end = 0;  // inside match: geometric verification
   platform::TimeNs regress_start = 0, regress_end = 0;
@@ -52,7 +54,8 @@ struct StageStamps {
 
 // Milliseconds per stage: "select" (capture -> keyframe decision, including the odometry wait),
 // "encode" (of which "encode.place", "encode.pose", "encode.thumbnail", "encode.geometry",
-// "encode.structure" and "encode.views", each where it ran), "match" (of which "verify": geometric
+// "encode.structure_wait" and "encode.views", each where it ran, and "encode.structure", the block
+// matching that runs beside them), "match" (of which "verify": geometric
 // verification), "regress", the waits in between ("queue_encode", "queue_match", "queue_regress"),
 // and "total" (capture -> regress_end, i.e. the event).
 std::map<std::string, double> latency_breakdown(const StageStamps& stamps);

@@ -380,7 +380,7 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
            "landmark_radius_m", "accumulate_m", "max_landmarks", "slice_m", "min_evidence", "max_error_m",
            "min_inliers", "relaxed_min_inliers", "window_reference_m", "window_reference_yaw_deg",
            "window_inliers_per_log", "small_window_min_inliers", "min_spread_m", "ambiguity_ratio",
-           "yaw_step_deg", "every_m"});
+           "yaw_step_deg", "every_m", "beside"});
       !s) {
     return s;
   }
@@ -399,7 +399,8 @@ platform::Status load_options(const platform::ConfigTable& table, StructureOptio
         table.get("small_window_min_inliers", options.small_window_min_inliers),
         table.get("min_spread_m", options.min_spread_m),
         table.get("ambiguity_ratio", options.ambiguity_ratio),
-        table.get("yaw_step_deg", options.yaw_step_deg), table.get("every_m", options.every_m)}) {
+        table.get("yaw_step_deg", options.yaw_step_deg), table.get("every_m", options.every_m),
+        table.get("beside", options.beside)}) {
     if (!status) return status;
   }
   const double slices = (options.max_height_m - options.min_height_m) / std::max(options.slice_m, 1e-9);
@@ -459,11 +460,12 @@ std::string describe(const StructureOptions& o) {
   return fmt::format(
       "structure check: enabled={} height={}..{} m range={}..{} m cell={} m radius={} m accumulate={} m "
       "max_landmarks={} slice={} m min_evidence={} max_error={} m min_inliers={} (relaxed {}; in windows under "
-      "{} m, {} deg down by {} a factor e, to {}) min_spread={} m ambiguity_ratio={} yaw_step={} deg every={} m",
+      "{} m, {} deg down by {} a factor e, to {}) min_spread={} m ambiguity_ratio={} yaw_step={} deg every={} m "
+      "beside={}",
       o.enabled, o.min_height_m, o.max_height_m, o.min_range_m, o.max_range_m, o.cell_m, o.landmark_radius_m,
       o.accumulate_m, o.max_landmarks, o.slice_m, o.min_evidence, o.max_error_m, o.min_inliers, o.relaxed_min_inliers,
       o.window_reference_m, o.window_reference_yaw_deg, o.window_inliers_per_log, o.small_window_min_inliers,
-      o.min_spread_m, o.ambiguity_ratio, o.yaw_step_deg, o.every_m);
+      o.min_spread_m, o.ambiguity_ratio, o.yaw_step_deg, o.every_m, o.beside);
 }
 
 int window_min_inliers(const StructureOptions& o, double radius_m, double yaw_tol_rad) {

@@ -105,6 +105,10 @@ struct StructureOptions {
   // keyframe after the network (12 ms), so at ten keyframes a second (a keyframe every frame) one in
   // several is enough. With the shipped 2 m keyframe spacing every keyframe extracts.
   double every_m = 1.0;
+  // Block matching on a thread of its own, beside the place CNN and the features, which need
+  // nothing of it (the keyframe waits for it after its features); false: after them on the encode
+  // thread, for a one-core machine. The landmarks are the same either way.
+  bool beside = true;
 };
 
 platform::Status load_options(const platform::ConfigTable& table, StructureOptions& options);

@@ -6,6 +6,7 @@
 #include "pipeline/stages.h"
 
 #include <cmath>
+#include <map>
 #include <random>
 
 #include <gtest/gtest.h>
@@ -13,6 +14,8 @@
 
 #include "models/preprocess.h"
 #include "models/random_model.h"
+#include "pipeline/structure_check.h"
+#include "tests/pipeline/rig_fixture.h"
 #include "tests/support/test_support.h"
 
 namespace retrace::pipeline {
@@ -122,6 +125,48 @@ TEST_F(EncodeStageTest, GivesAUnitDescriptorOfThePlaceModelsSizeTheBranchAndAThu
   EXPECT_EQ(encoded->stamps.selected, 1235);
   EXPECT_GT(encoded->stamps.encode_start, 0);
   EXPECT_GE(encoded->stamps.encode_end, encoded->stamps.encode_start);
+}
+
+// The structure check's block matching runs on a thread of its own beside the CNN and the
+// features (`beside`, the default) or after them on the encode thread: the same landmarks either
+// way, and the stamps say which ran where. The pair: random texture, the partner the same image
+// 12 px to the left (a wall 8 m ahead of the 0.3 m rig, 2.5 m up: stems' heights on its rows).
+TEST_F(EncodeStageTest, BlockMatchingBesideTheCnnGivesTheSameLandmarksAsAfterIt) {
+  constexpr int kWidth = 640, kHeight = 480, kDisparity = 12;
+  platform::BufferPool pool(2, kWidth * kHeight * 3);
+  const StereoGeometry rig{fixture::test_camera(), 0.3};
+  std::map<bool, LandmarkSet> landmarks;
+  for (const bool beside : {true, false}) {
+    VerificationOptions options;
+    options.structure.beside = beside;
+    EncodeStage stage(*place_.engine, place_pre(), nullptr, nullptr, &rig, options);
+    stage.set_rig({fixture::front_camera()});
+    KeyframeJob job = job_for(random_frame(pool, kWidth, kHeight, 7), 1);
+    const cv::Mat left = job.frame.image();
+    job.partner = cv::Mat::zeros(left.size(), left.type());
+    left(cv::Rect(kDisparity, 0, kWidth - kDisparity, kHeight))
+        .copyTo(job.partner(cv::Rect(0, 0, kWidth - kDisparity, kHeight)));
+    auto encoded = stage.process(std::move(job));
+    ASSERT_TRUE(encoded) << encoded.message();
+    landmarks[beside] = encoded->geometry.structure;
+    const auto ms = latency_breakdown(encoded->stamps);
+    ASSERT_TRUE(ms.contains("encode.structure") && ms.contains("encode.structure_wait"));
+    // After the features, the keyframe waits for all of the block matching; beside them, for what
+    // is left of it.
+    if (!beside) {
+      EXPECT_GE(ms.at("encode.structure_wait") + 1e-6, ms.at("encode.structure"));
+    }
+    EXPECT_LE(ms.at("encode.structure"), ms.at("encode") + 1e-6);
+  }
+  ASSERT_GE(landmarks[true].landmarks.size(), 3u);
+  ASSERT_EQ(landmarks[true].landmarks.size(), landmarks[false].landmarks.size());
+  for (std::size_t i = 0; i < landmarks[true].landmarks.size(); ++i) {
+    const Landmark &a = landmarks[true].landmarks[i], &b = landmarks[false].landmarks[i];
+    EXPECT_EQ(a.x, b.x);
+    EXPECT_EQ(a.y, b.y);
+    EXPECT_EQ(a.weight, b.weight);
+    EXPECT_NEAR(a.x, 9.0, 0.5) << "the wall stands 8 m ahead of the camera, 1 m ahead of the vehicle origin";
+  }
 }
 
 TEST_F(EncodeStageTest, WithoutAPoseModelTheBranchIsEmpty) {

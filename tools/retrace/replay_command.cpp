@@ -291,7 +291,8 @@ std::string format_against_alone(const platform::LatencyReport& run, const platf
       "where the time goes, p50 ms: this run against the same work alone (a stepped replay, one stage at a "
       "time)\nstep                    run    alone   run/alone\n";
   for (const char* step : {"encode", "encode.place", "encode.pose", "encode.thumbnail", "encode.geometry",
-                           "encode.structure", "encode.views", "match", "verify", "regress"}) {
+                           "encode.structure", "encode.structure_wait", "encode.views", "match", "verify",
+                           "regress"}) {
     const auto a = p50(run, step), b = p50(alone, step);
     if (!a || !b) continue;
     out += fmt::format("{:<18} {:>9.2f} {:>8.2f} {:>10}\n", step, *a, *b,

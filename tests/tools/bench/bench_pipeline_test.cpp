@@ -84,9 +84,11 @@ TEST(BenchPipeline, ReportsTheLatencyOfEveryKeyframe) {
   EXPECT_GE(report["stages"]["capture_to_event"]["p50_ms"].get<double>(),
             report["stages"]["encode"]["p50_ms"].get<double>());
   // Where encoding's time goes, per keyframe: its steps (the default config runs the place CNN, the
-  // thumbnail, features with stereo depth and, once per metre, the structure's block matching; no
-  // pose branch with verification on, and no further views with one camera) add up to the encode
-  // stage's own span, but for the microseconds of handing the frame back.
+  // thumbnail, features with stereo depth and, once per metre, the wait for the structure's block
+  // matching; no pose branch with verification on, and no further views with one camera) add up to
+  // the encode stage's own span, but for the microseconds of handing the frame back. The block
+  // matching runs beside them: its own span lies inside encode's, and the wait is no longer.
+  int structure_keyframes = 0;
   for (const auto& e : keyframe_events_json(out)) {
     const auto& ms = e["latency_ms"];
     double steps = 0;
@@ -95,10 +97,18 @@ TEST(BenchPipeline, ReportsTheLatencyOfEveryKeyframe) {
       steps += ms[step].get<double>();
     }
     EXPECT_FALSE(ms.contains("encode.views")) << ms.dump();
-    for (const char* step : {"encode.pose", "encode.structure"}) steps += ms.value(step, 0.0);
+    for (const char* step : {"encode.pose", "encode.structure_wait"}) steps += ms.value(step, 0.0);
     EXPECT_LE(steps, ms["encode"].get<double>() + 1e-6) << ms.dump();
     EXPECT_GT(steps, ms["encode"].get<double>() - 0.2) << ms.dump();
+    EXPECT_EQ(ms.contains("encode.structure"), ms.contains("encode.structure_wait")) << ms.dump();
+    if (ms.contains("encode.structure")) {
+      ++structure_keyframes;
+      EXPECT_LE(ms["encode.structure"].get<double>(), ms["encode"].get<double>() + 1e-6) << ms.dump();
+      EXPECT_LE(ms["encode.structure_wait"].get<double>(), ms["encode.structure"].get<double>() + 1e-6)
+          << ms.dump();
+    }
   }
+  EXPECT_GT(structure_keyframes, 0);
   // A deadline miss is a keyframe whose capture-to-event time exceeds the budget: the report's
   // count is the number of keyframe events whose latency_ms.total says so, whatever the machine's
   // load made those times. Both come from the same measurement, so they agree exactly.
