@@ -77,7 +77,9 @@ class U8Quantizer {
 
 // A row of values through `q`. The division dominates: on x86 GCC also compiles AVX2 and AVX-512
 // versions and picks one at load time (IEEE division is exact at any vector width, so all agree).
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+// Not under ThreadSanitizer: the load-time resolver runs instrumented before the sanitizer's runtime
+// is up, and every binary crashed at start.
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && !defined(__SANITIZE_THREAD__)
 __attribute__((target_clones("avx512f", "avx2", "default")))
 #endif
 void quantize_row(const U8Quantizer& q, const float* in, std::size_t n, std::uint8_t* out) {
