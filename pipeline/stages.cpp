@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <future>
+#include <string_view>
 
 #include <fmt/format.h>
 #include <opencv2/imgcodecs.hpp>
@@ -447,7 +448,7 @@ std::vector<MatchStage::Hypothesis> MatchStage::verify_structure(const Query& qu
     trace_->trace("keyframe {} structure against {}:{} (window {:.1f} m{}, needs {}): {} inliers, second {}, {}",
                   query.keyframe.ref.keyframe, row.ref.session, row.ref.keyframe, p.radius_m, p.tight ? " tight" : "",
                   options.min_inliers, result.inliers, result.second_inliers,
-                  result.verified ? "verified" : result.reason);
+                  result.verified ? std::string_view("verified") : std::string_view(result.reason));
     if (result.verified) {
       std::string conflict = odometry_verdict(query, hit, result.T_match_query_vehicle);
       if (!conflict.empty()) {
