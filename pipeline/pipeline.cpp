@@ -23,6 +23,7 @@
 #include "pipeline/stages.h"
 #include "platform/bounded_queue.h"
 #include "platform/log.h"
+#include "platform/realtime.h"
 #include "platform/text.h"
 
 namespace retrace::pipeline {
@@ -402,8 +403,14 @@ class Run {
 
   RunSummary& summary() { return summary_; }
   platform::LatencyProfile& profile() { return profile_; }
-  void name_thread(std::string_view name) {
+  // Names the calling thread in the trace and gives it its role's [realtime] CPUs and priority.
+  // create() checked that they may be applied; a refusal now (the system changed) is logged, and
+  // the run goes on as it can.
+  void enter_thread(std::string_view name, std::string_view role) {
     if (trace_ != nullptr) trace_->name_thread(name);
+    if (auto applied = platform::apply_to_this_thread(options_.realtime, role); !applied) {
+      log_->warn("thread {}: {}", name, applied.message());
+    }
   }
   // Items the queues between the stages dropped so far (none stepped), from any thread.
   void set_dropped_source(std::function<std::uint64_t()> dropped) { dropped_source_ = std::move(dropped); }
@@ -628,6 +635,7 @@ void run_threaded(const RunLoop& loop) {
     std::vector<std::jthread> threads;
     for (const auto& [interface, bus] : inputs.buses) {
       threads.emplace_back([&, interface = interface, bus = bus] {
+        run.enter_thread("can " + interface, "can");
         drivers::CanFrame can;
         while (!stop.load()) {
           const auto r = bus->read(can, kPollNs);
@@ -638,7 +646,7 @@ void run_threaded(const RunLoop& loop) {
       });
     }
     threads.emplace_back([&] {  // capture + keyframe selection
-      run.name_thread("capture");
+      run.enter_thread("capture", "capture");
       while (!stop.load()) {
         drivers::Frame frame;
         const auto got = run.read_frame(camera, frame);
@@ -657,14 +665,14 @@ void run_threaded(const RunLoop& loop) {
       queues.encode.close();
     });
     threads.emplace_back([&] {
-      run.name_thread("encode");
+      run.enter_thread("encode", "encode");
       while (auto job = queues.encode.pop()) {
         if (auto encoded = run.encode(std::move(*job))) forward(queues.match, "match", std::move(*encoded));
       }
       queues.match.close();
     });
     threads.emplace_back([&] {
-      run.name_thread("match");
+      run.enter_thread("match", "match");
       while (auto encoded = queues.match.pop()) {
         forward(queues.regress, "regress", RegressItem{run.match(std::move(*encoded))});
       }
@@ -672,7 +680,7 @@ void run_threaded(const RunLoop& loop) {
       queues.regress.close();
     });
     threads.emplace_back([&] {
-      run.name_thread("regress+sinks");
+      run.enter_thread("regress+sinks", "regress");
       while (auto item = queues.regress.pop()) run.regress_and_emit(std::move(*item));
     });
   }  // all threads joined
@@ -814,6 +822,7 @@ platform::Result<std::unique_ptr<Pipeline>> Pipeline::create(PipelineOptions opt
   // compete with the inference engine's threads for the same cores: one geometric verification try
   // took 5.0 ms with it and 2.2 ms without it (2 cores, docs/verification.md).
   cv::setNumThreads(1);
+  if (auto permitted = platform::check_realtime(o.realtime, "realtime."); !permitted) return permitted.error();
   auto place = load_model(o.models.place, o.models.engine, "place");
   if (!place) return place.error();
   if (place->file->network().head_kind == models::HeadKind::kPoseRegressor) {
@@ -949,6 +958,9 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   }
   run.match_stage().set_rig(inputs.rig);
   run.encode_stage().set_rig(inputs.rig);
+  run.encode_stage().set_side_thread_start([&run] { run.enter_thread("structure", "structure"); });
+  // After the models and the map are loaded; MCL_FUTURE locks what the run maps from here on.
+  if (auto locked = platform::lock_memory(options_.realtime, "realtime."); !locked) return locked.error();
   drivers::Camera& camera = *inputs.cameras[static_cast<std::size_t>(options_.camera)];
   run.sample_memory_at_start();
   const RunLoop loop{run, inputs, options_, camera, odometry, partner, views, stop_, impl_->progress};

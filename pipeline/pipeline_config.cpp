@@ -1,11 +1,13 @@
 #include "pipeline/pipeline_config.h"
 
+#include <algorithm>
 #include <charconv>
 #include <cmath>
 #include <filesystem>
 #include <set>
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 
 #include "platform/config.h"
 
@@ -147,10 +149,39 @@ Status load_lens(const ConfigTable& t, drivers::UndistortOptions& o) {
   return expect(t, o.height >= 0 && o.height <= drivers::kMaxPinholeSidePx, "height", size);
 }
 
+Status load_realtime(const ConfigTable& t, platform::RealtimeOptions& o) {
+  if (auto s = t.reject_unknown({"lock_memory", "priority", "cpus"}); !s) return s;
+  for (auto s : {t.get("lock_memory", o.lock_memory), t.get("priority", o.priority)}) {
+    if (!s) return s;
+  }
+  if (auto s = expect(t, o.priority >= 0 && o.priority <= 99, "priority",
+                      "0 (the normal scheduler) or a SCHED_FIFO priority 1..99");
+      !s) {
+    return s;
+  }
+  auto cpus = t.table("cpus");
+  if (!cpus) return platform::make_error("{}", cpus.message());
+  for (const auto& role : cpus->keys()) {
+    if (std::ranges::find(platform::kThreadRoles, role) == std::end(platform::kThreadRoles)) {
+      return platform::make_error("{}: key '{}': no such thread; expected one of {}", cpus->where(role),
+                                  cpus->path(role), fmt::join(platform::kThreadRoles, ", "));
+    }
+    std::vector<double> numbers;
+    if (auto s = cpus->get(role, numbers); !s) return s;
+    const bool whole = !numbers.empty() && std::ranges::all_of(numbers, [](double n) {
+      return n >= 0 && n < 1024 && n == static_cast<double>(static_cast<int>(n));
+    });
+    if (auto s = expect(*cpus, whole, role, "a list of CPU numbers, e.g. [0] or [0, 1]"); !s) return s;
+    auto& list = o.cpus[role];
+    for (double n : numbers) list.push_back(static_cast<int>(n));
+  }
+  return {};
+}
+
 Status load_all(const ConfigTable& root, PipelineOptions& o) {
   // [cameras] and [can] are the vehicle's devices, read by drivers/device/open_devices.h.
   if (auto s = root.reject_unknown({"pipeline", "keyframes", "match", "confidence", "verification", "models",
-                                    "events", "odometry", "lens", "cameras", "can"});
+                                    "events", "odometry", "lens", "realtime", "cameras", "can"});
       !s) {
     return s;
   }
@@ -174,6 +205,9 @@ Status load_all(const ConfigTable& root, PipelineOptions& o) {
   if (auto s = section("models", [&](const ConfigTable& t) { return load_models(t, o.models); }); !s) return s;
   if (auto s = section("events", [&](const ConfigTable& t) { return load_events(t, o.events); }); !s) return s;
   if (auto s = section("lens", [&](const ConfigTable& t) { return load_lens(t, o.lens); }); !s) return s;
+  if (auto s = section("realtime", [&](const ConfigTable& t) { return load_realtime(t, o.realtime); }); !s) {
+    return s;
+  }
   return section("odometry",
                  [&](const ConfigTable& t) { return drivers::odometry::load_options(t, o.odometry); });
 }
@@ -226,14 +260,15 @@ std::string describe(const PipelineOptions& o) {
       "models: place='{}' pose='{}' engine={} threads={}\n"
       "events: file='{}' stdout={} udp='{}' stats_interval_s={}\n"
       "odometry: stale_timeout_ms={} signals={}\n"
-      "lens: undistort={} hfov_deg={} size={}x{} (fisheye cameras only; 0: the fisheye's)",
+      "lens: undistort={} hfov_deg={} size={}x{} (fisheye cameras only; 0: the fisheye's)\n"
+      "{}",
       o.camera, o.latency_budget_ms, o.queue_capacity, o.map, o.keyframes.spacing_m, o.match.exclude_recent_m,
       o.match.min_database, pipeline::describe(o.confidence), pipeline::describe(o.verification),
       o.models.place, o.models.pose, o.models.engine.kind, o.models.engine.threads, o.events.file,
       o.events.to_stdout, o.events.udp, o.events.stats_interval_s,
       platform::ns_to_ms(o.odometry.options.stale_timeout_ns),
       o.odometry.signals.empty() ? "from the recording" : std::to_string(o.odometry.signals.size()),
-      o.lens.mode, o.lens.hfov_deg, o.lens.width, o.lens.height);
+      o.lens.mode, o.lens.hfov_deg, o.lens.width, o.lens.height, platform::describe(o.realtime));
 }
 
 }  // namespace retrace::pipeline

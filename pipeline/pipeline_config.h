@@ -14,6 +14,7 @@
 #include "pipeline/keyframe_selector.h"
 #include "pipeline/verification.h"
 #include "platform/bounded_queue.h"
+#include "platform/realtime.h"
 #include "platform/result.h"
 
 namespace retrace::pipeline {
@@ -71,6 +72,8 @@ struct PipelineOptions {
   // Stale timeout and, on a vehicle, which CAN signals are odometry (replay takes the recording's
   // signals when none are configured).
   drivers::odometry::OdometryConfig odometry;
+  // [realtime]: memory locked, threads pinned and at a SCHED_FIFO priority; off by default.
+  platform::RealtimeOptions realtime;
 };
 
 // Reads a config file. Relative paths (models, map, event file) are resolved against its folder.

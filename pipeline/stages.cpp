@@ -2,7 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
-#include <future>
+#include <utility>
 #include <string_view>
 
 #include <fmt/format.h>
@@ -98,24 +98,34 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
   const cv::Mat image = job.frame.image();
   // What stands beside the road, from the stereo pair: the structure check's observations (the
   // match stage gathers them into the local landmark map). Block matching is the costliest step
-  // after the CNN and needs nothing the others make, so it runs beside them on a thread of its own;
-  // the keyframe waits for it only after its features (docs/pipeline.md). Declared after `image`:
-  // an early error return waits for it before the images go.
-  std::future<LandmarkSet> structure;
+  // after the CNN and needs nothing the others make, so it runs beside them on the stage's side
+  // thread; the keyframe waits for it only after its features (docs/pipeline.md).
+  LandmarkSet landmarks;
   const auto camera =
       std::ranges::find_if(rig_cameras_, [&](const RigCamera& r) { return r.camera == job.ref.camera; });
   const bool due = !structure_s_m_ || job.ref.s_m < *structure_s_m_ ||
                    job.ref.s_m - *structure_s_m_ >= verification_.structure.every_m;
-  if (rig_ && verification_.enabled && verification_.structure.enabled && due && camera != rig_cameras_.end() &&
-      !job.partner.empty()) {
+  const bool structure_due = rig_ && verification_.enabled && verification_.structure.enabled && due &&
+                             camera != rig_cameras_.end() && !job.partner.empty();
+  auto extract = [&] {
+    job.stamps.structure_start = platform::now_ns();
+    landmarks = extract_structure(image, job.partner, *rig_, camera->T_vehicle_cam, verification_.structure);
+    job.stamps.structure_end = platform::now_ns();
+  };
+  // Waits on every return, an early error's too: the task borrows the images and `job`.
+  struct WaitOnExit {
+    platform::SideThread* side;
+    ~WaitOnExit() {
+      if (side != nullptr) side->wait();
+    }
+  } wait_on_exit{nullptr};
+  if (structure_due) {
     structure_s_m_ = job.ref.s_m;
-    structure = std::async(verification_.structure.beside ? std::launch::async : std::launch::deferred,
-                           [&, T_vehicle_cam = camera->T_vehicle_cam] {
-      job.stamps.structure_start = platform::now_ns();
-      LandmarkSet landmarks = extract_structure(image, job.partner, *rig_, T_vehicle_cam, verification_.structure);
-      job.stamps.structure_end = platform::now_ns();
-      return landmarks;
-    });
+    if (verification_.structure.beside) {
+      if (!structure_thread_) structure_thread_ = std::make_unique<platform::SideThread>(side_thread_start_);
+      structure_thread_->start(extract);
+      wait_on_exit.side = structure_thread_.get();
+    }
   }
   auto input = models::preprocess(image, place_preprocessing_);
   if (!input) return platform::make_error("keyframe {}: {}", job.ref.keyframe, input.message());
@@ -140,8 +150,13 @@ platform::Result<EncodedKeyframe> EncodeStage::process(KeyframeJob job) {
     out.geometry.ground = ground_features(job.ref.camera, image);
     job.stamps.geometry_end = platform::now_ns();
   }
-  if (structure.valid()) {
-    out.geometry.structure = structure.get();
+  if (structure_due) {
+    if (wait_on_exit.side != nullptr) {
+      std::exchange(wait_on_exit.side, nullptr)->wait();
+    } else {
+      extract();
+    }
+    out.geometry.structure = std::move(landmarks);
     job.stamps.structure_joined = platform::now_ns();
   }
   for (auto& view : job.views) {

@@ -11,6 +11,7 @@
 #include <cstdint>
 #include <functional>
 #include <map>
+#include <memory>
 #include <optional>
 #include <string>
 #include <unordered_map>
@@ -32,6 +33,7 @@
 #include "platform/clock.h"
 #include "platform/log.h"
 #include "platform/result.h"
+#include "platform/side_thread.h"
 
 namespace retrace::pipeline {
 
@@ -112,6 +114,8 @@ class EncodeStage {
   // The rig's cameras: each view's road-surface features (ground_check.h) are extracted through its
   // camera's bird's-eye view, made at the first frame of that camera. Without it, none are.
   void set_rig(std::vector<RigCamera> cameras) { rig_cameras_ = std::move(cameras); }
+  // Runs first on the side thread the structure check's block matching runs on (e.g. pinning it).
+  void set_side_thread_start(std::function<void()> on_start) { side_thread_start_ = std::move(on_start); }
   // Preprocesses and encodes the keyframe's image; the frame's buffer is released before it returns.
   platform::Result<EncodedKeyframe> process(KeyframeJob job);
 
@@ -127,6 +131,8 @@ class EncodeStage {
   std::vector<RigCamera> rig_cameras_;
   std::map<int, std::optional<GroundProjector>> projectors_;  // by camera; nullopt: not calibrated
   std::optional<double> structure_s_m_;  // travelled distance of the last structure extraction
+  std::function<void()> side_thread_start_;
+  std::unique_ptr<platform::SideThread> structure_thread_;  // made at the first keyframe it serves
 };
 
 // Keyframe database + neighbour confidence sharing + verification. The current session's keyframes

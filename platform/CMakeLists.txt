@@ -5,8 +5,10 @@ add_library(retrace_platform
   file_io.cpp
   geometry.cpp
   planar_pose.cpp
+  realtime.cpp
   log.cpp
   service_notify.cpp
+  side_thread.cpp
   telemetry.cpp
   text.cpp
 )

@@ -98,6 +98,31 @@ TEST(PipelineConfig, ErrorsNameFileLineAndKey) {
   EXPECT_NE(engine.message().find("models.engine"), std::string::npos) << engine.message();
 }
 
+TEST(PipelineConfig, RealtimeIsOffByDefaultAndItsErrorsNameTheKey) {
+  auto defaults = parse_pipeline_config("", "v.toml", ".");
+  ASSERT_TRUE(defaults) << defaults.message();
+  EXPECT_FALSE(defaults->realtime.any());
+
+  auto good = parse_pipeline_config(
+      "[realtime]\nlock_memory = true\npriority = 20\n[realtime.cpus]\nencode = [1]\nmatch = [0, 1]\n", "v.toml", ".");
+  ASSERT_TRUE(good) << good.message();
+  EXPECT_TRUE(good->realtime.lock_memory);
+  EXPECT_EQ(good->realtime.priority, 20);
+  EXPECT_EQ(good->realtime.cpus.at("encode"), std::vector<int>{1});
+  EXPECT_EQ(good->realtime.cpus.at("match"), (std::vector<int>{0, 1}));
+
+  for (const auto& [text, expected] :
+       {std::pair{"[realtime]\npriority = 120\n", "v.toml:2: key 'realtime.priority'"},
+        std::pair{"[realtime.cpus]\ngpu = [0]\n", "v.toml:2: key 'realtime.cpus.gpu': no such thread"},
+        std::pair{"[realtime.cpus]\n\nencode = [0.5]\n", "v.toml:3: key 'realtime.cpus.encode'"},
+        std::pair{"[realtime.cpus]\nencode = []\n", "realtime.cpus.encode"},
+        std::pair{"[realtime]\nlock = true\n", "lock"}}) {
+    auto refused = parse_pipeline_config(text, "v.toml", ".");
+    ASSERT_FALSE(refused) << text;
+    EXPECT_NE(refused.message().find(expected), std::string::npos) << refused.message();
+  }
+}
+
 drivers::recording::CameraCalibration camera_640x480(const char* name, double f) {
   drivers::recording::CameraCalibration c;
   c.name = name;
