@@ -13,8 +13,12 @@ target_link_libraries(retrace_vehicle PUBLIC retrace_pipeline retrace_drivers re
 
 # The vehicle's subcommands (run, record, replay, model); the tools build adds synth, mine, train,
 # eval, quantize, report and bench (main.cpp, RETRACE_TOOLS).
+# Busy worker processes for `bench pipeline --interference` (interference.h), a library for its test.
+add_library(retrace_interference interference.cpp)
+target_link_libraries(retrace_interference PUBLIC retrace_platform)
+
 add_executable(retrace main.cpp replay_command.cpp record_command.cpp run_command.cpp model_command.cpp)
-target_link_libraries(retrace PRIVATE retrace_vehicle retrace_pipeline retrace_closure_truth retrace_paths
+target_link_libraries(retrace PRIVATE retrace_vehicle retrace_interference retrace_pipeline retrace_closure_truth retrace_paths
   retrace_drivers retrace_platform CLI11::CLI11 nlohmann_json::nlohmann_json)
 if(RETRACE_TOOLS)
   target_sources(retrace PRIVATE train_command.cpp)

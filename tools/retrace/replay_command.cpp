@@ -27,6 +27,7 @@
 #include "tools/retrace/commands.h"
 #include "tools/retrace/pipeline_setup.h"
 #include "tools/retrace/script_path.h"
+#include "tools/retrace/interference.h"
 #include "tools/retrace/stop_signals.h"
 
 namespace retrace::tools {
@@ -41,6 +42,7 @@ struct ReplayArgs {
   bool stepped = false;
   int repeat = 1;  // bench pipeline: passes of the recording, back to back
   bool alone = true;  // bench pipeline: also the same work alone (a stepped replay), step by step
+  int interference = 0;  // bench pipeline: then the same run again with so many busy workers beside it
   // A measuring pass (bench pipeline's "alone"): no run summary, and nothing written but the
   // events file (no map, no trace, no stdout or UDP events), whatever the config names.
   bool quiet = false;
@@ -230,6 +232,10 @@ platform::Result<pipeline::RunSummary> replay_pipeline(const drivers::recording:
   if (args.repeat > 1)
     fmt::print(", {} passes of {:.1f} s", args.repeat, platform::ns_to_seconds(devices.passes().period_ns));
   fmt::print("\n");
+  if (args.fast) {
+    fmt::print("(--fast: keyframes wait in the queues by design, so capture_to_event below is not a latency "
+               "figure; the recorded pace is: drop --fast)\n");
+  }
   const eval::ClosureTruthOptions rules;
   print_run_summary(
       *summary, platform::ns_to_seconds(platform::now_ns() - wall_start),
@@ -301,6 +307,33 @@ std::string format_against_alone(const platform::LatencyReport& run, const platf
   return out;
 }
 
+// The run under load beside the same run idle: capture-to-event and the steps that matter, with
+// the ratio the issue's goal is stated in (p99 under load at most 2x idle, within the budget).
+std::string format_against_idle(const platform::LatencyReport& idle, const platform::LatencyReport& loaded,
+                                int workers, bool fast) {
+  auto find = [](const platform::LatencyReport& r, std::string_view stage) -> platform::LatencySummary {
+    for (const auto& [name, s] : r.stages)
+      if (name == stage) return s;
+    return {};
+  };
+  std::string out = fmt::format(
+      "under interference: {} busy worker process(es) beside the same run, ms\n"
+      "step                 idle p50  idle p99  load p50  load p99  p99 load/idle\n",
+      workers);
+  if (fast) out += "(--fast: capture_to_event includes the queues' waits by design; not a latency figure)\n";
+  for (std::string_view step : {platform::LatencyProfile::kCaptureToEvent, std::string_view("encode"),
+                                std::string_view("encode.place"), std::string_view("encode.structure"),
+                                std::string_view("verify"), std::string_view("match")}) {
+    const auto a = find(idle, step), b = find(loaded, step);
+    if (a.count == 0 || b.count == 0) continue;
+    out += fmt::format("{:<20} {:>9.2f} {:>9.2f} {:>9.2f} {:>9.2f} {:>14.2f}\n", step, a.p50_ms, a.p99_ms, b.p50_ms,
+                       b.p99_ms, a.p99_ms > 0 ? b.p99_ms / a.p99_ms : 0.0);
+  }
+  out += fmt::format("deadline misses: idle {} of {}, under load {} of {}\n", idle.deadline_misses, idle.events,
+                     loaded.deadline_misses, loaded.events);
+  return out;
+}
+
 int run_bench_pipeline(ReplayArgs args, const std::string& out) {
   auto log = platform::logger("bench");
   auto recording = drivers::recording::Recording::open(args.recording);
@@ -355,6 +388,30 @@ int run_bench_pipeline(ReplayArgs args, const std::string& out) {
     fmt::print("{}", format_against_alone(summary->latency, by_itself->latency));
     report["alone"] = nlohmann::json::parse(platform::to_json(by_itself->latency));
   }
+  if (args.interference > 0) {
+    // The same run again, paced as the first, with busy processes beside it: what a vehicle
+    // computer's other work does to the latency (issue 30).
+    ReplayArgs loaded = args;
+    loaded.quiet = true;
+    loaded.pipeline.events = out + "/interference-events.jsonl";
+    loaded.pipeline.trace.clear();
+    std::filesystem::remove(loaded.pipeline.events, ec);
+    auto workers = Interference::start(args.interference);
+    if (!workers) {
+      fmt::print(stderr, "retrace bench pipeline: {}\n", workers.message());
+      return 1;
+    }
+    auto under_load = replay_pipeline(*recording, loaded);
+    const double worker_cpu_s = workers->stop();
+    if (!under_load) {
+      fmt::print(stderr, "retrace bench pipeline: the run under interference: {}\n", under_load.message());
+      return 1;
+    }
+    fmt::print("{}", format_against_idle(summary->latency, under_load->latency, args.interference, args.fast));
+    report["interference"] = nlohmann::json::parse(platform::to_json(under_load->latency));
+    report["interference"]["workers"] = args.interference;
+    report["interference"]["worker_cpu_s"] = worker_cpu_s;
+  }
   const std::string json_path = out + "/latency.json";
   {
     std::ofstream f(json_path);
@@ -404,6 +461,12 @@ void add_bench_pipeline_command(CLI::App& bench, int& exit_code) {
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
   cmd->add_option("--out", *out, "Folder for latency.json, latency.png, events.jsonl, trace.json")
+      ->capture_default_str();
+  cmd->add_option("--interference", args->interference,
+                  "Then run again with N busy worker processes beside the pipeline (arithmetic and passes over "
+                  "a 32 MiB buffer each) and report latency under that load against idle (latency.json "
+                  "\"interference\")")
+      ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
   cmd->add_flag("!--no-alone", args->alone,
                 "Skip the second, stepped pass that measures each step alone (latency.json \"alone\")");

@@ -1,1 +1,2 @@
 retrace_test(bench_pipeline_test SOURCES bench_pipeline_test.cpp LIBS nlohmann_json::nlohmann_json FOREST_SMALL)
+retrace_test(interference_test SOURCES interference_test.cpp LIBS retrace_interference)

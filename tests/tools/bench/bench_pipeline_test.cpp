@@ -164,5 +164,43 @@ TEST(BenchPipeline, RepeatPlaysTheRecordingAgainAndReportsMemory) {
   EXPECT_GT(memory["database_bytes_per_keyframe"].get<std::size_t>(), 64U);
 }
 
+// Busy workers beside the run change its timing, never its results: replayed --fast (backpressure,
+// reproducible) the run under load emits the same keyframes and closures as the idle one, and the
+// report compares the two.
+TEST(BenchPipeline, InterferenceRunsTheSameReplayAgainBesideBusyWorkersAndComparesItWithIdle) {
+  const std::string binary = testing::retrace_binary();
+  if (binary.empty()) GTEST_SKIP() << "RETRACE_BIN not set (run through ctest)";
+  testing::ScratchDir scratch("bench_pipeline_interference");
+  const std::string out = scratch.file("out");
+  const std::string output = bench(binary, out, "--no-alone --interference 1");
+  EXPECT_NE(output.find("under interference: 1 busy worker"), std::string::npos) << output;
+  EXPECT_NE(output.find("p99 load/idle"), std::string::npos) << output;
+
+  const auto report = latency_report(out);
+  ASSERT_TRUE(report.contains("interference")) << report.dump();
+  const auto& loaded = report["interference"];
+  EXPECT_EQ(loaded["workers"].get<int>(), 1);
+  EXPECT_GT(loaded["worker_cpu_s"].get<double>(), 0.0) << "the worker must have run";
+  EXPECT_EQ(loaded["events"].get<std::uint64_t>(), report["events"].get<std::uint64_t>());
+
+  auto lines = [](const std::string& path, const std::string& type) {
+    std::vector<std::string> kept;
+    std::ifstream in(path);
+    for (std::string line; std::getline(in, line);) {
+      auto event = nlohmann::json::parse(line);
+      if (event["type"] != type) continue;
+      event.erase("latency_ms");
+      event.erase("t_wall");
+      kept.push_back(event.dump());
+    }
+    return kept;
+  };
+  for (const char* type : {"keyframe", "loop_closure"}) {
+    const auto idle = lines(out + "/events.jsonl", type);
+    EXPECT_FALSE(std::string(type) == "keyframe" && idle.empty());
+    EXPECT_EQ(idle, lines(out + "/interference-events.jsonl", type)) << type;
+  }
+}
+
 }  // namespace
 }  // namespace retrace::tools
