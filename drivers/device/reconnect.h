@@ -106,9 +106,16 @@ void report_opened(bool& ever_opened, std::uint64_t& reconnects, const std::stri
 // the smallest host - device difference seen is the best offset; it is allowed to rise by
 // drift_ppm of the elapsed time so a device clock that runs slow is followed too (one that runs
 // fast lowers the minimum by itself). Mapped times are never later than their receive time.
+//
+// A device clock that steps (PTP taking a new grandmaster, a camera's clock set, a wall-clock stamp
+// stepped by NTP) is no drift: a step back would otherwise map every later frame that far into the
+// past, where no odometry is, and the run would stop making keyframes. No transport delays a frame
+// by `max_delay_ns`, so a difference that far from the offset is a step, and the mapping starts
+// again from that pair (counted: steps()).
 class ClockMapper {
  public:
-  explicit ClockMapper(double drift_ppm = 200.0) : drift_(drift_ppm * 1e-6) {}
+  explicit ClockMapper(double drift_ppm = 200.0, platform::TimeNs max_delay_ns = platform::kNsPerSecond)
+      : drift_(drift_ppm * 1e-6), max_delay_ns_(max_delay_ns) {}
 
   platform::TimeNs map(platform::TimeNs device_ns, platform::TimeNs host_ns) {
     const platform::TimeNs candidate = host_ns - device_ns;
@@ -117,6 +124,11 @@ class ClockMapper {
       have_ = true;
     } else {
       offset_ += static_cast<platform::TimeNs>(drift_ * static_cast<double>(host_ns - last_host_ns_));
+      if (candidate - offset_ > max_delay_ns_ || offset_ - candidate > max_delay_ns_) {
+        last_step_ns_ = offset_ - candidate;  // > 0: the device clock stepped forward
+        ++steps_;
+        offset_ = candidate;
+      }
       offset_ = std::min(offset_, candidate);
     }
     last_host_ns_ = host_ns;
@@ -124,12 +136,18 @@ class ClockMapper {
   }
   // After a reconnect the device clock may have restarted.
   void reset() { have_ = false; }
+  // Steps of the device clock seen so far, and the last one's size (> 0: forward).
+  std::uint64_t steps() const { return steps_; }
+  platform::TimeNs last_step_ns() const { return last_step_ns_; }
 
  private:
   double drift_;
+  platform::TimeNs max_delay_ns_;
   bool have_ = false;
   platform::TimeNs offset_ = 0;
   platform::TimeNs last_host_ns_ = 0;
+  std::uint64_t steps_ = 0;
+  platform::TimeNs last_step_ns_ = 0;
 };
 
 }  // namespace retrace::drivers::device

@@ -1,6 +1,6 @@
 # tests of drivers
 retrace_test(drivers_test
-  SOURCES candump_test.cpp j1939_test.cpp odometry_test.cpp recording_test.cpp replay_test.cpp
+  SOURCES candump_test.cpp clock_mapper_test.cpp j1939_test.cpp odometry_test.cpp recording_test.cpp replay_test.cpp
   LIBS retrace_drivers)
 retrace_test(undistortion_test SOURCES undistortion_test.cpp LIBS retrace_drivers opencv_imgproc opencv_calib3d)
 retrace_test(vehicle_can_test

@@ -28,8 +28,8 @@ packages=(
   libsystemd-dev
   # fast inference engines (oneDNN, OpenMP) and ONNX export/import (optional in CMake)
   libdnnl-dev libonnx-dev libprotobuf-dev protobuf-compiler
-  # tests and benchmarks
-  libgtest-dev libgmock-dev libbenchmark-dev
+  # tests and benchmarks; faketime steps the wall clock under `retrace run` (a clock-step fault test)
+  libgtest-dev libgmock-dev libbenchmark-dev faketime
   # the peer of `retrace bench database` (optional in CMake)
   libfaiss-dev
 )

@@ -2,6 +2,7 @@
 #include "drivers/camera/aravis/aravis_camera.h"
 
 #include <algorithm>
+#include <cstdlib>
 
 #include <arv.h>
 #include <fmt/format.h>
@@ -322,8 +323,16 @@ ReadResult AravisCamera::read(Frame& frame, TimeNs timeout_ns) {
   if (!problem.empty())
     return {ReadStatus::kError, fmt::format("{}: frame {}: {}", name(), sequence, problem)};
 
-  camera::deliver(frame, sequence, options_.live, width_, height_, now,
-                  device_ns != 0 ? clock_.map(static_cast<TimeNs>(device_ns), now) : now, std::move(pixels));
+  const std::uint64_t steps_before = clock_.steps();
+  const TimeNs t_sensor = device_ns != 0 ? clock_.map(static_cast<TimeNs>(device_ns), now) : now;
+  if (clock_.steps() != steps_before) {
+    platform::logger("camera.aravis")
+        ->warn("{}: frame {}: the camera's clock stepped {} by {:.3f} s (PTP, or its clock was set); frames are "
+               "timed from this one on",
+               name(), sequence, clock_.last_step_ns() > 0 ? "forward" : "back",
+               platform::ns_to_seconds(std::abs(clock_.last_step_ns())));
+  }
+  camera::deliver(frame, sequence, options_.live, width_, height_, now, t_sensor, std::move(pixels));
   ++counters_.frames;
   return {ReadStatus::kOk, {}};
 }

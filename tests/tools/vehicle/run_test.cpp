@@ -3,7 +3,9 @@
 // READY=1, WATCHDOG=1 (the pipeline is processing frames), STATUS= and STOPPING=1, and that the run
 // produced keyframe events and stopped cleanly on SIGINT with its latency table. Plus the watchdog's
 // progress rule on its own.
+#include <filesystem>
 #include <fstream>
+#include <regex>
 #include <set>
 
 #include <gtest/gtest.h>
@@ -147,6 +149,85 @@ TEST(RetraceRun, OnTheFakeCameraUnderSystemdItNotifiesAndEmitsKeyframes) {
   }
   ASSERT_GE(s.size(), 3U);
   for (std::size_t i = 1; i < s.size(); ++i) EXPECT_GE(s[i] - s[i - 1], 2.0 - 1e-9);
+}
+
+// libfaketime, which makes the wall clock (CLOCK_REALTIME) of the process it is preloaded into read
+// what a file says, read again at every call: the clock steps as NTP or PTP would step it.
+std::string faketime_library() {
+  for (const auto& dir : {"/usr/lib/x86_64-linux-gnu/faketime", "/usr/lib/aarch64-linux-gnu/faketime",
+                          "/usr/lib/faketime"}) {
+    const std::string path = std::string(dir) + "/libfaketimeMT.so.1";
+    if (std::filesystem::exists(path)) return path;
+  }
+  return {};
+}
+
+// The wall clock stepped back an hour, then forward two, under `retrace run` (NTP correcting a
+// vehicle computer that booted without time, PTP taking a new grandmaster). The pipeline times on
+// CLOCK_MONOTONIC, but the fake camera stamps its frames with the wall clock, as a camera on PTP
+// time does: each step reaches the pipeline as a step of the camera's clock. The run must log the
+// steps, keep making keyframes after each, and neither frame times nor latencies may jump.
+TEST(RetraceRun, TheClockSteppingBackAndForwardMidRunIsLoggedAndKeyframesGoOnInOrder) {
+  const std::string binary = testing::retrace_binary();
+  if (binary.empty()) GTEST_SKIP() << "RETRACE_BIN not set";
+  const std::string faketime = faketime_library();
+  if (faketime.empty()) GTEST_SKIP() << "libfaketime not installed (Debian: faketime)";
+  testing::ScratchDir dir("run_clock_step");
+  const std::string offset = dir.file("wall-clock-offset");
+  auto set_offset = [&](const char* spec) { std::ofstream(offset) << spec << "\n"; };
+  set_offset("+0");
+  const std::string events = dir.file("events.jsonl");
+  testing::Child child({binary, "run", "--config", std::string(RETRACE_SOURCE_DIR) + "/config/aravis-fake.toml",
+                        "--events", events},
+                       dir.file("run.out"),
+                       {"LD_PRELOAD=" + faketime, "FAKETIME_TIMESTAMP_FILE=" + offset, "FAKETIME_NO_CACHE=1",
+                        "FAKETIME_DONT_FAKE_MONOTONIC=1"});
+  ASSERT_TRUE(child.spawned());
+  auto keyframes_reach = [&](std::size_t count) {
+    return testing::eventually([&] { return !child.running() || keyframe_events(events) >= count; },
+                               testing::scaled(std::chrono::seconds(120))) &&
+           child.running();
+  };
+  ASSERT_TRUE(keyframes_reach(3)) << platform::read_file(dir.file("run.out")).value_or("");
+  std::vector<std::size_t> at_step;
+  for (const char* spec : {"-3600", "+3600"}) {
+    set_offset(spec);
+    at_step.push_back(keyframe_events(events));
+    ASSERT_TRUE(keyframes_reach(at_step.back() + 3))
+        << "no keyframes after the clock step " << spec << ":\n" << platform::read_file(dir.file("run.out")).value_or("");
+  }
+  child.signal(SIGINT);
+  testing::eventually([&] { return !child.running(); }, testing::scaled(std::chrono::seconds(60)));
+  EXPECT_EQ(child.wait(std::chrono::seconds(1)), 0);
+  const std::string printed = platform::read_file(dir.file("run.out")).value_or("");
+  // The step as the camera's clock saw it: the wall clock's, within the frames' timing (ms).
+  auto logged_step = [&](const std::string& direction) {
+    std::smatch m;
+    const std::regex pattern("the camera's clock stepped " + direction + " by ([0-9.]+) s");
+    return std::regex_search(printed, m, pattern) ? std::stod(m[1]) : -1.0;
+  };
+  EXPECT_NEAR(logged_step("back"), 3600.0, 0.5) << printed;
+  EXPECT_NEAR(logged_step("forward"), 7200.0, 0.5) << printed;
+
+  std::ifstream in(events);
+  std::int64_t last_t = 0;
+  double last_s = -1;
+  std::size_t keyframes = 0;
+  for (std::string line; std::getline(in, line);) {
+    const auto j = nlohmann::json::parse(line);
+    if (j["type"] != "keyframe") continue;
+    ++keyframes;
+    const auto t = j["t_ns"].get<std::int64_t>();
+    EXPECT_GT(t, last_t) << "keyframe " << j["keyframe"] << ": frame times must keep increasing";
+    EXPECT_LT(t - last_t, last_t == 0 ? t + 1 : 60 * std::int64_t{1'000'000'000}) << "a jump of the frame time";
+    EXPECT_GE(j["s_m"].get<double>(), last_s);
+    const double total = j["latency_ms"]["total"].get<double>();
+    EXPECT_GE(total, 0.0);
+    EXPECT_LT(total, 60'000.0) << "a latency carrying the step";
+    last_t = t;
+    last_s = j["s_m"].get<double>();
+  }
+  EXPECT_GE(keyframes, at_step.back() + 3);
 }
 
 }  // namespace
