@@ -8,13 +8,9 @@
 #include <cstring>
 #include <set>
 
-#include <fcntl.h>
 #include <fmt/format.h>
 #include <fmt/ranges.h>
 #include <nlohmann/json.hpp>
-#include <sys/mman.h>
-#include <sys/stat.h>
-#include <unistd.h>
 
 #include "models/json_util.h"
 #include "models/quantization.h"
@@ -518,19 +514,7 @@ platform::Result<ParsedModel> parse_model(std::span<const std::byte> file, std::
 
 struct ModelFile::Storage {
   std::vector<std::byte> owned;
-  void* map = nullptr;
-  std::size_t map_size = 0;
-
-  Storage() = default;
-  Storage(const Storage&) = delete;
-  Storage& operator=(const Storage&) = delete;
-  ~Storage() {
-    if (map != nullptr) munmap(map, map_size);
-  }
-  std::span<const std::byte> bytes() const {
-    if (map != nullptr) return {static_cast<const std::byte*>(map), map_size};
-    return owned;
-  }
+  std::span<const std::byte> bytes() const { return owned; }
 };
 
 ModelFile::ModelFile(std::unique_ptr<Storage> storage, ParsedModel parsed, std::string label)
@@ -540,29 +524,12 @@ ModelFile& ModelFile::operator=(ModelFile&&) noexcept = default;
 ModelFile::~ModelFile() = default;
 
 platform::Result<ModelFile> ModelFile::open(const std::string& path) {
-  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (fd < 0) return make_error("{}: cannot open: {}", path, std::strerror(errno));
-  struct stat st {};
-  if (fstat(fd, &st) != 0) {
-    const int err = errno;
-    ::close(fd);
-    return make_error("{}: cannot stat: {}", path, std::strerror(err));
-  }
-  auto storage = std::make_unique<Storage>();
-  if (st.st_size > 0) {
-    void* map = mmap(nullptr, static_cast<std::size_t>(st.st_size), PROT_READ, MAP_PRIVATE, fd, 0);
-    if (map == MAP_FAILED) {
-      const int err = errno;
-      ::close(fd);
-      return make_error("{}: cannot memory-map {} bytes: {}", path, st.st_size, std::strerror(err));
-    }
-    storage->map = map;
-    storage->map_size = static_cast<std::size_t>(st.st_size);
-  }
-  ::close(fd);  // the mapping keeps the file's pages reachable
-  auto parsed = parse_model(storage->bytes(), path);
-  if (!parsed) return parsed.error();
-  return ModelFile(std::move(storage), std::move(*parsed), path);
+  // Read into memory, not mapped: a mapping would show the running model whatever is written onto
+  // the file later (a `cp` over it) and raise SIGBUS at a read past a truncation. The service keeps
+  // the model it loaded whatever happens to the file (docs/reliability.md).
+  auto bytes = read_file_bytes(path);
+  if (!bytes) return bytes.error();
+  return from_bytes(std::move(*bytes), path);
 }
 
 platform::Result<ModelFile> ModelFile::from_bytes(std::vector<std::byte> bytes, std::string label) {

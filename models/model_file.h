@@ -7,7 +7,7 @@
 //                        (in range, contiguous, non-overlapping, covering the data exactly).
 //   parse_model()        the above, then the metadata's meaning and the tensors against the
 //                        network description (every required tensor, exact shapes, nothing else).
-// ModelFile owns the bytes (memory-mapped from disk, or an owned buffer) and hands out zero-copy
+// ModelFile owns the bytes (read from disk into memory, or given) and hands out zero-copy
 // views. It is immutable after loading, so any number of threads may read it at once.
 //
 // Every error names the file, the tensor or metadata field, and what was expected vs found.

@@ -174,7 +174,7 @@ std::string to_json_line(const StatsEvent& e) {
 std::string to_json_line(const DeviceEvent& e) {
   nlohmann::json j = {{"type", "device"}, {"t_ns", e.t_ns},     {"device", e.device},
                       {"camera", e.camera}, {"status", e.status}};
-  if (e.status == "lost") {
+  if (e.status == "lost" || e.status == "changed") {
     j["message"] = e.message;
   } else {
     j["gap_ms"] = e.gap_ms;

@@ -83,10 +83,10 @@ struct StatsEvent {
 // the first good frame after it, with how long the gap lasted and how many reads failed meanwhile.
 struct DeviceEvent {
   platform::TimeNs t_ns = 0;  // "lost": when the failed read returned; "back": the good frame's capture time
-  std::string device;         // Camera::name(): "aravis:Fake_1", "v4l2:/dev/video0"
-  int camera = 0;
-  std::string status;         // "lost" or "back"
-  std::string message;        // the driver's reason ("lost" only)
+  std::string device;         // Camera::name(): "aravis:Fake_1", "v4l2:/dev/video0"; a model file: "model:place"
+  int camera = 0;             // -1 for a model file
+  std::string status;         // "lost" or "back"; a model file: "changed"
+  std::string message;        // the driver's reason ("lost"), what happened to the file ("changed")
   double gap_ms = 0;          // "back": since the last good frame before the gap
   std::uint64_t errors = 0;   // "back": failed reads during the gap
 };

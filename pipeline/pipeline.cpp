@@ -22,6 +22,7 @@
 #include "pipeline/run_state.h"
 #include "pipeline/stages.h"
 #include "platform/bounded_queue.h"
+#include "platform/file_io.h"
 #include "platform/log.h"
 #include "platform/realtime.h"
 #include "platform/text.h"
@@ -105,11 +106,20 @@ struct ProgressCounters {
   void reset();
 };
 
+// A model file as it was when it was loaded, watched by the capture thread (Run::watch_model_files).
+struct WatchedModelFile {
+  std::string role;  // "place", "pose"
+  std::string path;
+  platform::FileIdentity loaded;
+  bool reported = false;
+};
+
 struct Pipeline::Impl {
   ProgressCounters progress;
   LoadedModel place;
   std::optional<LoadedModel> pose;
   std::vector<std::unique_ptr<EventSink>> sinks;
+  std::vector<WatchedModelFile> model_files;
 };
 
 namespace {
@@ -287,7 +297,14 @@ class Run {
     events_.write(to_json_line(event));
   }
 
+  // A model file replaced, rewritten or removed on disk under the run (a package upgrade, a `cp`
+  // onto it): the run goes on with the model it loaded, which it holds in memory (models/model_file.h),
+  // since a new place model's descriptors would not match the database's; a `device` event and the
+  // log say so once per file, and a restart loads the new one (docs/reliability.md).
+  void watch_model_files(std::vector<WatchedModelFile>* files) { model_files_ = files; }
+
   FrameRead read_frame(drivers::Camera& camera, drivers::Frame& frame) {
+    check_model_files();
     const auto r = camera.read(frame, kPollNs);
     if (r.status == ReadStatus::kEndOfStream) return FrameRead::kEnd;
     if (r.status == ReadStatus::kOk) {
@@ -309,6 +326,24 @@ class Run {
       }
     }
     return FrameRead::kNone;
+  }
+
+  void check_model_files() {
+    const TimeNs now = platform::now_ns();
+    if (model_files_ == nullptr || now < next_model_check_ns_) return;
+    next_model_check_ns_ = now + platform::kNsPerSecond;
+    for (auto& file : *model_files_) {
+      if (file.reported) continue;
+      const platform::FileIdentity on_disk = platform::file_identity(file.path);
+      if (on_disk == file.loaded) continue;
+      file.reported = true;
+      const std::string message =
+          fmt::format("{}: the {} model file was {} on disk since it was loaded; this run goes on with the model "
+                      "it loaded, a restart loads the new one",
+                      file.path, file.role, platform::describe_change(file.loaded, on_disk));
+      log_->warn("{}", message);
+      events_.write(to_json_line(DeviceEvent{now, "model:" + file.role, -1, "changed", message, 0, 0}));
+    }
   }
 
   // --- The stages in between ---
@@ -418,6 +453,9 @@ class Run {
 
  private:
   std::uint64_t dropped() const { return dropped_source_ ? dropped_source_() : 0; }
+
+  std::vector<WatchedModelFile>* model_files_ = nullptr;  // the capture thread's
+  TimeNs next_model_check_ns_ = 0;
 
   void span(std::string_view name, TimeNs start, TimeNs end, std::uint64_t keyframe) {
     if (trace_ != nullptr && start > 0 && end >= start) trace_->complete(name, start, end - start, keyframe);
@@ -823,6 +861,10 @@ platform::Result<std::unique_ptr<Pipeline>> Pipeline::create(PipelineOptions opt
   // took 5.0 ms with it and 2.2 ms without it (2 cores, docs/verification.md).
   cv::setNumThreads(1);
   if (auto permitted = platform::check_realtime(o.realtime, "realtime."); !permitted) return permitted.error();
+  // Taken before loading: a file changed while it loads is a change too.
+  pipeline->impl_->model_files.push_back({"place", o.models.place, platform::file_identity(o.models.place)});
+  if (!o.models.pose.empty())
+    pipeline->impl_->model_files.push_back({"pose", o.models.pose, platform::file_identity(o.models.pose)});
   auto place = load_model(o.models.place, o.models.engine, "place");
   if (!place) return place.error();
   if (place->file->network().head_kind == models::HeadKind::kPoseRegressor) {
@@ -959,6 +1001,7 @@ platform::Result<RunSummary> Pipeline::run(const RunInputs& inputs, RunMode mode
   run.match_stage().set_rig(inputs.rig);
   run.encode_stage().set_rig(inputs.rig);
   run.encode_stage().set_side_thread_start([&run] { run.enter_thread("structure", "structure"); });
+  run.watch_model_files(&impl_->model_files);
   // After the models and the map are loaded; MCL_FUTURE locks what the run maps from here on.
   if (auto locked = platform::lock_memory(options_.realtime, "realtime."); !locked) return locked.error();
   drivers::Camera& camera = *inputs.cameras[static_cast<std::size_t>(options_.camera)];

@@ -77,4 +77,18 @@ Status write_file_atomically(const std::string& path, std::string_view bytes) {
   return write_file_atomically(path, std::as_bytes(std::span<const char>(bytes.data(), bytes.size())));
 }
 
+FileIdentity file_identity(const std::string& path) {
+  struct stat st {};
+  if (::stat(path.c_str(), &st) != 0) return {};
+  return {true, static_cast<std::uint64_t>(st.st_dev), static_cast<std::uint64_t>(st.st_ino),
+          static_cast<std::int64_t>(st.st_size),
+          static_cast<std::int64_t>(st.st_mtim.tv_sec) * 1'000'000'000 + st.st_mtim.tv_nsec};
+}
+
+std::string_view describe_change(const FileIdentity& then, const FileIdentity& now) {
+  if (!now.exists) return "removed";
+  if (now.device != then.device || now.inode != then.inode) return "replaced";
+  return "rewritten";
+}
+
 }  // namespace retrace::platform

@@ -46,6 +46,10 @@ class FlakyCamera final : public drivers::Camera {
       return {drivers::ReadStatus::kError, "fake:flaky: device gone (ENODEV); reconnecting"};
     }
     frame.buffer = pool_.acquire();
+    if (!frame.buffer) {  // threaded: every buffer is still downstream; this frame comes at the next read
+      next_ = i;
+      return {drivers::ReadStatus::kTimeout, {}};
+    }
     frame.sequence = static_cast<std::uint64_t>(i);
     frame.t_sensor_ns = frame.t_capture_ns = i * kFramePeriod;
     frame.width = frame.height = 64;
@@ -80,9 +84,54 @@ class SilentBus final : public drivers::CanBus {
   TimeNs t_ = 0;
 };
 
+// A bus at line rate: the CCVS wheel speed every 20 ms as SilentBus sends it, and between two of
+// them `others` frames of everything else a vehicle bus carries (1 Mbit/s of 8-byte extended frames
+// is about 8000 a second, so 159 between two speeds), among them what a decoder must not take for
+// the speed: the same PGN from another source address, remote and error frames, short and empty
+// frames, and standard identifiers that share the low bits of the speed's.
+class FloodedBus final : public drivers::CanBus {
+ public:
+  FloodedBus(TimeNs end, int others) : end_(end), others_(others), sent_others_(others) {}
+  std::string name() const override { return "fake:flooded"; }
+  drivers::ReadResult read(drivers::CanFrame& frame, TimeNs) override {
+    if (t_ > end_) return {drivers::ReadStatus::kEndOfStream, {}};
+    if (sent_others_ == others_) {
+      frame = drivers::j1939::encode_ccvs(t_, 2.0, 0);
+      t_ += 20 * kNsPerMs;
+      sent_others_ = 0;
+      return {};
+    }
+    const std::uint32_t n = ++count_;
+    frame = drivers::j1939::encode_ccvs(t_ - 20 * kNsPerMs + (sent_others_ + 1) * (20 * kNsPerMs / (others_ + 1)),
+                                        40.0, 0);
+    switch (n % 6) {
+      case 0: frame.id = (frame.id & ~0xFFu) | (1 + n % 250); break;  // the speed's PGN, another sender
+      case 1: frame.remote = true; break;
+      case 2: frame.error = true; break;
+      case 3: frame.length = static_cast<std::uint8_t>(n % 3); break;  // short
+      case 4: frame.extended = false; frame.id = frame.id & 0x7FF; break;
+      default: {  // anything else, never the speed's PGN
+        const std::uint32_t speed_pgn = (frame.id >> 8) & 0x3FFFF;
+        frame.id = 0x18000000u | ((n * 2654435761u) & 0xFFFFFF);
+        if (((frame.id >> 8) & 0x3FFFF) == speed_pgn) frame.id ^= 0x100;
+      }
+    }
+    ++sent_others_;
+    return {};
+  }
+
+ private:
+  TimeNs end_;
+  int others_;
+  int sent_others_;  // starts full: the first frame is a speed
+  std::uint32_t count_ = 0;
+  TimeNs t_ = 0;
+};
+
 class PipelineFaults : public ::testing::Test {
  protected:
-  RunSummary run(drivers::Camera& camera, drivers::CanBus& bus, drivers::Camera* view = nullptr) {
+  RunSummary run(drivers::Camera& camera, drivers::CanBus& bus, drivers::Camera* view = nullptr,
+                 RunMode mode = RunMode::kStepped) {
     PipelineOptions options;
     if (view != nullptr) options.cameras = {0, 1};  // a rig: camera 1's frames are further views
     options.models.place = models_.place;
@@ -97,7 +146,8 @@ class PipelineFaults : public ::testing::Test {
     inputs.cameras = {&camera};
     if (view != nullptr) inputs.cameras.push_back(view);
     inputs.buses = {{"can0", &bus}};
-    auto summary = (*pipeline)->run(inputs, RunMode::kStepped);
+    inputs.as_fast_as_possible = true;
+    auto summary = (*pipeline)->run(inputs, mode);
     EXPECT_TRUE(summary) << summary.message();
     return summary ? *summary : RunSummary{};
   }
@@ -205,6 +255,28 @@ TEST_F(PipelineFaults, CanSilenceMarksOdometryStaleAndKeyframesResumeAfterIt) {
   EXPECT_TRUE(before);
   EXPECT_TRUE(after);
   EXPECT_TRUE(events("device").empty());
+}
+
+// The bus flooded at line rate, the pipeline threaded (a CAN thread decoding beside capture): the
+// same odometry and the same keyframes as on a bus that carries the wheel speed alone.
+TEST_F(PipelineFaults, ACanBusFloodedAtLineRateGivesTheSameOdometryAndKeyframesAsAQuietOne) {
+  const TimeNs end = 7 * platform::kNsPerSecond;
+  FlakyCamera quiet_camera(60, -1, -1);
+  FloodedBus quiet(end, 0);
+  const auto baseline = run(quiet_camera, quiet, nullptr, RunMode::kThreaded);
+  std::vector<std::pair<TimeNs, double>> expected;
+  for (const auto& k : events("keyframe")) expected.emplace_back(k["t_ns"].get<TimeNs>(), k["s_m"].get<double>());
+  lines_.clear();
+  FlakyCamera camera(60, -1, -1);
+  FloodedBus flooded(end, 159);
+  const auto summary = run(camera, flooded, nullptr, RunMode::kThreaded);
+  std::vector<std::pair<TimeNs, double>> got;
+  for (const auto& k : events("keyframe")) got.emplace_back(k["t_ns"].get<TimeNs>(), k["s_m"].get<double>());
+  ASSERT_GT(expected.size(), 5u);
+  EXPECT_EQ(got, expected);
+  EXPECT_EQ(summary.odometry_unavailable, baseline.odometry_unavailable);
+  EXPECT_NEAR(summary.distance_m, baseline.distance_m, 1e-9);
+  EXPECT_NEAR(summary.distance_m, 2.0 * 7.0, 0.1) << "the 40 m/s frames from other senders were taken for speed";
 }
 
 }  // namespace

@@ -5,6 +5,7 @@
 // progress rule on its own.
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <regex>
 #include <set>
 
@@ -228,6 +229,63 @@ TEST(RetraceRun, TheClockSteppingBackAndForwardMidRunIsLoggedAndKeyframesGoOnInO
     last_s = j["s_m"].get<double>();
   }
   EXPECT_GE(keyframes, at_step.back() + 3);
+}
+
+// The model files replaced under a running service (a package upgrade renames a new file over the
+// old one; `cp` rewrites it in place; someone removes it): the run keeps the models it loaded,
+// makes keyframes on, and says once per file what happened, in a `device` event and the log.
+TEST(RetraceRun, AModelFileRewrittenOrRemovedUnderTheRunIsReportedAndTheRunGoesOnWithWhatItLoaded) {
+  const std::string binary = testing::retrace_binary();
+  if (binary.empty()) GTEST_SKIP() << "RETRACE_BIN not set";
+  testing::ScratchDir dir("run_model_changed");
+  const std::string source = RETRACE_SOURCE_DIR;
+  const std::string place = dir.file("place-int8.safetensors");
+  const std::string pose = dir.file("pose-int8.safetensors");
+  std::filesystem::copy_file(source + "/models/shipped/place-int8.safetensors", place);
+  std::filesystem::copy_file(source + "/models/shipped/pose-int8.safetensors", pose);
+  std::string config = platform::read_file(source + "/config/aravis-fake.toml").value_or("");
+  ASSERT_FALSE(config.empty());
+  for (const auto& [from, to] : {std::pair{std::string("../models/shipped/"), dir.file("")},
+                                 std::pair{std::string("\"aravis-fake-can.log\""),
+                                           "\"" + source + "/config/aravis-fake-can.log\""}}) {
+    for (auto at = config.find(from); at != std::string::npos; at = config.find(from, at + to.size()))
+      config.replace(at, from.size(), to);
+  }
+  std::ofstream(dir.file("run.toml")) << config;
+  const std::string events = dir.file("events.jsonl");
+  testing::Child child({binary, "run", "--config", dir.file("run.toml"), "--events", events}, dir.file("run.out"));
+  ASSERT_TRUE(child.spawned());
+  auto changed_events = [&] {
+    std::map<std::string, std::string> changed;  // device -> message
+    std::ifstream in(events);
+    for (std::string line; std::getline(in, line);) {
+      auto j = nlohmann::json::parse(line, nullptr, false);
+      if (!j.is_discarded() && j.value("type", "") == "device" && j.value("status", "") == "changed")
+        changed[j["device"]] = j["message"];
+    }
+    return changed;
+  };
+  auto keyframes_reach = [&](std::size_t count) {
+    return testing::eventually([&] { return !child.running() || keyframe_events(events) >= count; },
+                               testing::scaled(std::chrono::seconds(120))) &&
+           child.running();
+  };
+  ASSERT_TRUE(keyframes_reach(3)) << platform::read_file(dir.file("run.out")).value_or("");
+  EXPECT_TRUE(changed_events().empty());
+  std::ofstream(place, std::ios::trunc) << "not a model any more";  // rewritten in place, shorter
+  std::filesystem::remove(pose);
+  const std::size_t at_change = keyframe_events(events);
+  ASSERT_TRUE(keyframes_reach(at_change + 5)) << platform::read_file(dir.file("run.out")).value_or("");
+  child.signal(SIGINT);
+  testing::eventually([&] { return !child.running(); }, testing::scaled(std::chrono::seconds(60)));
+  EXPECT_EQ(child.wait(std::chrono::seconds(1)), 0);
+  const auto changed = changed_events();
+  ASSERT_EQ(changed.size(), 2u) << platform::read_file(dir.file("run.out")).value_or("");
+  EXPECT_NE(changed.at("model:place").find("was rewritten on disk"), std::string::npos) << changed.at("model:place");
+  EXPECT_NE(changed.at("model:pose").find("was removed on disk"), std::string::npos) << changed.at("model:pose");
+  EXPECT_NE(changed.at("model:place").find("goes on with the model it loaded"), std::string::npos);
+  const std::string printed = platform::read_file(dir.file("run.out")).value_or("");
+  EXPECT_NE(printed.find("the place model file was rewritten"), std::string::npos) << printed;
 }
 
 }  // namespace
