@@ -13,6 +13,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include "drivers/can/candump/candump.h"
+#include "platform/log.h"
 #include "platform/text.h"
 
 namespace retrace::drivers::recording {
@@ -538,6 +539,26 @@ Result<platform::Trajectory> parse_tum(std::string_view text, const std::string&
   return std::move(trajectory).value();
 }
 
+namespace {
+
+// A writer killed mid-line leaves a last line without its line end. When the whole text does not
+// parse and it ends so, the text up to its last line end is tried: if that parses, the cut-off
+// line is ignored with a warning (docs/recording-format.md, "A recording cut off").
+template <typename Parse>
+auto parse_allowing_a_cut_off_end(std::string_view text, const std::string& path, Parse parse)
+    -> decltype(parse(text)) {
+  auto whole = parse(text);
+  const auto last_end = text.rfind('\n');
+  if (whole || text.empty() || text.back() == '\n' || last_end == std::string_view::npos) return whole;
+  auto cut = parse(text.substr(0, last_end + 1));
+  if (!cut) return whole;
+  platform::logger("recording")
+      ->warn("{}: the last line has no line end and does not parse (the writer was cut off): ignored", path);
+  return cut;
+}
+
+}  // namespace
+
 Result<Recording> Recording::open(const std::string& directory) {
   namespace fs = std::filesystem;
   Recording recording;
@@ -558,12 +579,25 @@ Result<Recording> Recording::open(const std::string& directory) {
   const std::string frames_path = (fs::path(directory) / "frames.csv").string();
   const auto frames_text = platform::read_file(frames_path);
   if (!frames_text) return make_error("{}: cannot read the file (missing)", frames_path);
-  auto frames = parse_frames_csv(*frames_text, frames_path, recording.info_.cameras);
+  auto frames = parse_allowing_a_cut_off_end(*frames_text, frames_path, [&](std::string_view text) {
+    return parse_frames_csv(text, frames_path, recording.info_.cameras);
+  });
   if (!frames) return frames.error();
   recording.frames_ = std::move(frames.value());
-  for (const auto& entry : recording.frames_) {
+  const bool cut_off = !frames_text->empty() && frames_text->back() != '\n';
+  for (std::size_t i = 0; i < recording.frames_.size(); ++i) {
+    const auto& entry = recording.frames_[i];
     std::error_code ec;
     if (!fs::is_regular_file(fs::path(directory) / entry.file, ec)) {
+      // The last line cut off inside its file name names an image that was never written.
+      if (cut_off && entry.line == std::ranges::max(recording.frames_, {}, &FrameEntry::line).line) {
+        platform::logger("recording")
+            ->warn("{}:{}: the last line has no line end and its image '{}' does not exist (the writer was cut "
+                   "off): ignored",
+                   frames_path, entry.line, entry.file);
+        recording.frames_.erase(recording.frames_.begin() + static_cast<std::ptrdiff_t>(i));
+        break;
+      }
       return make_error("{}:{}: field 'file': image '{}' does not exist", frames_path, entry.line,
                         entry.file);
     }
@@ -574,7 +608,8 @@ Result<Recording> Recording::open(const std::string& directory) {
   if (!can_text)
     return make_error("{}: cannot read the file (missing; a recording without CAN has an empty can.log)",
                       can_path);
-  auto records = candump::parse_log(*can_text, can_path);
+  auto records = parse_allowing_a_cut_off_end(
+      *can_text, can_path, [&](std::string_view text) { return candump::parse_log(text, can_path); });
   if (!records) return records.error();
   recording.can_frames_.reserve(records->size());
   recording.can_frame_interface_.reserve(records->size());
@@ -596,7 +631,8 @@ Result<Recording> Recording::open(const std::string& directory) {
   if (fs::exists(tum_path, ec)) {
     const auto tum_text = platform::read_file(tum_path);
     if (!tum_text) return make_error("{}: cannot read the file", tum_path);
-    auto trajectory = parse_tum(*tum_text, tum_path);
+    auto trajectory = parse_allowing_a_cut_off_end(
+        *tum_text, tum_path, [&](std::string_view text) { return parse_tum(text, tum_path); });
     if (!trajectory) return trajectory.error();
     recording.groundtruth_ = std::move(trajectory.value());
   }

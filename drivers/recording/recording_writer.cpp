@@ -239,6 +239,13 @@ platform::Result<RecordingWriter> RecordingWriter::create(const std::string& dir
   if (!state->frames) return make_error("{}: cannot create the file", state->path("frames.csv"));
   if (!state->can) return make_error("{}: cannot create the file", state->path("can.log"));
   state->frames << "timestamp_ns,camera,file\n";
+  // recording.yaml from the start, so a recording whose writer is killed opens and reads back up
+  // to its last complete frame (docs/recording-format.md); finish() writes it again.
+  state->frames.flush();
+  if (auto s = platform::write_file_atomically(state->path("recording.yaml"), format_recording_yaml(state->info));
+      !s) {
+    return s.error();
+  }
   return RecordingWriter(std::move(state));
 }
 
@@ -269,7 +276,13 @@ Status RecordingWriter::add_frame(int camera, TimeNs t_ns, const cv::Mat& image)
                                        state_->encoding == ImageEncoding::kPng ? "png" : "jpg");
   const std::string path = (state_->directory / file).string();
   if (auto s = state_->write_image(image, path); !s) return s;
+  // The frame's line goes out with it, after its image and the CAN frames before it: a writer
+  // killed now leaves every listed image whole and the CAN log up to the last listed frame.
+  if (state_->can.is_open() && !state_->can.flush()) return make_error("{}: write failed", state_->path("can.log"));
+  if (state_->groundtruth.is_open() && !state_->groundtruth.flush())
+    return make_error("{}: write failed", state_->path("groundtruth.tum"));
   state_->frames << t_ns << ',' << calibration.name << ',' << file << '\n';
+  state_->frames.flush();
   if (!state_->frames) return make_error("{}: write failed", state_->path("frames.csv"));
   state_->last_frame_t[index] = t_ns;
   ++state_->frame_count[index];

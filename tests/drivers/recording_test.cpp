@@ -3,6 +3,7 @@
 #include "drivers/recording/recording.h"
 
 #include <filesystem>
+#include <fstream>
 
 #include <gtest/gtest.h>
 #include <opencv2/imgcodecs.hpp>
@@ -155,16 +156,54 @@ TEST_F(RecordingTest, WriterRefusesBadInput) {
   EXPECT_CONTAINS(wrong.message(), "baseline_m");
 }
 
-TEST_F(RecordingTest, UnfinishedWriterLeavesNoRecording) {
+// A writer killed before finish() (retrace record under SIGKILL: tests/tools/vehicle) leaves a
+// recording that opens with every frame it listed.
+TEST_F(RecordingTest, AnUnfinishedWriterLeavesARecordingOfItsCompleteFrames) {
   const std::string unfinished = scratch_.file("unfinished");
   {
     auto writer = RecordingWriter::create(unfinished, retrace::testing::tiny_info());
     ASSERT_TRUE(writer);
     ASSERT_TRUE(writer->add_frame(0, 1, cv::Mat(24, 32, CV_8UC3, cv::Scalar::all(0))));
+    ASSERT_TRUE(writer->add_frame(0, 2, cv::Mat(24, 32, CV_8UC3, cv::Scalar::all(9))));
   }
   auto recording = Recording::open(unfinished);
-  ASSERT_FALSE(recording);
-  EXPECT_CONTAINS(recording.message(), "recording.yaml");
+  ASSERT_TRUE(recording) << recording.message();
+  EXPECT_EQ(recording->frames().size(), 2u);
+}
+
+// The last line of frames.csv, can.log or groundtruth.tum cut off by a kill (no line end) is
+// ignored; the same text with its line end is an error as before.
+TEST_F(RecordingTest, ALastLineCutOffByAKillIsIgnoredAndTheRestReads) {
+  const std::string dir = scratch_.file("cut-off");
+  {
+    auto writer = RecordingWriter::create(dir, retrace::testing::tiny_info());
+    ASSERT_TRUE(writer);
+    ASSERT_TRUE(writer->add_frame(0, 1000, cv::Mat(24, 32, CV_8UC3, cv::Scalar::all(0))));
+    ASSERT_TRUE(writer->add_frame(0, 2000, cv::Mat(24, 32, CV_8UC3, cv::Scalar::all(9))));
+    CanFrame can;
+    can.t_ns = 1500;
+    can.id = 0x123;
+    can.length = 2;
+    ASSERT_TRUE(writer->add_can_frame(can));
+    ASSERT_TRUE(writer->finish());
+  }
+  auto append = [&](const char* file, const std::string& text) {
+    std::ofstream(dir + "/" + file, std::ios::app) << text;
+  };
+  const std::string camera = retrace::testing::tiny_info().cameras[0].name;
+  for (const auto& [file, tail] : {std::pair{"frames.csv", std::string("3000,") + camera.substr(0, 1)},
+                                   std::pair{"frames.csv", "3000," + camera + "," + camera + "/0000"},
+                                   std::pair{"can.log", std::string("(0.000002000) can0 12")}}) {
+    const std::string before = retrace::platform::read_file(dir + "/" + file).value();
+    append(file, tail);
+    auto recording = Recording::open(dir);
+    ASSERT_TRUE(recording) << file << " + '" << tail << "': " << recording.message();
+    EXPECT_EQ(recording->frames().size(), 2u) << tail;
+    EXPECT_EQ(recording->can_frames().size(), 1u) << tail;
+    append(file, "\n");  // a whole line that does not parse is an error, as before
+    EXPECT_FALSE(Recording::open(dir)) << file << " + '" << tail << "\\n'";
+    std::ofstream(dir + "/" + file, std::ios::trunc) << before;
+  }
 }
 
 // Broken recordings: each message names the file and the line.
