@@ -182,7 +182,7 @@ TEST(RetraceRun, TheClockSteppingBackAndForwardMidRunIsLoggedAndKeyframesGoOnInO
                         "--events", events},
                        dir.file("run.out"),
                        {"LD_PRELOAD=" + faketime, "FAKETIME_TIMESTAMP_FILE=" + offset, "FAKETIME_NO_CACHE=1",
-                        "FAKETIME_DONT_FAKE_MONOTONIC=1"});
+                        "FAKETIME_DONT_FAKE_MONOTONIC=1", "NO_FAKE_STAT=1"});
   ASSERT_TRUE(child.spawned());
   auto keyframes_reach = [&](std::size_t count) {
     return testing::eventually([&] { return !child.running() || keyframe_events(events) >= count; },
@@ -209,6 +209,8 @@ TEST(RetraceRun, TheClockSteppingBackAndForwardMidRunIsLoggedAndKeyframesGoOnInO
   };
   EXPECT_NEAR(logged_step("back"), 3600.0, 0.5) << printed;
   EXPECT_NEAR(logged_step("forward"), 7200.0, 0.5) << printed;
+  // A clock step is no change of the model files (their times on disk did not move).
+  EXPECT_EQ(printed.find("model file was"), std::string::npos) << printed;
 
   std::ifstream in(events);
   std::int64_t last_t = 0;
