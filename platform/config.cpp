@@ -71,6 +71,119 @@ bool convert(const toml::node& node, std::vector<Element>& out) {
   return true;
 }
 
+// toml++ 3.3 (Debian 12's) asks whether a code point is whitespace with a lookup that reaches
+// __builtin_unreachable() for most of U+00A1..U+0499 (e.g. '°', 'ä') and a few other ranges. It asks
+// wherever TOML expects whitespace, a key or a value, and after a line-ending backslash in a
+// multi-line basic string: undefined behaviour on a typo such as "legs°" (tests/fuzz/fuzz_world
+// found it). TOML allows no character beyond ASCII in those places, so they are refused before
+// toml++ reads the text; strings and comments keep any UTF-8. Returns the offset of the first
+// such byte, or npos.
+std::size_t non_ascii_outside_strings(std::string_view text) {
+  enum class In { kCode, kComment, kBasic, kLiteral, kMultiBasic, kMultiLiteral };
+  In in = In::kCode;
+  bool trimming = false;  // after a line-ending backslash in a multi-line basic string
+  const auto at = [&](std::size_t i, std::string_view what) { return text.substr(i, what.size()) == what; };
+  // The closing delimiter of a multi-line string may be followed by one or two more quotes, which
+  // belong to the string.
+  const auto close_multi = [&](std::size_t& i, char quote) {
+    i += 2;
+    for (int extra = 0; extra < 2 && i + 1 < text.size() && text[i + 1] == quote; ++extra) ++i;
+  };
+  const std::size_t start = at(0, "\xEF\xBB\xBF") ? 3 : 0;  // a UTF-8 byte order mark, which toml++ skips
+  // Where a quote starts a string depends on what toml++ is reading there (fuzz_world and
+  // fuzz_pipeline_config found three inputs that a simpler model missed): a key is made of
+  // [A-Za-z0-9_-] and ends at any other character, but a bare value (a number, date, boolean or a
+  // typo) runs on to whitespace, ']', '}', ',' or '#', quotes and brackets included.
+  enum class Expect { kKey, kValue };
+  Expect expect = Expect::kKey;
+  bool bare_value = false;  // inside a bare value
+  std::string nesting;      // '[' (array) and '{' (inline table) of the value being read
+  const auto bare_key_char = [](char k) {
+    return (k >= 'A' && k <= 'Z') || (k >= 'a' && k <= 'z') || (k >= '0' && k <= '9') || k == '_' || k == '-';
+  };
+  for (std::size_t i = start; i < text.size(); ++i) {
+    const char c = text[i];
+    const bool ascii = static_cast<unsigned char>(c) < 0x80;
+    switch (in) {
+      case In::kCode:
+        if (!ascii) return i;
+        if (bare_value) {
+          if (std::string_view(" \t\r\n]},#").find(c) == std::string_view::npos) break;
+          bare_value = false;
+        }
+        if (c == '#') {
+          in = In::kComment;
+        } else if (c == '\n') {
+          if (nesting.empty()) expect = Expect::kKey;
+        } else if (c == '"' || c == '\'') {
+          const bool multi = at(i, c == '"' ? "\"\"\"" : "'''");
+          in = c == '"' ? (multi ? In::kMultiBasic : In::kBasic) : (multi ? In::kMultiLiteral : In::kLiteral);
+          if (multi) i += 2;
+        } else if (c == '=') {
+          expect = Expect::kValue;
+        } else if (c == '[' || c == '{') {
+          if (expect == Expect::kValue) nesting.push_back(c);  // else a table header
+          if (c == '{') expect = Expect::kKey;
+        } else if (c == ']' || c == '}') {
+          if (!nesting.empty()) nesting.pop_back();
+        } else if (c == ',') {
+          expect = !nesting.empty() && nesting.back() == '{' ? Expect::kKey : Expect::kValue;
+        } else if (expect == Expect::kValue && c != ' ' && c != '\t' && c != '\r') {
+          bare_value = true;
+        } else if (expect == Expect::kKey && !bare_key_char(c) && c != '.' && c != ' ' && c != '\t' &&
+                   c != '\r') {
+          // toml++ refuses the key here, before reading further; treat what follows as a bare value
+          bare_value = true;
+        }
+        break;
+      case In::kComment:
+        if (c == '\n') in = In::kCode;
+        break;
+      case In::kBasic:
+        if (c == '\\') {
+          // Escapes are ASCII; toml++ asks whether the character after a backslash is whitespace.
+          if (i + 1 < text.size() && static_cast<unsigned char>(text[i + 1]) >= 0x80) return i + 1;
+          ++i;
+        } else if (c == '"' || c == '\n') {
+          in = In::kCode;
+        }
+        break;
+      case In::kLiteral:
+        if (c == '\'' || c == '\n') in = In::kCode;
+        break;
+      case In::kMultiBasic:
+        if (trimming) {
+          if (c == ' ' || c == '\t' || c == '\n' || c == '\r') break;
+          if (!ascii) return i;
+          trimming = false;
+        }
+        if (c == '\\') {
+          std::size_t j = i + 1;
+          while (j < text.size() && (text[j] == ' ' || text[j] == '\t')) ++j;
+          if (j < text.size() && (text[j] == '\n' || text[j] == '\r')) {
+            trimming = true;
+            i = j;
+          } else if (j < text.size() && static_cast<unsigned char>(text[j]) >= 0x80) {
+            return j;  // escapes are ASCII, as above
+          } else {
+            ++i;  // an escape: the next character is the escaped one
+          }
+        } else if (at(i, "\"\"\"")) {
+          close_multi(i, '"');
+          in = In::kCode;
+        }
+        break;
+      case In::kMultiLiteral:
+        if (at(i, "'''")) {
+          close_multi(i, '\'');
+          in = In::kCode;
+        }
+        break;
+    }
+  }
+  return std::string_view::npos;
+}
+
 }  // namespace
 
 std::string ConfigTable::path(std::string_view key) const {
@@ -183,6 +296,15 @@ Config::~Config() = default;
 Result<Config> Config::parse(std::string_view text, const std::string& source) {
   Config config;
   config.source_ = std::make_shared<const std::string>(source);
+  if (const std::size_t bad = non_ascii_outside_strings(text); bad != std::string_view::npos) {
+    const std::string_view before = text.substr(0, bad);
+    const auto line = std::count(before.begin(), before.end(), '\n') + 1;
+    const auto line_start = before.rfind('\n');
+    const std::size_t column = line_start == std::string_view::npos ? bad + 1 : bad - line_start;
+    return make_error(
+        "{}:{}:{}: a character beyond ASCII outside a string or comment (TOML allows none there)", source,
+        line, column);
+  }
   try {
     config.table_ = std::make_unique<toml::table>(toml::parse(text, source));
   } catch (const toml::parse_error& e) {

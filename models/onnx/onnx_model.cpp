@@ -348,8 +348,11 @@ platform::Result<Initializer> read_tensor(const ::onnx::TensorProto& t, std::str
     if (d < 0 || d > (std::int64_t{1} << 34))
       return make_error("{}: {} \"{}\": dimension {} out of range", label, what, t.name(), d);
     init.shape.push_back(d);
+    // Checked before multiplying: two dimensions of 2^34 would overflow int64 (fuzz_onnx).
+    if (d > 0 && n > (std::int64_t{1} << 34) / d) {
+      return make_error("{}: {} \"{}\" is too large", label, what, t.name());
+    }
     n *= d;
-    if (n > (std::int64_t{1} << 34)) return make_error("{}: {} \"{}\" is too large", label, what, t.name());
   }
   if (t.has_data_location() && t.data_location() == ::onnx::TensorProto::EXTERNAL) {
     return make_error("{}: {} \"{}\" uses external data, which is not supported", label, what, t.name());
@@ -424,8 +427,10 @@ platform::Result<NetworkDescription> infer_netvlad(const Initializers& inits, in
   n.backbone.pool_after_last_block = false;
   for (std::size_t i = 0; i < convs.size(); ++i) {
     const int channels = static_cast<int>(convs[i].second->shape[0]);
-    const bool new_block = i == 0 || convs[i].first - convs[i - 1].first == 3;
-    if (!new_block && convs[i].first - convs[i - 1].first != 2) {
+    // In 64 bits: the indices are any int the names hold (fuzz_onnx found INT_MAX - INT_MIN).
+    const std::int64_t step = i == 0 ? 0 : std::int64_t{convs[i].first} - convs[i - 1].first;
+    const bool new_block = i == 0 || step == 3;
+    if (!new_block && step != 2) {
       return make_error("{}: encoder.{} follows encoder.{}: expected VGG's conv-ReLU(-pool) module order", label,
                         convs[i].first, convs[i - 1].first);
     }
@@ -472,7 +477,8 @@ struct WalkedBackbone {
 };
 
 std::string node_label(const ::onnx::NodeProto& node) {
-  return fmt::format("node \"{}\" ({})", node.name().empty() ? node.output(0) : node.name(), node.op_type());
+  const std::string& name = node.name().empty() && node.output_size() > 0 ? node.output(0) : node.name();
+  return fmt::format("node \"{}\" ({})", name, node.op_type());
 }
 
 const ::onnx::AttributeProto* attribute(const ::onnx::NodeProto& node, std::string_view name) {
@@ -522,6 +528,13 @@ class BackboneWalk {
     for (const ::onnx::NodeProto& node : graph.node()) {
       const std::string& op = node.op_type();
       if (op == "Constant") continue;
+      // Every node of the walk names its output (node.output(0) of a node without one read past
+      // the protobuf array: fuzz_onnx).
+      if (node.output_size() != 1 &&
+          (op == "Conv" || op == "BatchNormalization" || op == "Relu" || op == "Clip" || op == "Add")) {
+        return make_error("{}: {}: expected one output, found {}", label_, node_label(node),
+                          node.output_size());
+      }
       platform::Status s;
       if (op == "Conv") {
         // pytorch-NetVlad's assignment and WPCA are 1x1 convs too, but of the head.
@@ -978,7 +991,13 @@ platform::Result<ImportedModel> import_onnx(const std::string& bytes, const Impo
     result.metadata.provenance.extra["imported_from"] = label;
   }
   const NetworkDescription& network = result.metadata.network;
-  const Weights random = random_weights(network, {options.seed, false});
+  // Random weights only when a tensor is missing: made up front, a 600-byte file whose metadata
+  // names VGG16 took seconds and hundreds of MB before failing on its first initializer (fuzz_onnx).
+  std::optional<Weights> random;
+  const auto random_weight = [&](const std::string& name) -> const std::vector<float>& {
+    if (!random) random = random_weights(network, {options.seed, false});
+    return random->at(name);
+  };
   for (const TorchName& t : torch_names(network, layout)) {
     if (walked_weights && t.retrace_name.starts_with("backbone.")) {
       result.weights[t.retrace_name] = walked_weights->at(t.retrace_name);
@@ -993,9 +1012,9 @@ platform::Result<ImportedModel> import_onnx(const std::string& bytes, const Impo
       if (!optional || t.retrace_name.starts_with("backbone.")) {
         return make_error("{}: initializer \"{}\" (for {}) missing", label, t.torch_name, t.retrace_name);
       }
-      result.weights[t.retrace_name] =
-          t.retrace_name == "netvlad.assign.bias" ? std::vector<float>(random.at(t.retrace_name).size(), 0.0F)
-                                                  : random.at(t.retrace_name);
+      result.weights[t.retrace_name] = t.retrace_name == "netvlad.assign.bias"
+                                           ? std::vector<float>(random_weight(t.retrace_name).size(), 0.0F)
+                                           : random_weight(t.retrace_name);
       result.initialised_randomly.push_back(t.retrace_name);
       continue;
     }

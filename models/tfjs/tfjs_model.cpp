@@ -1,8 +1,10 @@
 #include "models/tfjs/tfjs_model.h"
 
+#include <climits>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <optional>
 
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
@@ -31,6 +33,19 @@ float half_to_float(std::uint16_t h) {
     v = std::ldexp(static_cast<float>(mantissa | 0x400U), static_cast<int>(exponent) - 25);
   }
   return sign != 0 ? -v : v;
+}
+
+// Keras and tfjs-converter fields read without json::value(), which throws on a field of another
+// type (fuzz_tfjs): a string field of another type reads as "?", which no caller accepts, and a
+// bool field of another type as nothing, which its caller refuses.
+std::string string_field(const json& object, const char* key, const char* fallback = "") {
+  if (!object.is_object() || !object.contains(key)) return fallback;
+  return object[key].is_string() ? object[key].get<std::string>() : "?";
+}
+std::optional<bool> bool_field(const json& object, const char* key, bool fallback) {
+  if (!object.is_object() || !object.contains(key)) return fallback;
+  if (!object[key].is_boolean()) return std::nullopt;
+  return object[key].get<bool>();
 }
 
 struct StoredWeight {
@@ -75,9 +90,15 @@ platform::Result<std::map<std::string, StoredWeight>> read_weights(const json& m
           return make_error("{}: weight \"{}\": shape: expected non-negative integers", where, name);
         }
         stored.shape.push_back(d.get<std::int64_t>());
-        count *= static_cast<std::size_t>(d.get<std::int64_t>());
+        // At most 2^32 values: the product of a few dimensions of 2^24 wrapped around size_t, and
+        // a wrapped count * width could pass the size check below (fuzz_tfjs).
+        const auto n = static_cast<std::size_t>(d.get<std::int64_t>());
+        if (n > 0 && count > (std::size_t{1} << 32) / n) {
+          return make_error("{}: weight \"{}\": shape: more than 2^32 values", where, name);
+        }
+        count *= n;
       }
-      const std::string dtype = w.value("dtype", "float32");
+      const std::string dtype = string_field(w, "dtype", "float32");
       if (dtype != "float32") {
         return make_error("{}: weight \"{}\": dtype: expected float32, found {}", where, name, dtype);
       }
@@ -86,7 +107,7 @@ platform::Result<std::map<std::string, StoredWeight>> read_weights(const json& m
       double scale = 1.0;
       if (w.contains("quantization")) {
         const json& q = w["quantization"];
-        stored_as = q.value("dtype", "");
+        stored_as = string_field(q, "dtype");
         if (stored_as == "uint8" || stored_as == "uint16") {
           if (!q.contains("min") || !q.contains("scale") || !q["min"].is_number() ||
               !q["scale"].is_number()) {
@@ -148,9 +169,39 @@ KerasNames keras_names(const std::string& layer) {
   return {name, name + "_BN"};
 }
 
+// A layer's "config" object; an empty one when it has none (operator[] on a const json must not be
+// given a missing key).
+const json& layer_config(const json& layer) {
+  static const json empty = json::object();
+  return layer.contains("config") && layer["config"].is_object() ? layer["config"] : empty;
+}
+
+// An integer of a Keras config as an int; -1, which no layer expects, when it is not an integer in
+// int's range (json's get<int>() of a float such as 1e300 is undefined behaviour).
+int as_int(const json& v) {
+  if (v.is_number_unsigned())
+    return v.get<std::uint64_t>() > INT_MAX ? -1 : static_cast<int>(v.get<std::uint64_t>());
+  if (!v.is_number_integer()) return -1;
+  const std::int64_t i = v.get<std::int64_t>();
+  return i < INT_MIN || i > INT_MAX ? -1 : static_cast<int>(i);
+}
+int config_int(const json& config, const char* key, int fallback) {
+  return config.contains(key) ? as_int(config[key]) : fallback;
+}
+// A list of integers (strides, kernel_size); {-1} when it is not a list.
+std::vector<int> config_ints(const json& config, const char* key, std::vector<int> fallback) {
+  if (!config.contains(key)) return fallback;
+  if (!config[key].is_array()) return {-1};
+  std::vector<int> out;
+  for (const json& v : config[key]) out.push_back(as_int(v));
+  return out;
+}
+
 const json* find_layer(const json& layers, const std::string& name) {
   for (const json& l : layers) {
-    if (l.is_object() && l.value("name", "") == name) return &l;
+    if (l.is_object() && l.contains("name") && l["name"].is_string() &&
+        l["name"].get_ref<const std::string&>() == name)
+      return &l;
   }
   return nullptr;
 }
@@ -185,7 +236,7 @@ platform::Result<ImportedBackbone> import_mobilenetv2(const std::string& model_j
   const json& layers = config["config"]["layers"];
 
   ImportedBackbone out;
-  out.keras_version = topology.value("keras_version", "");
+  out.keras_version = string_field(topology, "keras_version");
   auto weights = read_weights(root["weightsManifest"], std::filesystem::path(model_json).parent_path(),
                               model_json, out.weight_files);
   if (!weights) return weights.error();
@@ -211,23 +262,23 @@ platform::Result<ImportedBackbone> import_mobilenetv2(const std::string& model_j
           "{}: layer \"{}\" (for {}) is missing: is this Keras' MobileNetV2 with {} or more blocks?",
           model_json, conv == nullptr ? keras.conv : keras.batch_norm, l.name, backbone.depth);
     }
-    const std::string conv_class = conv->value("class_name", "");
+    const std::string conv_class = string_field(*conv, "class_name");
     const bool depthwise = l.depthwise();
-    const json& cc = (*conv)["config"];
+    const json& cc = layer_config(*conv);
     const std::string expected_class = depthwise ? "DepthwiseConv2D" : "Conv2D";
     if (conv_class != expected_class) {
       return make_error("{}: layer \"{}\": expected {}, found \"{}\"", model_json, keras.conv, expected_class,
                         conv_class);
     }
-    const std::vector<int> strides = cc.value("strides", std::vector<int>{1, 1});
-    const std::vector<int> kernel = cc.value("kernel_size", std::vector<int>{0, 0});
+    const std::vector<int> strides = config_ints(cc, "strides", {1, 1});
+    const std::vector<int> kernel = config_ints(cc, "kernel_size", {0, 0});
     if (strides != std::vector<int>{l.stride, l.stride} || kernel != std::vector<int>{l.kernel, l.kernel}) {
       return make_error("{}: layer \"{}\": expected a {}x{} kernel with stride {}", model_json, keras.conv,
                         l.kernel, l.kernel, l.stride);
     }
-    if (!depthwise && cc.value("filters", 0) != l.out.channels) {
+    if (!depthwise && config_int(cc, "filters", 0) != l.out.channels) {
       return make_error("{}: layer \"{}\": expected {} filters (width {}), found {}", model_json, keras.conv,
-                        l.out.channels, backbone.width_multiplier, cc.value("filters", 0));
+                        l.out.channels, backbone.width_multiplier, config_int(cc, "filters", 0));
     }
     const int in = l.in.channels / l.groups;
     const std::vector<std::int64_t> kernel_shape =
@@ -237,13 +288,25 @@ platform::Result<ImportedBackbone> import_mobilenetv2(const std::string& model_j
     if (!k) return k.error();
     const std::vector<std::int64_t> channels{l.out.channels};
     const std::vector<float>* conv_bias = nullptr;
-    if (cc.value("use_bias", false)) {
+    const std::optional<bool> use_bias = bool_field(cc, "use_bias", false);
+    if (!use_bias)
+      return make_error("{}: layer \"{}\": use_bias: expected true or false", model_json, keras.conv);
+    if (*use_bias) {
       auto b = take(keras.conv + "/bias", channels);
       if (!b) return b.error();
       conv_bias = *b;
     }
-    const json& bc = (*bn)["config"];
-    const double epsilon = bc.value("epsilon", 1e-3);
+    const json& bc = layer_config(*bn);
+    if (bc.contains("epsilon") && !bc["epsilon"].is_number()) {
+      return make_error("{}: layer \"{}\": epsilon: expected a number", model_json, keras.batch_norm);
+    }
+    const double epsilon = bc.contains("epsilon") ? bc["epsilon"].get<double>() : 1e-3;
+    const std::optional<bool> scale = bool_field(bc, "scale", true);
+    const std::optional<bool> center = bool_field(bc, "center", true);
+    if (!scale || !center) {
+      return make_error("{}: layer \"{}\": scale and center: expected true or false", model_json,
+                        keras.batch_norm);
+    }
     const auto bn_param = [&](const char* what, bool present,
                               float fallback) -> platform::Result<std::vector<float>> {
       if (!present) return std::vector<float>(static_cast<std::size_t>(l.out.channels), fallback);
@@ -251,8 +314,8 @@ platform::Result<ImportedBackbone> import_mobilenetv2(const std::string& model_j
       if (!v) return v.error();
       return **v;
     };
-    auto gamma = bn_param("gamma", bc.value("scale", true), 1.0F);
-    auto beta = bn_param("beta", bc.value("center", true), 0.0F);
+    auto gamma = bn_param("gamma", *scale, 1.0F);
+    auto beta = bn_param("beta", *center, 0.0F);
     auto mean = bn_param("moving_mean", true, 0.0F);
     auto variance = bn_param("moving_variance", true, 1.0F);
     for (const auto* r : {&gamma, &beta, &mean, &variance})

@@ -4,6 +4,7 @@
 // from its nodes (batch norm folded), and other graphs are refused naming the node.
 #include "models/onnx/onnx_model.h"
 
+#include <chrono>
 #include <cmath>
 #include <iostream>
 
@@ -450,6 +451,81 @@ TEST(OnnxModelTest, TorchvisionBackboneInitialisesAGivenNetwork) {
   EXPECT_EQ(imported->weights.at("backbone.conv2_2.weight"), w.at("backbone.conv2_2.weight"));
   EXPECT_THAT(imported->initialised_randomly, ::testing::Contains("regressor.fc1.weight"));
   EXPECT_THAT(import_onnx("not protobuf at all", {}, "bad.onnx").message(), HasSubstr("bad.onnx"));
+}
+
+// Inputs tests/fuzz/fuzz_onnx found (docs/fuzzing.md). Each was undefined behaviour (signed
+// overflow, which the asan preset turns into a failure) or a slow allocation before the fix.
+// A float initializer of `dims` holding `values` ones (fewer than the shape needs, for shapes too
+// large to hold).
+void float_initializer(::onnx::ModelProto& proto, const std::string& name,
+                       std::initializer_list<std::int64_t> dims, int values) {
+  ::onnx::TensorProto* t = proto.mutable_graph()->add_initializer();
+  t->set_name(name);
+  t->set_data_type(::onnx::TensorProto::FLOAT);
+  for (const std::int64_t d : dims) t->add_dims(d);
+  for (int i = 0; i < values; ++i) t->add_float_data(1.0F);
+}
+
+TEST(OnnxModelTest, FuzzedNodeWithoutAnOutputIsRefused) {
+  // fuzz_onnx flipped a bit of a MobileNetV2 graph's Add node, turning its output into an unknown
+  // field: the walk read node.output(0) of an empty list (UBSan: a null protobuf array).
+  const NetworkDescription n = tiny("tiny-mobilenet-netvlad");
+  auto bytes = export_onnx(default_metadata(n), random_weights(n, {17, true}));
+  ASSERT_TRUE(bytes) << bytes.message();
+  ::onnx::ModelProto proto;
+  ASSERT_TRUE(proto.ParseFromString(*bytes));
+  proto.clear_metadata_props();
+  for (const std::string op : {"Add", "Conv", "Clip"}) {
+    SCOPED_TRACE(op);
+    ::onnx::ModelProto changed = proto;
+    ::onnx::NodeProto* node = nullptr;
+    for (auto& candidate : *changed.mutable_graph()->mutable_node()) {
+      if (candidate.op_type() == op) {
+        node = &candidate;
+        break;
+      }
+    }
+    ASSERT_NE(node, nullptr);
+    node->clear_output();
+    node->clear_name();  // the message then names the node by its op alone
+    EXPECT_THAT(import_onnx(changed.SerializeAsString(), {}, "no-output.onnx").message(),
+                HasSubstr("expected one output, found 0"));
+  }
+}
+
+TEST(OnnxModelTest, FuzzedDimensionsWhoseProductOverflowsAreRefused) {
+  ::onnx::ModelProto proto;
+  float_initializer(proto, "a", {std::int64_t{1} << 34, std::int64_t{1} << 34}, 0);
+  EXPECT_THAT(import_onnx(proto.SerializeAsString(), {}, "huge.onnx").message(),
+              HasSubstr("\"a\" is too large"));
+}
+
+TEST(OnnxModelTest, FuzzedEncoderIndicesFarApartAreRefused) {
+  ::onnx::ModelProto proto;
+  float_initializer(proto, "encoder.-2147483648.weight", {1, 1, 3, 3}, 9);
+  float_initializer(proto, "encoder.2147483647.weight", {1, 1, 3, 3}, 9);
+  float_initializer(proto, "pool.centroids", {1, 1}, 1);
+  EXPECT_THAT(import_onnx(proto.SerializeAsString(), {}, "indices.onnx").message(),
+              HasSubstr("encoder.2147483647 follows encoder.-2147483648"));
+}
+
+TEST(OnnxModelTest, FuzzedMetadataNamingVgg16WithoutWeightsFailsOnTheFirstInitializer) {
+  // 600 bytes of metadata: the import drew VGG16's random weights (seconds, hundreds of MB) before
+  // it looked for the first initializer; now only a missing optional tensor draws them.
+  auto network = network_preset("netvlad:vgg16");
+  ASSERT_TRUE(network) << network.message();
+  ::onnx::ModelProto proto;
+  for (const auto& [key, value] : metadata_to_strings(default_metadata(*network))) {
+    auto* p = proto.add_metadata_props();
+    p->set_key(key);
+    p->set_value(value);
+  }
+  const auto start = std::chrono::steady_clock::now();
+  EXPECT_THAT(import_onnx(proto.SerializeAsString(), {}, "vgg16.onnx").message(),
+              HasSubstr("initializer \"encoder.0.weight\" (for backbone.conv1_1.weight) missing"));
+  // Before the fix: 5.8 s and 680 MB in an ASan build (the `asan` preset), 2 ms after. The bound is
+  // loose so that a loaded machine never fails it; in a release build the old path may pass it.
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 1.0);
 }
 
 }  // namespace

@@ -9,6 +9,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <random>
 
 #include <gtest/gtest.h>
@@ -238,6 +239,53 @@ TEST_F(TfjsImport, ErrorsNameTheLayerOrWeight) {
   auto wrong = import_mobilenetv2(path, network_.backbone);
   ASSERT_FALSE(wrong);
   EXPECT_NE(wrong.message().find("modelTopology"), std::string::npos) << wrong.message();
+}
+
+// Inputs tests/fuzz/fuzz_tfjs found (docs/fuzzing.md): fields of another type than Keras writes,
+// a layer without its config and a shape whose product wraps around. Each threw out of the import
+// (json::value()'s type_error, the vector's length_error) or was undefined behaviour (a missing
+// key read through a const json, a float too large for an int); each is now an error.
+TEST_F(TfjsImport, FuzzedFieldsOfTheWrongTypeAreErrors) {
+  KerasModel(network_.backbone, 8, true).write(dir_);
+  const std::string path = (dir_ / "model.json").string();
+  std::ifstream in(path);
+  const json original = json::parse(in);
+  const auto import_with = [&](const std::function<void(json&)>& change) {
+    json changed = original;
+    change(changed);
+    std::ofstream(path) << changed.dump();
+    return import_mobilenetv2(path, network_.backbone);
+  };
+  const auto conv1 = [](json& root) -> json& {  // layers[0] is the input layer
+    return root["modelTopology"]["model_config"]["config"]["layers"][1];
+  };
+  const std::vector<std::pair<std::string, std::function<void(json&)>>> cases = {
+      {"kernel with stride", [&](json& r) { conv1(r)["config"]["strides"] = "same"; }},
+      {"kernel with stride",
+       [&](json& r) {
+         conv1(r)["config"]["kernel_size"] = {1e300, 3};
+       }},
+      {"filters", [&](json& r) { conv1(r)["config"]["filters"] = 1e300; }},
+      {"use_bias", [&](json& r) { conv1(r)["config"]["use_bias"] = "no"; }},
+      {"Conv1", [&](json& r) { conv1(r).erase("config"); }},
+      {"Conv1", [&](json& r) { conv1(r)["class_name"] = 2; }},
+      {"Conv1", [&](json& r) { conv1(r)["name"] = 1; }},
+      {"scale and center",
+       [&](json& r) { r["modelTopology"]["model_config"]["config"]["layers"][2]["config"]["scale"] = 1; }},
+      {"dtype", [&](json& r) { r["weightsManifest"][0]["weights"][0]["dtype"] = 32; }},
+      {"quantization.dtype",
+       [&](json& r) { r["weightsManifest"][0]["weights"][0]["quantization"] = "uint8"; }},
+      // 3 * 2^62 values: times 4 bytes that is 0 modulo 2^64, which passed the size check.
+      {"2^32",
+       [&](json& r) {
+         r["weightsManifest"][0]["weights"][0]["shape"] = {3, 1 << 24, 1 << 24, 1 << 14};
+       }},
+  };
+  for (const auto& [expected, change] : cases) {
+    auto imported = import_with(change);
+    ASSERT_FALSE(imported) << expected;
+    EXPECT_NE(imported.message().find(expected), std::string::npos) << imported.message();
+  }
 }
 
 // The real pretrained model against TF.js itself: tools/setup/check-pretrained.sh fetches nsfwjs'

@@ -183,8 +183,10 @@ platform::Status load_options(const platform::ConfigTable& table, OdometryConfig
   if (auto s = table.reject_unknown({"stale_timeout_ms", "dbc", "signals"}); !s) return s;
   double stale_ms = platform::ns_to_ms(config.options.stale_timeout_ns);
   if (auto s = table.get("stale_timeout_ms", stale_ms); !s) return s;
-  if (stale_ms <= 0) {
-    return make_error("{}: key '{}': expected a positive time in milliseconds",
+  // At most a day: inf, nan or 1e300 ms do not fit the int64 nanoseconds below (undefined
+  // behaviour; tests/fuzz/fuzz_pipeline_config reaches it).
+  if (!(stale_ms > 0 && stale_ms <= 86'400'000.0)) {
+    return make_error("{}: key '{}': expected a positive time in milliseconds, at most a day (86400000)",
                       table.where("stale_timeout_ms"), table.path("stale_timeout_ms"));
   }
   config.options.stale_timeout_ns = static_cast<platform::TimeNs>(stale_ms * 1e6);

@@ -171,6 +171,10 @@ TEST(OdometrySignals, ConfigErrorsNameFileLineAndKey) {
       {"[odometry]\n[[odometry.signals]]\nrole = \"speed\"\nkind = \"j1939_ccvs\"\n",
        "expected \"wheel_speed\""},
       {"[odometry]\nstale_timeout_ms = -1\n", "v.toml:2"},
+      // Found writing tests/fuzz/fuzz_pipeline_config: times that overflowed the nanoseconds (UB).
+      {"[odometry]\nstale_timeout_ms = inf\n", "at most a day"},
+      {"[odometry]\nstale_timeout_ms = nan\n", "at most a day"},
+      {"[odometry]\nstale_timeout_ms = 1e300\n", "at most a day"},
       {"[odometry]\n[[odometry.signals]]\nrole = \"yaw_rate\"\nkind = \"j1939_vdc2\"\n",
        "no wheel_speed signal"},
       {"[odometry]\n[[odometry.signals]]\nrole = \"wheel_speed\"\nkind = \"j1939_ccvs\"\nsource = 3\n",
