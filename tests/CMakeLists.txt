@@ -2,7 +2,13 @@
 # recording: they name it with `FOREST_SMALL` and find it at testing::forest_small_dir().
 set(RETRACE_FOREST_SMALL ${CMAKE_BINARY_DIR}/testdata/forest-small-7)
 # How the tests start `retrace` themselves; a cross build (cmake/toolchains/) goes through the emulator.
+# A sanitizer build names another build's (RETRACE_TEST_RETRACE, the presets: the ci build's), so
+# it does not build `retrace` and every tool behind it a second and third time.
+set(RETRACE_TEST_RETRACE "" CACHE FILEPATH "retrace binary the tests start (empty: this build's)")
 set(RETRACE_TEST_BIN "$<TARGET_FILE:retrace>")
+if(RETRACE_TEST_RETRACE)
+  set(RETRACE_TEST_BIN "${RETRACE_TEST_RETRACE}")
+endif()
 if(CMAKE_CROSSCOMPILING_EMULATOR)
   list(JOIN CMAKE_CROSSCOMPILING_EMULATOR "' '" emulator)
   file(GENERATE OUTPUT ${CMAKE_BINARY_DIR}/retrace-emulated
@@ -21,6 +27,9 @@ function(retrace_test name)
   cmake_parse_arguments(ARG "FOREST_SMALL" "LOCK" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} retrace_test_support GTest::gtest_main GTest::gmock)
+  if(TARGET retrace_test_opencv_serial)
+    target_link_libraries(${name} PRIVATE retrace_test_opencv_serial)
+  endif()
   # One ENVIRONMENT entry only: gtest_discover_tests splits a list of them. The test support library
   # knows the rest (tests/support/test_support.h).
   set(properties ENVIRONMENT "RETRACE_BIN=${RETRACE_TEST_BIN}")

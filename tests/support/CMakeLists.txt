@@ -10,3 +10,13 @@ else()
   set(RETRACE_TEST_TIME_SCALE 1)
 endif()
 set_source_files_properties(time_scale.cpp PROPERTIES COMPILE_DEFINITIONS RETRACE_TEST_TIME_SCALE=${RETRACE_TEST_TIME_SCALE})
+
+# Under ThreadSanitizer every test runs OpenCV on its calling thread, as the pipeline does
+# (Pipeline::create: cv::setNumThreads(1)). OpenCV's TBB workers synchronise inside uninstrumented
+# libtbb, so TSan reports each image a worker fills and the caller then reads as a race: reports
+# about TBB's barriers, not Retrace's (docs/reliability.md, "Sanitizers"). An object library, so
+# its static initialiser is linked into every test even though nothing refers to it.
+if(RETRACE_SANITIZE MATCHES "thread")
+  add_library(retrace_test_opencv_serial OBJECT opencv_serial.cpp)
+  target_link_libraries(retrace_test_opencv_serial PUBLIC opencv_core)
+endif()

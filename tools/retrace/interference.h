@@ -1,6 +1,6 @@
 // Interference: busy worker processes beside a benchmark, standing in for the navigation, control
 // and perception work a vehicle computer runs beside Retrace (`retrace bench pipeline
-// --interference N`, docs/benchmarks.md#under-interference). Each worker is a process of its own at
+// --interference N`, docs/benchmarks.md, "Under interference"). Each worker is a process of its own at
 // the benchmark's own priority, alternating arithmetic (a core kept busy) with passes over a buffer
 // larger than a core's cache (its cache and memory bandwidth shared), as `stress-ng --cpu` with a
 // memory stressor would; built in so the benchmark needs nothing installed.
