@@ -1,5 +1,6 @@
 #include "models/tfjs/tfjs_model.h"
 
+#include <algorithm>
 #include <climits>
 #include <cmath>
 #include <cstring>
@@ -70,7 +71,17 @@ platform::Result<std::map<std::string, StoredWeight>> read_weights(const json& m
     std::vector<std::byte> bytes;
     for (const json& path : group["paths"]) {
       if (!path.is_string()) return make_error("{}.paths: expected file names", where);
-      const std::filesystem::path file = folder / path.get<std::string>();
+      // A name inside the model's folder, naming a regular file: a manifest must not make the
+      // importer read another file of the machine, or a device such as /dev/zero without end.
+      const std::filesystem::path name = path.get<std::string>();
+      const bool inside = !name.empty() && name.is_relative() &&
+                          std::ranges::none_of(name, [](const std::filesystem::path& part) { return part == ".."; });
+      const std::filesystem::path file = folder / name;
+      std::error_code ec;
+      if (!inside || !std::filesystem::is_regular_file(file, ec)) {
+        return make_error("{}.paths: '{}': expected the name of a weight file in the model's folder", where,
+                          name.string());
+      }
       auto data = read_file_bytes(file.string());
       if (!data) return make_error("{}: weight file {}: {}", where, file.string(), data.message());
       bytes.insert(bytes.end(), data->begin(), data->end());

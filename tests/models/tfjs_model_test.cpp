@@ -275,6 +275,13 @@ TEST_F(TfjsImport, FuzzedFieldsOfTheWrongTypeAreErrors) {
       {"dtype", [&](json& r) { r["weightsManifest"][0]["weights"][0]["dtype"] = 32; }},
       {"quantization.dtype",
        [&](json& r) { r["weightsManifest"][0]["weights"][0]["quantization"] = "uint8"; }},
+      // A manifest naming a file outside the model's folder, or a device read without end.
+      {"'/dev/zero': expected the name of a weight file in the model's folder",
+       [&](json& r) { r["weightsManifest"][0]["paths"][0] = "/dev/zero"; }},
+      {"'../w.bin': expected the name of a weight file",
+       [&](json& r) { r["weightsManifest"][0]["paths"][0] = "../w.bin"; }},
+      {"'missing.bin': expected the name of a weight file",
+       [&](json& r) { r["weightsManifest"][0]["paths"][0] = "missing.bin"; }},
       // 3 * 2^62 values: times 4 bytes that is 0 modulo 2^64, which passed the size check.
       {"2^32",
        [&](json& r) {
