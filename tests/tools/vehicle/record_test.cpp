@@ -167,11 +167,14 @@ TEST_F(Record, SigintMidRecordLeavesAValidRecording) {
   testing::Child child({binary, "record", "--config", config_, "--out", out, "--min-free-mb", "0"},
                        dir_.file("record.out"));
   ASSERT_TRUE(child.spawned());
-  // Mid-record: some frames are on disk, and recording.yaml is not (it is written at the stop).
+  // Mid-record: some frames are on disk, and the recording already opens with them (recording.yaml
+  // is written at the start, each frame's line after its image: docs/recording-format.md).
   ASSERT_TRUE(testing::eventually([&] { return testing::count_lines(out + "/frames.csv") > 10 || !child.running(); },
                                   std::chrono::seconds(60)));
   ASSERT_TRUE(child.running()) << platform::read_file(dir_.file("record.out")).value_or("");
-  EXPECT_FALSE(std::filesystem::exists(out + "/recording.yaml"));
+  auto so_far = drivers::recording::Recording::open(out);
+  ASSERT_TRUE(so_far) << so_far.message();
+  EXPECT_GE(so_far->frames().size(), 10U);
   child.signal(SIGINT);
   EXPECT_EQ(child.wait(std::chrono::seconds(60)), 0);
   const std::string printed = platform::read_file(dir_.file("record.out")).value_or("");
