@@ -17,8 +17,10 @@ namespace {
 // 32 MiB: larger than the last-level cache a core of a vehicle computer or this host gets to itself.
 constexpr std::size_t kBufferBytes = 32u << 20;
 
-[[noreturn]] void work(std::vector<unsigned char>& buffer) {
+[[noreturn]] void work(std::vector<unsigned char>& buffer, pid_t benchmark) {
   prctl(PR_SET_PDEATHSIG, SIGKILL);  // never outlive the benchmark
+  // The benchmark may have died between fork() and prctl(): then no signal comes.
+  if (getppid() != benchmark) _exit(0);
   volatile double sink = 0;
   for (unsigned round = 0;; ++round) {
     double x = 1.0 + round;
@@ -40,13 +42,14 @@ platform::Result<Interference> Interference::start(int workers) {
   if (workers < 0) return platform::make_error("--interference {}: expected a number of workers >= 0", workers);
   // The buffer is made before fork: a child of a threaded process should not allocate.
   std::vector<unsigned char> buffer(workers > 0 ? kBufferBytes : 0, 1);
+  const pid_t benchmark = getpid();
   for (int i = 0; i < workers; ++i) {
     const pid_t pid = fork();
     if (pid < 0) {
       return platform::make_error("--interference {}: cannot start worker {}: {}", workers, i + 1,
                                   std::strerror(errno));
     }
-    if (pid == 0) work(buffer);
+    if (pid == 0) work(buffer, benchmark);
     out.pids_.push_back(pid);
   }
   return out;
